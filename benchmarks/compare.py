@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from cosim.cli import main as kneecosim
+from kneecosim.cli import main as kneecosim
 
 
 def main() -> int:

@@ -6,21 +6,22 @@ Part 1, the actuator FMU alone. Three loops over the same FMU with the same inpu
 same run, each repeated and summarised by the median:
 
 - ``fmpy``: :class:`fmpy.fmi2.FMU2Slave`'s ``setReal``/``doStep``/``getReal`` with Python lists (the baseline);
-- ``fast``: :class:`cosim.fmu_component.FMUComponent`'s ``set_inputs``/``step``/``get_outputs``
+- ``fast``: :class:`kneecosim.cosim.fmu_component.FMUComponent`'s ``set_inputs``/``step``/``get_outputs``
   (raw FMI calls on preallocated ctypes buffers, three foreign calls);
 - ``fused``: its ``step_io`` (the same three in one foreign call, the wrapper's ``kneecosim_step``: how the
   master steps an FMU that exports it);
-- ``master``: a whole :class:`cosim.master.Execution` base step of a two-component system, a Python
+- ``master``: a whole :class:`kneecosim.cosim.master.Execution` base step of a two-component system, a Python
   source (as the prosthesis controller would be) connected to the FMU's three inputs: the fast path
   plus one Python component plus the master's data flow.
 
 The outputs of the three FMU paths are checked to be identical, so the comparison is like for like.
 
-Part 2, the realistic system: :func:`cosim.prosthesis_system.build_prosthesis_system` (the 100 Hz
+Part 2, the realistic system: :func:`kneecosim.cosim.prosthesis_system.build_prosthesis_system` (the 100 Hz
 prosthesis controller and the intact leg's FSM observer, the actuator FMU, the walker FMU) run by an
-:class:`cosim.master.Execution` with a :class:`cosim.recorder.Recorder` of :data:`cosim.walk.RECORDED` at
-every base step and the heel-strike/fall stop condition of :func:`cosim.walk.walk`, for ``--duration``
-simulated seconds, against the same work without the master, measured in the same run:
+:class:`kneecosim.cosim.master.Execution` with a :class:`kneecosim.cosim.recorder.Recorder` of
+:data:`kneecosim.cosim.walk.RECORDED` at every base step and the heel-strike/fall stop condition of
+:func:`kneecosim.cosim.walk.walk`, for ``--duration`` simulated seconds, against the same work without the
+master, measured in the same run:
 
 - ``FMUs``: the two FMUs' fast paths (``step_io``, one foreign call per step) in a plain loop, fed the
   inputs the execution gave them (replayed from an untimed run), so the C work is the very same: the
@@ -46,14 +47,14 @@ import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
-from cosim.fmu_component import FMUComponent
-from cosim.master import Execution
-from cosim.prosthesis_system import BASE_STEP, CONTROLLER_STEP, build_prosthesis_system
-from cosim.python_component import FunctionComponent
-from cosim.recorder import Recorder
-from cosim.system import System
-from cosim.walk import RECORDED, HeelStrikeStop
-from tuner.fsm import ProsthesisController
+from kneecosim.cosim.fmu_component import FMUComponent
+from kneecosim.cosim.master import Execution
+from kneecosim.cosim.prosthesis_system import BASE_STEP, CONTROLLER_STEP, build_prosthesis_system
+from kneecosim.cosim.python_component import FunctionComponent
+from kneecosim.cosim.recorder import Recorder
+from kneecosim.cosim.system import System
+from kneecosim.cosim.walk import RECORDED, HeelStrikeStop
+from kneecosim.tuner.fsm import ProsthesisController
 
 H = 0.001
 INPUTS = {"torque_command": 10.0, "knee_angle": 0.4, "knee_velocity": 0.5}
@@ -143,15 +144,15 @@ def tape(component: object) -> list[Step]:
 
 
 def prosthesis_system(fmu_dir: Path) -> tuple[System, ProsthesisController]:
-    """The system :func:`cosim.walk.walk` runs, at the nominal impedance."""
+    """The system :func:`kneecosim.cosim.walk.walk` runs, at the nominal impedance."""
     controller = ProsthesisController("controller")
     return build_prosthesis_system(fmu_dir, controller), controller
 
 
 def time_execution(fmu_dir: Path, duration: float, execution: type[Execution] = Execution,
                    taped: bool = False) -> tuple[float, int, dict[str, np.ndarray], dict[str, list[Step]]]:
-    """One run as :func:`cosim.walk.walk` does it (recorder of :data:`cosim.walk.RECORDED` at every base
-    step, its heel-strike/fall stop condition). Returns the wall time of ``run_until`` [s], the base
+    """One run as :func:`kneecosim.cosim.walk.walk` does it (recorder of :data:`kneecosim.cosim.walk.RECORDED`
+    at every base step, its heel-strike/fall stop condition). Returns the wall time of ``run_until`` [s], the base
     steps, every component's final outputs and (``taped``) each component's steps."""
     system, controller = prosthesis_system(fmu_dir)
     tapes = {m.name: tape(m.component) for m in system.members} if taped else {}
@@ -233,7 +234,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=3.0, help="simulated time of part 2 [s] (default 3)")
     args = ap.parse_args()
 
-    from fmus.build import build_all
+    from kneecosim.fmus.build import build_all
 
     fmu_dir = Path("build/fmus")
     path = build_all(fmu_dir, ["actuator", "walker"])["actuator"]

@@ -2,7 +2,7 @@
 
 Usage: ``python benchmarks/study.py [--trials 6] [--fmus build/fmus] [--seed 0]``
 
-Both runs use the default trial function (the co-simulation of :func:`tuner.trial.run_trial`), the
+Both runs use the default trial function (the co-simulation of :func:`kneecosim.tuner.trial.run_trial`), the
 same seeds, and fresh temporary batch folders, in the same process one after the other; the wall
 time includes starting the worker processes, as a user's batch does. Printed: wall time, trials per
 minute, the trials' statuses, and the speed-up of 2 workers over 1. The two runs' summaries are
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from cosim.batch import BatchConfig, run_batch
+from kneecosim.cosim.batch import BatchConfig, run_batch
 
 
 def timed_batch(fmu_dir: Path, trials: int, seed: int, workers: int) -> tuple[float, pd.DataFrame]:
@@ -40,7 +40,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of trial 0 (default: %(default)s)")
     args = parser.parse_args()
 
-    from fmus.build import build_all
+    from kneecosim.fmus.build import build_all
 
     fmu_dir = Path(args.fmus)
     build_all(fmu_dir)

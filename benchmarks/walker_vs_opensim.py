@@ -3,16 +3,16 @@
 Usage: ``python benchmarks/walker_vs_opensim.py [--duration 2] [--repeats 3]`` (about 45 s)
 
 The run: the bare body of ``models/walker.osim`` (``human_control = 0``: no hip or intact-knee torques)
-from the integration study's dropped-and-moving start (``models.integration_study.dropped_start``: pelvis
+from the integration study's dropped-and-moving start (``kneecosim.models.integration_study.dropped_start``: pelvis
 3 cm above standing height, moving forward at 1.2 m/s and down at 0.3 m/s, legs apart; the right foot
 strikes at 0.08 s and the body folds onto its joint limits), with a prosthesis-knee torque sequence held
 over each 1 ms communication step (:func:`torque_sequence`). Both sides use the same ``.osim`` file, the
 same start and the same torques.
 
 (a) **Co-simulation**, what this project does every millisecond. The FMU: ``walker.fmu`` in a
-:class:`cosim.master.Execution` (a Python torque source connected to it, a recorder of the coordinates),
+:class:`kneecosim.cosim.master.Execution` (a Python torque source connected to it, a recorder of the coordinates),
 and, to show the master's share, the FMU's fast path alone in a plain loop:
-:class:`cosim.fmu_component.FMUComponent`'s ``step_io`` (one foreign call per step, the wrapper's
+:class:`kneecosim.cosim.fmu_component.FMUComponent`'s ``step_io`` (one foreign call per step, the wrapper's
 ``kneecosim_step``, as the master steps it) and, for comparison, its ``set_inputs``/``step``/``get_outputs``
 (three calls). OpenSim: one ``Manager``, a ``PrescribedController`` of ``Constant`` s set before each 1 ms
 ``Manager.integrate``, q and u read after every step (how osim-rl drives OpenSim; a new Manager per step,
@@ -54,11 +54,11 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.fmu_component import FMUComponent
-from cosim.master import Execution
-from cosim.python_component import FunctionComponent
-from cosim.recorder import Recorder
-from cosim.system import System
+from kneecosim.cosim.fmu_component import FMUComponent
+from kneecosim.cosim.master import Execution
+from kneecosim.cosim.python_component import FunctionComponent
+from kneecosim.cosim.recorder import Recorder
+from kneecosim.cosim.system import System
 
 ROOT = Path(__file__).resolve().parents[1]
 OPENSIM_SIDE = ROOT / "benchmarks" / "opensim_side.py"
@@ -94,8 +94,8 @@ class Problem:
 
 def problem() -> Problem:
     """The dropped-and-moving start of the integration study, as FMU parameters and OpenSim state."""
-    from models.integration_study import dropped_start
-    from models.multibody import load_walker
+    from kneecosim.models.integration_study import dropped_start
+    from kneecosim.models.multibody import load_walker
 
     eq = load_walker()
     b = eq.body
@@ -212,7 +212,7 @@ def opensim(pb: Problem, knee: np.ndarray, held: float, tmp: Path, tag: str,
     tau_constant = np.zeros(len(pb.actuator_names))
     tau_constant[knee_col] = held
     job, out = tmp / f"job_{tag}.npz", tmp / f"out_{tag}.npz"
-    from models.multibody import WALKER_OSIM
+    from kneecosim.models.multibody import WALKER_OSIM
 
     np.savez(job, model=str(WALKER_OSIM), coordinate_names=np.array(pb.coordinate_names),
              actuator_names=np.array(pb.actuator_names), q0=pb.q0, u0=pb.u0, tau=tau, h=H,
@@ -244,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.repeats < 1 or not args.duration > 0:
         ap.error("--repeats must be >= 1 and --duration > 0")
 
-    from fmus.build import build_all
+    from kneecosim.fmus.build import build_all
 
     path = build_all(ROOT / "build" / "fmus", ["walker"])["walker"]
     pb = problem()

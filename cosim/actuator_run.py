@@ -2,7 +2,7 @@
 
 A 1 kHz trajectory player (a Python component) feeds the actuator FMU the knee angle and speed of
 able-bodied walking and, as the torque command, the knee moment a healthy knee produces
-(:mod:`models.gait_reference`). The summary says how well the actuator delivers it: torque tracking
+(:mod:`kneecosim.models.gait_reference`). The summary says how well the actuator delivers it: torque tracking
 error, peak current, voltage and motor speed, and the fraction of time a limit binds.
 """
 
@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.fmu_component import FMUComponent
-from cosim.master import Execution
-from cosim.python_component import FunctionComponent
-from cosim.recorder import Recorder
-from cosim.system import System
-from models.gait_reference import knee_trajectory
+from kneecosim.cosim.fmu_component import FMUComponent
+from kneecosim.cosim.master import Execution
+from kneecosim.cosim.python_component import FunctionComponent
+from kneecosim.cosim.recorder import Recorder
+from kneecosim.cosim.system import System
+from kneecosim.models.gait_reference import knee_trajectory
 
 BASE_STEP = 1e-3  # s: the master's communication step (DESIGN.md §6)
 

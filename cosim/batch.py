@@ -18,10 +18,10 @@ The batch folder (DESIGN.md §8):
   atomically after every finished trial, so a batch stopped halfway (Ctrl-C, a lost machine) leaves
   the summary of the trials that finished; when the batch ends it has every trial's row.
 
-Trials run through :mod:`cosim.executors`: local worker processes by default, a Dask cluster given
+Trials run through :mod:`kneecosim.cosim.executors`: local worker processes by default, a Dask cluster given
 its address. The trial function is a parameter (``trial_fn(fmu_dir, spec: TrialSpec) -> TrialResult``,
 a module-level function so that workers can import it); the default, :func:`tuning_trial`, is the
-paper's trial (:func:`tuner.trial.run_trial`). Whatever a trial does — converges, fails, raises,
+paper's trial (:func:`kneecosim.tuner.trial.run_trial`). Whatever a trial does — converges, fails, raises,
 returns garbage, kills its worker — it ends as one row with status ``converged``, ``failed`` or
 ``errored`` (with the reason or traceback), and the batch goes on.
 """
@@ -47,10 +47,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from cosim.executors import FmuBundle, Job, Outcome, check_scheduler_address, make_executor
-from tuner.impedance import PHASES, ImpedanceTable
-from tuner.trial import TrialResult, perturbed_impedance, run_trial, summarize
-from tuner.tuning import Policy, RuleFactory, TuningConfig
+from kneecosim.cosim.executors import FmuBundle, Job, Outcome, check_scheduler_address, make_executor
+from kneecosim.tuner.impedance import PHASES, ImpedanceTable
+from kneecosim.tuner.trial import TrialResult, perturbed_impedance, run_trial, summarize
+from kneecosim.tuner.tuning import Policy, RuleFactory, TuningConfig
 
 log = logging.getLogger("kneecosim.batch")
 
@@ -103,7 +103,7 @@ class BatchConfig:
     """What a batch runs: ``trials`` trials, trial ``i`` with seed ``seed + i`` and an initial
     impedance drawn uniformly within ±``spread`` of nominal; the tuning settings; the initial policy
     file (None: zero gains, policy iteration starts from exploration alone); the virtual subject
-    (``subject``, a name of :mod:`models.subjects`, whose walker parameters ``walker_parameters`` (FMU
+    (``subject``, a name of :mod:`kneecosim.models.subjects`, whose walker parameters ``walker_parameters`` (FMU
     parameter name → value, SI) extend or override); the actuator (an FMU file name relative to
     ``fmu_dir``, an absolute path, or ``udp://host:port``)."""
 
@@ -158,7 +158,7 @@ class BatchConfig:
         ``walker_parameters`` (kept apart, so that another subject given later is not mixed with this one)."""
         if self.subject is None:
             return self.walker_parameters
-        from models.subjects import load_subject
+        from kneecosim.models.subjects import load_subject
 
         return _parameter_pairs("walker_parameters", load_subject(self.subject) | dict(self.walker_parameters))
 
@@ -249,8 +249,8 @@ class TrialSpec:
 
 
 def tuning_trial(fmu_dir: Path, spec: TrialSpec, *, rule: RuleFactory | None = None, progress=None) -> TrialResult:
-    """The paper's trial (:func:`tuner.trial.run_trial`) for ``spec``: the default trial function.
-    ``rule``: another tuner's decision rule (:mod:`tuner.tuners`) in the same trial."""
+    """The paper's trial (:func:`kneecosim.tuner.trial.run_trial`) for ``spec``: the default trial function.
+    ``rule``: another tuner's decision rule (:mod:`kneecosim.tuner.tuners`) in the same trial."""
     return run_trial(fmu_dir, spec.seed, trial=spec.trial, policy=spec.policy, config=spec.tuning,
                      initial=spec.initial_impedance,
                      walker_parameters=dict(spec.walker_parameters) or None, actuator=spec.actuator,

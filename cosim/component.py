@@ -6,13 +6,13 @@ The master owns the data flow: before a component steps it writes the component'
 :attr:`Component.outputs`). Vectors instead of per-name calls keep the master's hot loop free of
 dictionary look-ups; names are resolved once, when the system is built.
 
-Implementations: :class:`cosim.fmu_component.FMUComponent` (an FMI 2.0 co-simulation FMU through
-fmpy), :class:`cosim.python_component.PythonComponent` (a controller written in Python) and
-:class:`cosim.hil.HILAdapter` (hardware over UDP).
+Implementations: :class:`kneecosim.cosim.fmu_component.FMUComponent` (an FMI 2.0 co-simulation FMU through
+fmpy), :class:`kneecosim.cosim.python_component.PythonComponent` (a controller written in Python) and
+:class:`kneecosim.cosim.hil.HILAdapter` (hardware over UDP).
 
 Optional: a component may also offer ``step_io(values | None, t, h) -> outputs``, the three calls in one
 (``set_inputs`` skipped for ``None``), with the same results and errors; the master then steps it with
-that (:meth:`cosim.fmu_component.FMUComponent.step_io`: one foreign call instead of three). It is not
+that (:meth:`kneecosim.cosim.fmu_component.FMUComponent.step_io`: one foreign call instead of three). It is not
 part of the protocol: components without it are stepped with the three methods.
 """
 

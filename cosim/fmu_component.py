@@ -1,10 +1,10 @@
-"""An FMI 2.0 co-simulation FMU as a :class:`cosim.component.Component`, with a lean stepping path.
+"""An FMI 2.0 co-simulation FMU as a :class:`kneecosim.cosim.component.Component`, with a lean stepping path.
 
 fmpy's :class:`fmpy.fmi2.FMU2Slave` loads the library and does the life-cycle calls (instantiate, set up,
 initialise, free); the per-step calls (``fmi2SetReal``, ``fmi2DoStep``, ``fmi2GetReal``) go straight to
 the shared library through our own ctypes function objects on buffers allocated once, so a step costs
 three foreign calls and no Python list conversions (``benchmarks/master_overhead.py`` measures the gain).
-FMUs built by :mod:`fmus.build` also export ``kneecosim_step`` (those three calls made in C, see
+FMUs built by :mod:`kneecosim.fmus.build` also export ``kneecosim_step`` (those three calls made in C, see
 ``fmus/c/fmi2_wrapper.c``): :meth:`FMUComponent.step_io` then costs a single foreign call, and falls back
 to the three standard calls for any other FMU.
 
@@ -55,7 +55,7 @@ from fmpy.fmi2 import (
 )
 from fmpy.model_description import ModelDescription, read_model_description
 
-from cosim.component import ComponentError
+from kneecosim.cosim.component import ComponentError
 
 PLATFORM = "linux64"
 FUSED_STEP_FUNCTION = "kneecosim_step"

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from cosim.python_component import PythonComponent
+from kneecosim.cosim.python_component import PythonComponent
 
 
 @dataclass(frozen=True)

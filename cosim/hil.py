@@ -1,4 +1,4 @@
-"""The hardware adapter: a :class:`cosim.component.Component` that is the actuator, over UDP.
+"""The hardware adapter: a :class:`kneecosim.cosim.component.Component` that is the actuator, over UDP.
 
 ``HILAdapter("udp://127.0.0.1:5005", name="actuator")`` has the inputs and outputs of ``actuator.fmu``
 (plus a few link outputs), so a system swaps the FMU for hardware by configuration only
@@ -33,8 +33,8 @@ from typing import Any
 
 import numpy as np
 
-from cosim.component import ComponentError
-from cosim.hil_protocol import (
+from kneecosim.cosim.component import ComponentError
+from kneecosim.cosim.hil_protocol import (
     ACTUATOR_INPUTS,
     ACTUATOR_OUTPUTS,
     VERSION,
@@ -156,7 +156,7 @@ def _positive(what: str, value: float) -> float:
 
 
 class HILAdapter:
-    """The actuator as a UDP device speaking the HIL protocol (a :class:`cosim.component.Component`).
+    """The actuator as a UDP device speaking the HIL protocol (a :class:`kneecosim.cosim.component.Component`).
 
     ``address``: ``udp://HOST:PORT`` of the device; ``name``: the component's name in the system;
     ``deadline_s`` [s]: how long a step waits for its reply; ``max_hold_steps``: how many consecutive
@@ -244,7 +244,7 @@ class HILAdapter:
     def setup(self, start_time: float, parameters: Mapping[str, float]) -> None:
         """Open a session with the device (HELLO/WELCOME) starting at ``start_time`` [s]; resets the counts.
 
-        Raises :class:`cosim.component.ComponentError` if the device does not answer within
+        Raises :class:`kneecosim.cosim.component.ComponentError` if the device does not answer within
         ``handshake_timeout_s`` or refuses the protocol version.
         """
         if self._closed:
@@ -542,9 +542,9 @@ _OPTIONS = ("deadline_s", "max_hold_steps", "handshake_timeout_s", "local_port")
 
 
 def udp_source(name: str, value: str, base_dir: Path, options: Mapping[str, Any]) -> HILAdapter:
-    """The ``udp`` component source of :mod:`cosim.system`: ``udp = "udp://HOST:PORT"`` with ``options``
+    """The ``udp`` component source of :mod:`kneecosim.cosim.system`: ``udp = "udp://HOST:PORT"`` with ``options``
     among ``deadline_s``, ``max_hold_steps``, ``handshake_timeout_s``, ``local_port``."""
-    from cosim.system import SystemConfigError
+    from kneecosim.cosim.system import SystemConfigError
 
     unknown = sorted(set(options) - set(_OPTIONS))
     if unknown:
@@ -556,7 +556,7 @@ def udp_source(name: str, value: str, base_dir: Path, options: Mapping[str, Any]
 
 
 def _register() -> None:
-    from cosim.system import register_source
+    from kneecosim.cosim.system import register_source
 
     register_source("udp", udp_source, replace=True)
 

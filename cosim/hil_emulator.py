@@ -1,6 +1,6 @@
 """A hardware emulator: the actuator FMU served behind the HIL protocol on UDP, with injectable faults.
 
-It plays the embedded motor controller of ``docs/hil-protocol.md`` so that :class:`cosim.hil.HILAdapter`
+It plays the embedded motor controller of ``docs/hil-protocol.md`` so that :class:`kneecosim.cosim.hil.HILAdapter`
 is tested end to end on loopback, and so that a trial can run "on hardware" before the hardware exists.
 
 The device's clock is driven by the commands: each command carries the controller time at which the
@@ -45,8 +45,8 @@ from types import FrameType
 
 import numpy as np
 
-from cosim.component import ComponentError
-from cosim.hil_protocol import (
+from kneecosim.cosim.component import ComponentError
+from kneecosim.cosim.hil_protocol import (
     ACTUATOR_INPUTS,
     ACTUATOR_OUTPUTS,
     VERSION,
@@ -158,7 +158,7 @@ class HILEmulator:
         self._rng = random.Random(seed)
         self.parameters = dict(parameters or {})
 
-        from cosim.fmu_component import FMUComponent  # here, so that add_arguments() stays cheap for the CLI
+        from kneecosim.cosim.fmu_component import FMUComponent  # here, so that add_arguments() stays cheap for the CLI
 
         self._fmu = FMUComponent(fmu_path, "actuator")
         missing = [n for n in DEVICE_INPUTS if n not in self._fmu.inputs] + \
@@ -222,7 +222,7 @@ class HILEmulator:
 
     @property
     def address(self) -> str:
-        """``udp://host:port`` as :class:`cosim.hil.HILAdapter` takes it (0.0.0.0 is given as 127.0.0.1)."""
+        """``udp://host:port`` as :class:`kneecosim.cosim.hil.HILAdapter` takes it (0.0.0.0 is given as 127.0.0.1)."""
         host = "127.0.0.1" if self.host == "0.0.0.0" else self.host
         return f"udp://{host}:{self.port}"
 
@@ -550,7 +550,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m cosim.hil_emulator --port P [...]``: serve until SIGINT/SIGTERM; returns the exit code."""
+    """``python -m kneecosim.cosim.hil_emulator --port P [...]``: serve until SIGINT/SIGTERM; returns the exit code."""
     parser = argparse.ArgumentParser(prog="kneecosim hil-emulator",
                                      description="Serve the actuator FMU behind the HIL protocol on UDP.")
     add_arguments(parser)

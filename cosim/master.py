@@ -1,4 +1,4 @@
-"""The co-simulation master: a fixed-step, multi-rate execution of a :class:`cosim.system.System`.
+"""The co-simulation master: a fixed-step, multi-rate execution of a :class:`kneecosim.cosim.system.System`.
 
 Vocabulary after libcosim: components are the slaves, an :class:`Execution` runs them with an
 algorithm (Gauss-Seidel or Jacobi), observers see the values after steps, a stop condition ends a run.
@@ -42,7 +42,7 @@ Observers (``add_observer``) are called at ``t0`` (step 0) and after every ``eve
 ``(step, t, values)``; the values vector is the live one, valid only during the call. A stop condition
 ``stop(execution) -> bool`` is checked after each base step (after the observers): a run ends at the
 first ``True``. Optional real-time pacing (``real_time_factor`` or a ``pacer``, see
-:class:`cosim.realtime.RealTimePacer`) waits after each base step to keep simulated time at the wall
+:class:`kneecosim.cosim.realtime.RealTimePacer`) waits after each base step to keep simulated time at the wall
 clock's pace and counts overruns (base steps that finished after their deadline). The schedule starts
 at :meth:`Execution.initialize`; time spent outside :meth:`Execution.run_until` (e.g. a tuner's update
 at a gait-cycle boundary) counts against it, as it would against hardware.
@@ -57,8 +57,8 @@ from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
 
-from cosim.realtime import RealTimePacer
-from cosim.system import System, SystemConfigError, split_signal
+from kneecosim.cosim.realtime import RealTimePacer
+from kneecosim.cosim.system import System, SystemConfigError, split_signal
 
 Algorithm = Literal["gauss-seidel", "jacobi"]
 StopCondition = Callable[["Execution"], bool]
@@ -110,7 +110,7 @@ class _Slot:
 
 StepIO = Callable[["np.ndarray | None", float, float], np.ndarray]
 """A component's ``step_io(inputs or None, t, h) -> outputs``: its ``set_inputs`` (skipped for ``None``),
-``step`` and ``get_outputs`` in one call (:meth:`cosim.fmu_component.FMUComponent.step_io`)."""
+``step`` and ``get_outputs`` in one call (:meth:`kneecosim.cosim.fmu_component.FMUComponent.step_io`)."""
 
 _Plan = tuple[bool, "np.ndarray | None", np.ndarray, Callable[[np.ndarray], None], Callable[[float, float], None],
               float, Callable[[], np.ndarray], np.ndarray, _Slot, "StepIO | None"]
@@ -135,7 +135,7 @@ class Execution:
 
     ``parameters``: per-trial overrides ``{"comp.param": value}`` on top of the system's parameters.
     ``real_time_factor``: ``None`` (as fast as possible) or the simulated seconds per wall second;
-    ``pacer``: a :class:`cosim.realtime.RealTimePacer` (or anything with ``reset()``/``wait_next()``)
+    ``pacer``: a :class:`kneecosim.cosim.realtime.RealTimePacer` (or anything with ``reset()``/``wait_next()``)
     to use instead, e.g. one with an injected clock.
 
     The system's components, connections and constants are read once, here. One execution per trial:

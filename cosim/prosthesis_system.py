@@ -12,9 +12,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from cosim.component import Component
-from cosim.system import System, make_component
-from tuner.fsm import ProsthesisController
+from kneecosim.cosim.component import Component
+from kneecosim.cosim.system import System, make_component
+from kneecosim.tuner.fsm import ProsthesisController
 
 BASE_STEP = 1e-3  # s, walker and actuator
 CONTROLLER_STEP = 1e-2  # s, the prosthesis controller's 100 Hz (the paper's)
@@ -39,7 +39,7 @@ INTACT_OBSERVER_CONNECTIONS = (
 
 @dataclass(frozen=True)
 class Sensor:
-    """A measuring component added to the standard system (e.g. :class:`cosim.goniometer.Goniometer`):
+    """A measuring component added to the standard system (e.g. :class:`kneecosim.cosim.goniometer.Goniometer`):
     stepped every ``step`` [s], its inputs wired by ``connections`` (``"walker.x -> name.y"``)."""
 
     component: Component

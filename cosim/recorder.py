@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 if TYPE_CHECKING:
-    from cosim.master import Execution
+    from kneecosim.cosim.master import Execution
 
 
 class Recorder:

@@ -10,7 +10,7 @@ Built in code::
 
 or loaded from TOML with :meth:`System.from_toml` (format in its docstring). Everything is checked
 when it is added, so an execution never meets a dangling name. The order in which components are
-added is the Gauss-Seidel stepping order (see :mod:`cosim.master`).
+added is the Gauss-Seidel stepping order (see :mod:`kneecosim.cosim.master`).
 
 Where a component comes from is configuration: a registry maps a source kind (``fmu``, ``python``;
 hardware adapters add ``udp``) to a constructor, see :func:`register_source`.
@@ -28,7 +28,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from cosim.component import Component
+from kneecosim.cosim.component import Component
 
 
 class SystemConfigError(ValueError):
@@ -98,7 +98,7 @@ are resolved against, ``options`` extra keyword arguments from the description."
 
 _SOURCES: dict[str, ComponentFactory] = {}
 # kinds whose constructor lives in a module that registers it when imported (kept out of the master)
-_LAZY_SOURCES: dict[str, str] = {"udp": "cosim.hil"}
+_LAZY_SOURCES: dict[str, str] = {"udp": "kneecosim.cosim.hil"}
 
 
 def register_source(kind: str, factory: ComponentFactory, *, replace: bool = False) -> None:
@@ -131,7 +131,7 @@ def make_component(kind: str, value: str, name: str, base_dir: Path, options: Ma
     if factory is None:
         raise SystemConfigError(
             f"component {name!r}: no component source {kind!r} is registered (known: {sorted(_SOURCES)}); "
-            "register one with cosim.system.register_source"
+            "register one with kneecosim.cosim.system.register_source"
         )
     comp = factory(name, value, base_dir, options)
     if not isinstance(comp, Component):
@@ -149,7 +149,7 @@ _FMU_OPTIONS = ("instance_name", "allow_warnings")
 
 
 def _fmu_source(name: str, value: str, base_dir: Path, options: Mapping[str, Any]) -> Component:
-    from cosim.fmu_component import FMUComponent
+    from kneecosim.cosim.fmu_component import FMUComponent
 
     path = Path(value).expanduser()
     if not path.is_absolute():
@@ -372,7 +372,7 @@ class System:
             parameters = { v_supply = 36.0 }
             inputs = { knee_velocity = 0.0 }        # constant inputs
             [components.controller]
-            python = "tuner.fsm:ProsthesisController"   # module:factory, called as factory(name=..., **options)
+            python = "kneecosim.tuner.fsm:ProsthesisController"  # module:factory, called as factory(name=..., **kw)
             step = 0.01
             options = { }                           # extra keyword arguments of the constructor
             [[connections]]

@@ -13,13 +13,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from cosim.master import Execution
-from cosim.prosthesis_system import BASE_STEP, build_prosthesis_system
-from cosim.recorder import Recorder, write_parquet_atomic
-from tuner.features import pair_cycles
-from tuner.fsm import FSMThresholds, ProsthesisController
-from tuner.impedance import PHASES, ImpedanceTable, nominal_impedance
-from tuner.trial import knee_cycles
+from kneecosim.cosim.master import Execution
+from kneecosim.cosim.prosthesis_system import BASE_STEP, build_prosthesis_system
+from kneecosim.cosim.recorder import Recorder, write_parquet_atomic
+from kneecosim.tuner.features import pair_cycles
+from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
+from kneecosim.tuner.impedance import PHASES, ImpedanceTable, nominal_impedance
+from kneecosim.tuner.trial import knee_cycles
 
 GRAVITY = 9.81
 RECORDED = (
@@ -48,7 +48,7 @@ def gait_table(ts: pd.DataFrame, body_mass: float, thresholds: FSMThresholds | N
                belt_speed: float = 0.0) -> pd.DataFrame:
     """One row per complete prosthesis gait cycle: timing, speed, cadence, stride length, both knees'
     feature angles [deg] and phase durations [s] (segmented as the tuner segments them:
-    :func:`tuner.trial.knee_cycles`), and the peak vertical foot force [body weights]. Speed and stride
+    :func:`kneecosim.tuner.trial.knee_cycles`), and the peak vertical foot force [body weights]. Speed and stride
     are over the ground surface: on a treadmill the belt's travel (``belt_speed`` [m/s]) is added."""
     t = ts["time"].to_numpy()
     pros, intact = knee_cycles({c: ts[c].to_numpy() for c in ts.columns}, thresholds or FSMThresholds())
@@ -99,7 +99,7 @@ def walk(
         t_end = execution.time
         hw = None
         if hardware:
-            from cosim.hil import hardware_record
+            from kneecosim.cosim.hil import hardware_record
 
             hw = hardware_record(system.component("actuator"), execution.pacer)
     ts = recorder.to_dataframe()
@@ -141,8 +141,8 @@ class HeelStrikeStop:
 def walker_mass(walker_parameters: dict[str, float] | None = None) -> float:
     """Total body mass [kg]: the committed walker's (its ``.osim``), with any body mass a subject's
     walker parameters set (``<body>_mass``) in place of the file's."""
-    from models.multibody import WALKER_OSIM
-    from models.osim import read_osim
+    from kneecosim.models.multibody import WALKER_OSIM
+    from kneecosim.models.osim import read_osim
 
     params = walker_parameters or {}
     return float(sum(params.get(f"{b.name}_mass", b.mass) for b in read_osim(WALKER_OSIM).bodies))
@@ -177,7 +177,7 @@ def plot_knee_profiles(ts: pd.DataFrame, gait: pd.DataFrame, path: Path) -> Path
         ax.text(0.5, 0.5, "no complete gait cycle", ha="center", va="center", transform=ax.transAxes)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    from tuner.report import save_figure
+    from kneecosim.tuner.report import save_figure
 
     try:
         return save_figure(fig, Path(path))
@@ -194,7 +194,7 @@ def write_walk(result: WalkResult, out_dir: Path) -> dict[str, Path]:
         "knee_profiles": plot_knee_profiles(result.timeseries, result.gait, out_dir / "knee_profiles.png"),
     }
     if result.hardware is not None:
-        from tuner.jsonfiles import write_json_atomic
+        from kneecosim.tuner.jsonfiles import write_json_atomic
 
         paths["hardware"] = write_json_atomic(out_dir / "hardware.json", result.hardware)
     return paths

@@ -1,8 +1,8 @@
-"""Build, validate and cache FMI 2.0 co-simulation FMUs from :class:`fmus.spec.ModelSpec` objects.
+"""Build, validate and cache FMI 2.0 co-simulation FMUs from :class:`kneecosim.fmus.spec.ModelSpec` objects.
 
-``build_fmu(spec, out_dir)`` generates the model's C code (:mod:`fmus.codegen`), compiles it with the
+``build_fmu(spec, out_dir)`` generates the model's C code (:mod:`kneecosim.fmus.codegen`), compiles it with the
 generic wrapper ``fmus/c/fmi2_wrapper.c`` into ``binaries/linux64/<name>.so``, writes
-``modelDescription.xml`` (:mod:`fmus.model_description`), zips everything together with the C sources
+``modelDescription.xml`` (:mod:`kneecosim.fmus.model_description`), zips everything together with the C sources
 (so any FMI tool can rebuild the binary), validates the archive with ``fmpy.validation.validate_fmu``
 and moves it into place atomically.
 
@@ -29,11 +29,12 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
-from fmus.codegen import GeneratedSources, generate_sources
-from fmus.model_description import model_description_xml
-from fmus.spec import ModelSpec
+from kneecosim.fmus.codegen import GeneratedSources, generate_sources
+from kneecosim.fmus.model_description import model_description_xml
+from kneecosim.fmus.spec import ModelSpec
 
-MODELS: dict[str, str] = {"actuator": "models.actuator:fmu_spec", "walker": "models.walker:fmu_spec"}
+MODELS: dict[str, str] = {"actuator": "kneecosim.models.actuator:fmu_spec",
+                          "walker": "kneecosim.models.walker:fmu_spec"}
 """Registered models: name -> ``"module:function"`` returning the model's :class:`ModelSpec`."""
 
 WRAPPER_DIR = Path(__file__).resolve().parent / "c"

@@ -2,7 +2,7 @@
 
 The generic wrapper ``fmus/c/fmi2_wrapper.c`` knows nothing about a particular model. It calls three
 C functions with fixed names (:data:`C_FUNCTIONS`) and reads the sizes and variable tables from
-``model_config.h``. This module writes both from a :class:`fmus.spec.ModelSpec`:
+``model_config.h``. This module writes both from a :class:`kneecosim.fmus.spec.ModelSpec`:
 
 - ``kc_model.c`` / ``kc_model.h``: ``casadi.CodeGenerator`` output for ``spec.init``, ``spec.step`` and
   ``spec.output`` renamed ``kc_init``, ``kc_step`` and ``kc_output``, standalone (no CasADi at run time).
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from fmus.spec import ModelSpec, Variable
+from kneecosim.fmus.spec import ModelSpec, Variable
 
 CASADI_SOURCE = "kc_model.c"
 CASADI_HEADER = "kc_model.h"

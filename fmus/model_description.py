@@ -1,4 +1,4 @@
-"""``modelDescription.xml`` (FMI 2.0, co-simulation) for a :class:`fmus.spec.ModelSpec`.
+"""``modelDescription.xml`` (FMI 2.0, co-simulation) for a :class:`kneecosim.fmus.spec.ModelSpec`.
 
 Choices, so that every FMU of the project reads the same way:
 
@@ -21,7 +21,7 @@ import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
-from fmus.spec import ModelSpec, Variable
+from kneecosim.fmus.spec import ModelSpec, Variable
 
 DEFAULT_STEP_SIZE = 1e-3
 """DefaultExperiment stepSize [s]: the master's communication step."""

@@ -1,7 +1,7 @@
 """What the FMU pipeline needs from a model: its variables and three CasADi functions.
 
 A model (``models/actuator.py``, ``models/walker.py``) describes itself as a :class:`ModelSpec`; the
-pipeline in :mod:`fmus.build` turns any spec into an FMI 2.0 co-simulation FMU, so one wrapper serves
+pipeline in :mod:`kneecosim.fmus.build` turns any spec into an FMI 2.0 co-simulation FMU, so one wrapper serves
 every model. The contract of the three functions:
 
 - ``init(p) -> x0``: the initial state (length ``n_states``) from the parameter vector ``p``.

@@ -92,7 +92,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import brentq
 
-from fmus.spec import ModelSpec, Variable
+from kneecosim.fmus.spec import ModelSpec, Variable
 
 CURRENT_LOOP_PERIOD = 50e-6
 """Sample period of the digital current loop and the FMU's internal step [s] (20 kHz)."""
@@ -445,7 +445,7 @@ def _equations() -> dict[str, ca.Function]:
 
 
 def fmu_spec(params: ActuatorParams | None = None, gains: CurrentGains | None = None) -> ModelSpec:
-    """The actuator as an FMU model (``fmus.spec.ModelSpec``), with ``params``/``gains`` as start values.
+    """The actuator as an FMU model (``kneecosim.fmus.spec.ModelSpec``), with ``params``/``gains`` as start values.
 
     Inputs ``torque_command`` [N.m], ``knee_angle`` [rad], ``knee_velocity`` [rad/s]; outputs
     ``knee_torque`` [N.m], ``motor_current`` [A], ``motor_voltage`` [V], ``motor_speed`` [rad/s],

@@ -3,7 +3,7 @@
 The walker is generated (not hand-edited) so that its numbers trace back to the anthropometric
 table and to the reasoning behind the contact and limit parameters. Plain string writing, not the
 ``opensim`` package, so the script runs in the same process as casadi. ``python -m
-models.build_walker_osim`` rewrites the committed file; ``--check`` only verifies that the committed
+kneecosim.models.build_walker_osim`` rewrites the committed file; ``--check`` only verifies that the committed
 file equals what this script produces (exit status 1 otherwise).
 
 Anthropometry: Winter, *Biomechanics and Motor Control of Human Movement*, 4th ed. (2009), Table 4.1

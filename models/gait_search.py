@@ -2,13 +2,13 @@
 FSM-IC on its right knee, the gait metrics, and a search of the human-controller parameters scored on
 *perturbed* prosthesis impedances (each of the 12 values drawn within ±20 % of nominal).
 
-The loop is a lean co-simulation written out here rather than a :class:`cosim.master.Execution`:
-the walker FMU at the 1 ms communication step, the prosthesis controller (:mod:`tuner.fsm`) at 100 Hz
+The loop is a lean co-simulation written out here rather than a :class:`kneecosim.cosim.master.Execution`:
+the walker FMU at the 1 ms communication step, the prosthesis controller (:mod:`kneecosim.tuner.fsm`) at 100 Hz
 reading the walker's outputs at its tick and holding its torque command over 10 ms, the same
-Gauss-Seidel order as :mod:`cosim.master`. Optionally the actuator FMU sits between them (torque
+Gauss-Seidel order as :mod:`kneecosim.cosim.master`. Optionally the actuator FMU sits between them (torque
 command → delivered knee torque at 1 kHz). The prosthesis FSM is also run on the intact leg, as the
-``intact_phase`` observer of :func:`cosim.prosthesis_system.build_prosthesis_system`, so that
-:func:`metrics` segments both knees with :func:`tuner.trial.knee_cycles`, exactly as the tuner, the
+``intact_phase`` observer of :func:`kneecosim.cosim.prosthesis_system.build_prosthesis_system`, so that
+:func:`metrics` segments both knees with :func:`kneecosim.tuner.trial.knee_cycles`, exactly as the tuner, the
 tests and ``kneecosim walk`` do. With the actuator, a walk is the standard system's sample for sample
 (the controller starting in the phase ``human_phase_r_0`` gives; ``tests/test_walking.py`` checks it).
 
@@ -19,13 +19,13 @@ Speed is no longer a reason with the actuator: measured on 8-cycle walks (2 shar
 about 16 µs per 1 ms step with the actuator, as the master's system does, and about 12 µs without it
 (the intact-side FSM adds about 4 µs; before it, 11.5 and 9 µs).
 
-Usage (``python -m models.gait_search --help``)::
+Usage (``python -m kneecosim.models.gait_search --help``)::
 
-    python -m models.gait_search walk                      # nominal gait from the FMU's default start
-    python -m models.gait_search walk --seed 3 --actuator  # a perturbed prosthesis, actuator FMU in the loop
-    python -m models.gait_search robust                    # 30 perturbed prostheses × 100 cycles
-    python -m models.gait_search search --from-start --seeds 3 --out best.json   # CMA-ES on the human
-    python -m models.gait_search limit-cycle --params @best.json                 # a new _DEFAULT_START
+    python -m kneecosim.models.gait_search walk                      # nominal gait from the FMU's default start
+    python -m kneecosim.models.gait_search walk --seed 3 --actuator  # a perturbed prosthesis, actuator FMU in the loop
+    python -m kneecosim.models.gait_search robust                    # 30 perturbed prostheses × 100 cycles
+    python -m kneecosim.models.gait_search search --from-start --seeds 3 --out best.json   # CMA-ES on the human
+    python -m kneecosim.models.gait_search limit-cycle --params @best.json                 # a new _DEFAULT_START
 
 How the defaults were found (CMA-ES, :func:`cma_search`, in the unit box of :data:`SEARCH_SPACE`; cost
 :func:`evaluate` = mean + ½ worst of :func:`trial_cost` over the walks: falls dominate, then the
@@ -56,9 +56,9 @@ from pathlib import Path
 
 import numpy as np
 
-from tuner.fsm import SWE, FSMThresholds, ProsthesisController
-from tuner.impedance import ImpedanceTable, nominal_impedance
-from tuner.trial import knee_cycles
+from kneecosim.tuner.fsm import SWE, FSMThresholds, ProsthesisController
+from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
+from kneecosim.tuner.trial import knee_cycles
 
 COMM_STEP = 1e-3
 """Master communication step [s] (DESIGN.md §6)."""
@@ -73,7 +73,7 @@ TORQUE_LIMIT = 500.0
 
 def build_fmus(out_dir: Path = DEFAULT_FMU_DIR) -> dict[str, Path]:
     """Build (or take from cache) the walker and actuator FMUs into ``out_dir``."""
-    from fmus.build import build_all
+    from kneecosim.fmus.build import build_all
 
     return build_all(Path(out_dir), ["walker", "actuator"])
 
@@ -122,7 +122,7 @@ class GaitRunner:
     """Walker (+ optional actuator) FMUs and a prosthesis controller, reused across trials."""
 
     def __init__(self, fmu_dir: Path = DEFAULT_FMU_DIR, actuator: bool = False, build: bool = True) -> None:
-        from cosim.fmu_component import FMUComponent
+        from kneecosim.cosim.fmu_component import FMUComponent
 
         paths = build_fmus(fmu_dir) if build else {n: Path(fmu_dir) / f"{n}.fmu" for n in ("walker", "actuator")}
         self.walker = FMUComponent(paths["walker"], "walker")
@@ -251,8 +251,8 @@ METRIC_SIGNALS = ("pelvis_tx", "knee_r", "knee_l", "knee_r_u", "knee_l_u", "grf_
 
 
 def knee_signals(trial: Trial) -> dict[str, np.ndarray]:
-    """The trial's signals under the names of :data:`tuner.trial.SIGNALS` (``walker.knee_r``, ...,
-    ``controller.phase``, ``intact_phase.phase``) and ``time``: what :func:`tuner.trial.knee_cycles` reads."""
+    """The trial's signals under the names of :data:`kneecosim.tuner.trial.SIGNALS` (``walker.knee_r``, ...,
+    ``controller.phase``, ``intact_phase.phase``) and ``time``: what :func:`kneecosim.tuner.trial.knee_cycles` reads."""
     s = trial.signals
     out = {f"walker.{n}": s[n] for n in METRIC_SIGNALS}
     return out | {"controller.phase": s["prosthesis_phase"], "intact_phase.phase": s["intact_phase"],
@@ -262,7 +262,7 @@ def knee_signals(trial: Trial) -> dict[str, np.ndarray]:
 def metrics(trial: Trial, skip: int = 3, thresholds: FSMThresholds | None = None) -> Metrics:
     """Gait metrics of ``trial``; the first ``skip`` cycles (the start transient) are left out of the
     averages and the feature checks, but count towards ``cycles``. Both knees' cycles are those of
-    :func:`tuner.trial.knee_cycles` (``thresholds``: the FSM's, default :class:`FSMThresholds`)."""
+    :func:`kneecosim.tuner.trial.knee_cycles` (``thresholds``: the FSM's, default :class:`FSMThresholds`)."""
     t, s = trial.time, trial.signals
     m = Metrics(cycles=trial.cycles, fallen=trial.fallen, fall_time=trial.fall_time)
     if t.size < 100:
@@ -306,7 +306,7 @@ def start_state(hip_r: float, knee_r: float, hip_l: float, knee_l: float, speed:
     speeds [rad/s]: the pelvis height puts the stance foot ``penetration`` [m] into the floor and the
     stance hip speed keeps that foot still (knee speeds of the stance leg zero). Phases: the stance leg
     in STE, the swing leg in SWF."""
-    from models.multibody import load_walker
+    from kneecosim.models.multibody import load_walker
 
     eq = load_walker()
     b = eq.body
@@ -355,7 +355,7 @@ SEARCH_SPACE: dict[str, tuple[float, float]] = {
     "c_v": (0.0, 1.0),
     "v_target": (0.9, 1.3),
     # The intact knee's rows are also the prosthesis's nominal table: their ranges keep every ±20 % draw
-    # inside tuner.impedance.DEFAULT_BOUNDS (K and θe bounds divided by 0.8 / 1.2).
+    # inside kneecosim.tuner.impedance.DEFAULT_BOUNDS (K and θe bounds divided by 0.8 / 1.2).
     "knee_l_K_STF": (250.0, 900.0),
     "knee_l_B_STF": (0.0, 20.0),
     "knee_l_theta_e_STF": (0.0, 0.43),
@@ -374,7 +374,7 @@ SEARCH_SPACE: dict[str, tuple[float, float]] = {
 
 def nominal_from_params(params: dict[str, float]) -> ImpedanceTable:
     """The prosthesis's nominal table for a parameter set: the intact knee's impedances (it mirrors them)."""
-    from models.human_controller import PARAMETERS
+    from kneecosim.models.human_controller import PARAMETERS
 
     by = {p.name: p.default for p in PARAMETERS} | params
     return ImpedanceTable(np.array([[by[f"knee_l_{c}_{ph}"] for c in ("K", "B", "theta_e")]
@@ -520,7 +520,7 @@ def to_params(x: np.ndarray, space: dict[str, tuple[float, float]] = SEARCH_SPAC
 
 def to_unit(params: dict[str, float], space: dict[str, tuple[float, float]] = SEARCH_SPACE) -> np.ndarray:
     """Parameter dict (defaults for missing names) → unit-box vector."""
-    from models.human_controller import PARAMETERS
+    from kneecosim.models.human_controller import PARAMETERS
 
     by = {p.name: p.default for p in PARAMETERS} | params
     return np.array([np.clip((by[k] - lo) / (hi - lo), 0, 1) for k, (lo, hi) in space.items()])

@@ -2,12 +2,12 @@
 explicit speed regulation and SIMBICON-style foot placement (DESIGN.md §3).
 
 Each leg runs the prosthesis's own four-phase state machine (STF, STE, SWF, SWE; the rules of
-:mod:`tuner.fsm`: STF→STE on knee extension or unloading, STE→SWF on unloading, SWF→SWE on knee
+:mod:`kneecosim.tuner.fsm`: STF→STE on knee extension or unloading, STE→SWF on unloading, SWF→SWE on knee
 extension, SWE→STF on loading), driven by its own foot's vertical force and knee motion, because the
 human senses its own gait events and because the intact knee's phases must mean what the
 prosthesis's do (the tuner compares them). The left (intact) knee is an impedance
 ``τ = −[K(θ−θe) + Bω]`` with one row per phase; these rows are also the prosthesis's nominal table
-(:func:`tuner.impedance.nominal_impedance`), so a nominal prosthesis mirrors the intact knee. The
+(:func:`kneecosim.tuner.impedance.nominal_impedance`), so a nominal prosthesis mirrors the intact knee. The
 right knee's torque comes from the prosthesis; the right leg's phase only decides what the right hip does.
 
 Hips act on the femur relative to the pelvis; with ``pelvis_tilt`` locked (the paper's planar test
@@ -29,8 +29,8 @@ over the stance foot, flexion brakes it. So:
   drives the thigh towards a higher target, and its drop at SWF→SWE retracts the thigh slightly, which
   swings the shank forward and straightens the knee before heel strike.
 
-The defaults are the result of ``models.gait_search`` (CMA-ES on the cost of walks with the nominal
-and perturbed prostheses): from ``models.walker``'s default start the walker walks at 1.0 m/s, 105
+The defaults are the result of ``kneecosim.models.gait_search`` (CMA-ES on the cost of walks with the nominal
+and perturbed prostheses): from ``kneecosim.models.walker``'s default start the walker walks at 1.0 m/s, 105
 steps/min, stride 1.15 m, knee peaks ≈ 19° in stance and 57° in swing (both knees), peak vertical
 force 1.9 body weights (2.15 with the actuator FMU in the loop), and survives ±20 % (also ±40 %)
 errors on every prosthesis impedance value.
@@ -64,8 +64,8 @@ class Param:
 
 
 def _knee_rows() -> list[Param]:
-    # Intact-knee impedances per phase (K [N·m/rad], B [N·m·s/rad], θe [deg]), from models.gait_search;
-    # they are also the prosthesis's nominal table, and ±20 % of each stays inside tuner.impedance's
+    # Intact-knee impedances per phase (K [N·m/rad], B [N·m·s/rad], θe [deg]), from kneecosim.models.gait_search;
+    # they are also the prosthesis's nominal table, and ±20 % of each stays inside kneecosim.tuner.impedance's
     # DEFAULT_BOUNDS (STE's θe was rounded down to 12.4° for that). STF: a stiff spring about 17°
     # (weight acceptance), STE: stiff about 12°, SWF: a soft, well-damped pull towards 52° (the swing
     # flexion is mostly the thigh's doing), SWE: a damped spring that straightens the knee for heel strike.
@@ -122,7 +122,7 @@ PARAMETERS: tuple[Param, ...] = (
     Param("adapt_max", 0.0, 0.0, 0.3, "rad", "largest change of the intact knee's STF equilibrium angle"),
     Param("adapt_asymmetry_ref", 0.035, 1e-4, 1.0, "rad",
           "stance-flexion peak asymmetry (prosthesis minus intact) at which the adaptation drive is full"),
-    # Treadmill (the belt speed ``treadmill_speed`` is a body parameter of models.multibody: the contact
+    # Treadmill (the belt speed ``treadmill_speed`` is a body parameter of kneecosim.models.multibody: the contact
     # model's floor moves backward at it; the human regulates its speed relative to the belt).
     Param("treadmill_position_gain", 0.3, 0.0, 5.0, "1/s",
           "on a treadmill, speed-target increase per metre the pelvis is behind its start position"),
@@ -158,7 +158,7 @@ def _sat(v: ca.SX, limit: ca.SX) -> ca.SX:
 
 def _next_phase(phase, t_phase, leg: LegSignals, p) -> tuple[ca.SX, ca.SX]:
     """One leg's FSM transition, evaluated once per internal step: the prosthesis FSM's rules
-    (:mod:`tuner.fsm`), so the intact knee's phases mean what the prosthesis's do."""
+    (:mod:`kneecosim.tuner.fsm`), so the intact knee's phases mean what the prosthesis's do."""
     loaded = leg.grf_y > p["grf_on"]
     unloaded = leg.grf_y < p["grf_off"]
     extending = ca.logic_and(leg.knee_u < -p["knee_vel_threshold"], t_phase > p["t_min_phase"])

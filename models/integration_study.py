@@ -13,7 +13,7 @@ with each scheme at several steps, against a tight reference (scipy ``solve_ivp`
 rtol 1e-10, on the same CasADi right-hand side; cross-checked with OpenSim by
 ``tests/test_walker_model.py``). It reports the largest error in the joint angles [rad] and the
 pelvis position [m] over the run, and the cost (right-hand-side evaluations and wall time of
-generated C per simulated second). ``python -m models.integration_study [--opensim]`` prints the
+generated C per simulated second). ``python -m kneecosim.models.integration_study [--opensim]`` prints the
 table that ``models/README.md`` quotes (``--opensim`` adds OpenSim's wall time on the same run).
 """
 
@@ -31,7 +31,7 @@ import casadi as ca
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from models.multibody import BodyEquations, load_walker
+from kneecosim.models.multibody import BodyEquations, load_walker
 
 SCHEMES = ("semi_implicit_euler", "rk2", "rk4")
 EVALUATIONS = {"semi_implicit_euler": 1, "rk2": 2, "rk4": 4}

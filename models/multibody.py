@@ -1,9 +1,9 @@
 """Planar multibody equations of the walker in CasADi, built from the parsed ``.osim``.
 
-:func:`build_equations` turns an :class:`models.osim.OsimModel` into symbolic (SX) equations of motion
+:func:`build_equations` turns an :class:`kneecosim.models.osim.OsimModel` into symbolic (SX) equations of motion
 ``M(q) q̈ + C(q, q̇) = Q_gravity(q) + Q_contact(q, q̇) + Q_limit(q, q̇) + Q_actuator(τ)`` and wraps them
 as CasADi Functions (:class:`BodyEquations`), so they embed directly in a larger CasADi graph, e.g.
-the ``step`` of a :class:`fmus.spec.ModelSpec`.
+the ``step`` of a :class:`kneecosim.fmus.spec.ModelSpec`.
 
 **Generalized coordinates.** q holds the *free* coordinates, joint by joint in the file's order; inside a
 ``PlanarJoint`` the translations come first (tx, ty, then rz), so the pelvis position leads the state
@@ -18,7 +18,7 @@ Generalized forces on a locked coordinate (a limit force, an actuator) are absor
 and do not appear here.
 
 **Kinematics** follow OpenSim's joint formulas restricted to the plane (every frame keeps z along ±z,
-which :mod:`models.osim` checks): X_G,child = X_G,parent · X_parent,F · X_FM(q) · X_child,M⁻¹ with
+which :mod:`kneecosim.models.osim` checks): X_G,child = X_G,parent · X_parent,F · X_FM(q) · X_child,M⁻¹ with
 X_FM = (Rz(q), 0) for a pin and (Rz(rz), [tx, ty]) in F for a planar joint; a frame whose z-axis is
 flipped (rotated π about x) turns the sense of its joint's rotation, which is how the knee is
 flexion-positive. Forces follow ``/work/shared/reference/opensim-formulas.md`` term by term: the
@@ -40,7 +40,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from models.osim import Frame, OsimModel, read_osim
+from kneecosim.models.osim import Frame, OsimModel, read_osim
 
 WALKER_OSIM = Path(__file__).resolve().with_name("walker.osim")
 
@@ -271,7 +271,7 @@ def smooth_contact(
 
     ``center`` is the sphere centre, ``origin_b``/``v_origin_b``/``omega_b`` the sphere body's origin,
     its velocity and angular velocity, all in ground; ``normal`` points into the solid; ``f`` holds the
-    force parameters (a :class:`models.osim.SmoothSphereHalfSpaceForce`). ``floor_velocity`` (x, y) [m/s]
+    force parameters (a :class:`kneecosim.models.osim.SmoothSphereHalfSpaceForce`). ``floor_velocity`` (x, y) [m/s]
     is the half-space's velocity in its own plane (a treadmill belt; None: fixed in ground): like
     OpenSim's force between two bodies, the law sees the velocity of the sphere's point relative to the
     half-space's point at P. Returns the force on the sphere body (fx, fy) [N], the application point P

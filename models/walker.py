@@ -2,7 +2,7 @@
 
 State ``x = [q; q̇; controller state; fallen]``: the free coordinates and speeds of the body (order of
 ``WalkerBody.coordinate_names``), each leg's FSM phase and time in phase (see
-:mod:`models.human_controller`), and a latch that turns 1 when the pelvis drops below
+:mod:`kneecosim.models.human_controller`), and a latch that turns 1 when the pelvis drops below
 ``fallen_height`` and stays 1.
 
 Integration: semi-implicit (symplectic) Euler, ``q̇ ← q̇ + h·q̈(q, q̇, τ)``, ``q ← q + h·q̇``, at the
@@ -20,15 +20,15 @@ from __future__ import annotations
 
 import casadi as ca
 
-from fmus.spec import ModelSpec, Variable
-from models.human_controller import CONTROLLER_STATE_NAMES, PARAMETERS, LegSignals, controller_step
-from models.multibody import GRF_NAMES, WALKER_OSIM, BodyEquations, load_walker
+from kneecosim.fmus.spec import ModelSpec, Variable
+from kneecosim.models.human_controller import CONTROLLER_STATE_NAMES, PARAMETERS, LegSignals, controller_step
+from kneecosim.models.multibody import GRF_NAMES, WALKER_OSIM, BodyEquations, load_walker
 
 INTERNAL_STEP = 2e-4
 """Internal integration step [s] (see models/README.md, integration study)."""
 
 # A state on the nominal gait's limit cycle: the prosthesis (right) heel strike, taken after 40 cycles
-# of the nominal gait with the nominal prosthesis (``models.gait_search.limit_cycle_start``); the left
+# of the nominal gait with the nominal prosthesis (``kneecosim.models.gait_search.limit_cycle_start``); the left
 # leg trails in STE. Regenerate it whenever the human controller's defaults or the body change.
 _DEFAULT_START: dict[str, float] = {
     "pelvis_tx_0": 0.0,

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import casadi as ca
 
-from fmus.spec import ModelSpec, Variable
+from kneecosim.fmus.spec import ModelSpec, Variable
 
 
 def oscillator_spec(

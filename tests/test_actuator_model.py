@@ -10,7 +10,7 @@ import control as ct
 import numpy as np
 import pytest
 
-from models import actuator as A
+from kneecosim.models import actuator as A
 
 P = A.ActuatorParams()
 PN = A.numeric_params(P)

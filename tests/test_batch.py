@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from cosim.batch import (
+from kneecosim.cosim.batch import (
     SUMMARY_COLUMNS,
     TRIAL_COLUMNS,
     BatchConfig,
@@ -33,9 +33,9 @@ from cosim.batch import (
     run_batch,
     trial_path,
 )
-from cosim.executors import SchedulerUnreachable
-from tuner.impedance import PHASES
-from tuner.trial import TrialResult, summarize
+from kneecosim.cosim.executors import SchedulerUnreachable
+from kneecosim.tuner.impedance import PHASES
+from kneecosim.tuner.trial import TrialResult, summarize
 
 CALLS_ENV = "KNEECOSIM_TEST_CALLS"
 MARKER_ENV = "KNEECOSIM_TEST_MARKER"
@@ -276,7 +276,7 @@ def test_trial_that_always_kills_its_worker_is_errored(tmp_path: Path, fake_fmus
 
 
 def test_policy_subject_and_actuator_reach_the_trial(tmp_path: Path, fake_fmus: Path) -> None:
-    from tuner.tuning import Policy
+    from kneecosim.tuner.tuning import Policy
 
     gains = np.zeros((4, 3, 2))
     gains[2, 1, 0] = -0.25
@@ -396,7 +396,7 @@ def test_unreachable_scheduler_or_other_config_writes_nothing(tmp_path: Path, fa
 def test_real_trials_end_to_end(tmp_path: Path, fmu_dir: Path) -> None:
     """Two real co-simulation trials through the default trial function: whatever their status, the
     folder holds the contract's files, and the report is written from it."""
-    from tuner.report import FIGURES, write_report
+    from kneecosim.tuner.report import FIGURES, write_report
 
     out = tmp_path / "real"
     summary = run_batch(out, BatchConfig(trials=2, seed=7, fmu_dir=fmu_dir), workers=2, progress=False)
@@ -414,8 +414,8 @@ def test_real_trials_end_to_end(tmp_path: Path, fmu_dir: Path) -> None:
 
 
 def test_a_batch_walks_a_virtual_subject_and_its_own_parameters_win():
-    from cosim.batch import BatchConfig
-    from models.subjects import load_subject
+    from kneecosim.cosim.batch import BatchConfig
+    from kneecosim.models.subjects import load_subject
 
     ab1 = load_subject("AB1")
     config = BatchConfig(subject="AB1", walker_parameters={"v_target": 1.0})

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from tuner.dhdp import (
+from kneecosim.tuner.dhdp import (
     DHDPAgent,
     DHDPConfig,
     DHDPNetworks,
@@ -23,7 +23,7 @@ from tuner.dhdp import (
     init_params,
     reinforcement,
 )
-from tuner.tuning import TuningConfig
+from kneecosim.tuner.tuning import TuningConfig
 
 
 def _numeric_grad(f, params, key, eps=1e-6):
@@ -58,7 +58,7 @@ def test_actor_gradient_matches_finite_differences_through_the_critic():
     s = np.array([0.4, -0.3])
 
     def e_a(a):
-        from tuner.dhdp import actor_action
+        from kneecosim.tuner.dhdp import actor_action
 
         u = actor_action(a, s, m)[0]
         return 0.5 * critic_value(critic, s, u, m)[0] ** 2
@@ -208,7 +208,7 @@ TRANSFERRED_GAINS = [  # a policy of the training session (kneecosim train-polic
 
 
 def test_behaviour_cloning_reproduces_the_policy_actions_after_the_trust_region():
-    from tuner.tuning import Policy, nominal_scale, trust_region
+    from kneecosim.tuner.tuning import Policy, nominal_scale, trust_region
 
     policy, cfg, tuning = Policy(np.array(TRANSFERRED_GAINS)), DHDPConfig(), TuningConfig()
     actors, worst = behaviour_clone(policy, tuning, cfg, np.random.default_rng(0))

@@ -7,14 +7,14 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-import tuner.dhdp_training as training
-from cosim.cli import main
-from models.subjects import load_subject, tuning_subjects
-from tuner.compare import NETWORKS_FILE, RESULT_FILE, tuner_folder
-from tuner.dhdp import DHDPNetworks
-from tuner.trial import run_trial
-from tuner.tuners import rule_factory
-from tuner.tuning import Policy, TuningConfig
+import kneecosim.tuner.dhdp_training as training
+from kneecosim.cli import main
+from kneecosim.models.subjects import load_subject, tuning_subjects
+from kneecosim.tuner.compare import NETWORKS_FILE, RESULT_FILE, tuner_folder
+from kneecosim.tuner.dhdp import DHDPNetworks
+from kneecosim.tuner.trial import run_trial
+from kneecosim.tuner.tuners import rule_factory
+from kneecosim.tuner.tuning import Policy, TuningConfig
 
 
 def test_pretraining_walks_only_the_training_subject_and_warms_the_critic_up_first(fmu_dir, policy_file, monkeypatch,

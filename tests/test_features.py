@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from scipy.signal import argrelextrema
 
-from tuner.features import (
+from kneecosim.tuner.features import (
     CycleFeatures,
     TargetFilter,
     feature_errors,
@@ -164,7 +164,7 @@ def test_smoothing_reduces_noise_bias_of_peaks() -> None:
 def test_realistic_profile_matches_dense_extrema() -> None:
     """Winter-shaped normative knee curve (periodic spline, SWE trough 1 % before heel strike): the
     intact features equal the extrema of the same curve found by scipy on a 100 kHz grid."""
-    from models.gait_reference import knee_trajectory
+    from kneecosim.models.gait_reference import knee_trajectory
 
     period = 1.1
     t = np.arange(-0.2, 5 * period + 0.2, 0.001)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from cosim.fmu_component import FMUComponent
+from kneecosim.cosim.fmu_component import FMUComponent
 
 
 @pytest.fixture
@@ -70,7 +70,7 @@ def test_forgotten_close_releases_the_folder_on_garbage_collection(actuator_fmu:
 def test_forgotten_close_releases_the_folder_at_interpreter_exit(actuator_fmu: Path, tmp_path: Path) -> None:
     root = tmp_path / "child_tmp"
     root.mkdir()
-    code = ("import sys\nfrom cosim.fmu_component import FMUComponent\n"
+    code = ("import sys\nfrom kneecosim.cosim.fmu_component import FMUComponent\n"
             f"c = FMUComponent({str(actuator_fmu)!r}, 'a')\nc.setup(0.0, {{}})\n"
             "keep = [c, c]\nprint(c._unzip_dir, flush=True)\n")
     env = {**os.environ, "TMPDIR": str(root)}
@@ -100,10 +100,10 @@ def test_failed_construction_leaves_no_folder(actuator_fmu: Path, tmp_path: Path
 
 
 def test_failed_set_up_leaves_no_folder(fmu_dir: Path, tmp_path: Path, tmp_root: Path) -> None:
-    from cosim.component import ComponentError
-    from cosim.system import SystemConfigError
-    from tuner.impedance import nominal_impedance
-    from tuner.trial import GaitCycles
+    from kneecosim.cosim.component import ComponentError
+    from kneecosim.cosim.system import SystemConfigError
+    from kneecosim.tuner.impedance import nominal_impedance
+    from kneecosim.tuner.trial import GaitCycles
 
     # a component whose setup() refuses its parameters, then closed
     c = FMUComponent(fmu_dir / "actuator.fmu", "actuator")

@@ -33,10 +33,10 @@ from fmpy.fmi2 import (
 from fmpy.validation import validate_fmu
 from fmu_test_models import blowup_spec, decay_spec, oscillator_spec
 
-import fmus.build as fb
-from fmus.codegen import c_double, dense_column_function
-from fmus.model_description import base_unit
-from fmus.spec import value_references
+import kneecosim.fmus.build as fb
+from kneecosim.fmus.codegen import c_double, dense_column_function
+from kneecosim.fmus.model_description import base_unit
+from kneecosim.fmus.spec import value_references
 
 # ------------------------------------------------------------------------------------------------
 # Fixtures and helpers

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from models.gait_reference import knee_trajectory
-from tuner.fsm import STE, STF, SWE, SWF, FSMThresholds, ProsthesisController
-from tuner.impedance import DEFAULT_BOUNDS, ImpedanceTable, nominal_impedance
+from kneecosim.models.gait_reference import knee_trajectory
+from kneecosim.tuner.fsm import STE, STF, SWE, SWF, FSMThresholds, ProsthesisController
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceTable, nominal_impedance
 
 
 def _synthetic_gait(cycles: int = 5, dt: float = 0.01, period: float = 1.1):
@@ -118,7 +118,7 @@ def test_bad_thresholds_and_phase_are_refused():
 
 
 def test_refine_phase_dates_each_transition_when_its_condition_first_held():
-    from tuner.fsm import refine_phase
+    from kneecosim.tuner.fsm import refine_phase
 
     th = FSMThresholds()
     n = 60
@@ -146,8 +146,8 @@ def test_refine_phase_dates_each_transition_when_its_condition_first_held():
 def test_actuator_compensation_makes_the_knee_receive_the_commanded_torque(actuator_fmu):
     """The actuator FMU driven over the normative gait at 100 Hz: with the feed-forward of its reflected
     inertia and friction, the delivered torque follows the reference far better than without."""
-    from cosim.fmu_component import FMUComponent
-    from tuner.fsm import ActuatorCompensation
+    from kneecosim.cosim.fmu_component import FMUComponent
+    from kneecosim.tuner.fsm import ActuatorCompensation
 
     act = FMUComponent(actuator_fmu, "actuator")
     rms = {}

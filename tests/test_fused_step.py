@@ -2,7 +2,7 @@
 
 Oracle: the three standard FMI calls on another instance of the same FMU file (the same C computation),
 and an FMU built from the same wrapper with the extension cut out (what a third-party FMU looks like to
-:class:`cosim.fmu_component.FMUComponent`). Every comparison is bit for bit.
+:class:`kneecosim.cosim.fmu_component.FMUComponent`). Every comparison is bit for bit.
 """
 
 from __future__ import annotations
@@ -18,15 +18,15 @@ import pytest
 from fmpy.validation import validate_fmu
 from fmu_test_models import blowup_spec, oscillator_spec
 
-import cosim.master as master
-import fmus.build as fb
-from cosim.component import ComponentError
-from cosim.fmu_component import FMUComponent
-from cosim.master import Execution
-from cosim.prosthesis_system import build_prosthesis_system
-from cosim.recorder import Recorder
-from cosim.walk import RECORDED
-from tuner.fsm import ProsthesisController
+import kneecosim.cosim.master as master
+import kneecosim.fmus.build as fb
+from kneecosim.cosim.component import ComponentError
+from kneecosim.cosim.fmu_component import FMUComponent
+from kneecosim.cosim.master import Execution
+from kneecosim.cosim.prosthesis_system import build_prosthesis_system
+from kneecosim.cosim.recorder import Recorder
+from kneecosim.cosim.walk import RECORDED
+from kneecosim.tuner.fsm import ProsthesisController
 
 H = 1e-3
 

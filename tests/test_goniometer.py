@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from cosim.goniometer import Goniometer, GoniometerSettings, samples
-from cosim.master import Execution
-from cosim.python_component import FunctionComponent
-from cosim.recorder import Recorder
-from cosim.system import System
+from kneecosim.cosim.goniometer import Goniometer, GoniometerSettings, samples
+from kneecosim.cosim.master import Execution
+from kneecosim.cosim.python_component import FunctionComponent
+from kneecosim.cosim.recorder import Recorder
+from kneecosim.cosim.system import System
 
 BASE = 1e-3
 

@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tuner.hand_tuning import HandTuningConfig, HandTuningRule, hand_tuning_action
-from tuner.impedance import DEFAULT_BOUNDS, ImpedanceTable, nominal_impedance
-from tuner.tuning import TuningConfig
+from kneecosim.tuner.hand_tuning import HandTuningConfig, HandTuningRule, hand_tuning_action
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceTable, nominal_impedance
+from kneecosim.tuner.tuning import TuningConfig
 
 CFG = TuningConfig()
 K, B, TH = 0, 1, 2

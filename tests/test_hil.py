@@ -22,11 +22,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.component import Component, ComponentError
-from cosim.fmu_component import FMUComponent
-from cosim.hil import HILAdapter, HILCounters, parse_udp_address
-from cosim.hil_emulator import HILEmulator
-from cosim.hil_protocol import (
+from kneecosim.cosim.component import Component, ComponentError
+from kneecosim.cosim.fmu_component import FMUComponent
+from kneecosim.cosim.hil import HILAdapter, HILCounters, parse_udp_address
+from kneecosim.cosim.hil_emulator import HILEmulator
+from kneecosim.cosim.hil_protocol import (
     PACKET_SIZE,
     Command,
     Error,
@@ -40,8 +40,8 @@ from cosim.hil_protocol import (
     decode,
     encode,
 )
-from cosim.realtime import RealTimePacer
-from models.gait_reference import knee_trajectory
+from kneecosim.cosim.realtime import RealTimePacer
+from kneecosim.models.gait_reference import knee_trajectory
 
 H = 0.001
 N_REF = 3000  # 3 s of walking at 1 kHz (2.7 gait cycles of 1.1 s)
@@ -111,7 +111,7 @@ def test_parse_udp_address() -> None:
 
 
 def test_udp_source_is_registered_for_systems() -> None:
-    from cosim.system import SystemConfigError, make_component
+    from kneecosim.cosim.system import SystemConfigError, make_component
 
     comp = make_component("fmu", "udp://127.0.0.1:5999", "actuator", Path("."), {"deadline_s": 0.01})
     assert isinstance(comp, HILAdapter) and isinstance(comp, Component)
@@ -163,9 +163,9 @@ def _rms_cols(a: np.ndarray) -> np.ndarray:
 
 def test_swapping_the_fmu_for_udp_in_a_system_changes_no_code(actuator_fmu: Path) -> None:
     """The same system built from ``fmu = path`` and from ``udp = address`` gives the same knee torque."""
-    from cosim.master import Execution
-    from cosim.python_component import FunctionComponent
-    from cosim.system import System, make_component
+    from kneecosim.cosim.master import Execution
+    from kneecosim.cosim.python_component import FunctionComponent
+    from kneecosim.cosim.system import System, make_component
 
     def gait(t: float, h: float, u: np.ndarray) -> tuple[float, float, float]:
         r = knee_trajectory(np.array([t]))
@@ -267,7 +267,8 @@ def test_late_replies_are_late_not_answered(actuator_fmu: Path) -> None:
 
 def test_emulator_killed_mid_run_brings_zero_torque_and_fault(actuator_fmu: Path) -> None:
     """The emulator as its own process (``main``), killed with SIGKILL after 0.5 s of walking."""
-    proc = subprocess.Popen([sys.executable, "-m", "cosim.hil_emulator", "--fmu", str(actuator_fmu), "--port", "0"],
+    proc = subprocess.Popen([sys.executable, "-m", "kneecosim.cosim.hil_emulator", "--fmu", str(actuator_fmu),
+                             "--port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()  # type: ignore[union-attr]
@@ -311,7 +312,8 @@ def test_emulator_killed_mid_run_brings_zero_torque_and_fault(actuator_fmu: Path
 
 
 def test_emulator_process_stops_cleanly_on_sigterm(actuator_fmu: Path) -> None:
-    proc = subprocess.Popen([sys.executable, "-m", "cosim.hil_emulator", "--fmu", str(actuator_fmu), "--port", "0",
+    proc = subprocess.Popen([sys.executable, "-m", "kneecosim.cosim.hil_emulator", "--fmu", str(actuator_fmu),
+                             "--port", "0",
                              "--loss", "0.1", "--jitter-ms", "1"], stdout=subprocess.PIPE, text=True)
     try:
         assert "serving" in proc.stdout.readline()  # type: ignore[union-attr]
@@ -322,7 +324,8 @@ def test_emulator_process_stops_cleanly_on_sigterm(actuator_fmu: Path) -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait(5)
-    bad = subprocess.run([sys.executable, "-m", "cosim.hil_emulator", "--fmu", str(actuator_fmu), "--port", "0",
+    bad = subprocess.run([sys.executable, "-m", "kneecosim.cosim.hil_emulator", "--fmu", str(actuator_fmu),
+                             "--port", "0",
                           "--loss", "1.5"], capture_output=True, text=True, timeout=30)
     assert bad.returncode == 2 and "loss = 1.5" in bad.stderr
 

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim import hil_protocol as hp
-from cosim.hil_protocol import (
+from kneecosim.cosim import hil_protocol as hp
+from kneecosim.cosim.hil_protocol import (
     MAGIC,
     PACKET_SIZE,
     ChecksumError,

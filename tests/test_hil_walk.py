@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from cosim.walk import walk, write_walk
+from kneecosim.cosim.walk import walk, write_walk
 
 WALK_S = 5.0
 
@@ -27,7 +27,7 @@ class Emulator:
     """``kneecosim hil-emulator`` in its own process, on a free loopback port."""
 
     def __init__(self, fmu: Path, *extra: str) -> None:
-        cmd = [sys.executable, "-m", "cosim.cli", "hil-emulator", "--fmu", str(fmu), "--port", "0", *extra]
+        cmd = [sys.executable, "-m", "kneecosim.cli", "hil-emulator", "--fmu", str(fmu), "--port", "0", *extra]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         assert self.proc.stdout is not None
         line = self.proc.stdout.readline()
@@ -129,9 +129,9 @@ def test_emulator_killed_mid_walk_faults_to_zero_torque_and_keeps_the_record(fmu
 
 @pytest.mark.timeout(90)
 def test_tuning_trial_over_udp_keeps_its_counters_in_the_trial_file(fmu_dir, tmp_path):
-    from cosim.batch import read_trial, write_trial
-    from tuner.trial import run_trial
-    from tuner.tuning import Policy, TuningConfig
+    from kneecosim.cosim.batch import read_trial, write_trial
+    from kneecosim.tuner.trial import run_trial
+    from kneecosim.tuner.tuning import Policy, TuningConfig
 
     emu = Emulator(fmu_dir / "actuator.fmu")
     try:

@@ -11,10 +11,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from cosim.batch import read_trial, trial_path
-from cosim.cli import main
-from cosim.goniometer import GoniometerSettings
-from tuner.human_mode import (
+from kneecosim.cli import main
+from kneecosim.cosim.batch import read_trial, trial_path
+from kneecosim.cosim.goniometer import GoniometerSettings
+from kneecosim.tuner.human_mode import (
     DEFAULT_SPEED_M_S,
     HUMAN_TUNING,
     GoniometerIntact,
@@ -22,10 +22,10 @@ from tuner.human_mode import (
     subject_speed,
     treadmill_parameters,
 )
-from tuner.impedance import PHASES, nominal_impedance
-from tuner.report_human import error_table, profile_blocks
-from tuner.trial import GaitCycles, TrialResult, knee_cycles
-from tuner.tuning import Policy
+from kneecosim.tuner.impedance import PHASES, nominal_impedance
+from kneecosim.tuner.report_human import error_table, profile_blocks
+from kneecosim.tuner.trial import GaitCycles, TrialResult, knee_cycles
+from kneecosim.tuner.tuning import Policy
 
 
 def test_the_protocol_is_the_papers():

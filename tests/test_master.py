@@ -19,13 +19,13 @@ import pandas as pd
 import pytest
 from scipy.integrate import solve_ivp
 
-from cosim.component import ComponentError
-from cosim.fmu_component import FMUComponent
-from cosim.master import Execution, signal_above
-from cosim.python_component import FunctionComponent, PythonComponent
-from cosim.recorder import Recorder
-from cosim.system import System
-from fmus.spec import ModelSpec, Variable
+from kneecosim.cosim.component import ComponentError
+from kneecosim.cosim.fmu_component import FMUComponent
+from kneecosim.cosim.master import Execution, signal_above
+from kneecosim.cosim.python_component import FunctionComponent, PythonComponent
+from kneecosim.cosim.recorder import Recorder
+from kneecosim.cosim.system import System
+from kneecosim.fmus.spec import ModelSpec, Variable
 
 H = 0.001  # base step [s]
 
@@ -68,7 +68,7 @@ def msd_rhs(force: float, m: float = MASS, k: float = STIFF, c: float = DAMP):
 
 @pytest.fixture(scope="module")
 def msd_fmu(tmp_path_factory) -> Path:
-    from fmus.build import build_fmu
+    from kneecosim.fmus.build import build_fmu
 
     return build_fmu(msd_spec(), tmp_path_factory.mktemp("fmus"))
 
@@ -404,7 +404,7 @@ def test_real_time_pacing_keeps_simulated_time_at_the_wall_clock():
 
 def test_pacer_counts_the_base_steps_whose_work_overruns_the_slot():
     """A fake clock: a step's work costs h/4, every 7th step 3h/2 (binary fractions: exact arithmetic)."""
-    from cosim.realtime import RealTimePacer
+    from kneecosim.cosim.realtime import RealTimePacer
 
     h = 2.0**-10
     now = [0.0]
@@ -650,7 +650,7 @@ def test_fmu_without_cosimulation(msd_fmu, tmp_path):
 
 
 def test_missing_fmu_in_toml_system_is_refused(tmp_path):
-    from cosim.system import SystemConfigError
+    from kneecosim.cosim.system import SystemConfigError
 
     (tmp_path / "s.toml").write_text('base_step = 0.001\n[components.act]\nfmu = "missing.fmu"\n')
     with pytest.raises(SystemConfigError, match=r"'act'.*missing\.fmu.*does not exist"):

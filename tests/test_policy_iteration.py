@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from tuner.policy_iteration import (
+from kneecosim.tuner.policy_iteration import (
     H_to_weights,
     PolicyIteration,
     basis,

@@ -5,7 +5,7 @@
   Jacobi, multi-rate, with held inputs: bit-identical trajectories, the same step calls;
 - the precomputed observer schedule: the same sample points and call order as checking every observer
   at every step, observers added during a run included;
-- the recorder's ``take`` and the walk's :class:`cosim.walk.HeelStrikeStop` against their plain forms;
+- the recorder's ``take`` and the walk's :class:`kneecosim.cosim.walk.HeelStrikeStop` against their plain forms;
 - the controller's compensation through casadi's function buffer against the plain ``Function`` call.
 """
 
@@ -18,12 +18,12 @@ import pickle
 import numpy as np
 import pytest
 
-from cosim.master import Execution
-from cosim.python_component import FunctionComponent, PythonComponent
-from cosim.recorder import Recorder
-from cosim.system import System
-from cosim.walk import HeelStrikeStop
-from tuner.fsm import ActuatorCompensation
+from kneecosim.cosim.master import Execution
+from kneecosim.cosim.python_component import FunctionComponent, PythonComponent
+from kneecosim.cosim.recorder import Recorder
+from kneecosim.cosim.system import System
+from kneecosim.cosim.walk import HeelStrikeStop
+from kneecosim.tuner.fsm import ActuatorCompensation
 
 H = 1e-3
 
@@ -78,7 +78,7 @@ def build(order: tuple[int, ...] = (0, 1, 2, 3)) -> tuple[System, list[PythonCom
 
 
 def reference_run(order: tuple[int, ...], algorithm: str, n_steps: int) -> tuple[np.ndarray, list]:
-    """The documented rules (module docstring of :mod:`cosim.master`) with dictionaries keyed by name:
+    """The documented rules (module docstring of :mod:`kneecosim.cosim.master`) with dictionaries keyed by name:
     values after every base step of every output, in the order ``name.output`` of the components."""
     _, comps = build(order)
     multiple = {c.name: SPEC[[s[0] for s in SPEC].index(c.name)][1] for c in comps}
@@ -154,7 +154,7 @@ def test_multi_rate_components_step_only_when_due_with_their_own_step() -> None:
 
 
 def test_a_long_schedule_cycle_falls_back_to_filtering_and_gives_the_same_run(monkeypatch) -> None:
-    import cosim.master as master
+    import kneecosim.cosim.master as master
 
     def run() -> np.ndarray:
         system, _ = build()
@@ -247,7 +247,7 @@ def test_heel_strike_stop_decides_as_the_plain_closure_did() -> None:
         r = ex.run_until(1.0, stop=make_stop(ex, ctrl))
         return r.time, r.reason
 
-    def closure(ex: Execution, controller: _Phases, cycles: int):  # cosim.walk's stop before HeelStrikeStop
+    def closure(ex: Execution, controller: _Phases, cycles: int):  # kneecosim.cosim.walk's stop before HeelStrikeStop
         strikes = 0
         last_phase = [int(controller.phase)]
 

@@ -13,12 +13,12 @@ import math
 import numpy as np
 import pytest
 
-from cosim.walk import walk, walker_mass
-from models import subjects
-from models.human_controller import PARAMETERS
-from models.subjects import read_subject, similarity_factor, subject_names, unit_dimension
-from tuner.features import heel_strike_times
-from tuner.impedance import PHASES
+from kneecosim.cosim.walk import walk, walker_mass
+from kneecosim.models import subjects
+from kneecosim.models.human_controller import PARAMETERS
+from kneecosim.models.subjects import read_subject, similarity_factor, subject_names, unit_dimension
+from kneecosim.tuner.features import heel_strike_times
+from kneecosim.tuner.impedance import PHASES
 
 DEFAULTS = {p.name: p.default for p in PARAMETERS}
 SETTLE = 10  # cycles of start-up transient left out of the statistics
@@ -228,7 +228,7 @@ def test_on_a_treadmill_at_its_speed_the_subject_keeps_its_place(fmu_dir, name):
 
 
 def test_kneecosim_walk_a_subject_on_a_treadmill(fmu_dir, tmp_path, capsys):
-    from cosim.cli import main
+    from kneecosim.cli import main
 
     out = tmp_path / "walk"
     assert main(["walk", "--subject", "AB2", "--treadmill-speed", "0.98", "--cycles", "12", "--fmus", str(fmu_dir),

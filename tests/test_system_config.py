@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from cosim.master import Execution
-from cosim.python_component import FunctionComponent, PythonComponent
-from cosim.system import Connection, System, SystemConfigError, register_source, source_kinds
+from kneecosim.cosim.master import Execution
+from kneecosim.cosim.python_component import FunctionComponent, PythonComponent
+from kneecosim.cosim.system import Connection, System, SystemConfigError, register_source, source_kinds
 
 
 class Gain(PythonComponent):
@@ -148,7 +148,7 @@ def test_per_trial_parameter_override_reaches_the_component_and_unknown_is_refus
 # -- TOML -------------------------------------------------------------------------------------------
 
 FACTORY_MODULE = """
-from cosim.python_component import PythonComponent
+from kneecosim.cosim.python_component import PythonComponent
 
 class Ramp(PythonComponent):
     outputs = ("y",)
@@ -293,7 +293,7 @@ def test_registry_adds_a_source_kind_and_urls_dispatch_on_their_scheme(toml_dir)
         made.append((name, value, base_dir, dict(options)))
         return FunctionComponent(name, lambda t, h, u: [u[0]], inputs=("u",), outputs=("y",))
 
-    from cosim import system as system_module
+    from kneecosim.cosim import system as system_module
 
     register_source("loopback", loop_source)
     try:

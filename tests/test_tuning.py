@@ -12,9 +12,9 @@ import math
 import numpy as np
 import pytest
 
-from tuner.features import CycleFeatures
-from tuner.impedance import DEFAULT_BOUNDS, ImpedanceTable, nominal_impedance
-from tuner.tuning import OnlineTuner, Policy, TuningConfig
+from kneecosim.tuner.features import CycleFeatures
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceTable, nominal_impedance
+from kneecosim.tuner.tuning import OnlineTuner, Policy, TuningConfig
 
 CYCLE = 1.1
 TARGET_PEAK = np.array([15.0, 4.0, 60.0, 2.0])
@@ -153,7 +153,7 @@ def test_bad_config_is_refused(kwargs, match):
 
 
 def test_sensitivity_estimate_recovers_the_plant_and_its_policy_converges():
-    from tuner.training import estimate_sensitivity, gauss_newton_policy
+    from kneecosim.tuner.training import estimate_sensitivity, gauss_newton_policy
 
     plant = LinearPlant()
 

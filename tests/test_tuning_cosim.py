@@ -8,10 +8,10 @@ import pandas as pd
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from tuner.env import TuningEnv
-from tuner.impedance import DEFAULT_BOUNDS, PHASES
-from tuner.trial import run_trial
-from tuner.tuning import Policy, TuningConfig
+from kneecosim.tuner.env import TuningEnv
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, PHASES
+from kneecosim.tuner.trial import run_trial
+from kneecosim.tuner.tuning import Policy, TuningConfig
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +52,7 @@ def test_same_seed_same_numbers(fmu_dir, policy):
 def test_cycle_window_is_bit_identical_to_masking_the_whole_history(fmu_dir, policy, monkeypatch):
     """next_cycle takes the recent samples with Recorder.since (views); the reference is the old
     algorithm, every column copied whole and masked by time, run here on the same trial."""
-    from cosim.recorder import Recorder
+    from kneecosim.cosim.recorder import Recorder
 
     calls = []
     since = Recorder.since
@@ -102,8 +102,8 @@ def test_an_agent_through_the_environment_is_the_same_trial_as_in_the_trial_loop
     :func:`run_trial` (what ``kneecosim compare`` runs) give the same trial, update for update."""
     import pandas as pd
 
-    from tuner.agents import AgentRule, LinearAgent, agent_action
-    from tuner.trial import perturbed_impedance
+    from kneecosim.tuner.agents import AgentRule, LinearAgent, agent_action
+    from kneecosim.tuner.trial import perturbed_impedance
 
     agent = LinearAgent(policy)
     table = perturbed_impedance(4)

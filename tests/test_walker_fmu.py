@@ -3,7 +3,7 @@
 Oracles, independent of the FMU's C code:
 
 - ``fmpy.validation.validate_fmu`` and the variable contract of DESIGN.md §5;
-- the same semi-implicit Euler integration of ``models.multibody.load_walker().qdd`` written here in
+- the same semi-implicit Euler integration of ``kneecosim.models.multibody.load_walker().qdd`` written here in
   CasADi (same scheme, same substep, same held torques): the bare body (``human_control = 0``) stepped
   through the master must equal it to rounding, and its GRF outputs must equal ``load_walker().grf``;
 - OpenSim 4.6 on the same ``.osim`` (a subprocess, ``benchmarks/opensim_side.py``: a Manager at accuracy
@@ -29,16 +29,16 @@ import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-from cosim.component import ComponentError
-from cosim.fmu_component import FMUComponent
-from cosim.master import Execution
-from cosim.python_component import FunctionComponent
-from cosim.recorder import Recorder
-from cosim.system import System
-from models.human_controller import PARAMETERS
-from models.integration_study import dropped_start
-from models.multibody import GRF_NAMES, WALKER_OSIM, load_walker
-from models.walker import INTERNAL_STEP
+from kneecosim.cosim.component import ComponentError
+from kneecosim.cosim.fmu_component import FMUComponent
+from kneecosim.cosim.master import Execution
+from kneecosim.cosim.python_component import FunctionComponent
+from kneecosim.cosim.recorder import Recorder
+from kneecosim.cosim.system import System
+from kneecosim.models.human_controller import PARAMETERS
+from kneecosim.models.integration_study import dropped_start
+from kneecosim.models.multibody import GRF_NAMES, WALKER_OSIM, load_walker
+from kneecosim.models.walker import INTERNAL_STEP
 
 ROOT = Path(__file__).resolve().parents[1]
 OPENSIM_SIDE = ROOT / "benchmarks" / "opensim_side.py"

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from models import build_walker_osim as gen
-from models.integration_study import (
+from kneecosim.models import build_walker_osim as gen
+from kneecosim.models.integration_study import (
     SHORT_HORIZON,
     dropped_start,
     integrate_fixed,
@@ -26,8 +26,8 @@ from models.integration_study import (
     reference,
     time_per_step,
 )
-from models.multibody import BodyEquations, bind, body_parameters, build_equations, load_walker
-from models.osim import OsimError, read_osim
+from kneecosim.models.multibody import BodyEquations, bind, body_parameters, build_equations, load_walker
+from kneecosim.models.osim import OsimError, read_osim
 
 ROOT = Path(__file__).resolve().parents[1]
 ORACLE = ROOT / "tests" / "opensim_oracle.py"
@@ -184,7 +184,7 @@ def oracle(tmp_path_factory) -> dict[str, Case]:
             contact=dataclasses.replace(gen.ContactParameters(), viscous_friction=0.3),
         ),
     }
-    # A virtual subject's body (models.subjects): the committed walker's parametric equations with the
+    # A virtual subject's body (kneecosim.models.subjects): the committed walker's parametric equations with the
     # body parameters of the subject's own .osim, checked against OpenSim on that file.
     variants["subject"] = gen.WalkerConfig(subject=gen.Subject(mass=66.0, height=1.84))
     sizes = {"walker": 240, "unlocked": 60, "heel_toe": 60, "subject": 60}

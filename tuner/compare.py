@@ -1,16 +1,16 @@
 """A benchmark of tuners (``kneecosim compare``): the same trials run by several tuners.
 
 The set of trials is subjects × seeds: trial ``i`` of every subject starts from the impedance drawn
-by seed ``seed + i`` within ±``spread`` of nominal (:func:`tuner.trial.perturbed_impedance`), so every
+by seed ``seed + i`` within ±``spread`` of nominal (:func:`kneecosim.tuner.trial.perturbed_impedance`), so every
 tuner starts every trial from the same table. Each (tuner, subject) pair is a batch folder
-(:func:`cosim.batch.run_batch`) under ``trials/<tuner>/<subject>/`` of the output folder: atomic,
+(:func:`kneecosim.cosim.batch.run_batch`) under ``trials/<tuner>/<subject>/`` of the output folder: atomic,
 resumable Parquet trial files, local workers or a Dask cluster; a comparison that stops halfway
-resumes where it stopped. Every tuner runs in the one trial loop (:func:`tuner.trial.run_trial` with
-the tuner's rule, :mod:`tuner.tuners`).
+resumes where it stopped. Every tuner runs in the one trial loop (:func:`kneecosim.tuner.trial.run_trial` with
+the tuner's rule, :mod:`kneecosim.tuner.tuners`).
 
 Two protocols (``mode``): ``sim``, the paper's simulation study (one update per gait cycle, 1.5° and
 2 %, the intact knee segmented by the simulation's FSM observer); ``human``, its human-experiment
-protocol (:mod:`tuner.human_mode`: one update per 4 cycles, 2° and 3 %, a goniometer on the intact
+protocol (:mod:`kneecosim.tuner.human_mode`: one update per 4 cycles, 2° and 3 %, a goniometer on the intact
 knee, a treadmill at each subject's speed, the human mode's initial tables). Subjects with stride noise
 (AB1, AB2) are meant for the human protocol: their stride-to-stride variability (about 1.5° on the
 intact stance-flexion peak) is the size of the simulation protocol's tolerance on a single cycle.
@@ -27,7 +27,7 @@ Outputs, in the output folder:
 
 Worst impedance excursion: over every impedance table the tuner applied (after each of its updates)
 and its 12 parameters, the largest ``|I − I_nominal| / (I_upper − I_lower)`` with the FSM's safe bounds
-(:data:`tuner.impedance.DEFAULT_BOUNDS`), in percent of the safe range. Relative to the range rather
+(:data:`kneecosim.tuner.impedance.DEFAULT_BOUNDS`), in percent of the safe range. Relative to the range rather
 than to the nominal value because a nominal θe near 0° (SWE: 2.2°) would make any change look huge.
 """
 
@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from cosim.batch import (
+from kneecosim.cosim.batch import (
     DEFAULT_FMU_DIR,
     BatchConfig,
     TrialSpec,
@@ -54,12 +54,12 @@ from cosim.batch import (
     trial_path,
     tuning_trial,
 )
-from models.subjects import TRAINING_SUBJECT, load_subject, read_subject, subject_names, tuning_subjects
-from tuner.dhdp import DHDPNetworks
-from tuner.impedance import DEFAULT_BOUNDS, PHASES, nominal_impedance
-from tuner.trial import TrialResult
-from tuner.tuners import AGENT_PREFIX, BUILT_IN, NEEDS_NETWORKS, check_tuner_name, rule_factory
-from tuner.tuning import Policy, TuningConfig
+from kneecosim.models.subjects import TRAINING_SUBJECT, load_subject, read_subject, subject_names, tuning_subjects
+from kneecosim.tuner.dhdp import DHDPNetworks
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, PHASES, nominal_impedance
+from kneecosim.tuner.trial import TrialResult
+from kneecosim.tuner.tuners import AGENT_PREFIX, BUILT_IN, NEEDS_NETWORKS, check_tuner_name, rule_factory
+from kneecosim.tuner.tuning import Policy, TuningConfig
 
 RESULT_FILE, TABLE_FILE, PLOT_FILE = "comparison.parquet", "comparison.md", "comparison.png"
 NETWORKS_FILE = "dhdp_networks.json"
@@ -79,8 +79,8 @@ def default_subjects() -> tuple[str, ...]:
 
 @dataclass(frozen=True)
 class ComparisonConfig:
-    """What a comparison runs: ``tuners`` (names of :mod:`tuner.tuners`) × ``subjects`` (names of
-    :mod:`models.subjects`; default all but the training subject) × ``seeds`` trials (seeds ``seed`` to
+    """What a comparison runs: ``tuners`` (names of :mod:`kneecosim.tuner.tuners`) × ``subjects`` (names of
+    :mod:`kneecosim.models.subjects`; default all but the training subject) × ``seeds`` trials (seeds ``seed`` to
     ``seed + seeds − 1``), initial impedances within ±``spread`` of nominal, the transferred ``policy``
     file (policy iteration starts from it; the linear agent is it), the tuning settings, and the
     pretrained dHDP networks file (needed by ``dhdp``; trained on a subject not compared)."""
@@ -102,7 +102,7 @@ class ComparisonConfig:
         if self.mode not in MODES:
             raise ValueError(f"comparison mode = {self.mode!r} must be one of {list(MODES)}")
         if self.mode == "human" and self.tuning == TuningConfig():
-            from tuner.human_mode import HUMAN_TUNING
+            from kneecosim.tuner.human_mode import HUMAN_TUNING
 
             object.__setattr__(self, "tuning", HUMAN_TUNING)
         if not self.tuners:
@@ -145,10 +145,10 @@ class ComparisonConfig:
                            policy=Path(self.policy), subject=subject, walker_parameters=belt, fmu_dir=self.fmu_dir)
 
     def protocol(self, subject: str):
-        """The human protocol of ``subject`` (:class:`tuner.human_mode.HumanProtocol`; None in ``sim``)."""
+        """The human protocol of ``subject`` (:class:`kneecosim.tuner.human_mode.HumanProtocol`; None in ``sim``)."""
         if self.mode != "human":
             return None
-        from tuner.human_mode import HumanProtocol
+        from kneecosim.tuner.human_mode import HumanProtocol
 
         return HumanProtocol(tuning=self.tuning, treadmill_speed=read_subject(subject).speed, spread=self.spread)
 
@@ -160,7 +160,7 @@ def comparison_trial(tuner: str, fmu_dir: Path, spec: TrialSpec, dhdp_networks: 
     rule = rule_factory(tuner, spec.policy, dhdp_networks)
     if protocol is None:
         return tuning_trial(fmu_dir, spec, rule=rule)
-    from tuner.human_mode import human_trial
+    from kneecosim.tuner.human_mode import human_trial
 
     return human_trial(fmu_dir, spec, protocol=protocol, rule=rule)
 
@@ -357,7 +357,7 @@ def plot_comparison(df: pd.DataFrame, path: Path) -> Path:
     ax2.set_ylabel("success rate [%]")
     ax2.set_title("Converged trials")
     fig.tight_layout()
-    from tuner.report import save_figure
+    from kneecosim.tuner.report import save_figure
 
     try:
         return save_figure(fig, Path(path))

@@ -45,9 +45,9 @@ from typing import Any
 
 import numpy as np
 
-from tuner.impedance import PHASES, ImpedanceTable
-from tuner.jsonfiles import read_json, write_json_atomic
-from tuner.tuning import N_ACTION, N_STATE, Policy, Transition, TuningConfig, nominal_scale, trust_region
+from kneecosim.tuner.impedance import PHASES, ImpedanceTable
+from kneecosim.tuner.jsonfiles import read_json, write_json_atomic
+from kneecosim.tuner.tuning import N_ACTION, N_STATE, Policy, Transition, TuningConfig, nominal_scale, trust_region
 
 Params = dict[str, np.ndarray]
 """One network's weights: ``W1`` (hidden × inputs), ``b1`` (hidden), ``W2`` (outputs × hidden), ``b2``."""
@@ -232,7 +232,7 @@ class DHDPAgent:
 
 
 class DHDPRule:
-    """The dHDP tuner as a :class:`tuner.tuning.DecisionRule`: one :class:`DHDPAgent` per phase,
+    """The dHDP tuner as a :class:`kneecosim.tuner.tuning.DecisionRule`: one :class:`DHDPAgent` per phase,
     actions bounded by the tuner's trust region (``TuningConfig.max_step``)."""
 
     def __init__(self, config: TuningConfig, rng: np.random.Generator, dhdp: DHDPConfig | None = None,
@@ -281,7 +281,7 @@ def _shapes(hidden: int) -> dict[str, dict[str, tuple[int, ...]]]:
 
 @dataclass(frozen=True, eq=False)
 class DHDPNetworks:
-    """Per phase (:data:`tuner.impedance.PHASES` order) the actor's and the critic's weights, the dHDP
+    """Per phase (:data:`kneecosim.tuner.impedance.PHASES` order) the actor's and the critic's weights, the dHDP
     settings they go with, the trust region ``max_step`` their actions are scaled by (``m``, see the
     module docstring), the subject they were trained on and a free-form record of the session."""
 

@@ -1,10 +1,10 @@
 """The training session of dHDP on the training subject: its networks' fair start.
 
 Policy iteration starts every evaluation trial from a policy learnt in a training session on another
-subject (:func:`tuner.training.train_policy`, ``models/subjects/transfer.toml``). dHDP gets the same
+subject (:func:`kneecosim.tuner.training.train_policy`, ``models/subjects/transfer.toml``). dHDP gets the same
 privilege here, on the same subject and only on it:
 
-1. **Actor by behaviour cloning** of that transferred policy (:func:`tuner.dhdp.behaviour_clone`): per
+1. **Actor by behaviour cloning** of that transferred policy (:func:`kneecosim.tuner.dhdp.behaviour_clone`): per
    phase the actor reproduces ``trust_region(gain · x)`` on a grid of states, so dHDP starts from the
    same knowledge of the task the policy-iteration tuner starts from (no further privilege: the
    policy came from the training subject).
@@ -14,13 +14,13 @@ privilege here, on the same subject and only on it:
 3. **Online refinement**, ``trials`` more trials on the training subject with both networks learning
    online exactly as in an evaluation trial; the networks are carried from trial to trial.
 
-The networks after the last trial are saved (:meth:`tuner.dhdp.DHDPNetworks.save`). Wen et al. 2020
+The networks after the last trial are saved (:meth:`kneecosim.tuner.dhdp.DHDPNetworks.save`). Wen et al. 2020
 (IEEE Trans. Cybern. 50(6)) report that dHDP tuned faster when a previously learnt ADP controller was
 transferred to a new session, which steps 2-3 are; they transferred within one subject, here across
 subjects as for policy iteration. Behaviour cloning (step 1) is this project's addition: the dHDP
 papers start from random weights and need ~300 gait cycles, beyond the benchmark's 80-update limit.
 
-The session's walker is always :func:`models.subjects.training_subject`: there is no argument that
+The session's walker is always :func:`kneecosim.models.subjects.training_subject`: there is no argument that
 could make it one of the evaluation subjects.
 """
 
@@ -31,10 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
-from models.subjects import TRAINING_SUBJECT, training_subject
-from tuner.dhdp import DHDPConfig, DHDPNetworks, DHDPRule, behaviour_clone, init_params
-from tuner.trial import TrialResult, run_trial
-from tuner.tuning import N_ACTION, N_STATE, Policy, TuningConfig
+from kneecosim.models.subjects import TRAINING_SUBJECT, training_subject
+from kneecosim.tuner.dhdp import DHDPConfig, DHDPNetworks, DHDPRule, behaviour_clone, init_params
+from kneecosim.tuner.trial import TrialResult, run_trial
+from kneecosim.tuner.tuning import N_ACTION, N_STATE, Policy, TuningConfig
 
 PRETRAINED_CONFIG = DHDPConfig(hidden=12, alpha=0.8, lr_actor=0.003, lr_critic=0.01, state_scale=(10.0, 10.0))
 """The dHDP settings of the pretrained tuner, selected on the training subject only by
@@ -46,7 +46,7 @@ trials of the training subject (seeds 21 000+). Stage 1 (α 0.8, state scale 10)
 around it: α 0.95 6/8 (39.8), state scale 5 8/8 (14.2, a tie: the first kept), 20 7/8 (22.5). An
 earlier look (same subject) found the from-scratch rate lr_actor 0.05 destroying the cloned actor
 within a trial (0/6), which is why the grid starts at 0.001. The other settings are
-:class:`tuner.dhdp.DHDPConfig`'s defaults (5 gradient steps per network and update). The selection's
+:class:`kneecosim.tuner.dhdp.DHDPConfig`'s defaults (5 gradient steps per network and update). The selection's
 sessions ran 6 online trials, the default session (:class:`PretrainingConfig`) runs 8."""
 
 
@@ -86,7 +86,7 @@ def session_trial(fmu_dir: Path, networks: DHDPNetworks, seed: int, tuning: Tuni
                   dhdp: DHDPConfig | None = None, spread: float = 0.2) -> tuple[TrialResult, DHDPNetworks]:
     """One tuning trial on the training subject from ``networks`` (settings ``dhdp``, default theirs);
     the trial's result and the networks it ended with."""
-    from tuner.trial import perturbed_impedance
+    from kneecosim.tuner.trial import perturbed_impedance
 
     rules: list[DHDPRule] = []
 

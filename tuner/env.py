@@ -5,14 +5,14 @@ paper's tuner sees them (errors against the filtered intact target). Action: the
 ``u = [ΔK (N·m/rad), ΔB (N·m·s/rad), Δθe (deg)]``, shape (4, 3). Reward: ``−Σ_phases U(x, u)`` with the
 paper's quadratic cost of the observed state and the action as applied.
 
-The episode is :func:`tuner.trial.run_trial`'s trial with the agent in place of the decision rule: the
-same co-simulation (:class:`tuner.trial.GaitCycles`, ``cycles_per_update`` cycles per update) and the
-same bookkeeping (:class:`tuner.tuning.OnlineTuner`: target filter, the per-update trust region, the
+The episode is :func:`kneecosim.tuner.trial.run_trial`'s trial with the agent in place of the decision rule: the
+same co-simulation (:class:`kneecosim.tuner.trial.GaitCycles`, ``cycles_per_update`` cycles per update) and the
+same bookkeeping (:class:`kneecosim.tuner.tuning.OnlineTuner`: target filter, the per-update trust region, the
 FSM's safe bounds, the update records, the convergence and failure tests), so an agent driven through
 ``reset``/``step`` sees exactly what a tuner of ``kneecosim compare`` sees and gets the same numbers.
 ``terminated`` when the trial converged (8 of 10 updates within tolerance), an error left the safety
 bounds, or the walker fell; ``truncated`` after ``max_updates``. ``reset(options=...)`` may fix the
-trial: ``initial`` (an :class:`~tuner.impedance.ImpedanceTable` or a (4, 3) array, SI) instead of the
+trial: ``initial`` (an :class:`~kneecosim.tuner.impedance.ImpedanceTable` or a (4, 3) array, SI) instead of the
 ±``spread`` draw from the episode's seed. ``info`` carries the impedance in force, ``k``, the
 trial's ``records`` so far and, at the end, ``status`` and ``reason``.
 """
@@ -25,9 +25,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from tuner.impedance import ImpedanceTable
-from tuner.trial import GaitCycles, Unpaired, WalkerFell, perturbed_impedance
-from tuner.tuning import OnlineTuner, Transition, TuningConfig
+from kneecosim.tuner.impedance import ImpedanceTable
+from kneecosim.tuner.trial import GaitCycles, Unpaired, WalkerFell, perturbed_impedance
+from kneecosim.tuner.tuning import OnlineTuner, Transition, TuningConfig
 
 ACTION_LOW = np.array([-100.0, -2.0, -10.0], dtype=np.float32)
 """Per phase, the smallest action ``[ΔK (N·m/rad), ΔB (N·m·s/rad), Δθe (deg)]`` of the action space."""
@@ -67,7 +67,8 @@ class TuningEnv(gym.Env):
         self.walker_parameters = walker_parameters
         self.spread = spread
         self.intact = intact
-        """How the intact knee is measured (:class:`tuner.trial.IntactMeasurement`; None: the simulation's)."""
+        """How the intact knee is measured (:class:`kneecosim.tuner.trial.IntactMeasurement`; None: the
+        simulation's)."""
         self.observation_space = observation_space()
         self.action_space = action_space()
         self._cycles: GaitCycles | None = None

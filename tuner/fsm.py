@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable, nominal_impedance
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable, nominal_impedance
 
 log = logging.getLogger(__name__)
 
@@ -54,7 +54,7 @@ class FSMThresholds:
 class ActuatorCompensation:
     """Feed-forward of the actuator's own losses, added to the impedance torque: the reflected motor and
     transmission inertia times the knee acceleration, plus the reflected friction, from the actuator
-    model's equations (:mod:`models.actuator`: the controller knows its hardware). The acceleration is
+    model's equations (:mod:`kneecosim.models.actuator`: the controller knows its hardware). The acceleration is
     the controller's own estimate, a first-order-filtered difference of its 100 Hz velocity samples,
     so the compensation lags and is imperfect, as on a real prosthesis."""
 
@@ -63,7 +63,7 @@ class ActuatorCompensation:
 
         import casadi as ca
 
-        from models.actuator import ActuatorParams, numeric_params, reflected_friction, reflected_inertia
+        from kneecosim.models.actuator import ActuatorParams, numeric_params, reflected_friction, reflected_inertia
 
         if not 0.0 < filter_gain <= 1.0:
             raise ValueError(f"compensation filter_gain = {filter_gain} must be in (0, 1]")

@@ -32,8 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tuner.impedance import DEFAULT_BOUNDS, PHASES, ImpedanceBounds, ImpedanceTable, nominal_impedance
-from tuner.tuning import N_ACTION, Transition, TuningConfig
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, PHASES, ImpedanceBounds, ImpedanceTable, nominal_impedance
+from kneecosim.tuner.tuning import N_ACTION, Transition, TuningConfig
 
 K, B, THETA = 0, 1, 2
 DURATION_KNOB = {"STF": (THETA, -1.0), "STE": (THETA, +1.0), "SWF": (K, +1.0), "SWE": (K, +1.0)}
@@ -111,7 +111,7 @@ def hand_tuning_action(x: np.ndarray, config: TuningConfig, rules: HandTuningCon
 
 
 class HandTuningRule:
-    """:func:`hand_tuning_action` as a :class:`tuner.tuning.DecisionRule` (no learning, no randomness)."""
+    """:func:`hand_tuning_action` as a :class:`kneecosim.tuner.tuning.DecisionRule` (no learning, no randomness)."""
 
     def __init__(self, config: TuningConfig, rules: HandTuningConfig | None = None) -> None:
         self.config = config

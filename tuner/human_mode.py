@@ -1,14 +1,14 @@
 """The human-experiment mode: the paper's protocol with able-bodied subjects (Sections II-C, III-D, IV-B),
 reproduced in the co-simulation.
 
-What changes against the simulation study (:func:`tuner.trial.run_trial` with the defaults), and the
+What changes against the simulation study (:func:`kneecosim.tuner.trial.run_trial` with the defaults), and the
 paper's facts each choice mirrors:
 
 - **one impedance update per 4 gait cycles**, the features averaged over them ("in human experiments,
   k is every 4 gait cycles to obtain state features with good SNR", Section III-D);
 - **tolerance 2° and 3 % for 8 of 10 consecutive updates** (Section IV-B);
 - **the intact knee measured by a goniometer** (Biometrics Ltd., Section II-C) read at the
-  prosthesis system's 100 Hz: :class:`cosim.goniometer.Goniometer` (zero-order hold, noise, offset).
+  prosthesis system's 100 Hz: :class:`kneecosim.cosim.goniometer.Goniometer` (zero-order hold, noise, offset).
   The tuner sees only its samples; the simulation's exact intact angle and its FSM observer are not
   used;
 - **gait events of the intact leg from its vertical ground reaction force**, sampled with the
@@ -16,15 +16,15 @@ paper's facts each choice mirrors:
   reaction forces of both legs", Section II-A), at the prosthesis FSM's own load thresholds;
 - **intact features from the profile** ("extracted from the knee joint motion profile", Section III-D,
   Fig. 1D: two peaks and two troughs give the feature angles and the phase transitions):
-  :func:`tuner.features.intact_features` with the heel strikes, and the toe-off as the STE→SWF
+  :func:`kneecosim.tuner.features.intact_features` with the heel strikes, and the toe-off as the STE→SWF
   boundary. The toe-off is needed: in this walker the stance trough comes at about 19 % of the
   cycle and the toe-off at about 54 %, so a trough boundary would differ from the prosthesis FSM's
   (which switches at its load cell's unloading) by some 35 % of the cycle in STE and SWF;
 - **the paper's feature filtering**: the 10-sample moving average and the 1.5° threshold on the
-  targets (:class:`tuner.features.TargetFilter`, applied by :class:`tuner.tuning.OnlineTuner` in both
-  modes) after the mean over the update's 4 cycles. The paper names no other filtering (no outlier
-  rejection, no smoothing of the goniometer signal), so none is added; ``smoothing_s`` allows a
-  centred moving average of the signal for experiments;
+  targets (:class:`kneecosim.tuner.features.TargetFilter`, applied by
+  :class:`kneecosim.tuner.tuning.OnlineTuner` in both modes) after the mean over the update's 4 cycles.
+  The paper names no other filtering (no outlier rejection, no smoothing of the goniometer signal),
+  so none is added; ``smoothing_s`` allows a centred moving average of the signal for experiments;
 - **treadmill walking at the subject's speed** (0.65 m/s for AB1, 0.7 m/s for AB2, Section IV-B):
   the walker FMU's parameter ``treadmill_speed`` [m/s], when that FMU has it; 0 walks overground (a
   belt at rest), which any walker FMU can;
@@ -37,7 +37,7 @@ paper's facts each choice mirrors:
 - **initial policy**: from a training session on a different subject (Section III-D), as in
   simulation (``--policy``, default the trained ``build/policy.json``);
 - **knee profiles of every update**, so that the report can draw the paper's Fig. 4: profiles
-  averaged every 10 updates, light to dark (:mod:`tuner.report_human`).
+  averaged every 10 updates, light to dark (:mod:`kneecosim.tuner.report_human`).
 """
 
 from __future__ import annotations
@@ -52,15 +52,15 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.batch import TrialSpec, load_batch_config, print_update, read_trial, run_batch, trial_path
-from cosim.goniometer import Goniometer, GoniometerSettings, samples
-from cosim.prosthesis_system import Sensor
-from tuner.features import CycleFeatures, heel_strike_times, intact_features, toe_off_times
-from tuner.fsm import FSMThresholds
-from tuner.impedance import DEFAULT_BOUNDS, ImpedanceTable
-from tuner.jsonfiles import read_json, write_json_atomic
-from tuner.trial import TrialResult, run_trial
-from tuner.tuning import RuleFactory, TuningConfig
+from kneecosim.cosim.batch import TrialSpec, load_batch_config, print_update, read_trial, run_batch, trial_path
+from kneecosim.cosim.goniometer import Goniometer, GoniometerSettings, samples
+from kneecosim.cosim.prosthesis_system import Sensor
+from kneecosim.tuner.features import CycleFeatures, heel_strike_times, intact_features, toe_off_times
+from kneecosim.tuner.fsm import FSMThresholds
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceTable
+from kneecosim.tuner.jsonfiles import read_json, write_json_atomic
+from kneecosim.tuner.trial import TrialResult, run_trial
+from kneecosim.tuner.tuning import RuleFactory, TuningConfig
 
 HUMAN_TUNING = TuningConfig(tol_peak_deg=2.0, tol_duration_pct=3.0, window=10, required=8, cycles_per_update=4)
 """The paper's human protocol: 2° and 3 % for 8 of 10 updates, one update per 4 gait cycles."""
@@ -79,8 +79,8 @@ GONIOMETER_SEED_OFFSET = 7_919
 
 def subject_speed(name: str) -> float:
     """The self-selected walking speed [m/s] of subject ``name`` (its file's ``speed``): the treadmill
-    belt speed of the human mode. An unknown subject is :func:`models.subjects.read_subject`'s error."""
-    from models.subjects import read_subject
+    belt speed of the human mode. An unknown subject is :func:`kneecosim.models.subjects.read_subject`'s error."""
+    from kneecosim.models.subjects import read_subject
 
     return read_subject(name).speed
 
@@ -159,7 +159,7 @@ class HumanProtocol:
 
 
 class GoniometerIntact:
-    """The intact knee as the human experiment measures it (:class:`tuner.trial.IntactMeasurement`):
+    """The intact knee as the human experiment measures it (:class:`kneecosim.tuner.trial.IntactMeasurement`):
     a goniometer's 100 Hz samples, segmented at the intact foot's heel strikes and toe-offs (its vertical
     ground reaction force at the same 100 Hz, the FSM's thresholds ``grf_on`` and ``load_swing``)."""
 
@@ -196,9 +196,9 @@ class GoniometerIntact:
 
 def human_trial(fmu_dir: Path, spec: TrialSpec, *, protocol: HumanProtocol, verbose: bool = False,
                 rule: RuleFactory | None = None) -> TrialResult:
-    """One human-mode trial for a :class:`cosim.batch.TrialSpec` (a batch's ``trial_fn`` when bound to
+    """One human-mode trial for a :class:`kneecosim.cosim.batch.TrialSpec` (a batch's ``trial_fn`` when bound to
     ``protocol`` with :func:`functools.partial`): the goniometer's seed from the trial's, profiles every
-    update. ``rule``: another tuner's decision rule (:mod:`tuner.tuners`); None is policy iteration."""
+    update. ``rule``: another tuner's decision rule (:mod:`kneecosim.tuner.tuners`); None is policy iteration."""
     gonio = dataclasses.replace(protocol.goniometer, seed=spec.seed + GONIOMETER_SEED_OFFSET)
     return run_trial(fmu_dir, spec.seed, trial=spec.trial, policy=spec.policy, config=spec.tuning,
                      initial=protocol.initial_impedance(spec),
@@ -219,10 +219,10 @@ def _check_protocol_file(out_dir: Path, record: dict) -> None:
 
 def cli_tune_human(args: argparse.Namespace, policy: Callable[[], Path]) -> int:
     """``kneecosim tune --mode human``: one human-mode trial into a one-trial batch folder ``args.out``,
-    with ``human_protocol.json`` and the Fig. 4 report (:mod:`tuner.report_human`). ``policy`` gives the
+    with ``human_protocol.json`` and the Fig. 4 report (:mod:`kneecosim.tuner.report_human`). ``policy`` gives the
     initial policy's file; it is called once the subject and the treadmill have been checked (it may
     run a training session)."""
-    from tuner.report_human import human_summary, write_human_report
+    from kneecosim.tuner.report_human import human_summary, write_human_report
 
     speed = subject_speed(args.subject) if args.treadmill_speed is None else args.treadmill_speed
     fmu_dir = Path(args.fmus)

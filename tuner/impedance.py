@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tuner.jsonfiles import read_json, write_json_atomic
+from kneecosim.tuner.jsonfiles import read_json, write_json_atomic
 
 PHASES = ("STF", "STE", "SWF", "SWE")
 COLUMNS = ("K", "B", "theta_e")
@@ -124,7 +124,7 @@ class ImpedanceTable:
 def nominal_impedance() -> ImpedanceTable:
     """The prosthesis's nominal impedances: the intact knee's own, so that a well-tuned prosthesis
     can mirror it (read from the walker's human-controller defaults, the one source of these numbers)."""
-    from models.human_controller import PARAMETERS
+    from kneecosim.models.human_controller import PARAMETERS
 
     by_name = {p.name: p.default for p in PARAMETERS}
     return ImpedanceTable(

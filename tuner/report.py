@@ -34,10 +34,10 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from cosim.batch import STATUSES, TrialFileError, read_batch_config, read_summary, read_trial, trial_path
-from tuner.impedance import PHASES
-from tuner.trial import TrialResult
-from tuner.tuning import TuningConfig
+from kneecosim.cosim.batch import STATUSES, TrialFileError, read_batch_config, read_summary, read_trial, trial_path
+from kneecosim.tuner.impedance import PHASES
+from kneecosim.tuner.trial import TrialResult
+from kneecosim.tuner.tuning import TuningConfig
 
 WINDOW = 10
 """Updates at the start and at the end of each trial that the RMSEs and the ANOVA compare."""

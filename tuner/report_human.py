@@ -23,13 +23,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from cosim.batch import read_batch_config, read_summary, read_trial, trial_path
-from tuner.human_mode import PROTOCOL_FILE
-from tuner.impedance import PHASES
-from tuner.jsonfiles import read_json
-from tuner.report import WINDOW, empty_panel, first_last, rms, save_figure, write_text_atomic
-from tuner.trial import TrialResult
-from tuner.tuning import TuningConfig
+from kneecosim.cosim.batch import read_batch_config, read_summary, read_trial, trial_path
+from kneecosim.tuner.human_mode import PROTOCOL_FILE
+from kneecosim.tuner.impedance import PHASES
+from kneecosim.tuner.jsonfiles import read_json
+from kneecosim.tuner.report import WINDOW, empty_panel, first_last, rms, save_figure, write_text_atomic
+from kneecosim.tuner.trial import TrialResult
+from kneecosim.tuner.tuning import TuningConfig
 
 FIGURE_FILE = "fig_human.png"
 REPORT_FILE = "human_report.md"

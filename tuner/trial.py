@@ -19,14 +19,14 @@ from typing import Protocol
 import numpy as np
 import pandas as pd
 
-from cosim.component import ComponentError
-from cosim.master import Execution
-from cosim.prosthesis_system import BASE_STEP, CONTROLLER_STEP, Sensor, build_prosthesis_system
-from cosim.recorder import Recorder
-from tuner.features import CycleFeatures, pair_cycles, prosthesis_features
-from tuner.fsm import ActuatorCompensation, FSMThresholds, ProsthesisController, refine_phase
-from tuner.impedance import PHASES, ImpedanceTable, nominal_impedance
-from tuner.tuning import OnlineTuner, Policy, RuleFactory, TuningConfig
+from kneecosim.cosim.component import ComponentError
+from kneecosim.cosim.master import Execution
+from kneecosim.cosim.prosthesis_system import BASE_STEP, CONTROLLER_STEP, Sensor, build_prosthesis_system
+from kneecosim.cosim.recorder import Recorder
+from kneecosim.tuner.features import CycleFeatures, pair_cycles, prosthesis_features
+from kneecosim.tuner.fsm import ActuatorCompensation, FSMThresholds, ProsthesisController, refine_phase
+from kneecosim.tuner.impedance import PHASES, ImpedanceTable, nominal_impedance
+from kneecosim.tuner.tuning import OnlineTuner, Policy, RuleFactory, TuningConfig
 
 SIGNALS = ("walker.knee_r", "walker.knee_l", "walker.knee_r_u", "walker.knee_l_u", "walker.grf_r_y",
            "walker.grf_l_y", "controller.phase", "intact_phase.phase", "walker.pelvis_tx")
@@ -210,7 +210,7 @@ class GaitCycles:
         """The hardware adapter's counters and fault and the pacer's statistics (None without hardware)."""
         if not self.hardware:
             return None
-        from cosim.hil import hardware_record
+        from kneecosim.cosim.hil import hardware_record
 
         return hardware_record(self.system.component("actuator"), self.execution.pacer)
 

@@ -1,11 +1,12 @@
-"""The benchmark's tuners by name, each a :data:`tuner.tuning.RuleFactory` for :func:`tuner.trial.run_trial`.
+"""The benchmark's tuners by name, each a :data:`kneecosim.tuner.tuning.RuleFactory` for
+:func:`kneecosim.tuner.trial.run_trial`.
 
 - ``policy-iteration``: the paper's online approximate policy iteration from the transferred policy;
-- ``dhdp``: direct heuristic dynamic programming (:mod:`tuner.dhdp`) from networks pretrained on the
-  training subject (:mod:`tuner.dhdp_training`; the fair counterpart of the transferred policy);
+- ``dhdp``: direct heuristic dynamic programming (:mod:`kneecosim.tuner.dhdp`) from networks pretrained on the
+  training subject (:mod:`kneecosim.tuner.dhdp_training`; the fair counterpart of the transferred policy);
 - ``dhdp-scratch``: dHDP from random networks (the papers' start);
-- ``hand-tuning``: a clinician's proportional rules (:mod:`tuner.hand_tuning`);
-- ``linear-agent``: the transferred policy frozen, as a Gymnasium agent (:mod:`tuner.agents`);
+- ``hand-tuning``: a clinician's proportional rules (:mod:`kneecosim.tuner.hand_tuning`);
+- ``linear-agent``: the transferred policy frozen, as a Gymnasium agent (:mod:`kneecosim.tuner.agents`);
 - ``agent:MODULE:ATTR``: a user's Gymnasium agent (an object with ``predict`` or a callable).
 
 A tuner is named by a string so that a trial specification stays plain data that worker processes
@@ -18,14 +19,14 @@ from functools import partial
 
 import numpy as np
 
-from tuner.agents import AgentRule, LinearAgent, load_agent
-from tuner.dhdp import DHDPNetworks, DHDPRule
-from tuner.hand_tuning import HandTuningRule
-from tuner.tuning import DecisionRule, Policy, PolicyIterationRule, RuleFactory, TuningConfig
+from kneecosim.tuner.agents import AgentRule, LinearAgent, load_agent
+from kneecosim.tuner.dhdp import DHDPNetworks, DHDPRule
+from kneecosim.tuner.hand_tuning import HandTuningRule
+from kneecosim.tuner.tuning import DecisionRule, Policy, PolicyIterationRule, RuleFactory, TuningConfig
 
 BUILT_IN = ("policy-iteration", "dhdp", "dhdp-scratch", "hand-tuning", "linear-agent")
 NEEDS_NETWORKS = ("dhdp",)
-"""The tuners that start from pretrained dHDP networks (:class:`tuner.dhdp.DHDPNetworks`)."""
+"""The tuners that start from pretrained dHDP networks (:class:`kneecosim.tuner.dhdp.DHDPNetworks`)."""
 AGENT_PREFIX = "agent:"
 
 

@@ -32,10 +32,10 @@ from typing import Protocol
 
 import numpy as np
 
-from tuner.features import CycleFeatures, TargetFilter, feature_errors
-from tuner.impedance import DEFAULT_BOUNDS, PHASES, ImpedanceBounds, ImpedanceTable, nominal_impedance
-from tuner.jsonfiles import read_json, write_json_atomic
-from tuner.policy_iteration import PolicyIteration
+from kneecosim.tuner.features import CycleFeatures, TargetFilter, feature_errors
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, PHASES, ImpedanceBounds, ImpedanceTable, nominal_impedance
+from kneecosim.tuner.jsonfiles import read_json, write_json_atomic
+from kneecosim.tuner.policy_iteration import PolicyIteration
 
 N_STATE, N_ACTION = 2, 3
 

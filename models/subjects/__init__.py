@@ -6,7 +6,7 @@ A subject file holds
 - ``speed`` [m/s]: its self-selected overground walking speed (measured with the nominal prosthesis,
   ``tests/test_subjects.py`` checks it), the treadmill belt speed of the human-experiment mode;
 - ``[anthropometry]`` (optional): body ``mass`` [kg] and ``height`` [m]. The body's segments then come
-  from Winter's table exactly as ``walker.osim``'s do (:mod:`models.build_walker_osim`), set as the
+  from Winter's table exactly as ``walker.osim``'s do (:mod:`kneecosim.models.build_walker_osim`), set as the
   walker FMU's body parameters, and every human-controller parameter and the start state are scaled by
   dynamic similarity (below);
 - ``[parameters]``: walker FMU parameters (SI units) that differ from the FMU's defaults, stated for
@@ -124,16 +124,16 @@ def similarity_factor(unit: str, mass_ratio: float, height_ratio: float) -> floa
 
 @functools.lru_cache(maxsize=1)
 def _fmu_parameters() -> dict[str, Any]:
-    from models.multibody import load_walker
-    from models.walker import parameter_variables
+    from kneecosim.models.multibody import load_walker
+    from kneecosim.models.walker import parameter_variables
 
     return {v.name: v for v in parameter_variables(load_walker(parametric=True))}
 
 
 @functools.lru_cache(maxsize=16)
 def _body(mass: float, height: float) -> tuple[tuple[str, float], ...]:
-    from models.build_walker_osim import Subject, WalkerConfig, render
-    from models.multibody import body_parameters
+    from kneecosim.models.build_walker_osim import Subject, WalkerConfig, render
+    from kneecosim.models.multibody import body_parameters
 
     with tempfile.TemporaryDirectory(prefix="kneecosim-subject-") as d:
         path = Path(d) / "subject.osim"
@@ -157,7 +157,7 @@ def read_subject(name: str) -> VirtualSubject:
     unknown = sorted(set(data) - _KEYS)
     if unknown:
         raise ValueError(f"subject file {path}: unknown keys {unknown}; allowed: {sorted(_KEYS)}")
-    from models.build_walker_osim import Subject as Reference
+    from kneecosim.models.build_walker_osim import Subject as Reference
 
     ref = Reference()
     fmu = _fmu_parameters()
