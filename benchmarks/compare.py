@@ -16,6 +16,7 @@ import argparse
 import sys
 
 from kneecosim.cli import main as kneecosim
+from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 
 
 def main() -> int:
@@ -24,7 +25,7 @@ def main() -> int:
     parser.add_argument("--seeds", type=int, default=10, help="trials per subject and tuner (default: %(default)s)")
     parser.add_argument("--workers", type=int, default=2, help="local worker processes (default: %(default)s)")
     parser.add_argument("--policy", help="transferred policy file (default: build/policy.json)")
-    parser.add_argument("--fmus", default="build/fmus", help="FMU folder (default: %(default)s)")
+    parser.add_argument("--fmus", default=str(DEFAULT_FMU_DIR), help="FMU folder (default: %(default)s)")
     parser.add_argument("--mode", choices=("sim", "human"), default="sim", help="protocol (default: %(default)s)")
     parser.add_argument("--subjects", help="comma-separated subjects (default: all but the training subject)")
     args = parser.parse_args()

@@ -2,7 +2,7 @@
 
 Usage: ``python benchmarks/cycle_cost.py [--cycles N] [--fmus DIR]``
 
-:meth:`kneecosim.tuner.trial.GaitCycles.next_cycle` segments the last few cycles of the recording at every
+:meth:`kneecosim.trial.GaitCycles.next_cycle` segments the last few cycles of the recording at every
 heel strike. It takes them with :meth:`kneecosim.cosim.recorder.Recorder.since` (views, found by bisection);
 it used to copy every recorded column whole and mask it, which costs O(samples so far) per cycle, so
 O(trial²) over a trial. One walk at the nominal impedance (no tuning, so every cycle does the same
@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from kneecosim.trial import GaitCycles, WalkerFell
 from kneecosim.tuner.impedance import nominal_impedance
-from kneecosim.tuner.trial import GaitCycles, WalkerFell
 
 ROOT = Path(__file__).resolve().parents[1]
 SPAN = 10  # cycles summarised at each end

@@ -3,7 +3,7 @@
 Usage: ``python benchmarks/dhdp_selection.py [--out results/dhdp_selection.md] [--policy build/policy.json]``
 
 Each candidate (learning rates, hidden size, state scale, discount α) runs the whole training
-session of :func:`kneecosim.tuner.dhdp_training.pretrain_dhdp` on the training subject (seeds 20 000 onwards)
+session of :func:`kneecosim.dhdp_training.pretrain_dhdp` on the training subject (seeds 20 000 onwards)
 and is then scored on ``--eval`` held-out trials of the same training subject (seeds 21 000 onwards,
 online learning on, as in an evaluation). Score: converged trials, then the mean updates with a
 trial that did not converge counted as the 80-update limit. No evaluation subject (nominal, AB1, AB2)
@@ -22,8 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+from kneecosim.dhdp_training import PretrainingConfig, pretrain_dhdp, session_trial
+from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.tuner.dhdp import DHDPConfig
-from kneecosim.tuner.dhdp_training import PretrainingConfig, pretrain_dhdp, session_trial
 from kneecosim.tuner.tuning import Policy, TuningConfig
 
 EVAL_SEED = 21_000
@@ -47,7 +48,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="results/dhdp_selection.md")
     parser.add_argument("--policy", default="build/policy.json")
-    parser.add_argument("--fmus", default="build/fmus")
+    parser.add_argument("--fmus", default=str(DEFAULT_FMU_DIR))
     parser.add_argument("--eval", type=int, default=8, help="held-out training-subject trials per candidate")
     args = parser.parse_args()
     fmu_dir, policy, tuning = Path(args.fmus), Policy.load(Path(args.policy)), TuningConfig()

@@ -16,11 +16,11 @@ same run, each repeated and summarised by the median:
 
 The outputs of the three FMU paths are checked to be identical, so the comparison is like for like.
 
-Part 2, the realistic system: :func:`kneecosim.cosim.prosthesis_system.build_prosthesis_system` (the 100 Hz
+Part 2, the realistic system: :func:`kneecosim.prosthesis_system.build_prosthesis_system` (the 100 Hz
 prosthesis controller and the intact leg's FSM observer, the actuator FMU, the walker FMU) run by an
 :class:`kneecosim.cosim.master.Execution` with a :class:`kneecosim.cosim.recorder.Recorder` of
-:data:`kneecosim.cosim.walk.RECORDED` at every base step and the heel-strike/fall stop condition of
-:func:`kneecosim.cosim.walk.walk`, for ``--duration`` simulated seconds, against the same work without the
+:data:`kneecosim.walk.RECORDED` at every base step and the heel-strike/fall stop condition of
+:func:`kneecosim.walk.walk`, for ``--duration`` simulated seconds, against the same work without the
 master, measured in the same run:
 
 - ``FMUs``: the two FMUs' fast paths (``step_io``, one foreign call per step) in a plain loop, fed the
@@ -49,12 +49,12 @@ from fmpy.fmi2 import FMU2Slave
 
 from kneecosim.cosim.fmu_component import FMUComponent
 from kneecosim.cosim.master import Execution
-from kneecosim.cosim.prosthesis_system import BASE_STEP, CONTROLLER_STEP, build_prosthesis_system
 from kneecosim.cosim.python_component import FunctionComponent
 from kneecosim.cosim.recorder import Recorder
 from kneecosim.cosim.system import System
-from kneecosim.cosim.walk import RECORDED, HeelStrikeStop
+from kneecosim.prosthesis_system import BASE_STEP, CONTROLLER_STEP, build_prosthesis_system
 from kneecosim.tuner.fsm import ProsthesisController
+from kneecosim.walk import RECORDED, HeelStrikeStop
 
 H = 0.001
 INPUTS = {"torque_command": 10.0, "knee_angle": 0.4, "knee_velocity": 0.5}
@@ -144,14 +144,14 @@ def tape(component: object) -> list[Step]:
 
 
 def prosthesis_system(fmu_dir: Path) -> tuple[System, ProsthesisController]:
-    """The system :func:`kneecosim.cosim.walk.walk` runs, at the nominal impedance."""
+    """The system :func:`kneecosim.walk.walk` runs, at the nominal impedance."""
     controller = ProsthesisController("controller")
     return build_prosthesis_system(fmu_dir, controller), controller
 
 
 def time_execution(fmu_dir: Path, duration: float, execution: type[Execution] = Execution,
                    taped: bool = False) -> tuple[float, int, dict[str, np.ndarray], dict[str, list[Step]]]:
-    """One run as :func:`kneecosim.cosim.walk.walk` does it (recorder of :data:`kneecosim.cosim.walk.RECORDED`
+    """One run as :func:`kneecosim.walk.walk` does it (recorder of :data:`kneecosim.walk.RECORDED`
     at every base step, its heel-strike/fall stop condition). Returns the wall time of ``run_until`` [s], the base
     steps, every component's final outputs and (``taped``) each component's steps."""
     system, controller = prosthesis_system(fmu_dir)
@@ -234,10 +234,11 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=3.0, help="simulated time of part 2 [s] (default 3)")
     args = ap.parse_args()
 
-    from kneecosim.fmus.build import build_all
+    from kneecosim.fmu_models import build_fmus
+    from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 
-    fmu_dir = Path("build/fmus")
-    path = build_all(fmu_dir, ["actuator", "walker"])["actuator"]
+    fmu_dir = DEFAULT_FMU_DIR
+    path = build_fmus(fmu_dir, ["actuator", "walker"])["actuator"]
     slave, vr_in, vr_out = fmpy_slave(path)
     fast = FMUComponent(path, "actuator")
     fast.setup(0.0, {})

@@ -2,7 +2,7 @@
 
 Usage: ``python benchmarks/study.py [--trials 6] [--fmus build/fmus] [--seed 0]``
 
-Both runs use the default trial function (the co-simulation of :func:`kneecosim.tuner.trial.run_trial`), the
+Both runs use the default trial function (the co-simulation of :func:`kneecosim.trial.run_trial`), the
 same seeds, and fresh temporary batch folders, in the same process one after the other; the wall
 time includes starting the worker processes, as a user's batch does. Printed: wall time, trials per
 minute, the trials' statuses, and the speed-up of 2 workers over 1. The two runs' summaries are
@@ -21,7 +21,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from kneecosim.cosim.batch import BatchConfig, run_batch
+from kneecosim.batch import BatchConfig, run_batch
+from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 
 
 def timed_batch(fmu_dir: Path, trials: int, seed: int, workers: int) -> tuple[float, pd.DataFrame]:
@@ -36,14 +37,15 @@ def timed_batch(fmu_dir: Path, trials: int, seed: int, workers: int) -> tuple[fl
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=6, help="trials per batch (default: %(default)s)")
-    parser.add_argument("--fmus", default="build/fmus", help="FMU folder, built if needed (default: %(default)s)")
+    parser.add_argument("--fmus", default=str(DEFAULT_FMU_DIR),
+                        help="FMU folder, built if needed (default: %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="seed of trial 0 (default: %(default)s)")
     args = parser.parse_args()
 
-    from kneecosim.fmus.build import build_all
+    from kneecosim.fmu_models import build_fmus
 
     fmu_dir = Path(args.fmus)
-    build_all(fmu_dir)
+    build_fmus(fmu_dir)
     results = {}
     for workers in (1, 2):
         wall, summary = timed_batch(fmu_dir, args.trials, args.seed, workers)

@@ -3,7 +3,7 @@
 Usage: ``python benchmarks/walker_vs_opensim.py [--duration 2] [--repeats 3]`` (about 45 s)
 
 The run: the bare body of ``models/walker.osim`` (``human_control = 0``: no hip or intact-knee torques)
-from the integration study's dropped-and-moving start (``kneecosim.models.integration_study.dropped_start``: pelvis
+from the integration study's dropped-and-moving start (``kneecosim.tools.integration_study.dropped_start``: pelvis
 3 cm above standing height, moving forward at 1.2 m/s and down at 0.3 m/s, legs apart; the right foot
 strikes at 0.08 s and the body folds onto its joint limits), with a prosthesis-knee torque sequence held
 over each 1 ms communication step (:func:`torque_sequence`). Both sides use the same ``.osim`` file, the
@@ -94,8 +94,8 @@ class Problem:
 
 def problem() -> Problem:
     """The dropped-and-moving start of the integration study, as FMU parameters and OpenSim state."""
-    from kneecosim.models.integration_study import dropped_start
     from kneecosim.models.multibody import load_walker
+    from kneecosim.tools.integration_study import dropped_start
 
     eq = load_walker()
     b = eq.body
@@ -244,9 +244,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.repeats < 1 or not args.duration > 0:
         ap.error("--repeats must be >= 1 and --duration > 0")
 
-    from kneecosim.fmus.build import build_all
+    from kneecosim.fmu_models import build_fmus
 
-    path = build_all(ROOT / "build" / "fmus", ["walker"])["walker"]
+    path = build_fmus(ROOT / "build" / "fmus", ["walker"])["walker"]
     pb = problem()
     n = round(args.duration / H)
     knee = torque_sequence(n)

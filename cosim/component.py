@@ -28,6 +28,10 @@ class ComponentError(RuntimeError):
     """A component failed in a way the trial cannot continue from (the message says which and why)."""
 
 
+class SystemConfigError(ValueError):
+    """A system description that cannot be run (the message names the offending item)."""
+
+
 @runtime_checkable
 class Component(Protocol):
     """A co-simulation slave. Times in seconds."""

@@ -56,8 +56,8 @@ from fmpy.fmi2 import (
 from fmpy.model_description import ModelDescription, read_model_description
 
 from kneecosim.cosim.component import ComponentError
+from kneecosim.fmus.locations import PLATFORM, binary_entry
 
-PLATFORM = "linux64"
 FUSED_STEP_FUNCTION = "kneecosim_step"
 """The wrapper's extra export: ``fmi2SetReal`` + ``fmi2DoStep`` + ``fmi2GetReal`` in one foreign call."""
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
@@ -190,7 +190,7 @@ def _check_fmu_archive(p: Path) -> ModelDescription:
     if md.coSimulation is None:
         raise ValueError(f"FMU {str(p)!r} has no co-simulation interface (model exchange only)")
     ident = md.coSimulation.modelIdentifier
-    lib = f"binaries/{PLATFORM}/{ident}.so"
+    lib = binary_entry(ident)
     if lib not in names:
         found = sorted(n for n in names if n.startswith("binaries/") and not n.endswith("/"))
         raise ValueError(

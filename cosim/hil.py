@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from kneecosim.cosim.component import ComponentError
+from kneecosim.cosim.component import ComponentError, SystemConfigError
 from kneecosim.cosim.hil_protocol import (
     ACTUATOR_INPUTS,
     ACTUATOR_OUTPUTS,
@@ -544,8 +544,6 @@ _OPTIONS = ("deadline_s", "max_hold_steps", "handshake_timeout_s", "local_port")
 def udp_source(name: str, value: str, base_dir: Path, options: Mapping[str, Any]) -> HILAdapter:
     """The ``udp`` component source of :mod:`kneecosim.cosim.system`: ``udp = "udp://HOST:PORT"`` with ``options``
     among ``deadline_s``, ``max_hold_steps``, ``handshake_timeout_s``, ``local_port``."""
-    from kneecosim.cosim.system import SystemConfigError
-
     unknown = sorted(set(options) - set(_OPTIONS))
     if unknown:
         raise SystemConfigError(f"component {name!r}: udp options {unknown} are unknown; allowed: {list(_OPTIONS)}")
@@ -553,15 +551,6 @@ def udp_source(name: str, value: str, base_dir: Path, options: Mapping[str, Any]
         return HILAdapter(value, name=name, **dict(options))
     except ValueError as e:
         raise SystemConfigError(f"component {name!r}: {e}") from e
-
-
-def _register() -> None:
-    from kneecosim.cosim.system import register_source
-
-    register_source("udp", udp_source, replace=True)
-
-
-_register()
 
 
 def hardware_record(adapter: HILAdapter, pacer: Any) -> dict[str, Any]:

@@ -40,7 +40,6 @@ import threading
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from types import FrameType
 
 import numpy as np
@@ -66,10 +65,11 @@ from kneecosim.cosim.hil_protocol import (
     seconds_to_us,
     seq_age,
 )
+from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 
 DEVICE_INPUTS = ACTUATOR_INPUTS
 DEVICE_OUTPUTS = ACTUATOR_OUTPUTS
-DEFAULT_FMU = Path("build/fmus/actuator.fmu")
+DEFAULT_FMU = DEFAULT_FMU_DIR / "actuator.fmu"
 _LATCHES = Status.SAFE_STOP | Status.WATCHDOG | Status.FAULT
 _RECV_BYTES = 2048  # anything longer than a packet is malformed anyway; the excess is cut by the kernel
 

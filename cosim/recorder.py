@@ -14,13 +14,14 @@ costs one row copy per sample. :meth:`Recorder.since` looks at the recent sample
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
+
+from kneecosim.files import write_parquet_atomic
 
 if TYPE_CHECKING:
     from kneecosim.cosim.master import Execution
@@ -131,19 +132,4 @@ class Recorder:
 
     def write_parquet(self, path: str | os.PathLike[str]) -> Path:
         """Write :meth:`to_dataframe` to ``path`` atomically (temporary file, then ``os.replace``)."""
-        return write_parquet_atomic(self.to_dataframe(), path)
-
-
-def write_parquet_atomic(df: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
-    """Write ``df`` to Parquet at ``path`` so that readers never see a partial file."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    os.close(fd)
-    try:
-        df.to_parquet(tmp, index=False)
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return p
+        return write_parquet_atomic(path, self.to_dataframe())

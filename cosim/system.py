@@ -28,12 +28,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from kneecosim.cosim.component import Component
-
-
-class SystemConfigError(ValueError):
-    """A system description that cannot be run (the message names the offending item)."""
-
+from kneecosim.cosim.component import Component, SystemConfigError
 
 # ------------------------------------------------------------------------------------------ connections
 
@@ -97,8 +92,6 @@ description (a path, ``module:factory``, ``udp://host:port``), ``base_dir`` the 
 are resolved against, ``options`` extra keyword arguments from the description."""
 
 _SOURCES: dict[str, ComponentFactory] = {}
-# kinds whose constructor lives in a module that registers it when imported (kept out of the master)
-_LAZY_SOURCES: dict[str, str] = {"udp": "kneecosim.cosim.hil"}
 
 
 def register_source(kind: str, factory: ComponentFactory, *, replace: bool = False) -> None:
@@ -112,21 +105,13 @@ def register_source(kind: str, factory: ComponentFactory, *, replace: bool = Fal
 
 def source_kinds() -> tuple[str, ...]:
     """Kinds usable as a component's source key (registered now or on first use)."""
-    return tuple(sorted(set(_SOURCES) | set(_LAZY_SOURCES)))
+    return tuple(sorted(_SOURCES))
 
 
 def make_component(kind: str, value: str, name: str, base_dir: Path, options: Mapping[str, Any]) -> Component:
     """Build component ``name`` from source ``kind = value``. A value ``scheme://...`` uses kind ``scheme``."""
     if isinstance(value, str) and "://" in value:
         kind = value.split("://", 1)[0]
-    if kind not in _SOURCES and kind in _LAZY_SOURCES:
-        try:
-            importlib.import_module(_LAZY_SOURCES[kind])
-        except ImportError as e:
-            raise SystemConfigError(
-                f"component {name!r}: source kind {kind!r} needs module {_LAZY_SOURCES[kind]!r}, which "
-                f"cannot be imported: {e}"
-            ) from e
     factory = _SOURCES.get(kind)
     if factory is None:
         raise SystemConfigError(
@@ -188,8 +173,15 @@ def _python_source(name: str, value: str, base_dir: Path, options: Mapping[str, 
         ) from e
 
 
+def _udp_source(name: str, value: str, base_dir: Path, options: Mapping[str, Any]) -> Component:
+    from kneecosim.cosim.hil import udp_source  # the UDP adapter is loaded only by a system that uses it
+
+    return udp_source(name, value, base_dir, options)
+
+
 register_source("fmu", _fmu_source)
 register_source("python", _python_source)
+register_source("udp", _udp_source)
 
 
 # ------------------------------------------------------------------------------------------ system

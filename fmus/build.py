@@ -16,26 +16,25 @@ from __future__ import annotations
 
 import fcntl
 import hashlib
-import importlib
 import json
-import os
 import shutil
 import subprocess
 import tempfile
 import zipfile
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
+from kneecosim.files import write_bytes_atomic, write_json_atomic
 from kneecosim.fmus.codegen import GeneratedSources, generate_sources
+from kneecosim.fmus.locations import binary_entry
 from kneecosim.fmus.model_description import model_description_xml
 from kneecosim.fmus.spec import ModelSpec
 
-MODELS: dict[str, str] = {"actuator": "kneecosim.models.actuator:fmu_spec",
-                          "walker": "kneecosim.models.walker:fmu_spec"}
-"""Registered models: name -> ``"module:function"`` returning the model's :class:`ModelSpec`."""
+SpecFactory = Callable[[], ModelSpec]
+"""A model's ``fmu_spec`` function: the models declare their specs, the application names which to build."""
 
 WRAPPER_DIR = Path(__file__).resolve().parent / "c"
 WRAPPER_SOURCE = "fmi2_wrapper.c"
@@ -45,7 +44,6 @@ COMPILER = "cc"
 # loaded in one process cannot collide. --no-undefined: a missing symbol fails the build, not the load.
 CFLAGS: tuple[str, ...] = ("-O3", "-shared", "-fPIC", "-std=c99", "-fvisibility=hidden", "-Wl,--no-undefined")
 LIBS: tuple[str, ...] = ("-lm",)
-PLATFORM = "linux64"
 PIPELINE_VERSION = "1"
 """Bumped when this module changes what it puts into an FMU."""
 
@@ -164,17 +162,6 @@ def _lock(out_dir: Path, name: str) -> Iterator[None]:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
-def _write_atomically(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _zip_entry(zf: zipfile.ZipFile, name: str, data: bytes) -> None:
     info = zipfile.ZipInfo(name, date_time=_ZIP_DATE)
     info.compress_type = zipfile.ZIP_DEFLATED
@@ -222,16 +209,16 @@ def build(spec: ModelSpec, out_dir: Path, *, force: bool = False) -> BuildResult
             archive = Path(tmp) / f"{spec.name}.fmu"
             with zipfile.ZipFile(archive, "w") as zf:
                 _zip_entry(zf, "modelDescription.xml", description.encode())
-                _zip_entry(zf, f"binaries/{PLATFORM}/{spec.name}.so", lib.read_bytes())
+                _zip_entry(zf, binary_entry(spec.name), lib.read_bytes())
                 for name in source_files:
                     _zip_entry(zf, f"sources/{name}", (src_dir / name).read_bytes())
             problems = validate_fmu(str(archive))
             if problems:
                 listing = "\n".join(f"  - {p}" for p in problems)
                 raise FMUBuildError(f"model {spec.name!r}: the FMU does not validate:\n{listing}")
-            _write_atomically(fmu, archive.read_bytes())
+            write_bytes_atomic(fmu, archive.read_bytes())
         record = {"key": key, "model": spec.name, "guid": generated.guid, "compiler": compiler_version()}
-        _write_atomically(_key_path(fmu), json.dumps(record, indent=1).encode())
+        write_json_atomic(_key_path(fmu), record, indent=1)
     return BuildResult(path=fmu, compiled=True, key=key, guid=generated.guid)
 
 
@@ -240,28 +227,25 @@ def build_fmu(spec: ModelSpec, out_dir: Path, *, force: bool = False) -> Path:
     return build(spec, out_dir, force=force).path
 
 
-def load_spec(name: str, registry: dict[str, str] | None = None) -> ModelSpec:
-    """The :class:`ModelSpec` of the registered model ``name`` (its module is imported only now)."""
-    registry = MODELS if registry is None else registry
-    if name not in registry:
-        raise FMUBuildError(f"unknown model {name!r}; registered models: {sorted(registry)}")
-    target = registry[name]
-    module_name, sep, func_name = target.partition(":")
-    if not sep or not module_name or not func_name:
-        raise FMUBuildError(f"model {name!r}: registry entry {target!r} is not of the form 'module:function'")
+def load_spec(name: str, factory: SpecFactory) -> ModelSpec:
+    """The :class:`ModelSpec` that ``factory`` makes for the model ``name``, checked to be one of that name."""
     try:
-        factory = getattr(importlib.import_module(module_name), func_name)
         spec = factory()
     except Exception as exc:
-        raise FMUBuildError(f"model {name!r}: creating its spec with {target} failed: {exc!r}") from exc
+        raise FMUBuildError(f"model {name!r}: creating its spec with {factory!r} failed: {exc!r}") from exc
     if not isinstance(spec, ModelSpec):
-        raise FMUBuildError(f"model {name!r}: {target} returned {type(spec).__name__}, not a ModelSpec")
+        raise FMUBuildError(f"model {name!r}: {factory!r} returned {type(spec).__name__}, not a ModelSpec")
     if spec.name != name:
-        raise FMUBuildError(f"model {name!r}: {target} returned a spec named {spec.name!r}; the names must match")
+        raise FMUBuildError(f"model {name!r}: {factory!r} returned a spec named {spec.name!r}; the names must match")
     return spec
 
 
-def build_all(out_dir: Path, names: Iterable[str] | None = None) -> dict[str, Path]:
-    """Build (or take from cache) every registered model, or only ``names``: name -> FMU path."""
-    selected = list(MODELS) if names is None else list(names)
-    return {name: build(load_spec(name), Path(out_dir)).path for name in selected}
+def build_all(out_dir: Path, models: Mapping[str, SpecFactory], names: Iterable[str] | None = None,
+              ) -> dict[str, Path]:
+    """Build (or take from cache) every model of ``models`` (name -> spec factory), or only ``names``:
+    name -> FMU path."""
+    selected = list(models) if names is None else list(names)
+    unknown = [n for n in selected if n not in models]
+    if unknown:
+        raise FMUBuildError(f"unknown model {unknown[0]!r}; the models are {sorted(models)}")
+    return {name: build(load_spec(name, models[name]), Path(out_dir)).path for name in selected}

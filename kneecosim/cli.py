@@ -8,20 +8,20 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-DEFAULT_FMU_DIR = Path("build/fmus")
+from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
-    from kneecosim.fmus.build import build_all
+    from kneecosim.fmu_models import build_fmus
 
-    paths = build_all(Path(args.out), args.model or None)
+    paths = build_fmus(Path(args.out), args.model or None)
     for name, path in paths.items():
         print(f"{name}: {path}")
     return 0
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from kneecosim.cosim.actuator_run import run_actuator_trajectory
+    from kneecosim.actuator_run import run_actuator_trajectory
 
     summary = run_actuator_trajectory(
         fmu_dir=Path(args.fmus), out_dir=Path(args.out), cycles=args.cycles, cycle_duration=args.cycle_duration
@@ -31,8 +31,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_walk(args: argparse.Namespace) -> int:
-    from kneecosim.cosim.walk import walk, write_walk
     from kneecosim.tuner.impedance import ImpedanceTable
+    from kneecosim.walk import walk, write_walk
 
     if args.cycles < 1:
         raise ValueError(f"--cycles {args.cycles} must be at least 1")
@@ -41,7 +41,7 @@ def _cmd_walk(args: argparse.Namespace) -> int:
     impedance = ImpedanceTable.load(Path(args.impedance)) if args.impedance else None
     walker = load_subject(args.subject)
     if args.treadmill_speed is not None:
-        from kneecosim.tuner.human_mode import treadmill_parameters, walker_parameter_names
+        from kneecosim.human_mode import treadmill_parameters, walker_parameter_names
 
         walker |= treadmill_parameters(args.treadmill_speed, walker_parameter_names(Path(args.fmus) / "walker.fmu"))
     result = walk(Path(args.fmus), args.cycles, impedance, actuator=args.actuator, walker_parameters=walker or None)
@@ -68,7 +68,7 @@ def _default_policy(fmu_dir: Path) -> Path:
     """The trained policy at :data:`DEFAULT_POLICY`, made by a training session first if missing."""
     if not DEFAULT_POLICY.is_file():
         from kneecosim.models.subjects import training_subject
-        from kneecosim.tuner.training import train_policy
+        from kneecosim.training import train_policy
 
         print(f"no policy at {DEFAULT_POLICY}: running the training session on the training subject first")
         train_policy(fmu_dir, DEFAULT_POLICY, walker_parameters=training_subject())
@@ -81,7 +81,7 @@ DEFAULT_DHDP_NETWORKS = Path("build/dhdp.json")
 def _default_dhdp_networks(fmu_dir: Path, policy: Path) -> Path:
     """The pretrained dHDP networks at :data:`DEFAULT_DHDP_NETWORKS`, made by their training session on
     the training subject first if missing or cloned from another policy than ``policy``."""
-    from kneecosim.tuner.dhdp_training import networks_match_policy, pretrain_dhdp
+    from kneecosim.dhdp_training import networks_match_policy, pretrain_dhdp
     from kneecosim.tuner.tuning import Policy
 
     transferred = Policy.load(policy)
@@ -93,15 +93,15 @@ def _default_dhdp_networks(fmu_dir: Path, policy: Path) -> Path:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from kneecosim.cosim.batch import load_batch_config, run_batch, verbose_tuning_trial
+    from kneecosim.batch import load_batch_config, run_batch, verbose_tuning_trial
     from kneecosim.models.subjects import load_subject
-    from kneecosim.tuner.report import cli_report
+    from kneecosim.report import cli_report
 
     load_subject(args.subject)  # an unknown subject is an error before any training session
     if args.mode == "sim" and (args.treadmill_speed is not None or args.max_updates is not None):
         raise ValueError("--treadmill-speed and --max-updates belong to --mode human")
     if args.mode == "human":
-        from kneecosim.tuner.human_mode import cli_tune_human
+        from kneecosim.tune_human import cli_tune_human
 
         return cli_tune_human(args, lambda: Path(args.policy or _default_policy(Path(args.fmus))))
     policy = args.policy or _default_policy(Path(args.fmus))
@@ -116,41 +116,42 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 
 def _cmd_train_policy(args: argparse.Namespace) -> int:
+    from kneecosim.models.phases import PHASES
     from kneecosim.models.subjects import training_subject
-    from kneecosim.tuner.training import train_policy
+    from kneecosim.training import train_policy
 
     policy = train_policy(Path(args.fmus), Path(args.out), walker_parameters=training_subject(), cycles=args.cycles,
                           iterations=args.iterations, trials=args.trials)
-    for i, ph in enumerate(("STF", "STE", "SWF", "SWE")):
+    for i, ph in enumerate(PHASES):
         print(f"{ph}: gain {policy.gains[i].round(4).tolist()}")
     print(f"policy: {args.out}")
     return 0
 
 
 def _cmd_batch(args: argparse.Namespace) -> int:
-    from kneecosim.cosim.batch import cli_batch
+    from kneecosim.batch import cli_batch
 
     return cli_batch(args)
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from kneecosim.tuner.compare import cli_compare
+    from kneecosim.compare import cli_compare
 
     policy = Path(args.policy) if args.policy else _default_policy(Path(args.fmus))
     return cli_compare(args, policy=policy, dhdp_networks=lambda: _default_dhdp_networks(Path(args.fmus), policy))
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from kneecosim.tuner.report import cli_report
+    from kneecosim.report import cli_report
 
     return cli_report(args)
 
 
 # Sub-commands whose options live with their (heavy) implementation: imported only when chosen.
 _LAZY_ARGUMENTS = {
-    "batch": ("kneecosim.cosim.batch", "add_batch_arguments"),
-    "report": ("kneecosim.tuner.report", "add_report_arguments"),
-    "compare": ("kneecosim.tuner.compare", "add_compare_arguments"),
+    "batch": ("kneecosim.batch", "add_batch_arguments"),
+    "report": ("kneecosim.report", "add_report_arguments"),
+    "compare": ("kneecosim.compare", "add_compare_arguments"),
 }
 
 

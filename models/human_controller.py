@@ -29,7 +29,7 @@ over the stance foot, flexion brakes it. So:
   drives the thigh towards a higher target, and its drop at SWF→SWE retracts the thigh slightly, which
   swings the shank forward and straightens the knee before heel strike.
 
-The defaults are the result of ``kneecosim.models.gait_search`` (CMA-ES on the cost of walks with the nominal
+The defaults are the result of ``kneecosim.tools.gait_search`` (CMA-ES on the cost of walks with the nominal
 and perturbed prostheses): from ``kneecosim.models.walker``'s default start the walker walks at 1.0 m/s, 105
 steps/min, stride 1.15 m, knee peaks ≈ 19° in stance and 57° in swing (both knees), peak vertical
 force 1.9 body weights (2.15 with the actuator FMU in the loop), and survives ±20 % (also ±40 %)
@@ -48,7 +48,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-PHASES = ("STF", "STE", "SWF", "SWE")
+from kneecosim.models.phases import PHASES
 
 
 @dataclass(frozen=True)
@@ -64,7 +64,7 @@ class Param:
 
 
 def _knee_rows() -> list[Param]:
-    # Intact-knee impedances per phase (K [N·m/rad], B [N·m·s/rad], θe [deg]), from kneecosim.models.gait_search;
+    # Intact-knee impedances per phase (K [N·m/rad], B [N·m·s/rad], θe [deg]), from kneecosim.tools.gait_search;
     # they are also the prosthesis's nominal table, and ±20 % of each stays inside kneecosim.tuner.impedance's
     # DEFAULT_BOUNDS (STE's θe was rounded down to 12.4° for that). STF: a stiff spring about 17°
     # (weight acceptance), STE: stiff about 12°, SWF: a soft, well-damped pull towards 52° (the swing

@@ -28,7 +28,7 @@ INTERNAL_STEP = 2e-4
 """Internal integration step [s] (see models/README.md, integration study)."""
 
 # A state on the nominal gait's limit cycle: the prosthesis (right) heel strike, taken after 40 cycles
-# of the nominal gait with the nominal prosthesis (``kneecosim.models.gait_search.limit_cycle_start``); the left
+# of the nominal gait with the nominal prosthesis (``kneecosim.tools.gait_search.limit_cycle_start``); the left
 # leg trails in STE. Regenerate it whenever the human controller's defaults or the body change.
 _DEFAULT_START: dict[str, float] = {
     "pelvis_tx_0": 0.0,

@@ -12,10 +12,10 @@ FMU_DIR = ROOT / "build" / "fmus"
 
 @pytest.fixture(scope="session")
 def fmu_dir() -> Path:
-    """Folder holding every FMU of the project, built (or taken from cache) by ``kneecosim.fmus.build.build_all``."""
-    from kneecosim.fmus.build import build_all
+    """Folder holding every FMU of the project, built (or taken from cache) by ``kneecosim.fmu_models.build_fmus``."""
+    from kneecosim.fmu_models import build_fmus
 
-    build_all(FMU_DIR)
+    build_fmus(FMU_DIR)
     return FMU_DIR
 
 
@@ -29,7 +29,7 @@ def policy_file(fmu_dir: Path, tmp_path_factory) -> Path:
     """An initial policy from a short training session on the training subject (one policy-iteration
     round of two trials; the CLI's default runs two rounds of four): shared by every test that tunes."""
     from kneecosim.models.subjects import training_subject
-    from kneecosim.tuner.training import train_policy
+    from kneecosim.training import train_policy
 
     path = tmp_path_factory.mktemp("policy") / "policy.json"
     train_policy(fmu_dir, path, walker_parameters=training_subject(), iterations=1, trials=2, progress=None)
@@ -40,7 +40,7 @@ def policy_file(fmu_dir: Path, tmp_path_factory) -> Path:
 def dhdp_networks_file(fmu_dir: Path, policy_file: Path, tmp_path_factory) -> Path:
     """dHDP networks from a short training session on the training subject (two critic-only trials and
     two online ones; the CLI's default runs more): shared by the tests of the pretrained dHDP."""
-    from kneecosim.tuner.dhdp_training import PretrainingConfig, pretrain_dhdp
+    from kneecosim.dhdp_training import PretrainingConfig, pretrain_dhdp
     from kneecosim.tuner.tuning import Policy
 
     path = tmp_path_factory.mktemp("dhdp") / "dhdp.json"

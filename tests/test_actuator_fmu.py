@@ -315,7 +315,7 @@ def test_nan_torque_command_is_an_fmi_error_naming_it(make) -> None:
 def test_run_actuator_trajectory_scales_the_command_by_a_number_or_a_function_of_time(fmu_dir, tmp_path) -> None:
     """``torque_scale`` multiplies the normative command sample for sample (the knee's motion unchanged):
     a constant, or a factor chosen by the sample time (here 3 in the first half of each cycle)."""
-    from kneecosim.cosim.actuator_run import run_actuator_trajectory
+    from kneecosim.actuator_run import run_actuator_trajectory
 
     cycle = 0.8
 

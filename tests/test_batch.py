@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kneecosim.cosim.batch import (
+from kneecosim.batch import (
     SUMMARY_COLUMNS,
     TRIAL_COLUMNS,
     BatchConfig,
@@ -34,8 +34,8 @@ from kneecosim.cosim.batch import (
     trial_path,
 )
 from kneecosim.cosim.executors import SchedulerUnreachable
-from kneecosim.tuner.impedance import PHASES
-from kneecosim.tuner.trial import TrialResult, summarize
+from kneecosim.models.phases import PHASES
+from kneecosim.trial import TrialResult, summarize
 
 CALLS_ENV = "KNEECOSIM_TEST_CALLS"
 MARKER_ENV = "KNEECOSIM_TEST_MARKER"
@@ -396,7 +396,7 @@ def test_unreachable_scheduler_or_other_config_writes_nothing(tmp_path: Path, fa
 def test_real_trials_end_to_end(tmp_path: Path, fmu_dir: Path) -> None:
     """Two real co-simulation trials through the default trial function: whatever their status, the
     folder holds the contract's files, and the report is written from it."""
-    from kneecosim.tuner.report import FIGURES, write_report
+    from kneecosim.report import FIGURES, write_report
 
     out = tmp_path / "real"
     summary = run_batch(out, BatchConfig(trials=2, seed=7, fmu_dir=fmu_dir), workers=2, progress=False)
@@ -414,7 +414,7 @@ def test_real_trials_end_to_end(tmp_path: Path, fmu_dir: Path) -> None:
 
 
 def test_a_batch_walks_a_virtual_subject_and_its_own_parameters_win():
-    from kneecosim.cosim.batch import BatchConfig
+    from kneecosim.batch import BatchConfig
     from kneecosim.models.subjects import load_subject
 
     ab1 = load_subject("AB1")

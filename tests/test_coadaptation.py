@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from kneecosim.batch import read_trial, trial_path
 from kneecosim.cli import main
-from kneecosim.cosim.batch import read_trial, trial_path
 
 RISE_DEG = 2.0
 """The stated size of the co-adaptation: the intact stance-flexion peak moves by at least this much [deg]

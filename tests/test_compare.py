@@ -10,11 +10,12 @@ import pytest
 from test_tuning import LinearPlant, _gauss_newton_policy, _perturbed, _run
 
 from kneecosim.cli import main
+from kneecosim.compare import PLOT_FILE, RESULT_FILE, TABLE_FILE, censored_updates, tuner_folder, worst_excursion
+from kneecosim.dhdp_training import PRETRAINED_CONFIG, initial_networks
+from kneecosim.models.phases import PHASES
 from kneecosim.tuner.agents import AgentRule, LinearAgent, load_agent
-from kneecosim.tuner.compare import PLOT_FILE, RESULT_FILE, TABLE_FILE, censored_updates, tuner_folder, worst_excursion
-from kneecosim.tuner.dhdp_training import PRETRAINED_CONFIG, initial_networks
-from kneecosim.tuner.env import ACTION_HIGH
-from kneecosim.tuner.impedance import DEFAULT_BOUNDS, PHASES, nominal_impedance
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, nominal_impedance
+from kneecosim.tuner.spaces import ACTION_HIGH
 from kneecosim.tuner.tuners import BUILT_IN, NEEDS_NETWORKS, rule_factory
 from kneecosim.tuner.tuning import OnlineTuner, TuningConfig
 
@@ -96,7 +97,7 @@ def test_kneecosim_compare_end_to_end_and_resumes(fmu_dir, policy_file, tmp_path
     # Every tuner starts every trial from the same table: the first update's rows agree.
     first = {}
     for t in tuners:
-        from kneecosim.cosim.batch import read_trial, trial_path
+        from kneecosim.batch import read_trial, trial_path
 
         u = read_trial(trial_path(tuner_folder(out, t, "nominal"), 0)).updates
         first[t] = u[u.k == 0][["K", "B", "theta_e"]].to_numpy()
@@ -139,7 +140,7 @@ def test_compare_rejects_a_bad_tuner_before_running(tmp_path, policy_file, capsy
 def test_kneecosim_compare_in_the_human_protocol(fmu_dir, policy_file, tmp_path):
     """``--mode human``: the co-adapting subject on a treadmill at its speed, 4 cycles per update, 2° and
     3 %, the goniometer's profile features, the human mode's start (STE θe 20°), for every tuner alike."""
-    from kneecosim.cosim.batch import read_batch_config, read_trial, trial_path
+    from kneecosim.batch import read_batch_config, read_trial, trial_path
     from kneecosim.models.subjects import read_subject
 
     out = tmp_path / "human"

@@ -7,12 +7,12 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-import kneecosim.tuner.dhdp_training as training
+import kneecosim.dhdp_training as training
 from kneecosim.cli import main
+from kneecosim.compare import NETWORKS_FILE, RESULT_FILE, tuner_folder
 from kneecosim.models.subjects import load_subject, tuning_subjects
-from kneecosim.tuner.compare import NETWORKS_FILE, RESULT_FILE, tuner_folder
+from kneecosim.trial import run_trial
 from kneecosim.tuner.dhdp import DHDPNetworks
-from kneecosim.tuner.trial import run_trial
 from kneecosim.tuner.tuners import rule_factory
 from kneecosim.tuner.tuning import Policy, TuningConfig
 

@@ -102,8 +102,8 @@ def test_failed_construction_leaves_no_folder(actuator_fmu: Path, tmp_path: Path
 def test_failed_set_up_leaves_no_folder(fmu_dir: Path, tmp_path: Path, tmp_root: Path) -> None:
     from kneecosim.cosim.component import ComponentError
     from kneecosim.cosim.system import SystemConfigError
+    from kneecosim.trial import GaitCycles
     from kneecosim.tuner.impedance import nominal_impedance
-    from kneecosim.tuner.trial import GaitCycles
 
     # a component whose setup() refuses its parameters, then closed
     c = FMUComponent(fmu_dir / "actuator.fmu", "actuator")

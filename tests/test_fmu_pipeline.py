@@ -31,7 +31,7 @@ from fmpy.fmi2 import (
     fmi2LastSuccessfulTime,
 )
 from fmpy.validation import validate_fmu
-from fmu_test_models import blowup_spec, decay_spec, oscillator_spec
+from fmu_test_models import blowup_spec, broken_factory, decay_spec, oscillator_spec
 
 import kneecosim.fmus.build as fb
 from kneecosim.fmus.codegen import c_double, dense_column_function
@@ -624,19 +624,16 @@ def test_compile_error_reports_the_compilers_message(tmp_path: Path) -> None:
     assert "undeclared_thing" in str(exc.value)
 
 
-def test_build_all_uses_the_registry_and_names_failing_models(tmp_path: Path, monkeypatch) -> None:
-    monkeypatch.setattr(fb, "MODELS", {"decay": "fmu_test_models:decay_spec"})
-    paths = fb.build_all(tmp_path)
+def test_build_all_builds_the_given_models_and_names_failing_ones(tmp_path: Path) -> None:
+    paths = fb.build_all(tmp_path, {"decay": decay_spec})
     assert paths == {"decay": tmp_path / "decay.fmu"} and validate_fmu(str(paths["decay"])) == []
 
-    monkeypatch.setattr(fb, "MODELS", {"broken": "fmu_test_models:broken_factory"})
+    broken = {"broken": broken_factory}
     with pytest.raises(fb.FMUBuildError, match=r"model 'broken'.*on purpose"):
-        fb.build_all(tmp_path)
+        fb.build_all(tmp_path, broken)
     with pytest.raises(fb.FMUBuildError, match=r"unknown model 'nope'.*broken"):
-        fb.build_all(tmp_path, ["nope"])
-    monkeypatch.setattr(fb, "MODELS", {"other": "fmu_test_models:decay_spec"})
+        fb.build_all(tmp_path, broken, ["nope"])
     with pytest.raises(fb.FMUBuildError, match="names must match"):
-        fb.build_all(tmp_path)
-    monkeypatch.setattr(fb, "MODELS", {"bad": "no_colon_here"})
-    with pytest.raises(fb.FMUBuildError, match="module:function"):
-        fb.build_all(tmp_path)
+        fb.build_all(tmp_path, {"other": decay_spec})
+    with pytest.raises(fb.FMUBuildError, match="not a ModelSpec"):
+        fb.build_all(tmp_path, {"decay": lambda: "a string"})

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from kneecosim.models.gait_reference import knee_trajectory
-from kneecosim.tuner.fsm import STE, STF, SWE, SWF, FSMThresholds, ProsthesisController
+from kneecosim.models.phases import STE, STF, SWE, SWF
+from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceTable, nominal_impedance
 
 

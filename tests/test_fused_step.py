@@ -23,10 +23,10 @@ import kneecosim.fmus.build as fb
 from kneecosim.cosim.component import ComponentError
 from kneecosim.cosim.fmu_component import FMUComponent
 from kneecosim.cosim.master import Execution
-from kneecosim.cosim.prosthesis_system import build_prosthesis_system
 from kneecosim.cosim.recorder import Recorder
-from kneecosim.cosim.walk import RECORDED
+from kneecosim.prosthesis_system import build_prosthesis_system
 from kneecosim.tuner.fsm import ProsthesisController
+from kneecosim.walk import RECORDED
 
 H = 1e-3
 

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kneecosim.cosim.walk import walk, write_walk
+from kneecosim.walk import walk, write_walk
 
 WALK_S = 5.0
 
@@ -129,8 +129,8 @@ def test_emulator_killed_mid_walk_faults_to_zero_torque_and_keeps_the_record(fmu
 
 @pytest.mark.timeout(90)
 def test_tuning_trial_over_udp_keeps_its_counters_in_the_trial_file(fmu_dir, tmp_path):
-    from kneecosim.cosim.batch import read_trial, write_trial
-    from kneecosim.tuner.trial import run_trial
+    from kneecosim.batch import read_trial, write_trial
+    from kneecosim.trial import run_trial
     from kneecosim.tuner.tuning import Policy, TuningConfig
 
     emu = Emulator(fmu_dir / "actuator.fmu")

@@ -11,10 +11,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from kneecosim.batch import read_trial, trial_path
 from kneecosim.cli import main
-from kneecosim.cosim.batch import read_trial, trial_path
 from kneecosim.cosim.goniometer import GoniometerSettings
-from kneecosim.tuner.human_mode import (
+from kneecosim.human_mode import (
     DEFAULT_SPEED_M_S,
     HUMAN_TUNING,
     GoniometerIntact,
@@ -22,9 +22,10 @@ from kneecosim.tuner.human_mode import (
     subject_speed,
     treadmill_parameters,
 )
-from kneecosim.tuner.impedance import PHASES, nominal_impedance
-from kneecosim.tuner.report_human import error_table, profile_blocks
-from kneecosim.tuner.trial import GaitCycles, TrialResult, knee_cycles
+from kneecosim.models.phases import PHASES
+from kneecosim.report_human import error_table, profile_blocks
+from kneecosim.trial import GaitCycles, TrialResult, knee_cycles
+from kneecosim.tuner.impedance import nominal_impedance
 from kneecosim.tuner.tuning import Policy
 
 

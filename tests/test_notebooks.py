@@ -28,8 +28,8 @@ import pytest
 from nbclient import NotebookClient
 
 from kneecosim.models.actuator import ActuatorParams, current_loop_margins
-from kneecosim.tuner.report import compute_headline, format_table, load_batch
-from kneecosim.tuner.trial import TrialResult, summarize
+from kneecosim.report import compute_headline, format_table, load_batch
+from kneecosim.trial import TrialResult, summarize
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = ROOT / "notebooks"
@@ -174,7 +174,7 @@ def test_saturation_notebook_over_the_normative_gait(kernel: str, fmu_dir: Path,
 
 def test_saturation_notebook_over_a_walk(kernel: str, fmu_dir: Path, tmp_path: Path) -> None:
     """A `kneecosim walk` time series (here one second of walking): phases from the FSM's column."""
-    from kneecosim.cosim.walk import walk, write_walk
+    from kneecosim.walk import walk, write_walk
 
     files = write_walk(walk(fmu_dir, 1, max_time=1.0), tmp_path / "walk")
     ts = pd.read_parquet(files["timeseries"])
@@ -194,7 +194,7 @@ def test_saturation_notebook_over_a_walk(kernel: str, fmu_dir: Path, tmp_path: P
 @pytest.fixture
 def batch_dir(tmp_path: Path) -> Path:
     """Five trials (failed, converged ×3, errored without updates; test_report.py's errors) whose impedances
-    move with k, each with the summary row a real trial gets (``kneecosim.tuner.trial.summarize``)."""
+    move with k, each with the summary row a real trial gets (``kneecosim.trial.summarize``)."""
     from test_report import make_trial, write_batch
 
     lengths = {0: (25, "failed"), 1: (22, "converged"), 2: (7, "converged"), 3: (0, "errored"), 4: (15, "converged")}
@@ -278,10 +278,10 @@ def co_adaptation_run(kernel: str, fmu_dir: Path, policy_file: Path, tmp_path_fa
 
 
 def test_co_adaptation_notebook_runs_the_human_mode_and_the_comparison(co_adaptation_run, fmu_dir: Path) -> None:
-    from kneecosim.cosim.batch import read_summary, read_trial, trial_path
-    from kneecosim.cosim.walk import walk
+    from kneecosim.batch import read_summary, read_trial, trial_path
     from kneecosim.models.subjects import read_subject, subject_names
-    from kneecosim.tuner.report_human import FIGURE_FILE, REPORT_FILE, error_table
+    from kneecosim.report_human import FIGURE_FILE, REPORT_FILE, error_table
+    from kneecosim.walk import walk
 
     root, nb, probe, elapsed = co_adaptation_run
     assert elapsed < TIME_LIMIT_S
@@ -299,7 +299,7 @@ def test_co_adaptation_notebook_runs_the_human_mode_and_the_comparison(co_adapta
     assert probe["subjects"]["AB1"]["adaptation max [deg]"] == pytest.approx(np.degrees(ab1["adapt_max"]))
     assert probe["subjects"]["nominal"]["knee θe noise SD [deg]"] == 0.0
 
-    # 2. The notebook's AB1 walk is kneecosim.cosim.walk.walk's (seeded noise: the same numbers), and the law
+    # 2. The notebook's AB1 walk is kneecosim.walk.walk's (seeded noise: the same numbers), and the law
     # moved AB1's offset up, AB2's down, and the walk without it not at all.
     w = walk(fmu_dir, cycles=30, walker_parameters=dict(ab1))
     mine = pd.DataFrame(probe["walks"]["AB1"])

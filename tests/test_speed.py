@@ -5,7 +5,7 @@
   Jacobi, multi-rate, with held inputs: bit-identical trajectories, the same step calls;
 - the precomputed observer schedule: the same sample points and call order as checking every observer
   at every step, observers added during a run included;
-- the recorder's ``take`` and the walk's :class:`kneecosim.cosim.walk.HeelStrikeStop` against their plain forms;
+- the recorder's ``take`` and the walk's :class:`kneecosim.walk.HeelStrikeStop` against their plain forms;
 - the controller's compensation through casadi's function buffer against the plain ``Function`` call.
 """
 
@@ -22,8 +22,8 @@ from kneecosim.cosim.master import Execution
 from kneecosim.cosim.python_component import FunctionComponent, PythonComponent
 from kneecosim.cosim.recorder import Recorder
 from kneecosim.cosim.system import System
-from kneecosim.cosim.walk import HeelStrikeStop
 from kneecosim.tuner.fsm import ActuatorCompensation
+from kneecosim.walk import HeelStrikeStop
 
 H = 1e-3
 
@@ -247,7 +247,7 @@ def test_heel_strike_stop_decides_as_the_plain_closure_did() -> None:
         r = ex.run_until(1.0, stop=make_stop(ex, ctrl))
         return r.time, r.reason
 
-    def closure(ex: Execution, controller: _Phases, cycles: int):  # kneecosim.cosim.walk's stop before HeelStrikeStop
+    def closure(ex: Execution, controller: _Phases, cycles: int):  # kneecosim.walk's stop before HeelStrikeStop
         strikes = 0
         last_phase = [int(controller.phase)]
 

@@ -13,12 +13,12 @@ import math
 import numpy as np
 import pytest
 
-from kneecosim.cosim.walk import walk, walker_mass
 from kneecosim.models import subjects
 from kneecosim.models.human_controller import PARAMETERS
+from kneecosim.models.phases import PHASES
 from kneecosim.models.subjects import read_subject, similarity_factor, subject_names, unit_dimension
 from kneecosim.tuner.features import heel_strike_times
-from kneecosim.tuner.impedance import PHASES
+from kneecosim.walk import walk, walker_mass
 
 DEFAULTS = {p.name: p.default for p in PARAMETERS}
 SETTLE = 10  # cycles of start-up transient left out of the statistics

@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+from kneecosim.models.phases import PHASES
 from kneecosim.tuner.features import CycleFeatures
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceTable, nominal_impedance
 from kneecosim.tuner.tuning import OnlineTuner, Policy, TuningConfig
@@ -86,7 +87,7 @@ def test_records_follow_the_impedance_arithmetic():
     before = tuner.impedance.values.copy()
     after = tuner.update(*plant.features(tuner.impedance)).values
     rows = tuner.records
-    assert [r.phase for r in rows] == ["STF", "STE", "SWF", "SWE"]
+    assert [r.phase for r in rows] == list(PHASES)
     for i, r in enumerate(rows):
         assert r.K == pytest.approx(before[i, 0]) and r.theta_e == pytest.approx(math.degrees(before[i, 2]))
         assert after[i, 0] == pytest.approx(r.K + r.dK)
@@ -153,7 +154,7 @@ def test_bad_config_is_refused(kwargs, match):
 
 
 def test_sensitivity_estimate_recovers_the_plant_and_its_policy_converges():
-    from kneecosim.tuner.training import estimate_sensitivity, gauss_newton_policy
+    from kneecosim.training import estimate_sensitivity, gauss_newton_policy
 
     plant = LinearPlant()
 

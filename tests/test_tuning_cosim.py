@@ -8,9 +8,10 @@ import pandas as pd
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from kneecosim.tuner.env import TuningEnv
-from kneecosim.tuner.impedance import DEFAULT_BOUNDS, PHASES
-from kneecosim.tuner.trial import run_trial
+from kneecosim.env import TuningEnv
+from kneecosim.models.phases import PHASES
+from kneecosim.trial import run_trial
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS
 from kneecosim.tuner.tuning import Policy, TuningConfig
 
 
@@ -102,8 +103,8 @@ def test_an_agent_through_the_environment_is_the_same_trial_as_in_the_trial_loop
     :func:`run_trial` (what ``kneecosim compare`` runs) give the same trial, update for update."""
     import pandas as pd
 
+    from kneecosim.trial import perturbed_impedance
     from kneecosim.tuner.agents import AgentRule, LinearAgent, agent_action
-    from kneecosim.tuner.trial import perturbed_impedance
 
     agent = LinearAgent(policy)
     table = perturbed_impedance(4)

@@ -36,9 +36,9 @@ from kneecosim.cosim.python_component import FunctionComponent
 from kneecosim.cosim.recorder import Recorder
 from kneecosim.cosim.system import System
 from kneecosim.models.human_controller import PARAMETERS
-from kneecosim.models.integration_study import dropped_start
 from kneecosim.models.multibody import GRF_NAMES, WALKER_OSIM, load_walker
 from kneecosim.models.walker import INTERNAL_STEP
+from kneecosim.tools.integration_study import dropped_start
 
 ROOT = Path(__file__).resolve().parents[1]
 OPENSIM_SIDE = ROOT / "benchmarks" / "opensim_side.py"

@@ -18,7 +18,9 @@ import numpy as np
 import pytest
 
 from kneecosim.models import build_walker_osim as gen
-from kneecosim.models.integration_study import (
+from kneecosim.models.multibody import BodyEquations, bind, body_parameters, build_equations, load_walker
+from kneecosim.models.osim import OsimError, read_osim
+from kneecosim.tools.integration_study import (
     SHORT_HORIZON,
     dropped_start,
     integrate_fixed,
@@ -26,8 +28,6 @@ from kneecosim.models.integration_study import (
     reference,
     time_per_step,
 )
-from kneecosim.models.multibody import BodyEquations, bind, body_parameters, build_equations, load_walker
-from kneecosim.models.osim import OsimError, read_osim
 
 ROOT = Path(__file__).resolve().parents[1]
 ORACLE = ROOT / "tests" / "opensim_oracle.py"

@@ -10,10 +10,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kneecosim.cosim.walk import walk
-from kneecosim.tuner.fsm import STE, STF, SWE, SWF
-from kneecosim.tuner.impedance import PHASES
-from kneecosim.tuner.trial import perturbed_impedance
+from kneecosim.models.phases import PHASES, STE, STF, SWE, SWF
+from kneecosim.trial import perturbed_impedance
+from kneecosim.walk import walk
 
 
 @pytest.fixture(scope="module")
@@ -65,16 +64,16 @@ def test_robust_to_a_badly_tuned_prosthesis(fmu_dir):
 
 
 def test_gait_search_lean_loop_is_the_masters_walk_and_scores_its_knee_cycles(fmu_dir):
-    """kneecosim.models.gait_search keeps its own loop (FMU instances reused over a search's walks): with the actuator
+    """kneecosim.tools.gait_search keeps its own loop (FMU instances reused over a search's walks): with the actuator
     it must record the standard system's walk sample for sample (the controller started in the phase the
     walker's start gives, as the loop does), intact FSM observer included, and its metrics must be the
-    features of kneecosim.tuner.trial.knee_cycles, the tuner's and kneecosim walk's segmentation."""
+    features of kneecosim.trial.knee_cycles, the tuner's and kneecosim walk's segmentation."""
     from kneecosim.cosim.master import Execution
-    from kneecosim.cosim.prosthesis_system import build_prosthesis_system
     from kneecosim.cosim.recorder import Recorder
-    from kneecosim.models.gait_search import GaitRunner, metrics
+    from kneecosim.prosthesis_system import build_prosthesis_system
+    from kneecosim.tools.gait_search import GaitRunner, metrics
+    from kneecosim.trial import SIGNALS, knee_cycles
     from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
-    from kneecosim.tuner.trial import SIGNALS, knee_cycles
 
     table = perturbed_impedance(4)
     runner = GaitRunner(fmu_dir, actuator=True, build=False)

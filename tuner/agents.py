@@ -1,13 +1,13 @@
-"""Gymnasium agents as tuners: any agent of :class:`kneecosim.tuner.env.TuningEnv` runs in the benchmark.
+"""Gymnasium agents as tuners: any agent of :class:`kneecosim.env.TuningEnv` runs in the benchmark.
 
 An agent is an object with ``predict(obs) -> action`` (Stable-Baselines3's ``predict`` returns
 ``(action, state)``; the first element is taken) or a plain callable ``obs -> action``. It sees what it
-sees in :class:`kneecosim.tuner.env.TuningEnv`: the observation ``(4, 2)`` float32 ``[ΔP (deg), ΔD (%)]`` per
+sees in :class:`kneecosim.env.TuningEnv`: the observation ``(4, 2)`` float32 ``[ΔP (deg), ΔD (%)]`` per
 phase, and answers an action of the environment's action space ``(4, 3)`` ``[ΔK (N·m/rad),
 ΔB (N·m·s/rad), Δθe (deg)]``, clipped to that space. :class:`AgentRule` makes it a
 :class:`kneecosim.tuner.tuning.DecisionRule`, so that in the benchmark it runs the very trials the other tuners
 run (same initial impedances, subjects, trust region, bounds and convergence test). Driven through
-:class:`kneecosim.tuner.env.TuningEnv` instead (``reset(options={"initial": table})``, then ``step``), the same
+:class:`kneecosim.env.TuningEnv` instead (``reset(options={"initial": table})``, then ``step``), the same
 agent gets the same trial, update for update (``tests/test_tuning_cosim.py``).
 
 Built in: :class:`LinearAgent`, the transferred initial policy frozen (``u = G x`` per phase, no
@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from kneecosim.tuner.env import ACTION_HIGH, ACTION_LOW
 from kneecosim.tuner.impedance import ImpedanceTable
+from kneecosim.tuner.spaces import ACTION_HIGH, ACTION_LOW
 from kneecosim.tuner.tuning import Policy, Transition
 
 

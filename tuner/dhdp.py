@@ -45,8 +45,9 @@ from typing import Any
 
 import numpy as np
 
-from kneecosim.tuner.impedance import PHASES, ImpedanceTable
-from kneecosim.tuner.jsonfiles import read_json, write_json_atomic
+from kneecosim.files import read_json, write_json_atomic
+from kneecosim.models.phases import PHASES
+from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.tuning import N_ACTION, N_STATE, Policy, Transition, TuningConfig, nominal_scale, trust_region
 
 Params = dict[str, np.ndarray]

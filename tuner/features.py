@@ -54,7 +54,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-PHASES = ("STF", "STE", "SWF", "SWE")
 _IS_PEAK = np.array([True, False, True, False])  # max for the flexion phases, min for the extension ones
 _MIN_CYCLE_SAMPLES = 8
 

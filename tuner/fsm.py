@@ -20,14 +20,14 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
+from kneecosim.models.phases import STE, STF, SWE, SWF
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable, nominal_impedance
 
 log = logging.getLogger(__name__)
-
-STF, STE, SWF, SWE = range(4)
 
 
 @dataclass(frozen=True)
@@ -49,6 +49,29 @@ class FSMThresholds:
                 f"FSM thresholds: load_swing ({self.load_swing} N) must be below grf_on ({self.grf_on} N) "
                 "for the heel-strike/toe-off hysteresis"
             )
+
+
+NEXT_PHASE = (STE, SWF, SWE, STF)
+"""The phase that follows each phase (by index)."""
+Condition = TypeVar("Condition", bool, np.ndarray)
+
+
+def leaves(phase: int, knee_velocity: Condition | float, load: Condition | float, thresholds: FSMThresholds,
+           settled: Condition | bool = True) -> Condition:
+    """The FSM's transition rule: whether ``phase`` ends now, at knee velocity [rad/s] and load [N].
+
+    ``settled``: whether the phase has lasted ``t_min_phase`` (the velocity test of STF and SWF and the
+    heel strike wait for it; the unloading tests do not). Works on scalars (the controller's tick) and on
+    index-aligned arrays (:func:`refine_phase`)."""
+    th = thresholds
+    extending = (knee_velocity < -th.knee_vel_threshold) & settled
+    if phase == STF:
+        return extending | (load < th.load_swing)
+    if phase == STE:
+        return load < th.load_swing
+    if phase == SWF:
+        return extending
+    return (load > th.grf_on) & settled
 
 
 class ActuatorCompensation:
@@ -182,19 +205,9 @@ class ProsthesisController:
 
     def step(self, t: float, h: float) -> None:
         theta, omega, load = self._u
-        th = self.thresholds
-        ph, tp = self.phase, self.t_phase
-        extending = omega < -th.knee_vel_threshold and tp >= th.t_min_phase
-        if ph == STF:
-            nxt = STE if (extending or load < th.load_swing) else STF
-        elif ph == STE:
-            nxt = SWF if load < th.load_swing else STE
-        elif ph == SWF:
-            nxt = SWE if extending else SWF
-        else:
-            nxt = STF if (load > th.grf_on and tp >= th.t_min_phase) else SWE
-        if nxt != ph:
-            self.phase, self.t_phase = nxt, 0.0
+        ph = self.phase
+        if leaves(ph, omega, load, self.thresholds, self.t_phase >= self.thresholds.t_min_phase):
+            self.phase, self.t_phase = NEXT_PHASE[ph], 0.0
         self.t_phase += h
         k, b, theta_e = self._table[self.phase]
         self._y[0] = -(k * (theta - theta_e) + b * omega)
@@ -218,19 +231,13 @@ def refine_phase(
     tick, up to ``ticks`` samples (one controller period) after the event that caused it. For the
     phase *durations* the tuner compares, that 10 ms quantisation is most of the 2 % tolerance, so the
     transition is dated at the earliest of the preceding ``ticks`` samples from which the transition
-    condition held without interruption (the same rules as :meth:`ProsthesisController.step`). Applied
+    condition held without interruption (:func:`leaves`, the rule of :meth:`ProsthesisController.step`). Applied
     to both knees, it keeps their durations comparable. Arrays are index-aligned samples [rad/s, N].
     """
     phase = np.asarray(phase).astype(int).copy()
     w = np.asarray(knee_velocity, dtype=float)
     f = np.asarray(load, dtype=float)
-    th = thresholds
-    holds = {
-        STE: (w < -th.knee_vel_threshold) | (f < th.load_swing),
-        SWF: f < th.load_swing,
-        SWE: w < -th.knee_vel_threshold,
-        STF: f > th.grf_on,
-    }
+    holds = {NEXT_PHASE[ph]: leaves(ph, w, f, thresholds) for ph in (STF, STE, SWF, SWE)}
     changes = np.flatnonzero(phase[1:] != phase[:-1]) + 1
     for j in changes:
         cond = holds[phase[j]]

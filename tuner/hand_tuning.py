@@ -32,7 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kneecosim.tuner.impedance import DEFAULT_BOUNDS, PHASES, ImpedanceBounds, ImpedanceTable, nominal_impedance
+from kneecosim.models.phases import PHASES
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable, nominal_impedance
 from kneecosim.tuner.tuning import N_ACTION, Transition, TuningConfig
 
 K, B, THETA = 0, 1, 2

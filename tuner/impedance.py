@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from kneecosim.tuner.jsonfiles import read_json, write_json_atomic
+from kneecosim.files import read_json, write_json_atomic
+from kneecosim.models.phases import PHASES
 
-PHASES = ("STF", "STE", "SWF", "SWE")
 COLUMNS = ("K", "B", "theta_e")
 
 

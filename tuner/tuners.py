@@ -1,9 +1,9 @@
 """The benchmark's tuners by name, each a :data:`kneecosim.tuner.tuning.RuleFactory` for
-:func:`kneecosim.tuner.trial.run_trial`.
+:func:`kneecosim.trial.run_trial`.
 
 - ``policy-iteration``: the paper's online approximate policy iteration from the transferred policy;
 - ``dhdp``: direct heuristic dynamic programming (:mod:`kneecosim.tuner.dhdp`) from networks pretrained on the
-  training subject (:mod:`kneecosim.tuner.dhdp_training`; the fair counterpart of the transferred policy);
+  training subject (:mod:`kneecosim.dhdp_training`; the fair counterpart of the transferred policy);
 - ``dhdp-scratch``: dHDP from random networks (the papers' start);
 - ``hand-tuning``: a clinician's proportional rules (:mod:`kneecosim.tuner.hand_tuning`);
 - ``linear-agent``: the transferred policy frozen, as a Gymnasium agent (:mod:`kneecosim.tuner.agents`);

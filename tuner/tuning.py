@@ -32,9 +32,10 @@ from typing import Protocol
 
 import numpy as np
 
+from kneecosim.files import read_json, write_json_atomic
+from kneecosim.models.phases import PHASES
 from kneecosim.tuner.features import CycleFeatures, TargetFilter, feature_errors
-from kneecosim.tuner.impedance import DEFAULT_BOUNDS, PHASES, ImpedanceBounds, ImpedanceTable, nominal_impedance
-from kneecosim.tuner.jsonfiles import read_json, write_json_atomic
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable, nominal_impedance
 from kneecosim.tuner.policy_iteration import PolicyIteration
 
 N_STATE, N_ACTION = 2, 3

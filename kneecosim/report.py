@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
-import tempfile
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -34,9 +32,10 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from kneecosim.cosim.batch import STATUSES, TrialFileError, read_batch_config, read_summary, read_trial, trial_path
-from kneecosim.tuner.impedance import PHASES
-from kneecosim.tuner.trial import TrialResult
+from kneecosim.batch import STATUSES, TrialFileError, read_batch_config, read_summary, read_trial, trial_path
+from kneecosim.files import save_figure, write_text_atomic
+from kneecosim.models.phases import PHASES
+from kneecosim.trial import TrialResult
 from kneecosim.tuner.tuning import TuningConfig
 
 WINDOW = 10
@@ -189,23 +188,6 @@ def headline_table(batch_dir: Path | str) -> str:
 
 # ---------------------------------------------------------------------------------------- figures
 
-def save_figure(fig, path: Path) -> Path:
-    """Save a figure atomically (temp file + rename; the folder made if needed): a reader never sees half
-    a PNG."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, format="png", dpi=120)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
 def figure_rmse(h: Headline, path: Path, paper: Headline = PAPER) -> Path:
     """Fig. A: initial and final RMSE per phase, peak [deg] and duration [%], bars; the paper as marks."""
     from matplotlib.figure import Figure
@@ -354,20 +336,6 @@ def _write_report(batch: Batch) -> tuple[Path, Headline]:
         f"![knee profiles]({FIGURES['profiles']})", "",
     ])
     return write_text_atomic(path / REPORT_FILE, text), h
-
-
-def write_text_atomic(path: Path, text: str) -> Path:
-    """Write ``text`` (UTF-8) to ``path`` atomically (temp file + rename), readable by all."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def add_report_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:

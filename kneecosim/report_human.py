@@ -23,12 +23,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from kneecosim.cosim.batch import read_batch_config, read_summary, read_trial, trial_path
-from kneecosim.tuner.human_mode import PROTOCOL_FILE
-from kneecosim.tuner.impedance import PHASES
-from kneecosim.tuner.jsonfiles import read_json
-from kneecosim.tuner.report import WINDOW, empty_panel, first_last, rms, save_figure, write_text_atomic
-from kneecosim.tuner.trial import TrialResult
+from kneecosim.batch import read_batch_config, read_summary, read_trial, trial_path
+from kneecosim.files import read_json, save_figure, write_text_atomic
+from kneecosim.human_mode import PROTOCOL_FILE
+from kneecosim.models.phases import PHASES
+from kneecosim.report import WINDOW, empty_panel, first_last, rms
+from kneecosim.trial import TrialResult
 from kneecosim.tuner.tuning import TuningConfig
 
 FIGURE_FILE = "fig_human.png"

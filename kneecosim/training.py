@@ -20,12 +20,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
-from kneecosim.tuner.impedance import PHASES, ImpedanceTable, nominal_impedance
+from kneecosim.models.phases import PHASES
+from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
 from kneecosim.tuner.policy_iteration import evaluate, improve, n_weights
 from kneecosim.tuner.tuning import Policy, TuningConfig
 
 if TYPE_CHECKING:
-    from kneecosim.tuner.trial import TrialResult
+    from kneecosim.trial import TrialResult
 
 Measure = Callable[[ImpedanceTable], np.ndarray]
 """``measure(table) -> (4, 2)`` array of the prosthesis features per phase: peak [deg], duration [% of cycle]."""
@@ -89,7 +90,7 @@ def gauss_newton_policy(J: np.ndarray, alpha: float = 0.5, scale: np.ndarray | N
 def walk_features(fmu_dir: Path, cycles: int = 6, walker_parameters: dict[str, float] | None = None) -> Measure:
     """A :data:`Measure` from walks of the co-simulation: mean prosthesis features over ``cycles``
     cycles after a warm-up, duration in percent of each cycle."""
-    from kneecosim.tuner.trial import GaitCycles
+    from kneecosim.trial import GaitCycles
 
     def measure(table: ImpedanceTable) -> np.ndarray:
         g = GaitCycles(fmu_dir, table, walker_parameters=walker_parameters)
@@ -167,7 +168,7 @@ def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] |
     3. Keep the round's policy whose trials converged most often (then fastest): an improvement step
        on noisy data is accepted only when it does better on the training subject.
     """
-    from kneecosim.tuner.trial import run_trial
+    from kneecosim.trial import run_trial
 
     fmu_dir = Path(fmu_dir)
     J = estimate_sensitivity(walk_features(fmu_dir, cycles, walker_parameters))

@@ -1,7 +1,7 @@
 """The training session of dHDP on the training subject: its networks' fair start.
 
 Policy iteration starts every evaluation trial from a policy learnt in a training session on another
-subject (:func:`kneecosim.tuner.training.train_policy`, ``models/subjects/transfer.toml``). dHDP gets the same
+subject (:func:`kneecosim.training.train_policy`, ``models/subjects/transfer.toml``). dHDP gets the same
 privilege here, on the same subject and only on it:
 
 1. **Actor by behaviour cloning** of that transferred policy (:func:`kneecosim.tuner.dhdp.behaviour_clone`): per
@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from kneecosim.models.subjects import TRAINING_SUBJECT, training_subject
+from kneecosim.trial import TrialResult, run_trial
 from kneecosim.tuner.dhdp import DHDPConfig, DHDPNetworks, DHDPRule, behaviour_clone, init_params
-from kneecosim.tuner.trial import TrialResult, run_trial
 from kneecosim.tuner.tuning import N_ACTION, N_STATE, Policy, TuningConfig
 
 PRETRAINED_CONFIG = DHDPConfig(hidden=12, alpha=0.8, lr_actor=0.003, lr_critic=0.01, state_scale=(10.0, 10.0))
@@ -86,7 +86,7 @@ def session_trial(fmu_dir: Path, networks: DHDPNetworks, seed: int, tuning: Tuni
                   dhdp: DHDPConfig | None = None, spread: float = 0.2) -> tuple[TrialResult, DHDPNetworks]:
     """One tuning trial on the training subject from ``networks`` (settings ``dhdp``, default theirs);
     the trial's result and the networks it ended with."""
-    from kneecosim.tuner.trial import perturbed_impedance
+    from kneecosim.trial import perturbed_impedance
 
     rules: list[DHDPRule] = []
 

@@ -5,8 +5,8 @@ paper's tuner sees them (errors against the filtered intact target). Action: the
 ``u = [ΔK (N·m/rad), ΔB (N·m·s/rad), Δθe (deg)]``, shape (4, 3). Reward: ``−Σ_phases U(x, u)`` with the
 paper's quadratic cost of the observed state and the action as applied.
 
-The episode is :func:`kneecosim.tuner.trial.run_trial`'s trial with the agent in place of the decision rule: the
-same co-simulation (:class:`kneecosim.tuner.trial.GaitCycles`, ``cycles_per_update`` cycles per update) and the
+The episode is :func:`kneecosim.trial.run_trial`'s trial with the agent in place of the decision rule: the
+same co-simulation (:class:`kneecosim.trial.GaitCycles`, ``cycles_per_update`` cycles per update) and the
 same bookkeeping (:class:`kneecosim.tuner.tuning.OnlineTuner`: target filter, the per-update trust region, the
 FSM's safe bounds, the update records, the convergence and failure tests), so an agent driven through
 ``reset``/``step`` sees exactly what a tuner of ``kneecosim compare`` sees and gets the same numbers.
@@ -25,24 +25,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from kneecosim.fmus.locations import DEFAULT_FMU_DIR
+from kneecosim.trial import GaitCycles, Unpaired, WalkerFell, perturbed_impedance
 from kneecosim.tuner.impedance import ImpedanceTable
-from kneecosim.tuner.trial import GaitCycles, Unpaired, WalkerFell, perturbed_impedance
+from kneecosim.tuner.spaces import action_space, observation_space
 from kneecosim.tuner.tuning import OnlineTuner, Transition, TuningConfig
-
-ACTION_LOW = np.array([-100.0, -2.0, -10.0], dtype=np.float32)
-"""Per phase, the smallest action ``[ΔK (N·m/rad), ΔB (N·m·s/rad), Δθe (deg)]`` of the action space."""
-ACTION_HIGH = -ACTION_LOW
-
-
-def observation_space() -> gym.spaces.Box:
-    """The observation space: per phase ``[ΔP (deg), ΔD (%)]``, shape (4, 2), float32."""
-    big = np.float32(1e3)
-    return gym.spaces.Box(-big, big, shape=(4, 2), dtype=np.float32)
-
-
-def action_space() -> gym.spaces.Box:
-    """The action space: per phase ``[ΔK, ΔB, Δθe (deg)]``, shape (4, 3), float32."""
-    return gym.spaces.Box(low=np.tile(ACTION_LOW, (4, 1)), high=np.tile(ACTION_HIGH, (4, 1)), dtype=np.float32)
 
 
 class _AgentActs:
@@ -57,7 +44,7 @@ class TuningEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, fmu_dir: Path | str = "build/fmus", config: TuningConfig | None = None,
+    def __init__(self, fmu_dir: Path | str = DEFAULT_FMU_DIR, config: TuningConfig | None = None,
                  walker_parameters: dict[str, float] | None = None, spread: float = 0.2, *,
                  intact=None) -> None:
         if not (0.0 <= spread < 1.0):
@@ -67,7 +54,7 @@ class TuningEnv(gym.Env):
         self.walker_parameters = walker_parameters
         self.spread = spread
         self.intact = intact
-        """How the intact knee is measured (:class:`kneecosim.tuner.trial.IntactMeasurement`; None: the
+        """How the intact knee is measured (:class:`kneecosim.trial.IntactMeasurement`; None: the
         simulation's)."""
         self.observation_space = observation_space()
         self.action_space = action_space()

@@ -14,12 +14,14 @@ import numpy as np
 import pandas as pd
 
 from kneecosim.cosim.master import Execution
-from kneecosim.cosim.prosthesis_system import BASE_STEP, build_prosthesis_system
-from kneecosim.cosim.recorder import Recorder, write_parquet_atomic
+from kneecosim.cosim.recorder import Recorder
+from kneecosim.files import save_figure, write_json_atomic, write_parquet_atomic
+from kneecosim.models.phases import PHASES
+from kneecosim.prosthesis_system import BASE_STEP, build_prosthesis_system
+from kneecosim.trial import knee_cycles
 from kneecosim.tuner.features import pair_cycles
 from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
-from kneecosim.tuner.impedance import PHASES, ImpedanceTable, nominal_impedance
-from kneecosim.tuner.trial import knee_cycles
+from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
 
 GRAVITY = 9.81
 RECORDED = (
@@ -48,7 +50,7 @@ def gait_table(ts: pd.DataFrame, body_mass: float, thresholds: FSMThresholds | N
                belt_speed: float = 0.0) -> pd.DataFrame:
     """One row per complete prosthesis gait cycle: timing, speed, cadence, stride length, both knees'
     feature angles [deg] and phase durations [s] (segmented as the tuner segments them:
-    :func:`kneecosim.tuner.trial.knee_cycles`), and the peak vertical foot force [body weights]. Speed and stride
+    :func:`kneecosim.trial.knee_cycles`), and the peak vertical foot force [body weights]. Speed and stride
     are over the ground surface: on a treadmill the belt's travel (``belt_speed`` [m/s]) is added."""
     t = ts["time"].to_numpy()
     pros, intact = knee_cycles({c: ts[c].to_numpy() for c in ts.columns}, thresholds or FSMThresholds())
@@ -177,8 +179,6 @@ def plot_knee_profiles(ts: pd.DataFrame, gait: pd.DataFrame, path: Path) -> Path
         ax.text(0.5, 0.5, "no complete gait cycle", ha="center", va="center", transform=ax.transAxes)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    from kneecosim.tuner.report import save_figure
-
     try:
         return save_figure(fig, Path(path))
     finally:
@@ -189,12 +189,10 @@ def write_walk(result: WalkResult, out_dir: Path) -> dict[str, Path]:
     """Write the three files of a walk into ``out_dir``; returns their paths."""
     out_dir = Path(out_dir)
     paths = {
-        "timeseries": write_parquet_atomic(result.timeseries, out_dir / "timeseries.parquet"),
-        "gait": write_parquet_atomic(result.gait, out_dir / "gait.parquet"),
+        "timeseries": write_parquet_atomic(out_dir / "timeseries.parquet", result.timeseries),
+        "gait": write_parquet_atomic(out_dir / "gait.parquet", result.gait),
         "knee_profiles": plot_knee_profiles(result.timeseries, result.gait, out_dir / "knee_profiles.png"),
     }
     if result.hardware is not None:
-        from kneecosim.tuner.jsonfiles import write_json_atomic
-
         paths["hardware"] = write_json_atomic(out_dir / "hardware.json", result.hardware)
     return paths

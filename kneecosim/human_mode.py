@@ -1,7 +1,7 @@
 """The human-experiment mode: the paper's protocol with able-bodied subjects (Sections II-C, III-D, IV-B),
 reproduced in the co-simulation.
 
-What changes against the simulation study (:func:`kneecosim.tuner.trial.run_trial` with the defaults), and the
+What changes against the simulation study (:func:`kneecosim.trial.run_trial` with the defaults), and the
 paper's facts each choice mirrors:
 
 - **one impedance update per 4 gait cycles**, the features averaged over them ("in human experiments,
@@ -37,29 +37,26 @@ paper's facts each choice mirrors:
 - **initial policy**: from a training session on a different subject (Section III-D), as in
   simulation (``--policy``, default the trained ``build/policy.json``);
 - **knee profiles of every update**, so that the report can draw the paper's Fig. 4: profiles
-  averaged every 10 updates, light to dark (:mod:`kneecosim.tuner.report_human`).
+  averaged every 10 updates, light to dark (:mod:`kneecosim.report_human`).
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import functools
 import math
-from collections.abc import Callable, Collection, Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from kneecosim.cosim.batch import TrialSpec, load_batch_config, print_update, read_trial, run_batch, trial_path
+from kneecosim.batch import TrialSpec, print_update
 from kneecosim.cosim.goniometer import Goniometer, GoniometerSettings, samples
-from kneecosim.cosim.prosthesis_system import Sensor
+from kneecosim.prosthesis_system import Sensor
+from kneecosim.trial import TrialResult, run_trial
 from kneecosim.tuner.features import CycleFeatures, heel_strike_times, intact_features, toe_off_times
 from kneecosim.tuner.fsm import FSMThresholds
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceTable
-from kneecosim.tuner.jsonfiles import read_json, write_json_atomic
-from kneecosim.tuner.trial import TrialResult, run_trial
 from kneecosim.tuner.tuning import RuleFactory, TuningConfig
 
 HUMAN_TUNING = TuningConfig(tol_peak_deg=2.0, tol_duration_pct=3.0, window=10, required=8, cycles_per_update=4)
@@ -159,7 +156,7 @@ class HumanProtocol:
 
 
 class GoniometerIntact:
-    """The intact knee as the human experiment measures it (:class:`kneecosim.tuner.trial.IntactMeasurement`):
+    """The intact knee as the human experiment measures it (:class:`kneecosim.trial.IntactMeasurement`):
     a goniometer's 100 Hz samples, segmented at the intact foot's heel strikes and toe-offs (its vertical
     ground reaction force at the same 100 Hz, the FSM's thresholds ``grf_on`` and ``load_swing``)."""
 
@@ -196,7 +193,7 @@ class GoniometerIntact:
 
 def human_trial(fmu_dir: Path, spec: TrialSpec, *, protocol: HumanProtocol, verbose: bool = False,
                 rule: RuleFactory | None = None) -> TrialResult:
-    """One human-mode trial for a :class:`kneecosim.cosim.batch.TrialSpec` (a batch's ``trial_fn`` when bound to
+    """One human-mode trial for a :class:`kneecosim.batch.TrialSpec` (a batch's ``trial_fn`` when bound to
     ``protocol`` with :func:`functools.partial`): the goniometer's seed from the trial's, profiles every
     update. ``rule``: another tuner's decision rule (:mod:`kneecosim.tuner.tuners`); None is policy iteration."""
     gonio = dataclasses.replace(protocol.goniometer, seed=spec.seed + GONIOMETER_SEED_OFFSET)
@@ -206,51 +203,3 @@ def human_trial(fmu_dir: Path, spec: TrialSpec, *, protocol: HumanProtocol, verb
                      actuator=spec.actuator, actuator_parameters=dict(spec.actuator_parameters) or None,
                      compensation=spec.compensation, progress=print_update if verbose else None,
                      intact=GoniometerIntact(gonio, smoothing_s=protocol.smoothing_s), profile_every=1, rule=rule)
-
-
-def _check_protocol_file(out_dir: Path, record: dict) -> None:
-    """A folder may only be resumed with the same protocol (the batch's own check covers the rest)."""
-    path = out_dir / PROTOCOL_FILE
-    if path.exists():
-        old = read_json(path, "human protocol file")
-        if old != record:
-            raise ValueError(f"{path} holds another human protocol ({old}); use another folder")
-
-
-def cli_tune_human(args: argparse.Namespace, policy: Callable[[], Path]) -> int:
-    """``kneecosim tune --mode human``: one human-mode trial into a one-trial batch folder ``args.out``,
-    with ``human_protocol.json`` and the Fig. 4 report (:mod:`kneecosim.tuner.report_human`). ``policy`` gives the
-    initial policy's file; it is called once the subject and the treadmill have been checked (it may
-    run a training session)."""
-    from kneecosim.tuner.report_human import human_summary, write_human_report
-
-    speed = subject_speed(args.subject) if args.treadmill_speed is None else args.treadmill_speed
-    fmu_dir = Path(args.fmus)
-    belt = treadmill_parameters(speed, walker_parameter_names(fmu_dir / "walker.fmu"))
-    tuning = HUMAN_TUNING if args.max_updates is None else dataclasses.replace(HUMAN_TUNING,
-                                                                               max_updates=args.max_updates)
-    protocol = HumanProtocol(tuning=tuning, treadmill_speed=speed)
-    config = load_batch_config(None, trials=1, seed=args.seed, policy=policy(), fmu_dir=fmu_dir, spread=protocol.spread,
-                               actuator=args.actuator, initial_impedance=args.initial_impedance, tuning=tuning,
-                               subject=args.subject, walker_parameters=belt)
-    out = Path(args.out)
-    record = protocol.record() | {"subject": args.subject}
-    record = _json_record(record)
-    _check_protocol_file(out, record)
-    trial_fn = functools.partial(human_trial, protocol=protocol, verbose=True)
-    summary = run_batch(out, config, workers=1, trial_fn=trial_fn, progress=False)
-    write_json_atomic(out / PROTOCOL_FILE, record)
-    row = summary.iloc[0]
-    print(f"human mode, subject {args.subject}, treadmill {speed:g} m/s: trial {int(row['trial'])} "
-          f"(seed {int(row['seed'])}): {row['status']} - {row['reason']}")
-    report = write_human_report(out)
-    print(human_summary(read_trial(trial_path(out, int(row["trial"]))), tuning, args.subject))
-    print(f"report: {report}")
-    return 0
-
-
-def _json_record(record: dict) -> dict:
-    """``record`` as it reads back from JSON (tuples as lists), so a stored one compares equal."""
-    import json
-
-    return json.loads(json.dumps(record))

@@ -13,7 +13,7 @@ with each scheme at several steps, against a tight reference (scipy ``solve_ivp`
 rtol 1e-10, on the same CasADi right-hand side; cross-checked with OpenSim by
 ``tests/test_walker_model.py``). It reports the largest error in the joint angles [rad] and the
 pelvis position [m] over the run, and the cost (right-hand-side evaluations and wall time of
-generated C per simulated second). ``python -m kneecosim.models.integration_study [--opensim]`` prints the
+generated C per simulated second). ``python -m kneecosim.tools.integration_study [--opensim]`` prints the
 table that ``models/README.md`` quotes (``--opensim`` adds OpenSim's wall time on the same run).
 """
 

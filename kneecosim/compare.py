@@ -1,16 +1,16 @@
 """A benchmark of tuners (``kneecosim compare``): the same trials run by several tuners.
 
 The set of trials is subjects × seeds: trial ``i`` of every subject starts from the impedance drawn
-by seed ``seed + i`` within ±``spread`` of nominal (:func:`kneecosim.tuner.trial.perturbed_impedance`), so every
+by seed ``seed + i`` within ±``spread`` of nominal (:func:`kneecosim.trial.perturbed_impedance`), so every
 tuner starts every trial from the same table. Each (tuner, subject) pair is a batch folder
-(:func:`kneecosim.cosim.batch.run_batch`) under ``trials/<tuner>/<subject>/`` of the output folder: atomic,
+(:func:`kneecosim.batch.run_batch`) under ``trials/<tuner>/<subject>/`` of the output folder: atomic,
 resumable Parquet trial files, local workers or a Dask cluster; a comparison that stops halfway
-resumes where it stopped. Every tuner runs in the one trial loop (:func:`kneecosim.tuner.trial.run_trial` with
+resumes where it stopped. Every tuner runs in the one trial loop (:func:`kneecosim.trial.run_trial` with
 the tuner's rule, :mod:`kneecosim.tuner.tuners`).
 
 Two protocols (``mode``): ``sim``, the paper's simulation study (one update per gait cycle, 1.5° and
 2 %, the intact knee segmented by the simulation's FSM observer); ``human``, its human-experiment
-protocol (:mod:`kneecosim.tuner.human_mode`: one update per 4 cycles, 2° and 3 %, a goniometer on the intact
+protocol (:mod:`kneecosim.human_mode`: one update per 4 cycles, 2° and 3 %, a goniometer on the intact
 knee, a treadmill at each subject's speed, the human mode's initial tables). Subjects with stride noise
 (AB1, AB2) are meant for the human protocol: their stride-to-stride variability (about 1.5° on the
 intact stance-flexion peak) is the size of the simulation protocol's tolerance on a single cycle.
@@ -44,20 +44,21 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from kneecosim.cosim.batch import (
-    DEFAULT_FMU_DIR,
+from kneecosim.batch import (
     BatchConfig,
     TrialSpec,
-    _write_atomic,
     read_trial,
     run_batch,
     trial_path,
     tuning_trial,
 )
+from kneecosim.files import save_figure, write_parquet_atomic, write_text_atomic
+from kneecosim.fmus.locations import DEFAULT_FMU_DIR
+from kneecosim.models.phases import PHASES
 from kneecosim.models.subjects import TRAINING_SUBJECT, load_subject, read_subject, subject_names, tuning_subjects
+from kneecosim.trial import TrialResult
 from kneecosim.tuner.dhdp import DHDPNetworks
-from kneecosim.tuner.impedance import DEFAULT_BOUNDS, PHASES, nominal_impedance
-from kneecosim.tuner.trial import TrialResult
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, nominal_impedance
 from kneecosim.tuner.tuners import AGENT_PREFIX, BUILT_IN, NEEDS_NETWORKS, check_tuner_name, rule_factory
 from kneecosim.tuner.tuning import Policy, TuningConfig
 
@@ -102,7 +103,7 @@ class ComparisonConfig:
         if self.mode not in MODES:
             raise ValueError(f"comparison mode = {self.mode!r} must be one of {list(MODES)}")
         if self.mode == "human" and self.tuning == TuningConfig():
-            from kneecosim.tuner.human_mode import HUMAN_TUNING
+            from kneecosim.human_mode import HUMAN_TUNING
 
             object.__setattr__(self, "tuning", HUMAN_TUNING)
         if not self.tuners:
@@ -145,10 +146,10 @@ class ComparisonConfig:
                            policy=Path(self.policy), subject=subject, walker_parameters=belt, fmu_dir=self.fmu_dir)
 
     def protocol(self, subject: str):
-        """The human protocol of ``subject`` (:class:`kneecosim.tuner.human_mode.HumanProtocol`; None in ``sim``)."""
+        """The human protocol of ``subject`` (:class:`kneecosim.human_mode.HumanProtocol`; None in ``sim``)."""
         if self.mode != "human":
             return None
-        from kneecosim.tuner.human_mode import HumanProtocol
+        from kneecosim.human_mode import HumanProtocol
 
         return HumanProtocol(tuning=self.tuning, treadmill_speed=read_subject(subject).speed, spread=self.spread)
 
@@ -160,7 +161,7 @@ def comparison_trial(tuner: str, fmu_dir: Path, spec: TrialSpec, dhdp_networks: 
     rule = rule_factory(tuner, spec.policy, dhdp_networks)
     if protocol is None:
         return tuning_trial(fmu_dir, spec, rule=rule)
-    from kneecosim.tuner.human_mode import human_trial
+    from kneecosim.human_mode import human_trial
 
     return human_trial(fmu_dir, spec, protocol=protocol, rule=rule)
 
@@ -255,9 +256,9 @@ def run_comparison(out_dir: Path | str, config: ComparisonConfig, *, workers: in
             for i in range(config.seeds):
                 rows.append(trial_row(tuner, subject, read_trial(trial_path(folder, i))))
     df = comparison_frame(rows)
-    _write_atomic(out_dir / RESULT_FILE, lambda fh: df.to_parquet(fh, index=False))
+    write_parquet_atomic(out_dir / RESULT_FILE, df)
     table = comparison_table(df, config.tuning.max_updates, config)
-    _write_atomic(out_dir / TABLE_FILE, lambda fh: fh.write(table.encode()))
+    write_text_atomic(out_dir / TABLE_FILE, table)
     plot_comparison(df, out_dir / PLOT_FILE)
     return df
 
@@ -357,8 +358,6 @@ def plot_comparison(df: pd.DataFrame, path: Path) -> Path:
     ax2.set_ylabel("success rate [%]")
     ax2.set_title("Converged trials")
     fig.tight_layout()
-    from kneecosim.tuner.report import save_figure
-
     try:
         return save_figure(fig, Path(path))
     finally:

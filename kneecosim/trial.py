@@ -21,11 +21,12 @@ import pandas as pd
 
 from kneecosim.cosim.component import ComponentError
 from kneecosim.cosim.master import Execution
-from kneecosim.cosim.prosthesis_system import BASE_STEP, CONTROLLER_STEP, Sensor, build_prosthesis_system
 from kneecosim.cosim.recorder import Recorder
+from kneecosim.models.phases import PHASES
+from kneecosim.prosthesis_system import BASE_STEP, CONTROLLER_STEP, Sensor, build_prosthesis_system
 from kneecosim.tuner.features import CycleFeatures, pair_cycles, prosthesis_features
 from kneecosim.tuner.fsm import ActuatorCompensation, FSMThresholds, ProsthesisController, refine_phase
-from kneecosim.tuner.impedance import PHASES, ImpedanceTable, nominal_impedance
+from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
 from kneecosim.tuner.tuning import OnlineTuner, Policy, RuleFactory, TuningConfig
 
 SIGNALS = ("walker.knee_r", "walker.knee_l", "walker.knee_r_u", "walker.knee_l_u", "walker.grf_r_y",

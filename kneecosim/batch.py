@@ -21,7 +21,7 @@ The batch folder (DESIGN.md §8):
 Trials run through :mod:`kneecosim.cosim.executors`: local worker processes by default, a Dask cluster given
 its address. The trial function is a parameter (``trial_fn(fmu_dir, spec: TrialSpec) -> TrialResult``,
 a module-level function so that workers can import it); the default, :func:`tuning_trial`, is the
-paper's trial (:func:`kneecosim.tuner.trial.run_trial`). Whatever a trial does — converges, fails, raises,
+paper's trial (:func:`kneecosim.trial.run_trial`). Whatever a trial does — converges, fails, raises,
 returns garbage, kills its worker — it ends as one row with status ``converged``, ``failed`` or
 ``errored`` (with the reason or traceback), and the batch goes on.
 """
@@ -34,9 +34,7 @@ import json
 import logging
 import math
 import os
-import pickle
 import sys
-import tempfile
 import tomllib
 from collections import Counter
 from collections.abc import Callable, Mapping
@@ -47,9 +45,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from kneecosim.cosim.executors import FmuBundle, Job, Outcome, check_scheduler_address, make_executor
-from kneecosim.tuner.impedance import PHASES, ImpedanceTable
-from kneecosim.tuner.trial import TrialResult, perturbed_impedance, run_trial, summarize
+from kneecosim.cosim.executors import FmuBundle, Job, Outcome
+from kneecosim.cosim.resumable import ResultFileError, read_record, run_resumable
+from kneecosim.files import write_atomic, write_parquet_atomic
+from kneecosim.fmus.locations import DEFAULT_FMU_DIR
+from kneecosim.models.phases import PHASES
+from kneecosim.trial import TrialResult, perturbed_impedance, run_trial, summarize
+from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.tuning import Policy, RuleFactory, TuningConfig
 
 log = logging.getLogger("kneecosim.batch")
@@ -65,7 +67,6 @@ SUMMARY_FILE = "summary.parquet"
 TRIALS_DIR = "trials"
 TRIAL_META_KEY = b"kneecosim.trial"
 CONFIG_FORMAT, TRIAL_FORMAT, FORMAT_VERSION = "kneecosim-batch", "kneecosim-trial", 1
-DEFAULT_FMU_DIR = Path("build/fmus")
 CONFIG_KEYS = ("trials", "seed", "spread", "tuning", "policy", "subject", "walker_parameters", "actuator",
                "fmu_dir", "initial_impedance", "actuator_parameters", "compensation")
 TUNING_KEYS = tuple(f.name for f in dataclasses.fields(TuningConfig))
@@ -73,7 +74,7 @@ TUNING_KEYS = tuple(f.name for f in dataclasses.fields(TuningConfig))
 NOT_IDENTITY = ("trials", "fmu_dir", "policy_file")
 
 
-class TrialFileError(ValueError):
+class TrialFileError(ResultFileError):
     """A trial file that cannot be read or is not a kneecosim trial."""
 
 
@@ -249,7 +250,7 @@ class TrialSpec:
 
 
 def tuning_trial(fmu_dir: Path, spec: TrialSpec, *, rule: RuleFactory | None = None, progress=None) -> TrialResult:
-    """The paper's trial (:func:`kneecosim.tuner.trial.run_trial`) for ``spec``: the default trial function.
+    """The paper's trial (:func:`kneecosim.trial.run_trial`) for ``spec``: the default trial function.
     ``rule``: another tuner's decision rule (:mod:`kneecosim.tuner.tuners`) in the same trial."""
     return run_trial(fmu_dir, spec.seed, trial=spec.trial, policy=spec.policy, config=spec.tuning,
                      initial=spec.initial_impedance,
@@ -341,23 +342,6 @@ def _json_safe(obj: Any) -> Any:
     raise TypeError(f"value {obj!r} of type {type(obj).__name__} cannot be stored as JSON")
 
 
-def _write_atomic(path: Path, write: Callable[[Any], None]) -> Path:
-    """Write ``path`` through ``write(binary file)``: temp file in the same folder, fsync, rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            os.fchmod(fh.fileno(), 0o644)  # mkstemp's 0600 would hide results from the rest of the team
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
 # ---------------------------------------------------------------------------------------- trial files
 
 def empty_updates() -> pd.DataFrame:
@@ -434,7 +418,7 @@ def write_trial(path: Path, result: TrialResult) -> Path:
     meta = dict(table.schema.metadata or {})
     meta[TRIAL_META_KEY] = json.dumps(_json_safe(payload), allow_nan=False).encode()
     table = table.replace_schema_metadata(meta)
-    return _write_atomic(Path(path), lambda fh: pq.write_table(table, fh))
+    return write_atomic(path, lambda fh: pq.write_table(table, fh))
 
 
 def _summary_row(row: Mapping[str, Any]) -> dict:
@@ -486,60 +470,38 @@ def summary_frame(rows: list[Mapping[str, Any]]) -> pd.DataFrame:
 def read_batch_config(batch_dir: Path) -> dict | None:
     """The ``config.json`` of a batch folder (None if there is none); an error if it is not one."""
     path = Path(batch_dir) / CONFIG_FILE
-    if not path.exists():
-        return None
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path} is not readable JSON: {exc}") from exc
-    if not isinstance(data, dict) or data.get("format") != CONFIG_FORMAT:
+    data = read_record(path)
+    if data is not None and (not isinstance(data, dict) or data.get("format") != CONFIG_FORMAT):
         raise ValueError(f"{path} is not a kneecosim batch configuration (format must be {CONFIG_FORMAT!r})")
     return data
 
 
-def _check_folder(batch_dir: Path, record: dict) -> None:
-    """Raise if ``batch_dir`` holds a batch of another configuration (naming the settings that differ)."""
-    if batch_dir.exists() and not batch_dir.is_dir():
-        raise ValueError(f"batch folder {batch_dir} exists and is not a folder")
-    old = read_batch_config(batch_dir)
-    if old is None:
-        return
-    keys = sorted((set(old) | set(record)) - set(NOT_IDENTITY))
-    differ = [k for k in keys if old.get(k) != record.get(k)]
-    if differ:
-        detail = "; ".join(f"{k}: {old.get(k)!r} on disk, {record.get(k)!r} now" for k in differ)
-        raise ValueError(f"batch folder {batch_dir} holds a batch with a different configuration ({detail}); "
-                         "use another folder, or the same configuration to resume it")
+class TrialFiles:
+    """The batch's :class:`~kneecosim.cosim.resumable.ResultStore`: one Parquet file per trial."""
 
+    def path(self, out_dir: Path, key: int) -> Path:
+        return trial_path(out_dir, key)
 
-def _scan(batch_dir: Path, specs: list[TrialSpec]) -> tuple[dict[int, TrialResult], dict[int, str]]:
-    """Trials already on disk (readable and of the expected seed), and unreadable ones with why."""
-    done: dict[int, TrialResult] = {}
-    corrupt: dict[int, str] = {}
-    for spec in specs:
-        path = trial_path(batch_dir, spec.trial)
-        if not path.exists():
-            continue
-        try:
-            result = read_trial(path)
-        except TrialFileError as exc:
-            corrupt[spec.trial] = str(exc)
-            continue
+    def read(self, path: Path, job: Job) -> TrialResult:
+        spec: TrialSpec = job.arg
+        result = read_trial(path)
         s = result.summary
         if (s["trial"], s["seed"]) != (spec.trial, spec.seed):
-            corrupt[spec.trial] = (f"trial file {path} is for trial {s['trial']} seed {s['seed']}, "
-                                   f"expected trial {spec.trial} seed {spec.seed}")
-            continue
-        done[spec.trial] = result
-    return done, corrupt
+            raise TrialFileError(f"trial file {path} is for trial {s['trial']} seed {s['seed']}, "
+                                 f"expected trial {spec.trial} seed {spec.seed}")
+        return result
 
+    def write(self, path: Path, result: TrialResult) -> Path:
+        return write_trial(path, result)
 
-def _check_picklable(trial_fn: TrialFn) -> None:
-    try:
-        pickle.dumps(trial_fn)
-    except (pickle.PicklingError, AttributeError, TypeError) as exc:
-        raise ValueError(f"trial_fn {trial_fn!r} cannot be sent to worker processes (define it at module "
-                         f"level in an importable module): {exc}") from exc
+    def result(self, job: Job, outcome: Outcome) -> TrialResult:
+        spec: TrialSpec = job.arg
+        if not outcome.ok:
+            return errored_result(spec, outcome.error)
+        try:
+            return normalize_result(outcome.value, spec)
+        except (ValueError, TypeError, KeyError) as exc:
+            return errored_result(spec, f"the trial function returned an invalid result: {exc}")
 
 
 class _Progress:
@@ -580,45 +542,26 @@ def run_batch(
     trial_fn = tuning_trial if trial_fn is None else trial_fn
     if not callable(trial_fn):
         raise ValueError(f"trial_fn = {trial_fn!r} must be callable as trial_fn(fmu_dir, spec)")
-    if scheduler is not None:
-        check_scheduler_address(scheduler)
-    else:
-        _check_picklable(trial_fn)
     out_dir = Path(out_dir)
+    if read_batch_config(out_dir) is None and out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"batch folder {out_dir} exists and is not a folder")
     resolved = resolve(config)
-    record = resolved.record()
-    _check_folder(out_dir, record)
     specs = resolved.specs()
-    done, corrupt = _scan(out_dir, specs)
-    executor = make_executor(workers, scheduler)  # connects to Dask: fails here, before any write
-    bar = None
-    try:
-        _write_atomic(out_dir / CONFIG_FILE, lambda fh: fh.write(json.dumps(record, indent=2).encode()))
-        for i, why in corrupt.items():
-            path = trial_path(out_dir, i)
-            aside = path.with_name(path.name + ".corrupt")
-            log.warning("%s; kept as %s and recomputing trial %d", why, aside.name, i)
-            os.replace(path, aside)
+    bar: _Progress | None = None
+
+    def on_start(done: Mapping[int, TrialResult]) -> None:
+        nonlocal bar
         bar = _Progress(len(specs), done, progress)
 
-        def on_outcome(job: Job, outcome: Outcome) -> None:
-            spec: TrialSpec = job.arg
-            if outcome.ok:
-                try:
-                    result = normalize_result(outcome.value, spec)
-                except (ValueError, TypeError, KeyError) as exc:
-                    result = errored_result(spec, f"the trial function returned an invalid result: {exc}")
-            else:
-                result = errored_result(spec, outcome.error)
-            write_trial(trial_path(out_dir, spec.trial), result)
-            done[spec.trial] = result
-            _write_summary(out_dir, specs, done)  # a batch stopped now still has the summary of what finished
-            bar.add(result.summary["status"])
+    def on_result(job: Job, result: TrialResult, done: Mapping[int, TrialResult]) -> None:
+        _write_summary(out_dir, specs, done)  # a batch stopped now still has the summary of what finished
+        bar.add(result.summary["status"])
 
-        todo = [Job(s.trial, trial_fn, s) for s in specs if s.trial not in done]
-        executor.run(todo, resolved.fmus, on_outcome)
+    try:
+        done = run_resumable(out_dir, [Job(s.trial, trial_fn, s) for s in specs], resolved.fmus, TrialFiles(),
+                             record=resolved.record(), record_file=CONFIG_FILE, not_identity=NOT_IDENTITY,
+                             workers=workers, scheduler=scheduler, on_start=on_start, on_result=on_result)
     finally:
-        executor.close()
         if bar is not None:
             bar.close()
     return _write_summary(out_dir, specs, done)
@@ -627,7 +570,7 @@ def run_batch(
 def _write_summary(out_dir: Path, specs: list[TrialSpec], done: Mapping[int, TrialResult]) -> pd.DataFrame:
     """Write ``summary.parquet`` atomically: one row per finished trial of ``specs``, in trial order."""
     summary = summary_frame([done[s.trial].summary for s in specs if s.trial in done])
-    _write_atomic(out_dir / SUMMARY_FILE, lambda fh: summary.to_parquet(fh, index=False))
+    write_parquet_atomic(out_dir / SUMMARY_FILE, summary)
     return summary
 
 

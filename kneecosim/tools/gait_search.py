@@ -7,8 +7,8 @@ the walker FMU at the 1 ms communication step, the prosthesis controller (:mod:`
 reading the walker's outputs at its tick and holding its torque command over 10 ms, the same
 Gauss-Seidel order as :mod:`kneecosim.cosim.master`. Optionally the actuator FMU sits between them (torque
 command → delivered knee torque at 1 kHz). The prosthesis FSM is also run on the intact leg, as the
-``intact_phase`` observer of :func:`kneecosim.cosim.prosthesis_system.build_prosthesis_system`, so that
-:func:`metrics` segments both knees with :func:`kneecosim.tuner.trial.knee_cycles`, exactly as the tuner, the
+``intact_phase`` observer of :func:`kneecosim.prosthesis_system.build_prosthesis_system`, so that
+:func:`metrics` segments both knees with :func:`kneecosim.trial.knee_cycles`, exactly as the tuner, the
 tests and ``kneecosim walk`` do. With the actuator, a walk is the standard system's sample for sample
 (the controller starting in the phase ``human_phase_r_0`` gives; ``tests/test_walking.py`` checks it).
 
@@ -19,13 +19,13 @@ Speed is no longer a reason with the actuator: measured on 8-cycle walks (2 shar
 about 16 µs per 1 ms step with the actuator, as the master's system does, and about 12 µs without it
 (the intact-side FSM adds about 4 µs; before it, 11.5 and 9 µs).
 
-Usage (``python -m kneecosim.models.gait_search --help``)::
+Usage (``python -m kneecosim.tools.gait_search --help``)::
 
-    python -m kneecosim.models.gait_search walk                      # nominal gait from the FMU's default start
-    python -m kneecosim.models.gait_search walk --seed 3 --actuator  # a perturbed prosthesis, actuator FMU in the loop
-    python -m kneecosim.models.gait_search robust                    # 30 perturbed prostheses × 100 cycles
-    python -m kneecosim.models.gait_search search --from-start --seeds 3 --out best.json   # CMA-ES on the human
-    python -m kneecosim.models.gait_search limit-cycle --params @best.json                 # a new _DEFAULT_START
+    python -m kneecosim.tools.gait_search walk                      # nominal gait from the FMU's default start
+    python -m kneecosim.tools.gait_search walk --seed 3 --actuator  # a perturbed prosthesis, actuator FMU in the loop
+    python -m kneecosim.tools.gait_search robust                    # 30 perturbed prostheses × 100 cycles
+    python -m kneecosim.tools.gait_search search --from-start --seeds 3 --out best.json   # CMA-ES on the human
+    python -m kneecosim.tools.gait_search limit-cycle --params @best.json                 # a new _DEFAULT_START
 
 How the defaults were found (CMA-ES, :func:`cma_search`, in the unit box of :data:`SEARCH_SPACE`; cost
 :func:`evaluate` = mean + ½ worst of :func:`trial_cost` over the walks: falls dominate, then the
@@ -56,9 +56,12 @@ from pathlib import Path
 
 import numpy as np
 
-from kneecosim.tuner.fsm import SWE, FSMThresholds, ProsthesisController
+from kneecosim.fmu_models import build_fmus
+from kneecosim.fmus.locations import DEFAULT_FMU_DIR
+from kneecosim.models.phases import PHASES, SWE
+from kneecosim.trial import knee_cycles
+from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
 from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
-from kneecosim.tuner.trial import knee_cycles
 
 COMM_STEP = 1e-3
 """Master communication step [s] (DESIGN.md §6)."""
@@ -66,16 +69,8 @@ CONTROLLER_DIVIDER = 10
 """Walker steps per prosthesis-controller tick (100 Hz)."""
 BODY_WEIGHT = 73.0 * 9.81
 """Body weight [N] of the walker in ``walker.osim`` (73 kg)."""
-DEFAULT_FMU_DIR = Path("build/fmus")
 TORQUE_LIMIT = 500.0
 """Range of the walker's ``prosthesis_knee_torque`` input [N·m]."""
-
-
-def build_fmus(out_dir: Path = DEFAULT_FMU_DIR) -> dict[str, Path]:
-    """Build (or take from cache) the walker and actuator FMUs into ``out_dir``."""
-    from kneecosim.fmus.build import build_all
-
-    return build_all(Path(out_dir), ["walker", "actuator"])
 
 
 @dataclass
@@ -251,8 +246,8 @@ METRIC_SIGNALS = ("pelvis_tx", "knee_r", "knee_l", "knee_r_u", "knee_l_u", "grf_
 
 
 def knee_signals(trial: Trial) -> dict[str, np.ndarray]:
-    """The trial's signals under the names of :data:`kneecosim.tuner.trial.SIGNALS` (``walker.knee_r``, ...,
-    ``controller.phase``, ``intact_phase.phase``) and ``time``: what :func:`kneecosim.tuner.trial.knee_cycles` reads."""
+    """The trial's signals under the names of :data:`kneecosim.trial.SIGNALS` (``walker.knee_r``, ...,
+    ``controller.phase``, ``intact_phase.phase``) and ``time``: what :func:`kneecosim.trial.knee_cycles` reads."""
     s = trial.signals
     out = {f"walker.{n}": s[n] for n in METRIC_SIGNALS}
     return out | {"controller.phase": s["prosthesis_phase"], "intact_phase.phase": s["intact_phase"],
@@ -262,7 +257,7 @@ def knee_signals(trial: Trial) -> dict[str, np.ndarray]:
 def metrics(trial: Trial, skip: int = 3, thresholds: FSMThresholds | None = None) -> Metrics:
     """Gait metrics of ``trial``; the first ``skip`` cycles (the start transient) are left out of the
     averages and the feature checks, but count towards ``cycles``. Both knees' cycles are those of
-    :func:`kneecosim.tuner.trial.knee_cycles` (``thresholds``: the FSM's, default :class:`FSMThresholds`)."""
+    :func:`kneecosim.trial.knee_cycles` (``thresholds``: the FSM's, default :class:`FSMThresholds`)."""
     t, s = trial.time, trial.signals
     m = Metrics(cycles=trial.cycles, fallen=trial.fallen, fall_time=trial.fall_time)
     if t.size < 100:
@@ -378,7 +373,7 @@ def nominal_from_params(params: dict[str, float]) -> ImpedanceTable:
 
     by = {p.name: p.default for p in PARAMETERS} | params
     return ImpedanceTable(np.array([[by[f"knee_l_{c}_{ph}"] for c in ("K", "B", "theta_e")]
-                                    for ph in ("STF", "STE", "SWF", "SWE")]))
+                                    for ph in PHASES]))
 
 
 @dataclass(frozen=True)

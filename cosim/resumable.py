@@ -1,0 +1,146 @@
+"""A resumable batch: jobs in, one result file per job out, on local worker processes or a Dask cluster
+(:mod:`kneecosim.cosim.executors`).
+
+A folder holds a record of what its results were made with (a JSON file, e.g. ``config.json``) and one
+file per job, written atomically as each job ends. Run again on the same folder with the same record, the
+jobs whose files are there and readable are not run again; an unreadable file is kept aside as
+``<name>.corrupt`` and its job rerun; a different record is an error before anything is written. What a
+result is and how it is stored is the caller's: a :class:`ResultStore`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import pickle
+from collections.abc import Callable, Collection, Mapping, Sequence
+from pathlib import Path
+from typing import Any, Protocol, TypeVar
+
+from kneecosim.cosim.executors import FmuBundle, Job, Outcome, check_scheduler_address, make_executor
+from kneecosim.files import write_json_atomic
+
+log = logging.getLogger("kneecosim.batch")
+
+R = TypeVar("R")
+
+
+class ResultFileError(ValueError):
+    """A result file that cannot be read, or that is not the result of its job."""
+
+
+class ResultStore(Protocol[R]):
+    """How a batch's results are stored: one file per job key."""
+
+    def path(self, out_dir: Path, key: int) -> Path:
+        """The result file of job ``key`` in ``out_dir``."""
+
+    def read(self, path: Path, job: Job) -> R:
+        """The result in ``path``; :class:`ResultFileError` if it is unreadable or not ``job``'s."""
+
+    def write(self, path: Path, result: R) -> Path:
+        """Write ``result`` to ``path`` atomically."""
+
+    def result(self, job: Job, outcome: Outcome) -> R:
+        """The result to store for ``job``'s ``outcome`` (its value checked, or its error recorded)."""
+
+
+def read_record(path: Path) -> dict | None:
+    """The JSON record at ``path`` (None if there is none); a :class:`ValueError` if it is not readable."""
+    import json
+
+    if not path.exists():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path} is not readable JSON: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ValueError(f"{path} is not a JSON table of settings")
+    return data
+
+
+def check_folder(out_dir: Path, record_file: str, record: Mapping[str, Any],
+                 not_identity: Collection[str] = ()) -> None:
+    """Raise if ``out_dir`` holds results made with another record (naming the settings that differ);
+    the keys ``not_identity`` may differ."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"batch folder {out_dir} exists and is not a folder")
+    old = read_record(out_dir / record_file)
+    if old is None:
+        return
+    keys = sorted((set(old) | set(record)) - set(not_identity))
+    differ = [k for k in keys if old.get(k) != record.get(k)]
+    if differ:
+        detail = "; ".join(f"{k}: {old.get(k)!r} on disk, {record.get(k)!r} now" for k in differ)
+        raise ValueError(f"batch folder {out_dir} holds a batch with a different configuration ({detail}); "
+                         "use another folder, or the same configuration to resume it")
+
+
+def scan(out_dir: Path, jobs: Sequence[Job], store: ResultStore[R]) -> tuple[dict[int, R], dict[int, str]]:
+    """The results already in ``out_dir`` (readable and the job's), and the unreadable ones with why."""
+    done: dict[int, R] = {}
+    corrupt: dict[int, str] = {}
+    for job in jobs:
+        path = store.path(out_dir, job.key)
+        if not path.exists():
+            continue
+        try:
+            done[job.key] = store.read(path, job)
+        except ResultFileError as exc:
+            corrupt[job.key] = str(exc)
+    return done, corrupt
+
+
+def check_picklable(fn: Callable[..., Any]) -> None:
+    """A :class:`ValueError` unless ``fn`` can be sent to worker processes."""
+    try:
+        pickle.dumps(fn)
+    except (pickle.PicklingError, AttributeError, TypeError) as exc:
+        raise ValueError(f"trial_fn {fn!r} cannot be sent to worker processes (define it at module "
+                         f"level in an importable module): {exc}") from exc
+
+
+def run_resumable(
+    out_dir: Path, jobs: Sequence[Job], fmus: FmuBundle, store: ResultStore[R], *,
+    record: Mapping[str, Any], record_file: str = "config.json", not_identity: Collection[str] = (),
+    workers: int | None = None, scheduler: str | None = None,
+    on_start: Callable[[Mapping[int, R]], None] | None = None,
+    on_result: Callable[[Job, R, Mapping[int, R]], None] | None = None,
+) -> dict[int, R]:
+    """Run (or resume) ``jobs`` into ``out_dir``; every job's result by key.
+
+    ``workers``: local worker processes (default one per core); ``scheduler``: a Dask scheduler address
+    instead. A folder of another record, an unpicklable job function or an unreachable scheduler raise
+    before anything is written. ``on_start(done)`` is called with the results found on disk before the
+    first job runs; ``on_result(job, result, done)`` after each job's file is written."""
+    out_dir = Path(out_dir)
+    if scheduler is not None:
+        check_scheduler_address(scheduler)
+    else:
+        for fn in {job.fn for job in jobs}:
+            check_picklable(fn)
+    check_folder(out_dir, record_file, record, not_identity)
+    done, corrupt = scan(out_dir, jobs, store)
+    executor = make_executor(workers, scheduler)  # connects to Dask: fails here, before any write
+    try:
+        write_json_atomic(out_dir / record_file, dict(record))
+        for key, why in corrupt.items():
+            path = store.path(out_dir, key)
+            aside = path.with_name(path.name + ".corrupt")
+            log.warning("%s; kept as %s and recomputing trial %d", why, aside.name, key)
+            os.replace(path, aside)
+        if on_start is not None:
+            on_start(done)
+
+        def on_outcome(job: Job, outcome: Outcome) -> None:
+            result = store.result(job, outcome)
+            store.write(store.path(out_dir, job.key), result)
+            done[job.key] = result
+            if on_result is not None:
+                on_result(job, result, done)
+
+        executor.run([job for job in jobs if job.key not in done], fmus, on_outcome)
+    finally:
+        executor.close()
+    return done

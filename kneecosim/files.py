@@ -1,0 +1,79 @@
+"""The project's one way of writing a file: atomically, readable by all, for bytes, text, JSON, Parquet and
+figures; and reading the JSON files users edit with errors that name the file.
+
+A write goes to a temporary file in the target's folder (created if needed), is flushed and fsynced, gets
+mode 0644, and replaces the target with ``os.replace``: a reader sees the old file or the new one, never
+half of one. The foundation layer: nothing of the project is imported here (``docs/architecture.md``,
+"Layers").
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import pandas as pd
+    from matplotlib.figure import Figure
+
+FILE_MODE = 0o644
+"""Mode of every written file (``mkstemp``'s 0600 would hide results from the rest of a team)."""
+FIGURE_DPI = 120
+
+
+def write_atomic(path: Path | str, write: Callable[[IO[bytes]], object]) -> Path:
+    """Write ``path`` through ``write(binary file)``, atomically (see the module docstring); returns ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            os.fchmod(fh.fileno(), FILE_MODE)
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_bytes_atomic(path: Path | str, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically."""
+    return write_atomic(path, lambda fh: fh.write(data))
+
+
+def write_text_atomic(path: Path | str, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    return write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def write_json_atomic(path: Path | str, data: Any, *, indent: int = 2) -> Path:
+    """Write ``data`` as indented JSON to ``path`` atomically."""
+    return write_text_atomic(path, json.dumps(data, indent=indent))
+
+
+def write_parquet_atomic(path: Path | str, df: pd.DataFrame) -> Path:
+    """Write ``df`` (without its index) as Parquet to ``path`` atomically."""
+    return write_atomic(path, lambda fh: df.to_parquet(fh, index=False))
+
+
+def save_figure(fig: Figure, path: Path | str) -> Path:
+    """Save a Matplotlib figure as PNG (120 dpi) to ``path`` atomically."""
+    return write_atomic(path, lambda fh: fig.savefig(fh, format="png", dpi=FIGURE_DPI))
+
+
+def read_json(path: Path | str, what: str) -> Any:
+    """The JSON content of ``path``; ``what`` names the file's role in the errors (e.g. "policy file")."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} {path} does not exist")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{what} {path} is not valid JSON: {exc}") from exc
