@@ -2,7 +2,7 @@
 
 Both executors take :class:`Job` objects (a picklable function and its argument) and report one
 :class:`Outcome` per job to a callback, on the client, in completion order. They know nothing of
-trials or files: :mod:`kneecosim.batch` builds the jobs and writes the results, so workers never need
+trials or files: :mod:`kneecosim.cosim.resumable` writes the results (its caller makes the jobs), so workers never need
 the client's disk.
 
 The FMUs travel as an :class:`FmuBundle` (their bytes, keyed by a content hash). A Dask worker

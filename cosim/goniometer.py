@@ -1,32 +1,7 @@
-"""An electrogoniometer on the intact knee, as a co-simulation component (the paper's Section II-C).
+"""An electrogoniometer as a co-simulation component: it samples an angle on its own clock, adds an offset,
+white noise and optional quantization, and holds each sample (zero-order hold).
 
-In the paper's human experiment the intact knee's angle came from a goniometer (Biometrics Ltd.)
-read by the prosthesis's LabVIEW/MATLAB system at 100 Hz. A sensor is a component of the
-co-simulation like the controller: it samples its input on its own clock (the master steps it every
-``1 / sample_rate_hz`` s) and its output is held between samples (zero-order hold), so the rest of the
-system sees exactly what a data-acquisition system would. It lives in ``cosim/`` beside the other
-components; what the tuner makes of its signal is ``tuner/human_mode.py``'s business.
-
-Measurement model, per sample at time ``t_i`` (SI inside: rad)::
-
-    y_i = Q(θ(t_i) + offset + n_i),   n_i ~ N(0, noise_sd²) i.i.d.,   Q(x) = q · round(x / q)  (q > 0)
-
-Input ``knee_angle`` [rad], the true angle; outputs ``angle`` [rad], the measured one, and
-``sample_time`` [s], the time ``t_i`` of the sample being held (the acquisition's timestamp: the 100 Hz
-samples are recovered exactly from a 1 kHz record by keeping the rows where it changes, :func:`samples`).
-
-Default settings and where they come from (:class:`GoniometerSettings`):
-
-- 100 Hz: the paper's acquisition and control rate;
-- offset 1.0°: the residual of zeroing the goniometer with the subject standing. Biometrics' SG-series
-  twin-axis goniometers are commonly quoted at ±2° accuracy over a 90° range (a figure not checked
-  against the manufacturer's datasheet here), so a 1° constant error at walking angles is a middling case;
-- noise SD 0.5°: white measurement noise standing for the sensor's repeatability (commonly quoted at
-  about 1°)
-  and skin motion under the sensor's end blocks; the electrical noise of the strain-gauge sensor
-  itself is far smaller;
-- quantization off: a 12-bit or finer acquisition of the sensor's ±180° span resolves < 0.1°, well
-  under the noise; give ``quantization_deg`` to model a coarser one.
+The measurement model and where its default settings come from: ``docs/human-mode.md``, "The goniometer".
 """
 
 from __future__ import annotations

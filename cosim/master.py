@@ -1,51 +1,8 @@
-"""The co-simulation master: a fixed-step, multi-rate execution of a :class:`kneecosim.cosim.system.System`.
+"""The co-simulation master: a fixed-step, multi-rate execution of a :class:`kneecosim.cosim.system.System`
+(Gauss-Seidel or Jacobi), with observers, stop conditions and optional real-time pacing.
 
-Vocabulary after libcosim: components are the slaves, an :class:`Execution` runs them with an
-algorithm (Gauss-Seidel or Jacobi), observers see the values after steps, a stop condition ends a run.
-
-Time grid. The base step is ``h`` = ``system.base_step``; base step ``j`` (``j = 0, 1, ...``) goes from
-``t_j = t0 + j·h`` to ``t_{j+1}``. A component of step ``n·h`` steps in base step ``j`` if ``j % n == 0``,
-by calling ``step(t_j, n·h)``: a 100 Hz controller in a 1 kHz system steps at ``t = 0, 0.01, 0.02, ...``
-with ``h = 0.01``. Times are computed as ``t0 + j·h`` (no accumulated round-off).
-
-Data flow. The master keeps one value vector: the latest outputs of every component (plus the held
-value of every unconnected input). Before a component steps, its inputs are gathered from that vector;
-after it steps, its outputs overwrite their entries. What a component sees, exactly:
-
-- **Gauss-Seidel** (default): within a base step the stepping components go one after another, in the
-  order they were added to the system. A component sees the outputs of components earlier in the order
-  as they are *after* their step of this base step (already at ``t_{j+1}``, or at ``t_j + m·h`` for a
-  source of step ``m·h``), and those of components later in the order as they were after their latest
-  step (at ``t_j``). Order components source-first (controller, actuator, walker) to get the usual
-  "inputs from this step" coupling.
-- **Jacobi**: all components stepping in base step ``j`` read the vector as it is at ``t_j`` (before any
-  of them steps); then they step; then their outputs are written.
-- **Slower component** (step ``n·h``): samples its sources' latest outputs only at the base steps where it
-  steps (no averaging or interpolation); its own outputs change only then, so faster components see them
-  held constant (zero-order hold) for ``n`` base steps.
-- **Faster component**: sees a slower source's outputs from that source's most recent step; under
-  Gauss-Seidel, when the slower source is earlier in the order these are the outputs it produced when it
-  stepped at the start of its ``n·h`` interval (a discrete controller's command for that interval).
-- **Unconnected inputs** are held at their constant (``System.set_input``) or else at the component's
-  ``input_start`` (the FMU's start values; zeros when a component declares none).
-
-Calls. A component that offers ``step_io`` (an FMU: set inputs, step, get outputs in one foreign call) is
-stepped with it, others with ``set_inputs``/``step``/``get_outputs``; the values are the same either way.
-``step_io`` is not used when one of those methods is replaced on the instance (a wrapper that logs the
-calls would be bypassed), see :func:`_step_io_of`.
-
-Initialisation (:meth:`Execution.initialize`): every component is set up with its parameters, then one
-pass in stepping order sets each component's inputs from the vector and reads its outputs, so outputs
-with direct feed-through are consistent at ``t0`` before observers see the first sample.
-
-Observers (``add_observer``) are called at ``t0`` (step 0) and after every ``every``-th base step with
-``(step, t, values)``; the values vector is the live one, valid only during the call. A stop condition
-``stop(execution) -> bool`` is checked after each base step (after the observers): a run ends at the
-first ``True``. Optional real-time pacing (``real_time_factor`` or a ``pacer``, see
-:class:`kneecosim.cosim.realtime.RealTimePacer`) waits after each base step to keep simulated time at the wall
-clock's pace and counts overruns (base steps that finished after their deadline). The schedule starts
-at :meth:`Execution.initialize`; time spent outside :meth:`Execution.run_until` (e.g. a tuner's update
-at a gait-cycle boundary) counts against it, as it would against hardware.
+What each component sees when (the time grid, the data flow, initialisation, observers):
+``docs/architecture.md``, "The master's stepping".
 """
 
 from __future__ import annotations

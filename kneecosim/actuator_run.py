@@ -21,8 +21,7 @@ from kneecosim.cosim.python_component import FunctionComponent
 from kneecosim.cosim.recorder import Recorder
 from kneecosim.cosim.system import System
 from kneecosim.models.gait_reference import knee_trajectory
-
-BASE_STEP = 1e-3  # s: the master's communication step (DESIGN.md §6)
+from kneecosim.prosthesis_system import BASE_STEP
 
 
 @dataclass(frozen=True)

@@ -3,27 +3,9 @@
     config = load_batch_config("study.toml", trials=30)        # or BatchConfig(trials=30, seed=0)
     summary = run_batch("results/study", config, workers=2)    # or scheduler="tcp://host:8786"
 
-The batch folder (DESIGN.md §8):
-
-- ``config.json``: the resolved configuration. Besides the settings it holds the policy's gains and
-  the SHA-256 of every FMU, so a folder can only be resumed with the same walker, actuator and
-  policy: a different configuration is an error and nothing is written. The trial count is not part
-  of that identity (trial ``i`` has seed ``seed + i`` whatever ``N`` is), so a batch can be extended.
-- ``trials/trial_0000.parquet``: one row per update and phase (:data:`TRIAL_COLUMNS`). The trial's
-  summary row and its knee profiles are stored in the same file (Parquet schema metadata, key
-  ``kneecosim.trial``, JSON), so one file is one trial, written atomically (temp file, fsync,
-  ``os.replace``). A trial whose file is on disk and readable is not run again; an unreadable file is
-  reported (logger ``kneecosim.batch``), kept aside as ``*.parquet.corrupt`` and recomputed.
-- ``summary.parquet``: one row per trial (:data:`SUMMARY_COLUMNS`), in trial order. It is rewritten
-  atomically after every finished trial, so a batch stopped halfway (Ctrl-C, a lost machine) leaves
-  the summary of the trials that finished; when the batch ends it has every trial's row.
-
-Trials run through :mod:`kneecosim.cosim.executors`: local worker processes by default, a Dask cluster given
-its address. The trial function is a parameter (``trial_fn(fmu_dir, spec: TrialSpec) -> TrialResult``,
-a module-level function so that workers can import it); the default, :func:`tuning_trial`, is the
-paper's trial (:func:`kneecosim.trial.run_trial`). Whatever a trial does — converges, fails, raises,
-returns garbage, kills its worker — it ends as one row with status ``converged``, ``failed`` or
-``errored`` (with the reason or traceback), and the batch goes on.
+The trials run through the generic resumable batch (:mod:`kneecosim.cosim.resumable`); this module holds
+what a trial is: its configuration, its trial file and the summary. The folder's contract:
+``docs/architecture.md``, "Batch folders".
 """
 
 from __future__ import annotations

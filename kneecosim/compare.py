@@ -1,34 +1,8 @@
-"""A benchmark of tuners (``kneecosim compare``): the same trials run by several tuners.
+"""``kneecosim compare``: the same trials (subjects × seeds × initial impedances) run by several tuners, each
+(tuner, subject) a resumable batch folder, in the simulation or the human protocol; writes
+``comparison.parquet``, ``comparison.md`` and ``comparison.png``.
 
-The set of trials is subjects × seeds: trial ``i`` of every subject starts from the impedance drawn
-by seed ``seed + i`` within ±``spread`` of nominal (:func:`kneecosim.trial.perturbed_impedance`), so every
-tuner starts every trial from the same table. Each (tuner, subject) pair is a batch folder
-(:func:`kneecosim.batch.run_batch`) under ``trials/<tuner>/<subject>/`` of the output folder: atomic,
-resumable Parquet trial files, local workers or a Dask cluster; a comparison that stops halfway
-resumes where it stopped. Every tuner runs in the one trial loop (:func:`kneecosim.trial.run_trial` with
-the tuner's rule, :mod:`kneecosim.tuner.tuners`).
-
-Two protocols (``mode``): ``sim``, the paper's simulation study (one update per gait cycle, 1.5° and
-2 %, the intact knee segmented by the simulation's FSM observer); ``human``, its human-experiment
-protocol (:mod:`kneecosim.human_mode`: one update per 4 cycles, 2° and 3 %, a goniometer on the intact
-knee, a treadmill at each subject's speed, the human mode's initial tables). Subjects with stride noise
-(AB1, AB2) are meant for the human protocol: their stride-to-stride variability (about 1.5° on the
-intact stance-flexion peak) is the size of the simulation protocol's tolerance on a single cycle.
-
-Outputs, in the output folder:
-
-- ``comparison.parquet``: one row per trial (:data:`ROW_COLUMNS`): tuner, subject, seed, status,
-  reason, updates and gait cycles to converge (empty unless converged), the final RMSE (last 10
-  updates) of ΔP [deg] and ΔD [%] per phase, and the worst impedance excursion.
-- ``comparison.md``: per tuner, the success rate, updates and gait cycles to converge (mean (SD) over
-  the converged trials), the final RMSE per phase (mean over trials) and the worst excursion; then
-  success and updates per tuner and subject.
-- ``comparison.png``: updates to converge per tuner (box and points) and the success rates (bars).
-
-Worst impedance excursion: over every impedance table the tuner applied (after each of its updates)
-and its 12 parameters, the largest ``|I − I_nominal| / (I_upper − I_lower)`` with the FSM's safe bounds
-(:data:`kneecosim.tuner.impedance.DEFAULT_BOUNDS`), in percent of the safe range. Relative to the range rather
-than to the nominal value because a nominal θe near 0° (SWE: 2.2°) would make any change look huge.
+The protocols, the outputs and the excursion measure: ``docs/tuners.md``, "The comparison".
 """
 
 from __future__ import annotations

@@ -1,43 +1,8 @@
-"""The human-experiment mode: the paper's protocol with able-bodied subjects (Sections II-C, III-D, IV-B),
-reproduced in the co-simulation.
+"""The human-experiment mode: the paper's protocol with able-bodied subjects (Sections II-C, III-D, IV-B) in
+the co-simulation: one update per 4 gait cycles, 2° and 3 % for 8 of 10 updates, the intact knee seen only
+through a goniometer, a treadmill at the subject's speed.
 
-What changes against the simulation study (:func:`kneecosim.trial.run_trial` with the defaults), and the
-paper's facts each choice mirrors:
-
-- **one impedance update per 4 gait cycles**, the features averaged over them ("in human experiments,
-  k is every 4 gait cycles to obtain state features with good SNR", Section III-D);
-- **tolerance 2° and 3 % for 8 of 10 consecutive updates** (Section IV-B);
-- **the intact knee measured by a goniometer** (Biometrics Ltd., Section II-C) read at the
-  prosthesis system's 100 Hz: :class:`kneecosim.cosim.goniometer.Goniometer` (zero-order hold, noise, offset).
-  The tuner sees only its samples; the simulation's exact intact angle and its FSM observer are not
-  used;
-- **gait events of the intact leg from its vertical ground reaction force**, sampled with the
-  goniometer at 100 Hz ("gait events (heel strike and toe-off) that are obtained from vertical ground
-  reaction forces of both legs", Section II-A), at the prosthesis FSM's own load thresholds;
-- **intact features from the profile** ("extracted from the knee joint motion profile", Section III-D,
-  Fig. 1D: two peaks and two troughs give the feature angles and the phase transitions):
-  :func:`kneecosim.tuner.features.intact_features` with the heel strikes, and the toe-off as the STE→SWF
-  boundary. The toe-off is needed: in this walker the stance trough comes at about 19 % of the
-  cycle and the toe-off at about 54 %, so a trough boundary would differ from the prosthesis FSM's
-  (which switches at its load cell's unloading) by some 35 % of the cycle in STE and SWF;
-- **the paper's feature filtering**: the 10-sample moving average and the 1.5° threshold on the
-  targets (:class:`kneecosim.tuner.features.TargetFilter`, applied by
-  :class:`kneecosim.tuner.tuning.OnlineTuner` in both modes) after the mean over the update's 4 cycles.
-  The paper names no other filtering (no outlier rejection, no smoothing of the goniometer signal),
-  so none is added; ``smoothing_s`` allows a centred moving average of the signal for experiments;
-- **treadmill walking at the subject's speed** (0.65 m/s for AB1, 0.7 m/s for AB2, Section IV-B):
-  the walker FMU's parameter ``treadmill_speed`` [m/s], when that FMU has it; 0 walks overground (a
-  belt at rest), which any walker FMU can;
-- **initial impedance**: the paper does not give the human experiments' initial values, only their
-  effect: the STE peak error started at about 10° for both subjects (Section IV-B, Fig. 4). The default
-  start is a table drawn within ±20 % of nominal from the trial's seed, like the simulation study's,
-  with STE's equilibrium angle set to :data:`START_STE_THETA_E_DEG` (the knee held near its
-  stance-flexion peak through mid-stance), which in this walker gives that 10° STE peak error
-  (``HumanProtocol.start_ste_theta_e_deg``; None keeps the draw's);
-- **initial policy**: from a training session on a different subject (Section III-D), as in
-  simulation (``--policy``, default the trained ``build/policy.json``);
-- **knee profiles of every update**, so that the report can draw the paper's Fig. 4: profiles
-  averaged every 10 updates, light to dark (:mod:`kneecosim.report_human`).
+Each choice and the paper's fact it mirrors: ``docs/human-mode.md``.
 """
 
 from __future__ import annotations

@@ -1,9 +1,6 @@
-"""The standard system of a trial: the walker, the prosthesis actuator and the prosthesis controller.
-
-Stepping order (Gauss-Seidel, DESIGN.md §6): the 100 Hz controller reads the walker's knee and load
-cell and commands a torque; the 1 kHz actuator turns it into the delivered torque at the walker's
-knee angle and speed; the walker steps with that torque. Which actuator is used is configuration:
-an FMU file (relative to the FMU folder) or a hardware address ``udp://host:port``.
+"""The standard system of a trial: the walker, the prosthesis actuator and the prosthesis controller, with the
+intact leg's FSM observer and optional sensors; the actuator is configuration (an FMU file, ``udp://host:port``,
+a component, or none). Stepping order and wiring: ``docs/architecture.md``, "The prosthesis system".
 """
 
 from __future__ import annotations
@@ -13,21 +10,29 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from kneecosim.cosim.component import Component
+from kneecosim.cosim.python_component import FunctionComponent
 from kneecosim.cosim.system import System, make_component
 from kneecosim.tuner.fsm import ProsthesisController
 
-BASE_STEP = 1e-3  # s, walker and actuator
-CONTROLLER_STEP = 1e-2  # s, the prosthesis controller's 100 Hz (the paper's)
+BASE_STEP = 1e-3
+"""Communication step of the walker and the actuator [s] (1 kHz)."""
+CONTROLLER_STEP = 1e-2
+"""Step of the prosthesis controller [s] (the paper's 100 Hz)."""
+TORQUE_LIMIT = 500.0
+"""Range of the walker FMU's ``prosthesis_knee_torque`` input [N·m]; beyond it the walker refuses the torque."""
 
-CONNECTIONS = (
+CONTROLLER_CONNECTIONS = (
     "walker.knee_r -> controller.knee_angle",
     "walker.knee_r_u -> controller.knee_velocity",
     "walker.grf_r_y -> controller.grf_y",
-    "controller.torque_command -> actuator.torque_command",
+)
+ACTUATOR_CONNECTIONS = (
     "walker.knee_r -> actuator.knee_angle",
     "walker.knee_r_u -> actuator.knee_velocity",
     "actuator.knee_torque -> walker.prosthesis_knee_torque",
 )
+CONNECTIONS = (*CONTROLLER_CONNECTIONS, "controller.torque_command -> actuator.torque_command", *ACTUATOR_CONNECTIONS)
+"""The standard system's wiring (controller, actuator FMU, walker)."""
 
 
 INTACT_OBSERVER_CONNECTIONS = (
@@ -47,11 +52,19 @@ class Sensor:
     connections: tuple[str, ...]
 
 
+def torque_limiter(limit: float = TORQUE_LIMIT) -> FunctionComponent:
+    """``torque_limit``: input ``torque_command``, output ``torque``, the command clipped to ±``limit`` [N·m]."""
+    return FunctionComponent("torque_limit", lambda _t, _h, u: (min(max(u[0], -limit), limit),),
+                             inputs=("torque_command",), outputs=("torque",))
+
+
 def build_prosthesis_system(
     fmu_dir: Path,
     controller: ProsthesisController | None = None,
     *,
-    actuator: str = "actuator.fmu",
+    actuator: str | Component | None = "actuator.fmu",
+    walker: str | Component = "walker.fmu",
+    torque_limit: float | None = None,
     walker_parameters: Mapping[str, float] | None = None,
     actuator_parameters: Mapping[str, float] | None = None,
     actuator_options: Mapping[str, object] | None = None,
@@ -60,7 +73,11 @@ def build_prosthesis_system(
 ) -> System:
     """Walker + actuator + controller, connected. ``actuator``: an FMU path (relative paths are taken
     in ``fmu_dir``) or ``udp://host:port`` for hardware in the loop; ``actuator_options`` are its
-    constructor's keyword arguments (e.g. ``deadline_s`` of a hardware adapter).
+    constructor's keyword arguments (e.g. ``deadline_s`` of a hardware adapter). ``walker`` and
+    ``actuator`` may also be components already made (reused across systems: the caller closes them);
+    ``actuator=None`` puts the torque command straight on the walker's knee (an ideal actuator).
+    ``torque_limit`` clips the command to ± that torque [N·m] (:func:`torque_limiter`, stepped with the
+    controller, right after it).
 
     ``intact_observer`` adds ``intact_phase``: the prosthesis's own FSM run on the intact leg's knee
     and load (its torque goes nowhere), so that the intact knee's phases follow exactly the rules and
@@ -73,18 +90,32 @@ def build_prosthesis_system(
     system = System(BASE_STEP)
     controller = controller or ProsthesisController("controller")
     made: list[Component] = []  # components made here, closed if the system cannot be completed
+    command = "controller.torque_command"
     try:
         system.add(controller, step=CONTROLLER_STEP)
+        if torque_limit is not None:
+            system.add(torque_limiter(torque_limit), step=CONTROLLER_STEP)
+            system.connect("controller.torque_command -> torque_limit.torque_command")
+            command = "torque_limit.torque"
         if intact_observer:
             system.add(ProsthesisController("intact_phase", thresholds=controller.thresholds, compensation=False),
                        step=CONTROLLER_STEP)
         for sensor in sensors:
             system.add(sensor.component, step=sensor.step)
-        made.append(make_component("fmu", actuator, "actuator", fmu_dir, dict(actuator_options or {})))
-        system.add(made[-1], parameters=actuator_parameters)
-        made.append(make_component("fmu", "walker.fmu", "walker", fmu_dir, {}))
-        system.add(made[-1], parameters=walker_parameters)
-        system.connect(*CONNECTIONS)
+        if actuator is not None:
+            if isinstance(actuator, str):
+                made.append(make_component("fmu", actuator, "actuator", fmu_dir, dict(actuator_options or {})))
+                actuator = made[-1]
+            system.add(actuator, parameters=actuator_parameters)
+        if isinstance(walker, str):
+            made.append(make_component("fmu", walker, "walker", fmu_dir, {}))
+            walker = made[-1]
+        system.add(walker, parameters=walker_parameters)
+        system.connect(*CONTROLLER_CONNECTIONS)
+        if actuator is not None:
+            system.connect(f"{command} -> actuator.torque_command", *ACTUATOR_CONNECTIONS)
+        else:
+            system.connect(f"{command} -> walker.prosthesis_knee_torque")
         if intact_observer:
             system.connect(*INTACT_OBSERVER_CONNECTIONS)
         for sensor in sensors:

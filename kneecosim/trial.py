@@ -232,7 +232,8 @@ class TrialResult:
 
 def summarize(updates: pd.DataFrame, trial: int, seed: int, status: str, reason: str,
               updates_to_converge: int | None, gait_cycles: int) -> dict:
-    """The ``summary.parquet`` row of a trial (DESIGN.md §8): RMSE over the first and last 10 updates.
+    """The ``summary.parquet`` row of a trial (``docs/architecture.md``, "Batch folders"): RMSE over the
+    first and last 10 updates.
 
     ``updates``: rows of :data:`cosim.batch.TRIAL_COLUMNS` (errors in deg and %) in any order; "first"
     and "last" are by ``k`` (a stable sort, so rows of one ``k`` keep their order)."""

@@ -1,85 +1,8 @@
-"""The powered knee's actuator: DC motor, belt, ball screw and slider-crank, with its current loop.
+"""The powered knee's actuator as CasADi expressions for its FMU: DC motor, belt, ball screw and slider-crank,
+the motor current's PI loop and its limits (supply voltage, driver current, screw force).
 
-The design follows the prosthesis of the paper (Liu et al. 2014, "Development of a powered transfemoral
-prosthesis"), which is of the same family as the Vanderbilt knee (Sup et al. 2009) and the
-Martinez-Villalpando knees: a brushless motor turns a ball screw through a belt; the nut pushes the tip
-of a crank fixed to the shank, so the screw, the crank and the knee axis form a slider-crank.
-
-Geometry (all in the sagittal plane). The knee axis is ``O``, the screw's pivot ``P`` sits on the
-thigh at ``pivot_distance`` d from ``O``, and the crank tip ``C`` (where the nut acts) sits on the shank
-at ``crank_length`` c from ``O``. The angle between ``OP`` and ``OC`` is ``phi = crank_offset + theta``
-(theta = knee flexion), so the slider position (pivot-to-nut length) is, by the law of cosines,
-``s(theta) = sqrt(d^2 + c^2 - 2 d c cos(phi))``, and the moment arm is ``r = ds/dtheta =
-d c sin(phi) / s``, which is also the distance from ``O`` to the screw's line. Virtual work gives the
-torque mapping ``tau_knee = F_screw * r(theta)``; with ``r > 0`` over the working range a pushing
-screw (``F > 0``, lengthening ``s``) flexes the knee, so knee torque is positive in flexion as the
-rest of the project requires.
-
-Drive train. Motor speed ``omega_m = N (2 pi / lead) r(theta) omega_knee`` (N the belt ratio), so
-the knee-to-motor ratio is ``n(theta) = N (2 pi / lead) r(theta)``. The net motor torque (electrical
-torque less friction and the rotor's inertial torque) becomes a screw force
-``F = eta N (2 pi / lead) (Kt i - T_f(omega_m) - J domega_m/dt)``. The screw efficiency eta is taken
-as constant in both power directions (a backdriving efficiency that switches with the power's sign
-would put a discontinuity into the coupled simulation). Reflected to the knee, the motor and
-transmission add an inertia ``eta J n^2`` (0.08-0.24 kg m^2 over the range, comparable with the shank
-and foot's own inertia about the knee, some 0.3-0.4 kg m^2, which is why it is modelled) and friction
-``eta n T_f(n omega)``.
-
-Knee acceleration. The actuator sees the knee velocity as an input, not the acceleration, so
-``domega_knee/dt`` is estimated by a filtered derivative: two cascaded first-order low-pass stages
-``dz1/dt = (omega - z1)/T``, ``dz2/dt = (z1 - z2)/T`` give ``alpha_hat = (z1 - z2)/T``, i.e.
-``alpha_hat/omega = s / (T s + 1)^2`` with ``T = accel_filter_time_constant`` = 2 ms (double pole at
-80 Hz: 14 deg of lag at 10 Hz, well above the gait's content). Why two stages: the master holds the
-velocity constant over each 1 ms step, and a single stage's estimate ``(omega - z1)/T`` then depends
-on whether it is read before or after the new velocity arrives (measured: 1.18 or 0.84 times a ramp's
-true acceleration at T = 3 ms), whereas ``(z1 - z2)/T`` has no direct feed-through and reads 0.98 of
-it either way. Both stages are integrated exactly (the input is constant over a step). In the
-Gauss-Seidel loop the inertial torque ``-J_r alpha_hat`` acts on the walker a step late; on a bare
-inertia I that explicit coupling is stable while ``J_r / I < 17`` at T = 2 ms and 1 ms steps
-(eigenvalues of the one-step map; a single 3 ms stage allows 6), and J_r / I is below 1 here. The
-alternative, adding ``J_r(theta)`` to the walker's mass matrix, would tie the walker to this actuator
-and break the swap for a hardware adapter. ``omega_m`` also changes when the ratio does:
-``domega_m/dt = N (2 pi / lead) (r alpha + r' omega^2)``; both terms are kept.
-
-Current loop. A digital PI controller on the motor current, sampled at the FMU's internal step
-``CURRENT_LOOP_PERIOD`` (50 us, 20 kHz, the PWM rate of common drives; the voltage is held over the
-sample as the PWM does on average):
-
-- reference ``i_ref = tau_cmd / (Kt eta n(theta))``, clamped at ``+-i_lim`` with
-  ``i_lim = min(I_driver, F_max / (eta N (2 pi / lead) Kt))`` (driver current and screw force limits);
-- ``v_cmd = Kp e + x_I`` with ``e = i_ref - i``, applied voltage ``v = clamp(v_cmd, +-duty_max V_supply)``;
-- anti-windup by conditional integration: ``x_I += Ki h e`` unless the output is saturated and the
-  error would push it further in (then ``x_I`` holds);
-- the motor's electrical dynamics ``L di/dt = v - R i - Ke omega_m`` are integrated exactly over the
-  sample (the voltage and motor speed are constant over it), so the step is exact for any ``h``.
-
-Saturation is therefore part of the dynamics: at high speed the back-EMF ``Ke omega_m`` takes the
-voltage headroom, the applied voltage stays at the rail, and the current (and torque) falls short of
-its reference. ``saturated`` reports 1 while any of the three limits binds.
-
-Gains (``design_current_gains``: the PI zero cancels the electrical pole ``R/L``, ``Kp = 2 pi f_c L``,
-``f_c`` = 1.2 kHz: Kp = 0.279 V/A, Ki = 1583 V/(A s)). Measured on the sampled loop (zero-order hold,
-50 us) by :func:`current_loop_margins` and checked against python-control: closed-loop -3 dB bandwidth
-1.45 kHz, phase margin 75.6 deg (gain crossover 1.10 kHz); the continuous idealisation gives 1.20 kHz
-and 90 deg. Closed-loop poles z = 0.71 +- 0.10j; the sampled loop goes unstable beyond about 6 times
-these gains.
-
-Capability with the default parameters (:func:`torque_speed_limit`, steady state): moment arm 2.87 cm
-(at 0 and 110 deg) to 5.00 cm (at 47 deg); knee-to-motor ratio 135 to 236. The driver's 30 A limit
-binds before the screw force limit (2621 N < 3000 N) and gives 75 N m (at 0 and 110 deg) to 131 N m
-(at 47 deg) at low speed, either way; at 7 rad/s the back-EMF (at most 34 V against 45.6 V available)
-still leaves full current, and the delivered torque is 67-134 N m depending on angle and direction
-(friction and the rotor's acceleration as the ratio changes take the rest); the voltage limit starts
-to cut in at 8.1 rad/s at the peak moment arm. The moment arm cannot stay within 3-5 cm over the
-full 0-110 deg: for a slider-crank the ratio of the smallest to the largest moment arm over a 110 deg
-sweep is at most sin(35 deg) = 0.57, so this geometry puts the two ends at 2.87 cm and the peak (5 cm)
-in mid-range. The PI has no back-EMF feed-forward (as on a plain current-mode drive), so a change of
-motor speed is a voltage disturbance that the loop removes with the time constants L/R = 0.18 ms and
-L/Kp = 0.13 ms: a sudden 14 V of back-EMF still leaves some 0.3 N m of torque error after 1 ms.
-
-Cost: the generated step is about 0.11 us per 50 us sample, so a 1 ms communication step (20
-samples) costs about 2 us of computation (4.7 us per ``fmi2DoStep`` called through fmpy's ctypes,
-measured on this machine).
+The geometry, the drive train, the acceleration estimate, the current loop and its gains, and the measured
+capability and cost are derived in ``docs/actuator.md``.
 """
 
 from __future__ import annotations

@@ -1,45 +1,8 @@
-"""The human inside the walker: FSM impedance control of the intact knee and both hips, with
-explicit speed regulation and SIMBICON-style foot placement (DESIGN.md §3).
+"""The human inside the walker, as CasADi expressions compiled into the walker FMU: FSM impedance control of the
+intact knee and both hips, speed regulation and foot placement, stride noise and the co-adaptation law.
 
-Each leg runs the prosthesis's own four-phase state machine (STF, STE, SWF, SWE; the rules of
-:mod:`kneecosim.tuner.fsm`: STF→STE on knee extension or unloading, STE→SWF on unloading, SWF→SWE on knee
-extension, SWE→STF on loading), driven by its own foot's vertical force and knee motion, because the
-human senses its own gait events and because the intact knee's phases must mean what the
-prosthesis's do (the tuner compares them). The left (intact) knee is an impedance
-``τ = −[K(θ−θe) + Bω]`` with one row per phase; these rows are also the prosthesis's nominal table
-(:func:`kneecosim.tuner.impedance.nominal_impedance`), so a nominal prosthesis mirrors the intact knee. The
-right knee's torque comes from the prosthesis; the right leg's phase only decides what the right hip does.
-
-Hips act on the femur relative to the pelvis; with ``pelvis_tilt`` locked (the paper's planar test
-bed), the hip angle is the thigh's absolute angle and a stance hip torque acts on the body like an
-ankle torque on an inverted pendulum (the lock takes the reaction): extension drives the body forward
-over the stance foot, flexion brakes it. So:
-
-- single stance: the stance hip is a damped extension spring plus explicit speed regulation,
-  ``τ = −K_s(θ−θe_s) − B_s·θ̇ + k_speed·(v − v_target)``. The damping term is itself a speed feedback
-  (``θ̇ ≈ −v/L``); together they make the forward speed a stiff regulated variable, which is what
-  keeps the gait from running away or stalling when the prosthesis is badly tuned;
-- double support: the trailing leg (in stance, the other foot struck more recently) switches to a
-  pre-swing servo ``τ = −K_p(θ−θ_p) − B_p·θ̇``. A stance-like push or a swing-like flexion torque
-  on a stiff trailing leg would press its foot into the ground and the prosthesis, which leaves STE
-  only when its foot unloads, would never swing; an extension target behind the leg (θ_p < 0) gives a
-  push-off and lets the body's motion over the leading leg unload the foot;
-- swing (SWF, SWE): a PD servo to ``θd = θd0 + c_d·d + c_v·(v − v_target)`` (``d`` the pelvis's
-  horizontal distance ahead of the stance foot), with ``hip_swf_offset`` added in SWF: early swing
-  drives the thigh towards a higher target, and its drop at SWF→SWE retracts the thigh slightly, which
-  swings the shank forward and straightens the knee before heel strike.
-
-The defaults are the result of ``kneecosim.tools.gait_search`` (CMA-ES on the cost of walks with the nominal
-and perturbed prostheses): from ``kneecosim.models.walker``'s default start the walker walks at 1.0 m/s, 105
-steps/min, stride 1.15 m, knee peaks ≈ 19° in stance and 57° in swing (both knees), peak vertical
-force 1.9 body weights (2.15 with the actuator FMU in the loop), and survives ±20 % (also ±40 %)
-errors on every prosthesis impedance value.
-The search drove ``c_d`` and ``c_v`` to 0: with the forward speed regulated at the stance hip, foot
-placement feedback is not needed (the swing hip then servos to fixed targets); the terms are kept
-for virtual subjects.
-
-Everything here is a pure CasADi expression so that it is compiled into the walker FMU; every
-number is an FMU parameter (see :data:`PARAMETERS`), so a virtual subject is a parameter set.
+Every number is an FMU parameter (:data:`PARAMETERS`), so a virtual subject is a parameter set. The control
+laws and where their defaults come from: ``docs/human-controller.md``.
 """
 
 from __future__ import annotations

@@ -1,34 +1,7 @@
-"""Planar multibody equations of the walker in CasADi, built from the parsed ``.osim``.
+"""Planar multibody equations of the walker in CasADi, built from the parsed ``.osim``: mass matrix, bias,
+gravity, contact, limit and actuator forces, and the accelerations, as CasADi Functions (:class:`BodyEquations`).
 
-:func:`build_equations` turns an :class:`kneecosim.models.osim.OsimModel` into symbolic (SX) equations of motion
-``M(q) q̈ + C(q, q̇) = Q_gravity(q) + Q_contact(q, q̇) + Q_limit(q, q̇) + Q_actuator(τ)`` and wraps them
-as CasADi Functions (:class:`BodyEquations`), so they embed directly in a larger CasADi graph, e.g.
-the ``step`` of a :class:`kneecosim.fmus.spec.ModelSpec`.
-
-**Generalized coordinates.** q holds the *free* coordinates, joint by joint in the file's order; inside a
-``PlanarJoint`` the translations come first (tx, ty, then rz), so the pelvis position leads the state
-vector whether or not the tilt is locked. For the walker: ``pelvis_tx, pelvis_ty, [pelvis_tilt],
-hip_r, hip_l, knee_r, knee_l``. :class:`WalkerBody` carries names, indices and defaults.
-
-**Locked coordinates** (``<locked>true``, e.g. ``pelvis_tilt``) are constants equal to their
-``default_value`` with zero speed: no DOF, no row in M. This is what OpenSim computes too: it locks
-by a prescribed-motion constraint holding q at its value when locked (the default at ``initSystem``),
-so the locked speed and acceleration are 0 and the other accelerations are those of the reduced system.
-Generalized forces on a locked coordinate (a limit force, an actuator) are absorbed by that constraint
-and do not appear here.
-
-**Kinematics** follow OpenSim's joint formulas restricted to the plane (every frame keeps z along ±z,
-which :mod:`kneecosim.models.osim` checks): X_G,child = X_G,parent · X_parent,F · X_FM(q) · X_child,M⁻¹ with
-X_FM = (Rz(q), 0) for a pin and (Rz(rz), [tx, ty]) in F for a planar joint; a frame whose z-axis is
-flipped (rotated π about x) turns the sense of its joint's rotation, which is how the knee is
-flexion-positive. Forces follow ``/work/shared/reference/opensim-formulas.md`` term by term: the
-SmoothSphereHalfSpaceForce at its application point P (the overlap midpoint) with the slip velocity
-of the sphere body's material point at P, and the CoordinateLimitForce with Simbody's quintic step.
-A force F at P on body B contributes Jᵀ F with J the Jacobian of B's material point at P, i.e.
-J_Oᵀ F + J_ωᵀ ((P − O) × F).
-
-The accelerations come from an LDLᵀ solve of the symmetric positive definite M written out in SX
-(no pivoting needed), which generates short straight-line C.
+The coordinates, the locked-coordinate rule, the kinematics and the force formulas: ``docs/opensim-formulas.md``.
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ Visual-only content (``FrameGeometry``, ``attached_geometry``, ``Appearance``, f
 properties, ``credits``, ``publications``, set ``groups``) is read past on purpose: it has no effect on
 the dynamics.
 
-Conventions are OpenSim's (see ``/work/shared/reference/opensim-formulas.md``): rotations are body-fixed
+Conventions are OpenSim's (``docs/opensim-formulas.md``): rotations are body-fixed
 X-Y-Z Euler angles, a frame pose is (R, p) mapping r to R r + p. Values are SI, except that for
 :class:`CoordinateLimitForce` the XML's degree-based units of a rotational coordinate are converted to
 rad, N·m/rad and N·m·s/rad here, so no caller ever sees degrees.

@@ -9,9 +9,10 @@ Integration: semi-implicit (symplectic) Euler, ``q̇ ← q̇ + h·q̈(q, q̇, τ
 internal step :data:`INTERNAL_STEP`. The controller is evaluated at every internal step (a human's
 reflexes are continuous on the master's 1 ms scale), its torques held over that step.
 
-Contract (DESIGN.md §5): input ``prosthesis_knee_torque`` [N·m] acts on ``knee_r``; outputs every
-coordinate of the ``.osim`` by name with speeds ``<name>_u``, ``grf_r_x, grf_r_y, grf_l_x, grf_l_y``
-[N], ``fallen``; parameters the initial state (``<coordinate>_0``, ``<coordinate>_u_0``),
+Contract (``docs/architecture.md``, "FMU contracts"): input ``prosthesis_knee_torque`` [N·m] acts on
+``knee_r``; outputs every coordinate of the ``.osim`` by name with speeds ``<name>_u``,
+``grf_r_x, grf_r_y, grf_l_x, grf_l_y`` [N], ``fallen``; parameters the initial state (``<coordinate>_0``,
+``<coordinate>_u_0``),
 ``human_control`` (1: the built-in human drives both hips and the left knee; 0: the bare body, those
 torques zero) and every human-controller parameter.
 """

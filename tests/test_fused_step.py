@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import ctypes
 import math
-import re
 from collections.abc import Callable
 from pathlib import Path
 
@@ -57,14 +56,10 @@ def test_fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 @pytest.fixture(scope="module")
 def without_extension(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The oscillator FMU built from the wrapper with ``kneecosim_step`` cut out (otherwise the same)."""
-    wrapper_dir = tmp_path_factory.mktemp("wrapper")
-    text = (fb.WRAPPER_DIR / fb.WRAPPER_SOURCE).read_text()
-    cut, n = re.subn(r"/\* BEGIN kneecosim_step.*?/\* END kneecosim_step \*/\n", "", text, flags=re.S)
-    assert n == 1 and "fmi2Status kneecosim_step(" in text and "fmi2Status kneecosim_step(" not in cut
-    (wrapper_dir / fb.WRAPPER_SOURCE).write_text(cut)
+    """The oscillator FMU built without ``kneecosim_step`` (the wrapper compiled with
+    ``-DKNEECOSIM_NO_FUSED_STEP``; otherwise the same)."""
     mp = pytest.MonkeyPatch()
-    mp.setattr(fb, "WRAPPER_DIR", wrapper_dir)
+    mp.setattr(fb, "CFLAGS", (*fb.CFLAGS, "-DKNEECOSIM_NO_FUSED_STEP"))
     try:
         return fb.build(oscillator_spec(), tmp_path_factory.mktemp("plain")).path
     finally:

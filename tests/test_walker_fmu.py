@@ -2,7 +2,7 @@
 
 Oracles, independent of the FMU's C code:
 
-- ``fmpy.validation.validate_fmu`` and the variable contract of DESIGN.md §5;
+- ``fmpy.validation.validate_fmu`` and the variable contract of ``docs/architecture.md`` ("FMU contracts");
 - the same semi-implicit Euler integration of ``kneecosim.models.multibody.load_walker().qdd`` written here in
   CasADi (same scheme, same substep, same held torques): the bare body (``human_control = 0``) stepped
   through the master must equal it to rounding, and its GRF outputs must equal ``load_walker().grf``;

@@ -63,11 +63,12 @@ def test_robust_to_a_badly_tuned_prosthesis(fmu_dir):
     assert sum(survived) >= 29, f"only {sum(survived)} of 30 perturbed prostheses walked 100 cycles"
 
 
-def test_gait_search_lean_loop_is_the_masters_walk_and_scores_its_knee_cycles(fmu_dir):
-    """kneecosim.tools.gait_search keeps its own loop (FMU instances reused over a search's walks): with the actuator
-    it must record the standard system's walk sample for sample (the controller started in the phase the
-    walker's start gives, as the loop does), intact FSM observer included, and its metrics must be the
-    features of kneecosim.trial.knee_cycles, the tuner's and kneecosim walk's segmentation."""
+def test_gait_search_walk_is_the_standard_systems_and_scores_its_knee_cycles(fmu_dir):
+    """kneecosim.tools.gait_search walks the prosthesis system on the master with its FMU instances reused over
+    a search's walks: with the actuator it records the standard system's walk sample for sample (the
+    controller started in the phase the walker's start gives), intact FSM observer included, it ends on the
+    heel strike that completes its cycles (the sample the controller saw there is its last), and its metrics
+    are the features of kneecosim.trial.knee_cycles, the tuner's and kneecosim walk's segmentation."""
     from kneecosim.cosim.master import Execution
     from kneecosim.cosim.recorder import Recorder
     from kneecosim.prosthesis_system import build_prosthesis_system
@@ -82,7 +83,9 @@ def test_gait_search_lean_loop_is_the_masters_walk_and_scores_its_knee_cycles(fm
         phase0 = int(runner.defaults["human_phase_r_0"])
     finally:
         runner.close()
-    assert not trial.fallen and trial.cycles == 8
+    assert not trial.fallen and trial.cycles == 8 and len(trial.strike_outputs) == 9
+    assert trial.strike_outputs[-1][runner.out["knee_r"]] == trial.signals["knee_r"][-1]
+    assert trial.signals["prosthesis_phase"][-1] != 0  # the strike's tick steps the controller after this sample
 
     system = build_prosthesis_system(fmu_dir, ProsthesisController("controller", impedance=table,
                                                                    initial_phase=phase0))

@@ -1,38 +1,8 @@
-"""Direct heuristic dynamic programming (dHDP): the group's earlier online tuner, the benchmark's main
-competitor of the paper's policy iteration.
+"""Direct heuristic dynamic programming (dHDP), the benchmark's main competitor of the paper's policy
+iteration: per phase an actor and a critic network updated online at every update (Si & Wang 2001).
 
-Per phase an actor network ``x → u`` and a critic network ``(x, u) → J``, each one hidden ``tanh``
-layer, updated online by gradient descent at every update (Si & Wang 2001; Wen et al. 2017, 2020):
-
-- reinforcement ``r(t)`` of the state ``x(t)`` the last action led to (:func:`reinforcement`);
-- critic error ``e_c(t) = α J(t) − [J(t−1) − r(t)]``, ``E_c = ½ e_c²``, so that ``J`` approximates the
-  discounted sum of future reinforcement ``J(t−1) = r(t) + α J(t)`` (``J ≤ 0``);
-- actor error ``e_a(t) = J(t) − U_c`` with the ultimate objective ``U_c = 0``, ``E_a = ½ e_a²``,
-  back-propagated through the critic to the action and on to the actor's weights.
-
-One deliberate difference from Si & Wang: they differentiate ``E_c`` through ``J(t)`` only. That
-update is unstable in the constant mode: an offset ``δ`` of every ``J`` gives ``e_c = (α − 1) δ`` and
-the step ``J(t) ← J(t) − l α e_c`` grows ``δ`` by ``l α (1 − α) δ`` each time. Here the gradient goes
-through ``J(t−1)`` (recomputed with the current weights on the stored ``x(t−1), u(t−1)``), with
-``α J(t) + r(t)`` as its target: the same error and the same fixed point, the ordinary (stable)
-semi-gradient TD(0) step. :func:`critic_step` is that step; the toy-chain test checks its fixed point.
-
-The reinforcement signal (:func:`reinforcement`) is the graded form of the authors' public
-simulation code (the MATLAB class ``human_prosthesis``, method ``reward``, "smooth reward"): per
-feature ``c = tanh²(w |e|)`` with ``w = atanh(√0.95) / s⁻`` (``c`` reaches 0.95 at the failure bound
-``s⁻``) and ``c = 1`` beyond it; a phase's signal is ``0.8 c_P + 0.2 c_D``. Used as a reward,
-``r = −(0.8 c_P + 0.2 c_D)``; a feature within its tolerance contributes 0 (both within: ``r = 0``,
-the papers' success), a feature beyond its failure bound gives ``r = −1`` (the papers' failure).
-
-References: J. Si, Y.-T. Wang, "On-line learning control by association and reinforcement", IEEE
-Trans. Neural Netw. 12(2), 2001. Y. Wen, J. Si, X. Gao, S. Huang, H. Huang, "A new powered lower
-limb prosthesis control framework based on adaptive dynamic programming", IEEE Trans. Neural Netw.
-Learn. Syst. 28(9), 2017. Y. Wen, J. Si, A. Brandt, X. Gao, H. Huang, "Online reinforcement learning
-control for the personalization of a robotic knee prosthesis", IEEE Trans. Cybern. 50(6), 2020.
-
-Units: states ``x = [ΔP (deg), ΔD (%)]`` enter the networks divided by ``DHDPConfig.state_scale``;
-actions leave the actor as ``m ⊙ tanh(·)`` with ``m`` the tuner's trust region (N·m/rad, N·m·s/rad,
-deg), so the actor can never propose more than one update may move.
+The updates, the one deliberate difference from Si & Wang, the reinforcement signal and the references:
+``docs/tuners.md``, "dHDP".
 """
 
 from __future__ import annotations

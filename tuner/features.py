@@ -1,47 +1,8 @@
-"""Gait features of the two knees per gait cycle: per phase the feature angle [deg] and the duration [s].
+"""Gait features of the two knees per gait cycle: per phase the feature angle [deg] and the duration [s]; the
+pairing of each prosthesis cycle with its intact target, the paper's target filter, and the errors.
 
-Phases in the project's order STF, STE, SWF, SWE (index 0..3). The feature angle ("peak angle" in the
-paper) is a maximum for the flexion phases (STF, SWF) and a minimum for the extension phases (STE, SWE).
-
-Prosthesis knee. The phases are the FSM's own: a phase-index signal sampled with the angle. A heel
-strike is a sample whose phase is 0 while the previous sample's is not; a cycle runs from one heel
-strike to the next and is complete when it visits all four phases. Sample ``i`` stands for the
-interval ``[t_i, t_{i+1})``, so a phase's duration is the time spent in it and the four durations add
-up to the cycle duration exactly. The feature angle is the max (STF, SWF) or min (STE, SWE) of the
-angle over the samples of that phase.
-
-Intact knee. It has no FSM, so its phases are defined from its gait events and the shape of its
-profile (the paper's Fig. 1D: two peaks and two troughs). Within a cycle ``[hs_k, hs_{k+1})`` between
-two heel strikes of that leg:
-
-- SWF peak ``t3``: the largest flexion of the cycle (the swing peak);
-- STF peak ``t1``: the first *prominent* maximum after heel strike, the highest angle before the knee
-  first extends by ``prominence_deg`` (3°) from its running maximum; that is where the prosthesis FSM
-  ends STF too (once the knee extends). A fixed prominence is immune to the wiggles of measurement
-  noise (a goniometer's ~0.5°; at 1 kHz its extremes span about 5 σ), and taking the first such peak
-  keeps a pre-swing bump (some gaits flex the knee in late stance, dip at toe-off, then swing) from
-  being mistaken for stance flexion. A cycle
-  without such a drawdown before the swing peak falls back to the pair with the largest drop;
-- STE trough ``t2``: the lowest angle between ``t1`` and ``t3`` (the stance trough);
-- SWE trough: the minimum between ``t3`` and the next heel strike.
-
-The phase boundaries are ``hs_k → t1 → t2 → t3 → hs_{k+1}``: STF = ``t1 − hs_k``, STE = ``t2 − t1``,
-SWF = ``t3 − t2``, SWE = ``hs_{k+1} − t3``. This is where the prosthesis FSM switches on a symmetric
-gait (STF→STE when the knee stops flexing in stance, STE→SWF at toe-off, taken at the stance
-trough, SWF→SWE when the knee stops flexing in swing, SWE→STF at heel strike), so the two sides give
-the same durations for the same profile. A cycle whose profile lacks these extrema (a phase of zero
-length) is dropped, like an incomplete one.
-
-Optional smoothing (``smoothing_s``, a centred moving average, default off) reduces the upward bias of
-a noisy maximum and the jitter of the extremum times; both sides accept it, to be treated alike.
-
-Target and errors (the paper, Section III-C). The target for a prosthesis cycle is the intact cycle
-that started about half a gait cycle earlier (:func:`pair_cycles`). :class:`TargetFilter` averages the
-last 10 target samples and moves a target value only when its average has moved by more than 1.5°
-(angles) or by more than 1 % of the averaged cycle duration (durations; chosen below the 2 %
-convergence tolerance so a held target costs at most half of it). :func:`feature_errors` gives
-``ΔP = P_prosthesis − P_target`` [deg] and ``ΔD = (D_prosthesis − D_target) / cycle × 100`` [%],
-the cycle being the prosthesis cycle.
+How the phases of the prosthesis knee (its FSM's) and of the intact knee (its profile's extrema) are found,
+and the target and error definitions: ``docs/features.md``.
 """
 
 from __future__ import annotations

@@ -11,8 +11,9 @@ tick at most, so the phase sequence is always the paper's even when two conditio
 
 The load thresholds form a hysteresis: ``grf_on`` (loaded) is above ``load_swing`` (unloaded).
 The torque command is the applied torque ``τ = −[K(θ−θe) + Bω]`` of the current phase's row
-(DESIGN.md §2). The table can be replaced between ticks (the tuner does it at heel strike); a table
-outside the bounds is clipped, never applied, and the clipping is logged.
+(``docs/architecture.md``, "Conventions"). The table can be replaced between ticks (the tuner does it at
+heel strike); a table outside the bounds is clipped, never applied, and the clipping is logged. The
+transition rule is one function, :func:`leaves`, shared with :func:`refine_phase`.
 """
 
 from __future__ import annotations

@@ -1,28 +1,7 @@
-"""A clinician's hand tuning: the benchmark's baseline.
+"""A clinician's hand tuning, the benchmark's baseline: per visit, one proportional turn of one knob in each of
+the phases with the largest errors.
 
-A prosthetist watches the knee, picks what looks worst and turns one knob of one phase by an amount
-proportional to the error, with the direction experience teaches. As a rule per update (a "visit"):
-
-1. Normalise each phase's errors by the tolerance (``|ΔP| / tol_P``, ``|ΔD| / tol_D``); if all are
-   within it, change nothing (a clinician does not touch a knee that walks well).
-2. Take the ``phases_per_visit`` phases with the largest normalised error and, in each, its worse
-   feature (a knob already at its safe bound in the wanted direction is passed over for the next
-   worst error).
-3. Turn that feature's knob (:data:`DURATION_KNOB`), proportionally, with the physically known sign:
-
-   - peak ΔP [deg] → equilibrium angle: ``Δθe = −g_peak ΔP`` [deg]. The knee settles toward θe, so a
-     too-flexed peak (ΔP > 0) wants a smaller θe, in every phase.
-   - duration ΔD [%] in stance → θe: STF ends at the flexion peak, so a larger θe lengthens it
-     (``Δθe = −g_duration ΔD``); STE ends at the extension peak, so a larger θe (less extension to
-     reach) shortens it (``Δθe = +g_duration ΔD``).
-   - duration ΔD [%] in swing → stiffness: a stiffer joint swings faster and ends the phase sooner,
-     ``ΔK = +g_stiffness ΔD × K_nominal`` [N·m/rad].
-
-The gains (:class:`HandTuningConfig`) are fixed, of the size a prosthetist would use: half the peak
-error per visit, one degree of θe per percent of duration, 5 % of the nominal stiffness per percent.
-Fuzzy-rule versions of these rules are the expert system of Wang, Liu, Zhang, Huang, "Design of an
-expert system to automatically calibrate impedance control for powered knee prostheses", ICORR 2013.
-The tuner's trust region and bounds apply on top, as for every tuner.
+The rules and their gains: ``docs/tuners.md``, "Hand tuning".
 """
 
 from __future__ import annotations

@@ -131,7 +131,7 @@ class Policy:
 
 @dataclass(frozen=True)
 class UpdateRecord:
-    """One update of one phase: a row of the trial's Parquet file (DESIGN.md §8)."""
+    """One update of one phase: a row of the trial's Parquet file (``docs/architecture.md``, "Batch folders")."""
 
     k: int
     phase: str

@@ -760,8 +760,9 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
 }
 
 /* ------------------------------------------------------------------------------------------------ */
-/* kneecosim extension: one communication step in one call                                          */
-/* BEGIN kneecosim_step (tests cut the file here to build an FMU without it) */
+/* kneecosim extension: one communication step in one call (left out when KNEECOSIM_NO_FUSED_STEP is  */
+/* defined: the FMU then exports the standard FMI 2.0 functions only)                                */
+#ifndef KNEECOSIM_NO_FUSED_STEP
 
 /* kneecosim_step: fmi2SetReal(vr_in, n_in, u), then fmi2DoStep(t, h, noSetFMUStatePriorToCurrentPoint =
  * fmi2True), then fmi2GetReal(vr_out, n_out, y) - the very same functions, so the same checks, results,
@@ -790,7 +791,7 @@ FMI2_Export fmi2Status kneecosim_step(fmi2Component comp, const fmi2ValueReferen
     if (failed_call != NULL) *failed_call = 0;
     return fmi2OK;
 }
-/* END kneecosim_step */
+#endif /* KNEECOSIM_NO_FUSED_STEP */
 
 fmi2Status fmi2CancelStep(fmi2Component comp) {
     return fail((Instance *)comp, "fmi2CancelStep: %s steps synchronously; there is nothing to cancel",

@@ -1,47 +1,8 @@
-"""Evaluate and tune the human controller's gait: N gait cycles of the walker FMU with the prosthesis
-FSM-IC on its right knee, the gait metrics, and a search of the human-controller parameters scored on
-*perturbed* prosthesis impedances (each of the 12 values drawn within ±20 % of nominal).
+"""Evaluate and tune the human controller's gait: walks of the walker FMU with the prosthesis on its right knee
+(the prosthesis system on the master, FMU instances reused across walks), their gait metrics, and a CMA-ES
+search of the human-controller parameters scored on perturbed prosthesis impedances.
 
-The loop is a lean co-simulation written out here rather than a :class:`kneecosim.cosim.master.Execution`:
-the walker FMU at the 1 ms communication step, the prosthesis controller (:mod:`kneecosim.tuner.fsm`) at 100 Hz
-reading the walker's outputs at its tick and holding its torque command over 10 ms, the same
-Gauss-Seidel order as :mod:`kneecosim.cosim.master`. Optionally the actuator FMU sits between them (torque
-command → delivered knee torque at 1 kHz). The prosthesis FSM is also run on the intact leg, as the
-``intact_phase`` observer of :func:`kneecosim.prosthesis_system.build_prosthesis_system`, so that
-:func:`metrics` segments both knees with :func:`kneecosim.trial.knee_cycles`, exactly as the tuner, the
-tests and ``kneecosim walk`` do. With the actuator, a walk is the standard system's sample for sample
-(the controller starting in the phase ``human_phase_r_0`` gives; ``tests/test_walking.py`` checks it).
-
-Why a loop of its own: the search runs thousands of walks, and this loop keeps its FMU instances
-across them (a reset, not a new system per walk), and it has the actuator-less mode (the torque
-command straight into the walker) that stages 1–2 below used and the standard system does not offer.
-Speed is no longer a reason with the actuator: measured on 8-cycle walks (2 shared cores) it costs
-about 16 µs per 1 ms step with the actuator, as the master's system does, and about 12 µs without it
-(the intact-side FSM adds about 4 µs; before it, 11.5 and 9 µs).
-
-Usage (``python -m kneecosim.tools.gait_search --help``)::
-
-    python -m kneecosim.tools.gait_search walk                      # nominal gait from the FMU's default start
-    python -m kneecosim.tools.gait_search walk --seed 3 --actuator  # a perturbed prosthesis, actuator FMU in the loop
-    python -m kneecosim.tools.gait_search robust                    # 30 perturbed prostheses × 100 cycles
-    python -m kneecosim.tools.gait_search search --from-start --seeds 3 --out best.json   # CMA-ES on the human
-    python -m kneecosim.tools.gait_search limit-cycle --params @best.json                 # a new _DEFAULT_START
-
-How the defaults were found (CMA-ES, :func:`cma_search`, in the unit box of :data:`SEARCH_SPACE`; cost
-:func:`evaluate` = mean + ½ worst of :func:`trial_cost` over the walks: falls dominate, then the
-distance from a human gait: knee peaks and troughs, heel-strike knee angle, speed, cadence, stride,
-GRF):
-
-1. from :data:`SEARCH_START` (``--from-start``), nominal + 1 perturbed prosthesis (±20 %), 10 s walks,
-   population 16, σ 0.2, :class:`GaitTargets`: ≈ 110 generations over three runs as the cost gained
-   terms (the first walkers shuffled at 260 steps/min until cadence and stride were scored);
-2. from that gait's limit cycle, nominal + 3 perturbed (±30 %), 15 s, σ 0.08, ``--refine``
-   (:data:`REFINED_TARGETS`): 80 generations;
-3. the same with the actuator FMU in the loop (its reflected inertia had raised the prosthesis
-   heel-strike force to 2.6 body weights), nominal + 2 perturbed (±30 %), 12 s, σ 0.05: 45 generations.
-
-Each result was then checked on 30 perturbed prostheses × 100 cycles from its own limit-cycle start
-(``robust``), with and without the actuator.
+``python -m kneecosim.tools.gait_search --help``; how the defaults were found: ``docs/gait-search.md``.
 """
 
 from __future__ import annotations
@@ -56,21 +17,19 @@ from pathlib import Path
 
 import numpy as np
 
+from kneecosim.cosim.fmu_component import FMUComponent
+from kneecosim.cosim.master import Execution
+from kneecosim.cosim.recorder import Recorder
 from kneecosim.fmu_models import build_fmus
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES, SWE
+from kneecosim.prosthesis_system import BASE_STEP, TORQUE_LIMIT, build_prosthesis_system
 from kneecosim.trial import knee_cycles
 from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
 from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
 
-COMM_STEP = 1e-3
-"""Master communication step [s] (DESIGN.md §6)."""
-CONTROLLER_DIVIDER = 10
-"""Walker steps per prosthesis-controller tick (100 Hz)."""
 BODY_WEIGHT = 73.0 * 9.81
 """Body weight [N] of the walker in ``walker.osim`` (73 kg)."""
-TORQUE_LIMIT = 500.0
-"""Range of the walker's ``prosthesis_knee_torque`` input [N·m]."""
 
 
 @dataclass
@@ -114,11 +73,14 @@ class Metrics:
 
 
 class GaitRunner:
-    """Walker (+ optional actuator) FMUs and a prosthesis controller, reused across trials."""
+    """Walker (+ optional actuator) FMUs reused across walks: each walk is an
+    :class:`~kneecosim.cosim.master.Execution` of the prosthesis system
+    (:func:`~kneecosim.prosthesis_system.build_prosthesis_system`) made of these FMU instances, whose
+    set-up resets them, and of a new prosthesis controller. Without the actuator the controller's torque
+    goes straight to the walker's knee. The command is clipped to the walker's input range
+    (:data:`~kneecosim.prosthesis_system.TORQUE_LIMIT`): beyond it the walker has fallen."""
 
     def __init__(self, fmu_dir: Path = DEFAULT_FMU_DIR, actuator: bool = False, build: bool = True) -> None:
-        from kneecosim.cosim.fmu_component import FMUComponent
-
         paths = build_fmus(fmu_dir) if build else {n: Path(fmu_dir) / f"{n}.fmu" for n in ("walker", "actuator")}
         self.walker = FMUComponent(paths["walker"], "walker")
         self.actuator = FMUComponent(paths["actuator"], "actuator") if actuator else None
@@ -145,83 +107,36 @@ class GaitRunner:
         params = dict(params or {})
         record = tuple(dict.fromkeys((*record, *METRIC_SIGNALS)))
         t_max = t_max if t_max is not None else 1.6 * cycles + 2.0
-        w = self.walker
-        w.setup(0.0, params)
-        y = w.get_outputs()
-        o = self.out
         phase0 = int(round(params.get("human_phase_r_0", self.defaults["human_phase_r_0"])))
         ctrl = ProsthesisController(impedance=impedance or nominal_impedance(), thresholds=thresholds,
                                     initial_phase=phase0 if 0 <= phase0 <= 3 else SWE)
-        ctrl.reset()
-        # the same FSM on the intact leg (its torque goes nowhere): the intact knee's phases for knee_cycles
-        intact = ProsthesisController("intact_phase", thresholds=ctrl.thresholds, compensation=False)
-        intact.reset()
-        act = self.actuator
-        if act is not None:
-            act.setup(0.0, {})
-        n = int(round(t_max / COMM_STEP))
-        idx = [o[s] for s in record]
-        rec = np.empty((n + 1, len(idx)))
-        phase_rec = np.empty(n + 1)
-        intact_rec = np.empty(n + 1)
-        i_knee, i_knee_u, i_grf, i_fall = o["knee_r"], o["knee_r_u"], o["grf_r_y"], o["fallen"]
-        i_knee_l, i_knee_l_u, i_grf_l = o["knee_l"], o["knee_l_u"], o["grf_l_y"]
-        u_ctrl = np.zeros(3)
-        u_intact = np.zeros(3)
-        u_act = np.zeros(3)
-        tau = 0.0
-        strikes = 0
-        strike_y: list[np.ndarray] = []
-        last_phase = ctrl.phase
-        fallen, fall_time, k = False, math.nan, 0
-        for k in range(n + 1):
-            rec[k] = y[idx]
-            phase_rec[k] = ctrl.phase
-            intact_rec[k] = intact.phase
-            if y[i_fall] > 0.5 or not np.isfinite(y[i_knee]):
-                fallen, fall_time = True, k * COMM_STEP
-                break
-            if k == n:
-                break
-            t = k * COMM_STEP
-            if k % CONTROLLER_DIVIDER == 0:
-                u_ctrl[0], u_ctrl[1], u_ctrl[2] = y[i_knee], y[i_knee_u], y[i_grf]
-                ctrl.set_inputs(u_ctrl)
-                ctrl.step(t, COMM_STEP * CONTROLLER_DIVIDER)
-                # the walker refuses |τ| > 500 N·m (its input range); beyond that the walker has fallen
-                tau = min(max(ctrl.get_outputs()[0], -TORQUE_LIMIT), TORQUE_LIMIT)
-                u_intact[0], u_intact[1], u_intact[2] = y[i_knee_l], y[i_knee_l_u], y[i_grf_l]
-                intact.set_inputs(u_intact)
-                intact.step(t, COMM_STEP * CONTROLLER_DIVIDER)
-                if ctrl.phase == 0 and last_phase != 0:
-                    strikes += 1
-                    strike_y.append(y.copy())
-                    new = schedule(strikes) if schedule is not None else None
-                    if new is not None:
-                        ctrl.set_impedance(new)
-                    if strikes > cycles:
-                        break
-                last_phase = ctrl.phase
-            if act is not None:
-                u_act[0], u_act[1], u_act[2] = tau, y[i_knee], y[i_knee_u]
-                act.set_inputs(u_act)
-                act.step(t, COMM_STEP)
-                w.set_inputs(act.get_outputs()[:1])
-            else:
-                w.input_buffer[0] = tau
-                w.set_inputs(w.input_buffer)
+        system = build_prosthesis_system(Path("."), ctrl, actuator=self.actuator, walker=self.walker,
+                                         walker_parameters=params, torque_limit=TORQUE_LIMIT)
+        execution = Execution(system)
+        n = int(round(t_max / BASE_STEP))
+        walker_signals = [f"walker.{o}" for o in self.walker.outputs]
+        rec = Recorder([*walker_signals, "controller.phase", "intact_phase.phase"], capacity=n + 2)
+        execution.add_observer(rec)
+        execution.initialize()
+        walk = _Walk(execution, ctrl, cycles, schedule)
+        fallen, fall_time = walk.fell(), math.nan
+        if fallen:
+            fall_time = 0.0
+        else:
             try:
-                w.step(t, COMM_STEP)
-            except Exception:
-                fallen, fall_time = True, t
-                break
-            y = w.get_outputs()
-        m = k + 1
-        sig = {s: rec[:m, j].copy() for j, s in enumerate(record)}
-        sig["prosthesis_phase"] = phase_rec[:m].copy()
-        sig["intact_phase"] = intact_rec[:m].copy()
-        tt = np.arange(m) * COMM_STEP
-        return Trial(tt, sig, fallen, fall_time, max(strikes - 1, 0), strike_y)
+                execution.run_until(n * BASE_STEP, stop=walk)
+            except Exception:  # the walker refused a step (e.g. a non-finite state): it has fallen
+                walk.failed = True
+            fallen = walk.failed or walk.fallen
+            if fallen:
+                fall_time = execution.time
+        m = len(rec) - 1 if walk.ended else len(rec)  # a walk ended by its cycles stops before the walker's step
+        sig = {s: rec.column(f"walker.{s}")[:m] for s in record}
+        sig["prosthesis_phase"] = rec.column("controller.phase")[:m]
+        sig["intact_phase"] = rec.column("intact_phase.phase")[:m]
+        columns = [rec.column(s) for s in walker_signals] if walk.strike_rows else []
+        strike_y = [np.array([c[r] for c in columns]) for r in walk.strike_rows]
+        return Trial(np.arange(m) * BASE_STEP, sig, fallen, fall_time, max(walk.strikes - 1, 0), strike_y)
 
     def start_from_outputs(self, y: np.ndarray) -> dict[str, float]:
         """Start parameters (``<coordinate>_0``, ``_u_0``, ``human_phase_*_0``) reproducing the walker's state
@@ -238,6 +153,42 @@ class GaitRunner:
         self.walker.close()
         if self.actuator is not None:
             self.actuator.close()
+
+
+class _Walk:
+    """The stop condition of a walk: a fall (``walker.fallen`` or a non-finite knee angle), or the heel strike
+    that ends ``cycles`` complete cycles; at each prosthesis heel strike it asks ``schedule`` for a new table."""
+
+    def __init__(self, execution: Execution, controller: ProsthesisController, cycles: int,
+                 schedule: Callable[[int], ImpedanceTable | None] | None) -> None:
+        self.values = execution.values
+        self.i_fallen, self.i_knee = execution.index("walker.fallen"), execution.index("walker.knee_r")
+        self.controller, self.cycles, self.schedule = controller, cycles, schedule
+        self.last_phase = controller.phase
+        self.strikes = 0
+        self.strike_rows: list[int] = []  # samples the controller saw at each heel strike
+        self.samples = 1
+        self.fallen = self.ended = self.failed = False
+
+    def fell(self) -> bool:
+        v = self.values
+        self.fallen = bool(v[self.i_fallen] > 0.5 or not np.isfinite(v[self.i_knee]))
+        return self.fallen
+
+    def __call__(self, _execution: Execution) -> bool:
+        self.samples += 1
+        phase = self.controller.phase
+        if phase == 0 and self.last_phase != 0:
+            self.strikes += 1
+            self.strike_rows.append(self.samples - 2)  # the controller stepped on the previous sample
+            new = self.schedule(self.strikes) if self.schedule is not None else None
+            if new is not None:
+                self.controller.set_impedance(new)
+            if self.strikes > self.cycles:
+                self.ended = True
+                return True
+        self.last_phase = phase
+        return self.fell()
 
 
 METRIC_SIGNALS = ("pelvis_tx", "knee_r", "knee_l", "knee_r_u", "knee_l_u", "grf_r_y", "grf_l_y",
@@ -273,7 +224,7 @@ def metrics(trial: Trial, skip: int = 3, thresholds: FSMThresholds | None = None
     if len(cyc_r) >= 2:
         t0, t1 = cyc_r[0].start_s, cyc_r[-1].end_s
         x = s["pelvis_tx"]
-        i0, i1 = int(round(t0 / COMM_STEP)), int(round(t1 / COMM_STEP))
+        i0, i1 = int(round(t0 / BASE_STEP)), int(round(t1 / BASE_STEP))
         m.speed = float((x[i1] - x[i0]) / (t1 - t0))
         cycle_t = (t1 - t0) / len(cyc_r)
         m.cadence = 120.0 / cycle_t
