@@ -2,7 +2,7 @@
 
 :class:`GaitCycles` runs the co-simulation from heel strike to heel strike of the prosthesis and
 hands back each finished cycle's features with its intact partner (half a cycle earlier); it is
-shared by :func:`run_trial` (the paper's tuner) and the Gymnasium environment (:mod:`tuner.env`),
+shared by :func:`run_trial` (the paper's tuner) and the Gymnasium environment (:mod:`kneecosim.env`),
 so every tuner sees the same task.
 """
 
@@ -235,7 +235,7 @@ def summarize(updates: pd.DataFrame, trial: int, seed: int, status: str, reason:
     """The ``summary.parquet`` row of a trial (``docs/architecture.md``, "Batch folders"): RMSE over the
     first and last 10 updates.
 
-    ``updates``: rows of :data:`cosim.batch.TRIAL_COLUMNS` (errors in deg and %) in any order; "first"
+    ``updates``: rows of :data:`kneecosim.batch.TRIAL_COLUMNS` (errors in deg and %) in any order; "first"
     and "last" are by ``k`` (a stable sort, so rows of one ``k`` keep their order)."""
     row: dict = {"trial": trial, "seed": seed, "status": status, "reason": reason,
                  "updates_to_converge": updates_to_converge, "gait_cycles": gait_cycles}

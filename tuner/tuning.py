@@ -18,7 +18,7 @@ clinicians and the paper do, which keeps the three actions of comparable size.
 Bookkeeping: convergence when every phase's |ΔP| ≤ ``tol_peak_deg`` and |ΔD| ≤ ``tol_duration_pct``
 for ``required`` of the last ``window`` updates; failure when an error leaves the safety bounds, the
 walker falls, or ``max_updates`` pass. :class:`OnlineTuner` holds this state and knows nothing of the
-co-simulation; :func:`tuner.trial.run_trial` feeds it from one.
+co-simulation; :func:`kneecosim.trial.run_trial` feeds it from one.
 """
 
 from __future__ import annotations
@@ -188,7 +188,7 @@ class DecisionRule(Protocol):
 
 
 RuleFactory = Callable[[TuningConfig, np.random.Generator], DecisionRule]
-"""``factory(config, rng) -> DecisionRule``: how :func:`tuner.trial.run_trial` makes a trial's rule
+"""``factory(config, rng) -> DecisionRule``: how :func:`kneecosim.trial.run_trial` makes a trial's rule
 (``rng`` is the trial's generator, shared with nothing else)."""
 
 
