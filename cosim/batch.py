@@ -56,7 +56,8 @@ log = logging.getLogger("kneecosim.batch")
 
 TRIAL_COLUMNS = ("k", "phase", "peak_prosthesis_deg", "peak_target_deg", "duration_prosthesis_s",
                  "duration_target_s", "error_peak_deg", "error_duration_pct", "dK", "dB", "dtheta_e",
-                 "K", "B", "theta_e", "cost")
+                 "K", "B", "theta_e", "cost", "gain_K_dP", "gain_K_dD", "gain_B_dP", "gain_B_dD", "gain_theta_dP",
+                 "gain_theta_dD", "improved", "bellman_fit", "pi_samples")
 SUMMARY_COLUMNS = ("trial", "seed", "status", "reason", "updates_to_converge", "gait_cycles") + tuple(
     f"rmse_{what}_{when}_{ph}" for ph in PHASES for what in ("peak", "duration") for when in ("initial", "final"))
 STATUSES = ("converged", "failed", "errored")
@@ -367,7 +368,7 @@ def empty_updates() -> pd.DataFrame:
 
 def _typed_updates(df: pd.DataFrame) -> pd.DataFrame:
     types = {c: "float64" for c in TRIAL_COLUMNS}
-    types.update(k="int64", phase="str")
+    types.update(k="int64", phase="str", improved="bool")
     return df.loc[:, list(TRIAL_COLUMNS)].astype(types).reset_index(drop=True)
 
 

@@ -120,7 +120,7 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
     from tuner.training import train_policy
 
     policy = train_policy(Path(args.fmus), Path(args.out), walker_parameters=training_subject(), cycles=args.cycles,
-                          iterations=args.iterations, trials=args.trials)
+                          rounds=args.rounds, trials=args.trials)
     for i, ph in enumerate(("STF", "STE", "SWF", "SWE")):
         print(f"{ph}: gain {policy.gains[i].round(4).tolist()}")
     print(f"policy: {args.out}")
@@ -217,8 +217,8 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p = sub.add_parser("train-policy", help="the training session on the training subject: the initial policy")
     p.add_argument("--out", required=True, help="policy file to write (JSON)")
     p.add_argument("--cycles", type=int, default=6, help="gait cycles per sensitivity walk (default: %(default)s)")
-    p.add_argument("--iterations", type=int, default=2, help="policy-iteration rounds (default: %(default)s)")
-    p.add_argument("--trials", type=int, default=4, help="exploring trials per round (default: %(default)s)")
+    p.add_argument("--rounds", type=int, default=4, help="policy-iteration rounds (default: %(default)s)")
+    p.add_argument("--trials", type=int, default=4, help="tuning trials per round (default: %(default)s)")
     p.add_argument("--fmus", default=str(DEFAULT_FMU_DIR), help="folder holding the FMUs (default: %(default)s)")
     p.set_defaults(func=_cmd_train_policy)
 

@@ -32,7 +32,7 @@ def policy_file(fmu_dir: Path, tmp_path_factory) -> Path:
     from tuner.training import train_policy
 
     path = tmp_path_factory.mktemp("policy") / "policy.json"
-    train_policy(fmu_dir, path, walker_parameters=training_subject(), iterations=1, trials=2, progress=None)
+    train_policy(fmu_dir, path, walker_parameters=training_subject(), rounds=2, trials=2, progress=None)
     return path
 
 

@@ -1,7 +1,8 @@
 """The paper's Section IV-A from a batch folder: its headline numbers beside the paper's, a one-way
 ANOVA of initial against final errors, and figures like the paper's Fig. 3.
 
-    write_report("results/study")      # report.md, fig_rmse.png, fig_example.png, fig_profiles.png
+    write_report("results/study")      # report.md, fig_rmse.png, fig_example.png, fig_profiles.png,
+                                       # fig_gains.png
     print(headline_table("results/study"))
 
 Definitions (written into the report as well):
@@ -36,13 +37,19 @@ from scipy import stats
 
 from cosim.batch import STATUSES, TrialFileError, read_batch_config, read_summary, read_trial, trial_path
 from tuner.impedance import PHASES
+from tuner.reference import relative_distance
 from tuner.trial import TrialResult
-from tuner.tuning import TuningConfig
+from tuner.tuning import GAIN_COLUMNS, Policy, TuningConfig
+
+DEFAULT_POLICY_FILE = Path("build/policy.json")
+"""Where the training session writes its policy (``kneecosim train-policy``): the reference's source
+for batches started from zero gains."""
 
 WINDOW = 10
 """Updates at the start and at the end of each trial that the RMSEs and the ANOVA compare."""
 REPORT_FILE = "report.md"
-FIGURES = {"rmse": "fig_rmse.png", "example": "fig_example.png", "profiles": "fig_profiles.png"}
+FIGURES = {"rmse": "fig_rmse.png", "example": "fig_example.png", "profiles": "fig_profiles.png",
+           "gains": "fig_gains.png"}
 DASH = "–"
 ERROR_COLUMNS = {"peak": "error_peak_deg", "duration": "error_duration_pct"}
 
@@ -293,6 +300,103 @@ def figure_profiles(result: TrialResult | None, path: Path) -> Path:
     return save_figure(fig, path)
 
 
+def reference_gains(batch: Batch) -> np.ndarray | None:
+    """The cost-optimal reference gains (4, 3, 2) of the training subject's identified local model
+    (:mod:`tuner.reference`), as the training session stored them in the batch's policy file, else in
+    the default trained policy; None when neither holds one."""
+    c = batch.config or {}
+    for candidate in (c.get("policy_file"), DEFAULT_POLICY_FILE):
+        if not candidate:
+            continue
+        path = Path(candidate)
+        if not path.is_absolute() and not path.is_file():
+            path = batch.path / path
+        try:
+            ref = Policy.extras(path).get("reference") or {}
+            gains = np.array([ref["gains"][ph] for ph in PHASES], dtype=float)
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if gains.shape == (4, 3, 2) and np.all(np.isfinite(gains)):
+            return gains
+    return None
+
+
+def trial_gains(result: TrialResult) -> tuple[np.ndarray, np.ndarray]:
+    """The updates ``k`` (K,) and the gain in use at each (K, 4, 3, 2) of one trial (NaN where the rule
+    has no gain)."""
+    u = result.updates.sort_values("k", kind="stable")
+    ks = np.unique(u["k"].to_numpy())
+    G = np.full((len(ks), 4, 3, 2), np.nan)
+    for p, ph in enumerate(PHASES):
+        d = u.loc[u["phase"] == ph]
+        idx = np.searchsorted(ks, d["k"].to_numpy())
+        G[idx, p] = d[list(GAIN_COLUMNS)].to_numpy().reshape(-1, 3, 2)
+    return ks, G
+
+
+def learning_summary(batch: Batch, reference: np.ndarray | None) -> dict:
+    """Per phase: the share of updates whose policy improved, and the median over trials of the relative
+    distance to the reference at the first and the last update (NaN without a reference)."""
+    improved, first, last = [], [], []
+    for r in batch.trials.values():
+        if not len(r.updates):
+            continue
+        u = r.updates
+        improved.append([u.loc[u["phase"] == ph, "improved"].mean() for ph in PHASES])
+        if reference is not None:
+            _, G = trial_gains(r)
+            d = relative_distance(G, reference)
+            first.append(d[0])
+            last.append(d[-1])
+    nan4 = np.full(4, np.nan)
+    return {"improved": np.nanmean(improved, axis=0) if improved else nan4,
+            "distance_first": np.nanmedian(first, axis=0) if first else nan4,
+            "distance_last": np.nanmedian(last, axis=0) if last else nan4}
+
+
+def figure_gains(batch: Batch, reference: np.ndarray | None, path: Path) -> Path:
+    """Fig. D: the learning itself. Top: each trial's relative distance of the gain in use to the
+    reference against k (grey) and their median (black); bottom: the dominant entry, Δθe per degree of
+    peak error, median and interquartile range over trials, the reference dashed."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 5), layout="constrained")
+    axes = fig.subplots(2, 4, sharex=True)
+    series = [trial_gains(r) for r in batch.trials.values() if len(r.updates)]
+    kmax = max((int(ks[-1]) for ks, _ in series), default=0) + 1
+    grid = np.full((len(series), kmax, 4, 3, 2), np.nan)
+    for j, (ks, G) in enumerate(series):
+        grid[j, ks.astype(int)] = G
+    for p, ph in enumerate(PHASES):
+        top, bottom = axes[0, p], axes[1, p]
+        top.set_title(ph)
+        if reference is None or not series:
+            empty_panel(top, "no reference gains" if series else "no updates")
+        else:
+            d = relative_distance(grid[:, :, p], reference[p])
+            for row in d:
+                top.plot(np.arange(kmax), row, color="0.75", lw=0.6)
+            with np.errstate(all="ignore"):
+                top.plot(np.arange(kmax), np.nanmedian(d, axis=0), color="k", lw=1.6, label="median")
+            top.axhline(0, color="C3", ls="--", lw=1, label="reference")
+            top.set_ylim(bottom=0)
+        if series:
+            g = grid[:, :, p, 2, 0]
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                q = np.nanpercentile(g, [25, 50, 75], axis=0)
+            bottom.fill_between(np.arange(kmax), q[0], q[2], color="C0", alpha=0.25, lw=0)
+            bottom.plot(np.arange(kmax), q[1], color="C0", lw=1.6, label="learned (median, IQR)")
+        if reference is not None:
+            bottom.axhline(reference[p, 2, 0], color="C3", ls="--", lw=1, label="reference")
+        bottom.set_xlabel("impedance update k")
+    axes[0, 0].set_ylabel("‖G − G*‖ / ‖G*‖")
+    axes[1, 0].set_ylabel("Δθe per ΔP [deg/deg]")
+    axes[0, 0].legend(fontsize="small")
+    axes[1, 0].legend(fontsize="small")
+    return save_figure(fig, path)
+
+
 # ---------------------------------------------------------------------------------------- report
 
 def _definitions() -> str:
@@ -338,6 +442,9 @@ def _write_report(batch: Batch) -> tuple[Path, Headline]:
     figure_rmse(h, path / FIGURES["rmse"])
     figure_example(example, batch.tuning, path / FIGURES["example"])
     figure_profiles(example, path / FIGURES["profiles"])
+    reference = reference_gains(batch)
+    figure_gains(batch, reference, path / FIGURES["gains"])
+    learned = learning_summary(batch, reference)
     converged = example is not None and example.summary["status"] == "converged"
     which = f"trial {ex} ({'the first converged' if converged else 'none converged: the first trial'})"
     text = "\n".join([
@@ -352,6 +459,21 @@ def _write_report(batch: Batch) -> tuple[Path, Headline]:
         "C) Knee angle over the gait cycle of the same trial, every 5 updates, light (early) to dark (late): the "
         "prosthesis knee (left panel) as the tuning makes it mirror the intact knee (right panel).", "",
         f"![knee profiles]({FIGURES['profiles']})", "",
+        "## Learning", "",
+        "What the tuner optimises, per phase: Σ γ^k (xᵀ R_x x + uᵀ R_u u) with x = [ΔP deg, ΔD %] and u = [ΔK, ΔB, "
+        f"Δθe deg], γ = {batch.tuning.gamma:g}, R_x = diag{batch.tuning.Rx}, R_u = diag{batch.tuning.Ru}. "
+        "The reference G* is its optimum for the training subject's identified local model x' = x + J u "
+        "(`control.dlqr(√γ I, √γ J, R_x, R_u)`)" + ("." if reference is not None else
+                                                  "; this batch's policy file holds none, so distances are not given."),
+        "",
+        "| phases STF STE SWF SWE | |", "|---|---|",
+        f"| updates whose policy improved | {_vec(100 * learned['improved'], '.0f')} % |",
+        f"| relative distance ‖G − G*‖/‖G*‖ at the first update, median of trials | "
+        f"{_vec(learned['distance_first'])} |",
+        f"| the same at the last update | {_vec(learned['distance_last'])} |", "",
+        "D) The learning itself: the relative distance of each trial's gain to the reference against k (grey; "
+        "black: median), and the dominant gain entry (Δθe per degree of peak error; median and IQR) beside the "
+        "reference (dashed).", "", f"![learned gains]({FIGURES['gains']})", "",
     ])
     return write_text_atomic(path / REPORT_FILE, text), h
 

@@ -1,31 +1,27 @@
 """The training session that gives a new subject its initial policy (the paper: "initialized from a
-training session with a different subject").
+training session with a different subject using a policy iteration based approach").
 
-On the training subject the tuner first identifies, per phase, how the prosthesis's features respond
-to its own impedance: the sensitivity ``J_p = ∂[P, D]/∂[K, B, θe]`` (deg and % of the cycle per
-N·m/rad, N·m·s/rad and deg) by central differences around the nominal impedance, each point the
-mean of several gait cycles. The initial gain is the damped Gauss-Newton step ``−α J_p⁺``: it
-removes a fraction ``α`` of the error per update on the training subject, so it is admissible (it
-stabilises the error dynamics) wherever the subject's sensitivities are within a factor
-``2/α − 1`` of the training subject's. Policy iteration then improves it online.
+Rounds of tuning trials on the training subject from zero gains, each round's transitions pooled into
+per-phase least-squares statistics and improved by policy iteration; the sensitivities identified by
+central differences give the cost-optimal reference the learned gains are compared with
+(:mod:`tuner.reference`). The damped Gauss-Newton gain of those sensitivities is kept as a baseline
+policy. See docs/learning.md.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
 from tuner.impedance import PHASES, ImpedanceTable, nominal_impedance
-from tuner.policy_iteration import evaluate, improve, n_weights
+from tuner.policy_iteration import PolicyIteration
+from tuner.reference import optimal_gains, relative_distance
 from tuner.tuning import Policy, TuningConfig
-
-if TYPE_CHECKING:
-    from tuner.trial import TrialResult
 
 Measure = Callable[[ImpedanceTable], np.ndarray]
 """``measure(table) -> (4, 2)`` array of the prosthesis features per phase: peak [deg], duration [% of cycle]."""
@@ -124,68 +120,70 @@ def transitions(updates: pd.DataFrame, phase: str) -> tuple[np.ndarray, np.ndarr
 
 @dataclass(frozen=True)
 class TrainingRound:
-    """One policy of the training session, its trials' outcome (converged count, mean updates)."""
+    """One round of the training session: its trials' outcome under the round's initial policy, and the
+    policy iteration on everything seen so far that gives the next round's policy.
 
-    policy: Policy
+    ``mean_updates`` counts a trial that did not converge as ``max_updates``; ``bellman_fit`` is the mean
+    over phases of the pooled evaluation's R² (of the policy the round started from); ``distance`` the
+    per-phase relative distance of the round's policy to the reference (:mod:`tuner.reference`)."""
+
+    round: int
     converged: int
+    trials: int
     mean_updates: float
+    bellman_fit: float
+    distance: tuple[float, float, float, float]
 
-    def better_than(self, other: TrainingRound) -> bool:
-        return (self.converged, -self.mean_updates) > (other.converged, -other.mean_updates)
-
-
-def policy_iteration_round(results: list[TrialResult], policy: Policy, config: TuningConfig) -> Policy:
-    """One step of batch policy iteration on the training subject: evaluate ``policy`` (per phase) on
-    every transition its trials produced, then improve it. A phase whose evaluation is degenerate or
-    whose improved gain grows beyond ``config.max_gain_growth`` keeps its gain."""
-    gains = policy.gains.copy()
-    for i, ph in enumerate(PHASES):
-        parts = [transitions(r.updates, ph) for r in results if len(r.updates)]
-        if not parts:
-            continue
-        x, u, c, xn = (np.concatenate([p[j] for p in parts]) for j in range(4))
-        if len(x) < 2 * n_weights(5):
-            continue
-        try:
-            new = improve(evaluate(x, u, xn, c, gains[i], config.gamma), 2)
-        except (ValueError, np.linalg.LinAlgError):
-            continue
-        if np.all(np.isfinite(new)) and np.linalg.norm(new) <= config.max_gain_growth * np.linalg.norm(gains[i]):
-            gains[i] = new
-    return Policy(gains)
+    def line(self) -> str:
+        return (f"training round {self.round}: {self.converged}/{self.trials} converged, mean updates "
+                f"{self.mean_updates:.1f}, Bellman fit {self.bellman_fit:.2f}, distance to the reference "
+                f"{np.round(self.distance, 2).tolist()}")
 
 
 def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] | None = None,
-                 cycles: int = 6, alpha: float = 0.4, damping: float = 1.0, iterations: int = 2,
-                 trials: int = 4, seed: int = 10_000, progress=print) -> Policy:
-    """The training session on the subject ``walker_parameters``; saves the policy to ``out``.
+                 cycles: int = 6, rounds: int = 4, trials: int = 4, seed: int = 10_000,
+                 config: TuningConfig | None = None, progress=print) -> Policy:
+    """The training session on the subject ``walker_parameters``, from zero gains; saves the policy to
+    ``out`` with its learning curve and reference.
 
-    1. Identify the sensitivities and take the damped Gauss-Newton policy (see the module docstring).
-    2. ``iterations`` rounds of batch policy iteration: run ``trials`` exploring tuning trials with the
-       current policy (seeds from ``seed``; online learning off, exploration on), evaluate its
-       Q-function on all their transitions, improve it.
-    3. Keep the round's policy whose trials converged most often (then fastest): an improvement step
-       on noisy data is accepted only when it does better on the training subject.
+    1. Identify the sensitivities (:func:`estimate_sensitivity`) and the cost-optimal gains of that
+       local model (:func:`tuner.reference.optimal_gains`): the reference, never used to act.
+    2. ``rounds`` rounds: ``trials`` tuning trials (seeds from ``seed``, online policy iteration on)
+       from the round's policy, the first round's being zero; their transitions join each phase's
+       statistics (no forgetting: one subject), and policy iteration on all of them gives the next
+       round's policy. The last round's policy is the result, not the best of noisy rounds.
     """
     from tuner.trial import run_trial
 
     fmu_dir = Path(fmu_dir)
+    cfg = config or TuningConfig(max_updates=60)
     J = estimate_sensitivity(walk_features(fmu_dir, cycles, walker_parameters))
-    policy = gauss_newton_policy(J, alpha, damping=damping)
-    # Explore on every update, but never improve inside a trial: the session improves between rounds.
-    cfg = TuningConfig(learn=True, pi_window=10_000, max_updates=40)
-    best: TrainingRound | None = None
-    for it in range(iterations + 1):
-        results = [run_trial(fmu_dir, seed + it * trials + j, policy=policy, config=cfg,
+    reference = optimal_gains(J, cfg.Rx, cfg.Ru, cfg.gamma)
+    learners = [PolicyIteration(2, 3, gamma=cfg.gamma, forgetting=1.0, min_samples=cfg.min_samples,
+                                cost_weights=(cfg.Rx, cfg.Ru)) for _ in PHASES]
+    policy = Policy.zero()
+    curve: list[TrainingRound] = []
+    for r in range(rounds):
+        results = [run_trial(fmu_dir, seed + r * trials + j, policy=policy, config=cfg,
                              walker_parameters=walker_parameters) for j in range(trials)]
-        done = [r.summary["updates_to_converge"] for r in results if r.summary["status"] == "converged"]
-        rnd = TrainingRound(policy, len(done), float(np.mean(done)) if done else np.inf)
+        done = [res.summary["updates_to_converge"] for res in results if res.summary["status"] == "converged"]
+        updates = [res.summary["updates_to_converge"] if res.summary["status"] == "converged" else cfg.max_updates
+                   for res in results]
+        fits = []
+        for i, ph in enumerate(PHASES):
+            for res in results:
+                for x, u, c, xn in zip(*transitions(res.updates, ph), strict=True):
+                    learners[i].record(x, u, c, xn)
+            learners[i].set_gain(policy.gains[i])
+            fits.append(learners[i].update().bellman_r2)
+        rnd = TrainingRound(r, len(done), trials, float(np.mean(updates)), float(np.nanmean(fits)),
+                            tuple(relative_distance(policy.gains, reference).round(4).tolist()))
+        curve.append(rnd)
         if progress is not None:
-            progress(f"training round {it}: {rnd.converged}/{trials} converged, mean updates {rnd.mean_updates:.1f}")
-        if best is None or rnd.better_than(best):
-            best = rnd
-        if it < iterations:
-            policy = policy_iteration_round(results, policy, cfg)
-    assert best is not None
-    best.policy.save(out)
-    return best.policy
+            progress(rnd.line())
+        policy = Policy(np.array([pi.gain for pi in learners]))
+    policy.save(out, training={"rounds": [dataclasses.asdict(c) for c in curve],
+                               "final_distance": relative_distance(policy.gains, reference).round(4).tolist()},
+                reference={"sensitivity": J.tolist(), "Rx": list(cfg.Rx), "Ru": list(cfg.Ru), "gamma": cfg.gamma,
+                           "gains": {ph: reference[i].tolist() for i, ph in enumerate(PHASES)}})
+    return policy

@@ -58,74 +58,135 @@ class TuningConfig:
     """Diagonal of R_x: weights of ΔP² [1/deg²] and ΔD² [1/%²]."""
     Ru: tuple[float, float, float] = (1e-4, 1.0, 0.1)
     """Diagonal of R_u: weights of ΔK², ΔB², Δθe² (units as the actions)."""
-    exploration: tuple[float, float, float] = (0.01, 0.01, 0.1)
-    """Standard deviation of the exploration noise added to each action: fractions of the phase's nominal
-    K and B, and degrees of θe (the excitation that lets policy evaluation see the action's effect)."""
-    blend: float = 0.1
-    """Fraction of the way from the followed gain to the improved one taken per update: the evaluation
-    of a 15-to-30-sample window is noisy, so the policy moves toward its improvement gradually."""
-    min_fit: float = 0.7
-    """Least share of the window's cost variance the evaluated Q-function must explain (Bellman R²)
-    before its improvement is trusted; a poorer fit is noise, and the policy stays."""
-    max_gain_growth: float = 3.0
-    """An improved gain larger than this many times the initial policy's (in norm) is rejected as an
-    artefact of a poorly excited window."""
+    exploration: tuple[float, float, float] = (0.05, 0.05, 1.0)
+    """Standard deviation of the exploration added to the impedance while a phase is out of tolerance:
+    fractions of the phase's nominal K and B, and degrees of θe (half the trust region by default). It
+    perturbs the impedance around the policy's path (the increment carries this update's draw minus the
+    last one), so the excitation is white while the table does not random-walk away."""
+    forgetting: float = 0.97
+    """Forgetting factor λ of each phase's least-squares statistics (weights λ^age; memory about
+    1/(1 − λ) ≈ 33 updates): old transitions fade as the target and the human move."""
+    min_samples: float = 20.0
+    """Effective samples (Σ λ^age) a phase's evaluation needs before its policy may improve; the
+    Q-function has 16 unknowns."""
     max_step: tuple[float, float, float] = (0.1, 0.1, 2.0)
     """Trust region of one update: |ΔK| and |ΔB| at most these fractions of the nominal K and B of the
     phase, |Δθe| at most this many degrees. A step the policy proposes beyond it is scaled down
     (direction kept), so one noisy feature never moves the knee far in a single gait cycle."""
-    pi_window: int = 30
     learn: bool = True
-    """Whether the policies improve online (False: the initial policy is applied as it is)."""
+    """Whether the policies improve online (False: the initial policy is applied as it is, without
+    exploration)."""
 
     def __post_init__(self) -> None:
         for name in ("tol_peak_deg", "tol_duration_pct", "failure_peak_deg", "failure_duration_pct"):
+            _check_number(name, getattr(self, name), positive=True)
+        for name in ("window", "required", "max_updates", "cycles_per_update"):
             v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"tuning config {name} = {v!r} must be a positive number")
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"tuning config {name} = {v!r} must be a positive integer")
+        if not isinstance(self.learn, bool):
+            raise ValueError(f"tuning config learn = {self.learn!r} must be true or false")
         if not (1 <= self.required <= self.window):
             raise ValueError(f"tuning config required = {self.required} must be between 1 and window = {self.window}")
         if self.max_updates < self.window:
             raise ValueError(f"tuning config max_updates = {self.max_updates} must be at least window = {self.window}")
-        if self.cycles_per_update < 1:
-            raise ValueError(f"tuning config cycles_per_update = {self.cycles_per_update} must be at least 1")
+        _check_number("gamma", self.gamma)
         if not (0 < self.gamma <= 1):
             raise ValueError(f"tuning config gamma = {self.gamma} must be in (0, 1]")
+        _check_number("forgetting", self.forgetting)
+        if not (0 < self.forgetting <= 1):
+            raise ValueError(f"tuning config forgetting = {self.forgetting} must be in (0, 1]")
+        _check_number("min_samples", self.min_samples, positive=True)
+        if self.forgetting < 1 and self.min_samples > 1 / (1 - self.forgetting):
+            raise ValueError(f"tuning config min_samples = {self.min_samples} exceeds the memory 1/(1 - forgetting) = "
+                             f"{1 / (1 - self.forgetting):.3g} of forgetting = {self.forgetting}")
         for name, n in (("Rx", N_STATE), ("Ru", N_ACTION), ("exploration", N_ACTION), ("max_step", N_ACTION)):
             v = getattr(self, name)
-            if len(v) != n or not all(math.isfinite(x) and x >= 0 for x in v):
+            if isinstance(v, str) or not hasattr(v, "__len__") or len(v) != n:
                 raise ValueError(f"tuning config {name} = {v!r} must be {n} finite numbers >= 0")
+            for x in v:
+                _check_number(name, x, what=f"{n} finite numbers >= 0", value=v)
+                if x < 0:
+                    raise ValueError(f"tuning config {name} = {v!r} must be {n} finite numbers >= 0")
+            object.__setattr__(self, name, tuple(float(x) for x in v))
         if not all(x > 0 for x in self.Rx + self.Ru):
             raise ValueError("tuning config Rx and Ru must be positive definite (all diagonal entries > 0)")
 
 
+def _check_number(name: str, v: object, *, positive: bool = False, what: str = "", value: object = None) -> None:
+    """A finite real number (not a bool), else a ValueError naming the tuning key and its value."""
+    ok = not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
+    if ok and positive:
+        ok = v > 0
+    if not ok:
+        what = what or ("a positive number" if positive else "a finite number")
+        raise ValueError(f"tuning config {name} = {value if value is not None else v!r} must be {what}")
+
+
+POLICY_FORMAT = "kneecosim-policy"
+
+
 @dataclass(frozen=True)
 class Policy:
-    """One gain per phase, ``u = gain[p] @ x`` with shapes (4, 3, 2)."""
+    """One gain per phase, ``u = gain[p] @ x`` with shapes (4, 3, 2): rows ΔK [N·m/rad], ΔB [N·m·s/rad],
+    Δθe [deg]; columns per deg of ΔP and per % of ΔD."""
 
     gains: np.ndarray
 
     def __post_init__(self) -> None:
         g = np.asarray(self.gains, dtype=float)
-        if g.shape != (4, N_ACTION, N_STATE) or not np.all(np.isfinite(g)):
-            raise ValueError(f"policy gains must be a finite (4, 3, 2) array, got shape {g.shape}")
+        if g.shape != (4, N_ACTION, N_STATE):
+            raise ValueError(f"policy gains must have shape (4, 3, 2) (phases × actions × states), got {g.shape}")
+        bad = np.argwhere(~np.isfinite(g))
+        if len(bad):
+            p, a, x = bad[0]
+            raise ValueError(f"policy gain {PHASES[p]}[{a}][{x}] = {g[p, a, x]} is not a finite number")
         object.__setattr__(self, "gains", g)
 
-    def save(self, path: Path) -> None:
-        data = {"format": "kneecosim-policy", "version": 1, "state": ["dP_deg", "dD_pct"],
+    @classmethod
+    def zero(cls) -> Policy:
+        """The policy that does nothing: learning starts from scratch (``--policy zero``)."""
+        return cls(np.zeros((4, N_ACTION, N_STATE)))
+
+    def save(self, path: Path, **extra: object) -> None:
+        """Write the policy file (JSON, atomically); ``extra`` keys (e.g. the training session's learning
+        curve and its reference gains) are stored beside the gains and ignored by :meth:`load`."""
+        data = {"format": POLICY_FORMAT, "version": 1, "state": ["dP_deg", "dD_pct"],
                 "action": ["dK", "dB", "dtheta_e_deg"],
-                "gains": {ph: self.gains[i].tolist() for i, ph in enumerate(PHASES)}}
+                "gains": {ph: self.gains[i].tolist() for i, ph in enumerate(PHASES)}, **extra}
         write_json_atomic(path, data)
 
     @classmethod
     def load(cls, path: Path) -> Policy:
+        """Read a policy file; a bad one gets a :class:`ValueError` naming the file, phase and entry."""
         data = read_json(path, "policy file")
-        if not isinstance(data, dict) or data.get("format") != "kneecosim-policy":
-            raise ValueError(f"policy file {path} is not a kneecosim policy (format must be 'kneecosim-policy')")
-        gains = data.get("gains", {})
-        if set(gains) != set(PHASES):
-            raise ValueError(f"policy file {path}: gains need the phases {list(PHASES)}, got {sorted(gains)}")
-        return cls(np.array([gains[ph] for ph in PHASES], dtype=float))
+        if not isinstance(data, dict) or data.get("format") != POLICY_FORMAT:
+            raise ValueError(f"policy file {path} is not a kneecosim policy (format must be {POLICY_FORMAT!r})")
+        gains = data.get("gains")
+        if not isinstance(gains, dict) or set(gains) != set(PHASES):
+            found = sorted(gains) if isinstance(gains, dict) else type(gains).__name__
+            raise ValueError(f"policy file {path}: gains need the phases {list(PHASES)}, got {found}")
+        out = np.zeros((4, N_ACTION, N_STATE))
+        for p, ph in enumerate(PHASES):
+            g = gains[ph]
+            if not (isinstance(g, list) and len(g) == N_ACTION and all(isinstance(r, list) and len(r) == N_STATE
+                                                                       for r in g)):
+                raise ValueError(f"policy file {path}: gains {ph} = {g!r} must be a 3 × 2 list of numbers "
+                                 "(rows dK, dB, dtheta_e_deg; columns dP_deg, dD_pct)")
+            for a in range(N_ACTION):
+                for x in range(N_STATE):
+                    v = g[a][x]
+                    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                        raise ValueError(f"policy file {path}: gains {ph}[{a}][{x}] = {v!r} must be a finite number")
+                    out[p, a, x] = v
+        return cls(out)
+
+    @staticmethod
+    def extras(path: Path) -> dict:
+        """The keys of a policy file besides the gains (:meth:`save`'s ``extra``), e.g. ``training``."""
+        data = read_json(path, "policy file")
+        skip = {"format", "version", "state", "action", "gains"}
+        return {k: v for k, v in data.items() if k not in skip} if isinstance(data, dict) else {}
 
 
 @dataclass(frozen=True)
@@ -147,6 +208,36 @@ class UpdateRecord:
     B: float
     theta_e: float
     cost: float
+    gain_K_dP: float = math.nan
+    gain_K_dD: float = math.nan
+    gain_B_dP: float = math.nan
+    gain_B_dD: float = math.nan
+    gain_theta_dP: float = math.nan
+    gain_theta_dD: float = math.nan
+    """The phase's policy gain that made this update's action (``u = gain @ x``; NaN for rules without
+    one): ΔK, ΔB [N·m/rad, N·m·s/rad] and Δθe [deg] per deg of ΔP and per % of ΔD."""
+    improved: bool = False
+    """Whether the phase's policy improved at this update (before acting)."""
+    bellman_fit: float = math.nan
+    """R² of the phase's Bellman equation for the policy evaluated at this update (NaN: not evaluated)."""
+    pi_samples: float = 0.0
+    """Effective transitions (Σ λ^age) in the phase's least-squares statistics."""
+
+
+GAIN_COLUMNS = ("gain_K_dP", "gain_K_dD", "gain_B_dP", "gain_B_dD", "gain_theta_dP", "gain_theta_dD")
+""":class:`UpdateRecord`'s gain entries, row-major over the (3, 2) gain of a phase."""
+
+
+@dataclass(frozen=True)
+class PhaseLearning:
+    """What a learning rule did for one phase at one update: the gain (3, 2) that made its action,
+    whether it improved first, the Bellman fit of its evaluation (R², NaN when none) and its effective
+    sample count."""
+
+    gain: np.ndarray
+    improved: bool = False
+    bellman_fit: float = math.nan
+    samples: float = 0.0
 
 
 @dataclass
@@ -209,18 +300,23 @@ def trust_region(u: np.ndarray, limit: np.ndarray) -> np.ndarray:
 
 class PolicyIterationRule:
     """The paper's rule: per phase online approximate policy iteration (:mod:`tuner.policy_iteration`)
-    from the transferred ``policy``, its evaluation and improvement gated and blended as
-    :class:`TuningConfig` says, and exploration noise only while a phase is out of tolerance."""
+    from ``policy``. Every transition enters the phase's recursive least-squares statistics (forgetting
+    ``config.forgetting``); as soon as they are informative enough the policy is improved by policy
+    iteration on them, and acts at once. While a phase is out of tolerance its impedance is perturbed
+    around the policy's path (``config.exploration``) for persistent excitation. ``learning`` holds what
+    each phase did at the last decision. See docs/learning.md."""
 
     def __init__(self, policy: Policy, config: TuningConfig, rng: np.random.Generator) -> None:
         self.config = cfg = config
         self.rng = rng
-        self._gain0_norm = np.array([max(float(np.linalg.norm(g)), 1e-9) for g in policy.gains])
         self._noise_scale = nominal_scale(cfg.exploration)
+        self._offset = np.zeros((4, N_ACTION))  # the exploration offset now in the impedance
         self.policies = [
-            PolicyIteration(N_STATE, N_ACTION, gamma=cfg.gamma, window=cfg.pi_window, gain0=policy.gains[i])
+            PolicyIteration(N_STATE, N_ACTION, gamma=cfg.gamma, forgetting=cfg.forgetting, gain0=policy.gains[i],
+                            min_samples=cfg.min_samples, cost_weights=(cfg.Rx, cfg.Ru))
             for i in range(4)
         ]
+        self.learning: list[PhaseLearning] = []
 
     @property
     def policy(self) -> Policy:
@@ -228,36 +324,25 @@ class PolicyIterationRule:
 
     def decide(self, k: int, x: np.ndarray, impedance: ImpedanceTable, previous: Transition | None) -> np.ndarray:
         cfg = self.config
-        actions = []
+        actions, learning = [], []
         for i, pi in enumerate(self.policies):
-            if previous is not None:
+            improved, fit = False, math.nan
+            if cfg.learn and previous is not None:
                 pi.record(previous.x[i], previous.u[i], float(previous.cost[i]), x[i])
-                # Evaluate only on a full window: fewer samples than twice the unknowns fit noise.
-                if cfg.learn and pi.n_samples >= cfg.pi_window:
-                    self._improve(i, pi)
-            # Explore only while the phase is out of tolerance: noise inside it would only push the
-            # errors out again and delay convergence, and there is nothing left to learn there.
-            outside = max(abs(x[i, 0]) / cfg.tol_peak_deg, abs(x[i, 1]) / cfg.tol_duration_pct) - 1.0
-            noise = self._noise_scale[i] * float(np.clip(outside, 0.0, 1.0)) if cfg.learn else 0.0
-            actions.append(pi.act(x[i], noise_scale=noise, rng=self.rng if cfg.learn else None))
+                step = pi.update()
+                improved, fit = step.improved, step.bellman_r2
+            u = pi.act(x[i])
+            if cfg.learn:
+                # Explore only while the phase is out of tolerance: inside it there is nothing to learn,
+                # and noise would only push the errors out again.
+                outside = max(abs(x[i, 0]) / cfg.tol_peak_deg, abs(x[i, 1]) / cfg.tol_duration_pct) - 1.0
+                offset = self._noise_scale[i] * float(np.clip(outside, 0.0, 1.0)) * self.rng.standard_normal(N_ACTION)
+                u = u + offset - self._offset[i]
+                self._offset[i] = offset
+            actions.append(u)
+            learning.append(PhaseLearning(pi.gain, improved, fit, pi.effective_samples))
+        self.learning = learning
         return np.array(actions)
-
-    def _improve(self, i: int, pi: PolicyIteration) -> None:
-        """Policy evaluation and improvement for phase ``i``, blended and sanity-checked."""
-        old = pi.gain
-        try:
-            new = pi.update()
-        except (ValueError, np.linalg.LinAlgError):
-            pi.set_gain(old)  # a degenerate window keeps the previous policy
-            return
-        fit = pi.bellman_r2(pi.H, old) if pi.H is not None else float("nan")
-        if not (fit >= self.config.min_fit):
-            pi.set_gain(old)
-            return
-        if not np.all(np.isfinite(new)) or np.linalg.norm(new) > self.config.max_gain_growth * self._gain0_norm[i]:
-            pi.set_gain(old)
-            return
-        pi.set_gain(old + self.config.blend * (new - old))
 
 
 class OnlineTuner:
@@ -347,7 +432,12 @@ class OnlineTuner:
         u_applied[:, 2] = np.degrees(u_applied[:, 2])
         costs = np.array([self._cost(x[i], u_applied[i]) for i in range(4)])
         self._prev = Transition(x, u_applied, costs)
+        learning: list[PhaseLearning] = list(getattr(self.rule, "learning", None) or ())
         for i, ph in enumerate(PHASES):
+            lr = learning[i] if len(learning) == 4 else None
+            extra = {} if lr is None else dict(
+                zip(GAIN_COLUMNS, np.asarray(lr.gain, dtype=float).ravel().tolist(), strict=True),
+                improved=bool(lr.improved), bellman_fit=float(lr.bellman_fit), pi_samples=float(lr.samples))
             self.records.append(UpdateRecord(
                 k=self.k, phase=ph, peak_prosthesis_deg=prosthesis.peak_deg[i], peak_target_deg=float(tp[i]),
                 duration_prosthesis_s=prosthesis.phase_duration_s[i], duration_target_s=float(td[i]),
@@ -355,7 +445,7 @@ class OnlineTuner:
                 dK=float(u_applied[i, 0]), dB=float(u_applied[i, 1]), dtheta_e=float(u_applied[i, 2]),
                 K=float(self.impedance.values[i, 0]), B=float(self.impedance.values[i, 1]),
                 theta_e=float(np.degrees(self.impedance.values[i, 2])),
-                cost=float(costs[i]),
+                cost=float(costs[i]), **extra,
             ))
         self._bookkeeping(dp, dd)
         self.impedance = applied

@@ -1,0 +1,32 @@
+"""The cost-optimal gains of a linear local model: the reference the learned policies are drawn against.
+
+Near its operating point a phase's error evolves as ``x_{k+1} = x_k + J u_k`` (the state is an error
+and the action an impedance increment), with ``J`` the identified sensitivity of the features to the
+impedance. The tuner minimises ``Σ γ^k (xᵀ R_x x + uᵀ R_u u)``; for this model the minimiser is the
+discounted LQR gain, ``dlqr(√γ I, √γ J, R_x, R_u)`` (python-control). See docs/learning.md.
+"""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+from numpy.typing import ArrayLike
+
+
+def optimal_gains(J: ArrayLike, Rx: ArrayLike, Ru: ArrayLike, gamma: float) -> np.ndarray:
+    """Per-phase optimal gains (4, 3, 2), ``u = G x``, for sensitivities ``J`` (4, 2, 3) [deg and % per
+    N·m/rad, N·m·s/rad, deg], diagonal weights ``Rx`` (2,) and ``Ru`` (3,), and discount ``gamma``."""
+    J = np.asarray(J, dtype=float)
+    if J.ndim != 3 or J.shape[1:] != (2, 3) or not np.all(np.isfinite(J)):
+        raise ValueError(f"sensitivities J must be a finite (phases, 2, 3) array, got shape {J.shape}")
+    if not (0 < gamma <= 1):
+        raise ValueError(f"gamma = {gamma} must be in (0, 1]")
+    Q, R = np.diag(np.asarray(Rx, dtype=float)), np.diag(np.asarray(Ru, dtype=float))
+    s = np.sqrt(gamma)
+    return np.array([-np.asarray(control.dlqr(s * np.eye(2), s * Jp, Q, R)[0]) for Jp in J])
+
+
+def relative_distance(G: ArrayLike, G_ref: ArrayLike) -> np.ndarray:
+    """``‖G_p − G*_p‖ / ‖G*_p‖`` per phase (Frobenius norms) of gains (..., 3, 2) against (..., 3, 2)."""
+    G, G_ref = np.asarray(G, dtype=float), np.asarray(G_ref, dtype=float)
+    return np.linalg.norm(G - G_ref, axis=(-2, -1)) / np.linalg.norm(G_ref, axis=(-2, -1))
