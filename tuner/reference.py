@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import control
 import numpy as np
+import scipy.linalg
 from numpy.typing import ArrayLike
 
 
@@ -30,3 +31,22 @@ def relative_distance(G: ArrayLike, G_ref: ArrayLike) -> np.ndarray:
     """``‖G_p − G*_p‖ / ‖G*_p‖`` per phase (Frobenius norms) of gains (..., 3, 2) against (..., 3, 2)."""
     G, G_ref = np.asarray(G, dtype=float), np.asarray(G_ref, dtype=float)
     return np.linalg.norm(G - G_ref, axis=(-2, -1)) / np.linalg.norm(G_ref, axis=(-2, -1))
+
+
+def improvement_step(J: ArrayLike, G: ArrayLike, Rx: ArrayLike, Ru: ArrayLike, gamma: float) -> np.ndarray:
+    """One exact policy-iteration step (Hewer's) per phase on the model ``x' = x + J u``: evaluate the
+    gains ``G`` (4, 3, 2) by the discounted Lyapunov equation, return the greedy gains (4, 3, 2). ``G``
+    must stabilise the discounted loop (ρ(√γ (I + J G)) < 1; zero gains do for γ < 1)."""
+    J, G = np.asarray(J, dtype=float), np.asarray(G, dtype=float)
+    if G.shape != J.shape[:1] + (3, 2):
+        raise ValueError(f"gains G must have shape {J.shape[:1] + (3, 2)} for J of shape {J.shape}, got {G.shape}")
+    Q, R = np.diag(np.asarray(Rx, dtype=float)), np.diag(np.asarray(Ru, dtype=float))
+    out = []
+    for Jp, Gp in zip(J, G, strict=True):
+        Acl = np.sqrt(gamma) * (np.eye(2) + Jp @ Gp)
+        rho = max(abs(np.linalg.eigvals(Acl)))
+        if rho >= 1:
+            raise ValueError(f"gain {Gp.tolist()} does not stabilise the discounted loop (spectral radius {rho:.3g})")
+        P = scipy.linalg.solve_discrete_lyapunov(Acl.T, Q + Gp.T @ R @ Gp)
+        out.append(-np.linalg.solve(R + gamma * Jp.T @ P @ Jp, gamma * Jp.T @ P))
+    return np.array(out)

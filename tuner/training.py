@@ -1,26 +1,26 @@
 """The training session that gives a new subject its initial policy (the paper: "initialized from a
 training session with a different subject using a policy iteration based approach").
 
-Rounds of tuning trials on the training subject from zero gains, each round's transitions pooled into
-per-phase least-squares statistics and improved by policy iteration; the sensitivities identified by
-central differences give the cost-optimal reference the learned gains are compared with
-(:mod:`tuner.reference`). The damped Gauss-Newton gain of those sensitivities is kept as a baseline
-policy. See docs/learning.md.
+On the training subject the prosthesis's feature sensitivities are identified by central differences
+(the local model ``x' = x + J u``); rounds of policy iteration from zero gains on that model give the
+transferred policy, each round's policy measured by tuning trials on the subject, and the model's
+optimum is the reference every report draws. See docs/learning.md.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import scipy.linalg
 
 from tuner.impedance import PHASES, ImpedanceTable, nominal_impedance
-from tuner.policy_iteration import PolicyIteration
-from tuner.reference import optimal_gains, relative_distance
+from tuner.reference import improvement_step, optimal_gains, relative_distance
 from tuner.tuning import Policy, TuningConfig
 
 Measure = Callable[[ImpedanceTable], np.ndarray]
@@ -120,12 +120,13 @@ def transitions(updates: pd.DataFrame, phase: str) -> tuple[np.ndarray, np.ndarr
 
 @dataclass(frozen=True)
 class TrainingRound:
-    """One round of the training session: its trials' outcome under the round's initial policy, and the
-    policy iteration on everything seen so far that gives the next round's policy.
+    """One round of the training session: the round's policy measured by tuning trials on the training
+    subject (frozen, as it would be transferred), before policy iteration improves it.
 
     ``mean_updates`` counts a trial that did not converge as ``max_updates``; ``bellman_fit`` is the mean
-    over phases of the pooled evaluation's R² (of the policy the round started from); ``distance`` the
-    per-phase relative distance of the round's policy to the reference (:mod:`tuner.reference`)."""
+    over phases and trials of the R² with which the round's transitions satisfy the Bellman equation of
+    the policy's Q-function on the identified model (NaN where a phase had too few transitions);
+    ``distance`` the per-phase relative distance of the policy to the optimum of that model."""
 
     round: int
     converged: int
@@ -136,54 +137,71 @@ class TrainingRound:
 
     def line(self) -> str:
         return (f"training round {self.round}: {self.converged}/{self.trials} converged, mean updates "
-                f"{self.mean_updates:.1f}, Bellman fit {self.bellman_fit:.2f}, distance to the reference "
-                f"{np.round(self.distance, 2).tolist()}")
+                f"{self.mean_updates:.1f}, Bellman fit {self.bellman_fit:.2f}, distance to the optimum "
+                f"{np.round(self.distance, 3).tolist()}")
+
+
+def model_bellman_fit(updates: pd.DataFrame, J: np.ndarray, G: np.ndarray, config: TuningConfig) -> float:
+    """Mean over phases of the R² of the Bellman equation ``Q(x, u) − γ Q(x', G x') = U(x, u)`` on a
+    trial's transitions, with ``Q`` the exact Q-function of the gains ``G`` (4, 3, 2) on the model
+    ``x' = x + J u`` (NaN where no phase has 3 transitions with spread in their costs)."""
+    fits = []
+    Q, R = np.diag(config.Rx), np.diag(config.Ru)
+    for i, ph in enumerate(PHASES):
+        x, u, c, xn = transitions(updates, ph)
+        if len(x) < 3:
+            continue
+        Acl = np.sqrt(config.gamma) * (np.eye(2) + J[i] @ G[i])
+        P = scipy.linalg.solve_discrete_lyapunov(Acl.T, Q + G[i].T @ R @ G[i])
+        AB = np.hstack([np.eye(2), J[i]])
+        H = scipy.linalg.block_diag(Q, R) + config.gamma * AB.T @ P @ AB
+        z, zn = np.hstack([x, u]), np.hstack([xn, xn @ G[i].T])
+        pred = np.einsum("ni,ij,nj->n", z, H, z) - config.gamma * np.einsum("ni,ij,nj->n", zn, H, zn)
+        spread = float(np.sum((c - c.mean()) ** 2))
+        if spread > 0:
+            fits.append(1.0 - float(np.sum((c - pred) ** 2)) / spread)
+    return float(np.mean(fits)) if fits else float("nan")
 
 
 def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] | None = None,
                  cycles: int = 6, rounds: int = 4, trials: int = 4, seed: int = 10_000,
                  config: TuningConfig | None = None, progress=print) -> Policy:
-    """The training session on the subject ``walker_parameters``, from zero gains; saves the policy to
-    ``out`` with its learning curve and reference.
+    """The training session on the subject ``walker_parameters``; saves the policy to ``out`` with its
+    learning curve and the optimum it approaches.
 
-    1. Identify the sensitivities (:func:`estimate_sensitivity`) and the cost-optimal gains of that
-       local model (:func:`tuner.reference.optimal_gains`): the reference, never used to act.
-    2. ``rounds`` rounds: ``trials`` tuning trials (seeds from ``seed``, online policy iteration on)
-       from the round's policy, the first round's being zero; their transitions join each phase's
-       statistics (no forgetting: one subject), and policy iteration on all of them gives the next
-       round's policy. The last round's policy is the result, not the best of noisy rounds.
+    1. Identify the sensitivities ``J`` (:func:`estimate_sensitivity`): the local model ``x' = x + J u``.
+    2. ``rounds`` rounds of policy iteration from zero gains: the round's policy is measured by
+       ``trials`` frozen tuning trials (seeds from ``seed``), then evaluated exactly on the model (the
+       discounted Lyapunov equation) and improved (:func:`tuner.reference.improvement_step`). The last
+       improvement is the result, not the best of noisy rounds; the rounds converge to the model's
+       optimum (:func:`tuner.reference.optimal_gains`), the reference of every report. docs/learning.md.
     """
     from tuner.trial import run_trial
 
     fmu_dir = Path(fmu_dir)
     cfg = config or TuningConfig(max_updates=60)
+    frozen = dataclasses.replace(cfg, learn=False)
     J = estimate_sensitivity(walk_features(fmu_dir, cycles, walker_parameters))
-    reference = optimal_gains(J, cfg.Rx, cfg.Ru, cfg.gamma)
-    learners = [PolicyIteration(2, 3, gamma=cfg.gamma, forgetting=1.0, min_samples=cfg.min_samples,
-                                cost_weights=(cfg.Rx, cfg.Ru)) for _ in PHASES]
+    optimum = optimal_gains(J, cfg.Rx, cfg.Ru, cfg.gamma)
     policy = Policy.zero()
     curve: list[TrainingRound] = []
     for r in range(rounds):
-        results = [run_trial(fmu_dir, seed + r * trials + j, policy=policy, config=cfg,
+        results = [run_trial(fmu_dir, seed + r * trials + j, policy=policy, config=frozen,
                              walker_parameters=walker_parameters) for j in range(trials)]
-        done = [res.summary["updates_to_converge"] for res in results if res.summary["status"] == "converged"]
         updates = [res.summary["updates_to_converge"] if res.summary["status"] == "converged" else cfg.max_updates
                    for res in results]
-        fits = []
-        for i, ph in enumerate(PHASES):
-            for res in results:
-                for x, u, c, xn in zip(*transitions(res.updates, ph), strict=True):
-                    learners[i].record(x, u, c, xn)
-            learners[i].set_gain(policy.gains[i])
-            fits.append(learners[i].update().bellman_r2)
-        rnd = TrainingRound(r, len(done), trials, float(np.mean(updates)), float(np.nanmean(fits)),
-                            tuple(relative_distance(policy.gains, reference).round(4).tolist()))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a round without transitions has no fit
+            fit = float(np.nanmean([model_bellman_fit(res.updates, J, policy.gains, cfg) for res in results]))
+        rnd = TrainingRound(r, sum(res.summary["status"] == "converged" for res in results), trials,
+                            float(np.mean(updates)), fit,
+                            tuple(relative_distance(policy.gains, optimum).round(4).tolist()))
         curve.append(rnd)
         if progress is not None:
             progress(rnd.line())
-        policy = Policy(np.array([pi.gain for pi in learners]))
+        policy = Policy(improvement_step(J, policy.gains, cfg.Rx, cfg.Ru, cfg.gamma))
     policy.save(out, training={"rounds": [dataclasses.asdict(c) for c in curve],
-                               "final_distance": relative_distance(policy.gains, reference).round(4).tolist()},
+                               "final_distance": relative_distance(policy.gains, optimum).round(6).tolist()},
                 reference={"sensitivity": J.tolist(), "Rx": list(cfg.Rx), "Ru": list(cfg.Ru), "gamma": cfg.gamma,
-                           "gains": {ph: reference[i].tolist() for i, ph in enumerate(PHASES)}})
+                           "gains": {ph: optimum[i].tolist() for i, ph in enumerate(PHASES)}})
     return policy

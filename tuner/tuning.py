@@ -56,7 +56,7 @@ class TuningConfig:
     gamma: float = 0.8
     Rx: tuple[float, float] = (1.0, 1.0)
     """Diagonal of R_x: weights of ΔP² [1/deg²] and ΔD² [1/%²]."""
-    Ru: tuple[float, float, float] = (1e-4, 1.0, 0.1)
+    Ru: tuple[float, float, float] = (1e-2, 10.0, 1.0)
     """Diagonal of R_u: weights of ΔK², ΔB², Δθe² (units as the actions)."""
     exploration: tuple[float, float, float] = (0.05, 0.05, 1.0)
     """Standard deviation of the exploration added to the impedance while a phase is out of tolerance:
@@ -313,7 +313,7 @@ class PolicyIterationRule:
         self._offset = np.zeros((4, N_ACTION))  # the exploration offset now in the impedance
         self.policies = [
             PolicyIteration(N_STATE, N_ACTION, gamma=cfg.gamma, forgetting=cfg.forgetting, gain0=policy.gains[i],
-                            min_samples=cfg.min_samples, cost_weights=(cfg.Rx, cfg.Ru))
+                            min_samples=cfg.min_samples, state_matrix=np.eye(N_STATE))
             for i in range(4)
         ]
         self.learning: list[PhaseLearning] = []
