@@ -34,13 +34,17 @@ from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.trial import TrialResult, perturbed_impedance, run_trial, summarize
 from kneecosim.tuner.impedance import ImpedanceTable
-from kneecosim.tuner.tuning import Policy, RuleFactory, TuningConfig
+from kneecosim.tuner.tuning import GAIN_COLUMNS, Policy, RuleFactory, TuningConfig
 
 log = logging.getLogger("kneecosim.batch")
 
 TRIAL_COLUMNS = ("k", "phase", "peak_prosthesis_deg", "peak_target_deg", "duration_prosthesis_s",
                  "duration_target_s", "error_peak_deg", "error_duration_pct", "dK", "dB", "dtheta_e",
-                 "K", "B", "theta_e", "cost")
+                 "K", "B", "theta_e", "cost", "gain_K_dP", "gain_K_dD", "gain_B_dP", "gain_B_dD", "gain_theta_dP",
+                 "gain_theta_dD", "improved", "bellman_fit", "pi_samples")
+LEARNING_DEFAULTS = {**dict.fromkeys(GAIN_COLUMNS + ("bellman_fit",), math.nan), "improved": False, "pi_samples": 0.0}
+"""The learning columns (:class:`kneecosim.tuner.tuning.UpdateRecord`) and their values for a rule that does
+not learn: a trial function may leave them out."""
 SUMMARY_COLUMNS = ("trial", "seed", "status", "reason", "updates_to_converge", "gait_cycles") + tuple(
     f"rmse_{what}_{when}_{ph}" for ph in PHASES for what in ("peak", "duration") for when in ("initial", "final"))
 STATUSES = ("converged", "failed", "errored")
@@ -333,7 +337,7 @@ def empty_updates() -> pd.DataFrame:
 
 def _typed_updates(df: pd.DataFrame) -> pd.DataFrame:
     types = {c: "float64" for c in TRIAL_COLUMNS}
-    types.update(k="int64", phase="str")
+    types.update(k="int64", phase="str", improved="bool")
     return df.loc[:, list(TRIAL_COLUMNS)].astype(types).reset_index(drop=True)
 
 
@@ -347,6 +351,7 @@ def normalize_result(result: Any, spec: TrialSpec) -> TrialResult:
         raise ValueError(f"updates is a {type(df).__name__}, not a DataFrame")
     if df.empty and not set(TRIAL_COLUMNS) <= set(df.columns):
         df = empty_updates()
+    df = df.assign(**{c: v for c, v in LEARNING_DEFAULTS.items() if c not in df.columns})
     missing = [c for c in TRIAL_COLUMNS if c not in df.columns]
     extra = [c for c in df.columns if c not in TRIAL_COLUMNS]
     if missing or extra:

@@ -1,32 +1,28 @@
 """The training session that gives a new subject its initial policy (the paper: "initialized from a
-training session with a different subject").
+training session with a different subject using a policy iteration based approach").
 
-On the training subject the tuner first identifies, per phase, how the prosthesis's features respond
-to its own impedance: the sensitivity ``J_p = ∂[P, D]/∂[K, B, θe]`` (deg and % of the cycle per
-N·m/rad, N·m·s/rad and deg) by central differences around the nominal impedance, each point the
-mean of several gait cycles. The initial gain is the damped Gauss-Newton step ``−α J_p⁺``: it
-removes a fraction ``α`` of the error per update on the training subject, so it is admissible (it
-stabilises the error dynamics) wherever the subject's sensitivities are within a factor
-``2/α − 1`` of the training subject's. Policy iteration then improves it online.
+On the training subject the prosthesis's feature sensitivities are identified by central differences
+(the local model ``x' = x + J u``); rounds of policy iteration from zero gains on that model give the
+transferred policy, each round's policy measured by tuning trials on the subject, and the model's
+optimum is the reference every report draws. See docs/learning.md.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
+import scipy.linalg
 
 from kneecosim.models.phases import PHASES
 from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
-from kneecosim.tuner.policy_iteration import evaluate, improve, n_weights
+from kneecosim.tuner.reference import improvement_step, optimal_gains, relative_distance
 from kneecosim.tuner.tuning import Policy, TuningConfig
-
-if TYPE_CHECKING:
-    from kneecosim.trial import TrialResult
 
 Measure = Callable[[ImpedanceTable], np.ndarray]
 """``measure(table) -> (4, 2)`` array of the prosthesis features per phase: peak [deg], duration [% of cycle]."""
@@ -125,68 +121,88 @@ def transitions(updates: pd.DataFrame, phase: str) -> tuple[np.ndarray, np.ndarr
 
 @dataclass(frozen=True)
 class TrainingRound:
-    """One policy of the training session, its trials' outcome (converged count, mean updates)."""
+    """One round of the training session: the round's policy measured by tuning trials on the training
+    subject (frozen, as it would be transferred), before policy iteration improves it.
 
-    policy: Policy
+    ``mean_updates`` counts a trial that did not converge as ``max_updates``; ``bellman_fit`` is the mean
+    over phases and trials of the R² with which the round's transitions satisfy the Bellman equation of
+    the policy's Q-function on the identified model (NaN where a phase had too few transitions);
+    ``distance`` the per-phase relative distance of the policy to the optimum of that model."""
+
+    round: int
     converged: int
+    trials: int
     mean_updates: float
+    bellman_fit: float
+    distance: tuple[float, float, float, float]
 
-    def better_than(self, other: TrainingRound) -> bool:
-        return (self.converged, -self.mean_updates) > (other.converged, -other.mean_updates)
+    def line(self) -> str:
+        return (f"training round {self.round}: {self.converged}/{self.trials} converged, mean updates "
+                f"{self.mean_updates:.1f}, Bellman fit {self.bellman_fit:.2f}, distance to the optimum "
+                f"{np.round(self.distance, 3).tolist()}")
 
 
-def policy_iteration_round(results: list[TrialResult], policy: Policy, config: TuningConfig) -> Policy:
-    """One step of batch policy iteration on the training subject: evaluate ``policy`` (per phase) on
-    every transition its trials produced, then improve it. A phase whose evaluation is degenerate or
-    whose improved gain grows beyond ``config.max_gain_growth`` keeps its gain."""
-    gains = policy.gains.copy()
+def model_bellman_fit(updates: pd.DataFrame, J: np.ndarray, G: np.ndarray, config: TuningConfig) -> float:
+    """Mean over phases of the R² of the Bellman equation ``Q(x, u) − γ Q(x', G x') = U(x, u)`` on a
+    trial's transitions, with ``Q`` the exact Q-function of the gains ``G`` (4, 3, 2) on the model
+    ``x' = x + J u`` (NaN where no phase has 3 transitions with spread in their costs)."""
+    fits = []
+    Q, R = np.diag(config.Rx), np.diag(config.Ru)
     for i, ph in enumerate(PHASES):
-        parts = [transitions(r.updates, ph) for r in results if len(r.updates)]
-        if not parts:
+        x, u, c, xn = transitions(updates, ph)
+        if len(x) < 3:
             continue
-        x, u, c, xn = (np.concatenate([p[j] for p in parts]) for j in range(4))
-        if len(x) < 2 * n_weights(5):
-            continue
-        try:
-            new = improve(evaluate(x, u, xn, c, gains[i], config.gamma), 2)
-        except (ValueError, np.linalg.LinAlgError):
-            continue
-        if np.all(np.isfinite(new)) and np.linalg.norm(new) <= config.max_gain_growth * np.linalg.norm(gains[i]):
-            gains[i] = new
-    return Policy(gains)
+        Acl = np.sqrt(config.gamma) * (np.eye(2) + J[i] @ G[i])
+        P = scipy.linalg.solve_discrete_lyapunov(Acl.T, Q + G[i].T @ R @ G[i])
+        AB = np.hstack([np.eye(2), J[i]])
+        H = scipy.linalg.block_diag(Q, R) + config.gamma * AB.T @ P @ AB
+        z, zn = np.hstack([x, u]), np.hstack([xn, xn @ G[i].T])
+        pred = np.einsum("ni,ij,nj->n", z, H, z) - config.gamma * np.einsum("ni,ij,nj->n", zn, H, zn)
+        spread = float(np.sum((c - c.mean()) ** 2))
+        if spread > 0:
+            fits.append(1.0 - float(np.sum((c - pred) ** 2)) / spread)
+    return float(np.mean(fits)) if fits else float("nan")
 
 
 def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] | None = None,
-                 cycles: int = 6, alpha: float = 0.4, damping: float = 1.0, iterations: int = 2,
-                 trials: int = 4, seed: int = 10_000, progress=print) -> Policy:
-    """The training session on the subject ``walker_parameters``; saves the policy to ``out``.
+                 cycles: int = 6, rounds: int = 4, trials: int = 4, seed: int = 10_000,
+                 config: TuningConfig | None = None, progress=print) -> Policy:
+    """The training session on the subject ``walker_parameters``; saves the policy to ``out`` with its
+    learning curve and the optimum it approaches.
 
-    1. Identify the sensitivities and take the damped Gauss-Newton policy (see the module docstring).
-    2. ``iterations`` rounds of batch policy iteration: run ``trials`` exploring tuning trials with the
-       current policy (seeds from ``seed``; online learning off, exploration on), evaluate its
-       Q-function on all their transitions, improve it.
-    3. Keep the round's policy whose trials converged most often (then fastest): an improvement step
-       on noisy data is accepted only when it does better on the training subject.
+    1. Identify the sensitivities ``J`` (:func:`estimate_sensitivity`): the local model ``x' = x + J u``.
+    2. ``rounds`` rounds of policy iteration from zero gains: the round's policy is measured by
+       ``trials`` frozen tuning trials (seeds from ``seed``), then evaluated exactly on the model (the
+       discounted Lyapunov equation) and improved (:func:`tuner.reference.improvement_step`). The last
+       improvement is the result, not the best of noisy rounds; the rounds converge to the model's
+       optimum (:func:`tuner.reference.optimal_gains`), the reference of every report. docs/learning.md.
     """
     from kneecosim.trial import run_trial
 
     fmu_dir = Path(fmu_dir)
+    cfg = config or TuningConfig(max_updates=60)
+    frozen = dataclasses.replace(cfg, learn=False)
     J = estimate_sensitivity(walk_features(fmu_dir, cycles, walker_parameters))
-    policy = gauss_newton_policy(J, alpha, damping=damping)
-    # Explore on every update, but never improve inside a trial: the session improves between rounds.
-    cfg = TuningConfig(learn=True, pi_window=10_000, max_updates=40)
-    best: TrainingRound | None = None
-    for it in range(iterations + 1):
-        results = [run_trial(fmu_dir, seed + it * trials + j, policy=policy, config=cfg,
+    optimum = optimal_gains(J, cfg.Rx, cfg.Ru, cfg.gamma)
+    policy = Policy.zero()
+    curve: list[TrainingRound] = []
+    for r in range(rounds):
+        results = [run_trial(fmu_dir, seed + r * trials + j, policy=policy, config=frozen,
                              walker_parameters=walker_parameters) for j in range(trials)]
-        done = [r.summary["updates_to_converge"] for r in results if r.summary["status"] == "converged"]
-        rnd = TrainingRound(policy, len(done), float(np.mean(done)) if done else np.inf)
+        updates = [res.summary["updates_to_converge"] if res.summary["status"] == "converged" else cfg.max_updates
+                   for res in results]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a round without transitions has no fit
+            fit = float(np.nanmean([model_bellman_fit(res.updates, J, policy.gains, cfg) for res in results]))
+        rnd = TrainingRound(r, sum(res.summary["status"] == "converged" for res in results), trials,
+                            float(np.mean(updates)), fit,
+                            tuple(relative_distance(policy.gains, optimum).round(4).tolist()))
+        curve.append(rnd)
         if progress is not None:
-            progress(f"training round {it}: {rnd.converged}/{trials} converged, mean updates {rnd.mean_updates:.1f}")
-        if best is None or rnd.better_than(best):
-            best = rnd
-        if it < iterations:
-            policy = policy_iteration_round(results, policy, cfg)
-    assert best is not None
-    best.policy.save(out)
-    return best.policy
+            progress(rnd.line())
+        policy = Policy(improvement_step(J, policy.gains, cfg.Rx, cfg.Ru, cfg.gamma))
+    policy.save(out, training={"rounds": [dataclasses.asdict(c) for c in curve],
+                               "final_distance": relative_distance(policy.gains, optimum).round(6).tolist()},
+                reference={"sensitivity": J.tolist(), "Rx": list(cfg.Rx), "Ru": list(cfg.Ru), "gamma": cfg.gamma,
+                           "gains": {ph: optimum[i].tolist() for i, ph in enumerate(PHASES)}})
+    return policy

@@ -178,7 +178,9 @@ def test_batch_writes_the_folder_contract(tmp_path: Path, fake_fmus: Path, calls
         stored = read_trial(trial_path(out, i))
         expected = direct(fake_fmus, config, i)
         assert list(stored.updates.columns) == list(TRIAL_COLUMNS)
-        pd.testing.assert_frame_equal(stored.updates, expected.updates, check_dtype=False)
+        pd.testing.assert_frame_equal(stored.updates[expected.updates.columns], expected.updates, check_dtype=False)
+        # a trial function without learning columns gets the defaults of a rule that does not learn
+        assert stored.updates["gain_K_dP"].isna().all() and not stored.updates["improved"].any()
         assert stored.summary["seed"] == 5 + i
         for key in ("rmse_peak_initial_STF", "rmse_duration_final_SWE"):
             assert stored.summary[key] == pytest.approx(expected.summary[key], rel=1e-12)
@@ -214,7 +216,8 @@ def test_corrupt_trial_file_is_reported_and_recomputed(tmp_path: Path, fake_fmus
     assert "trial_0001.parquet" in caplog.text and "recomputing trial 1" in caplog.text
     assert count_calls(calls) == [0, 1, 1, 2]  # trial 1 ran a second time, nothing else
     assert bad.with_name(bad.name + ".corrupt").read_bytes() == data[: len(data) // 2]  # kept, not lost
-    pd.testing.assert_frame_equal(read_trial(bad).updates, direct(fake_fmus, config, 1).updates, check_dtype=False)
+    expected = direct(fake_fmus, config, 1).updates
+    pd.testing.assert_frame_equal(read_trial(bad).updates[expected.columns], expected, check_dtype=False)
     pd.testing.assert_frame_equal(again, first)
 
 

@@ -9,6 +9,7 @@ import pandas as pd
 import pytest
 from test_tuning import LinearPlant, _gauss_newton_policy, _perturbed, _run
 
+from kneecosim.batch import LEARNING_DEFAULTS
 from kneecosim.cli import main
 from kneecosim.compare import PLOT_FILE, RESULT_FILE, TABLE_FILE, censored_updates, tuner_folder, worst_excursion
 from kneecosim.dhdp_training import PRETRAINED_CONFIG, initial_networks
@@ -17,7 +18,7 @@ from kneecosim.tuner.agents import AgentRule, LinearAgent, load_agent
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, nominal_impedance
 from kneecosim.tuner.spaces import ACTION_HIGH
 from kneecosim.tuner.tuners import BUILT_IN, NEEDS_NETWORKS, rule_factory
-from kneecosim.tuner.tuning import OnlineTuner, TuningConfig
+from kneecosim.tuner.tuning import GAIN_COLUMNS, OnlineTuner, TuningConfig
 
 
 def test_the_frozen_policy_as_a_gymnasium_agent_matches_policy_iteration_without_learning():
@@ -26,7 +27,14 @@ def test_the_frozen_policy_as_a_gymnasium_agent_matches_policy_iteration_without
     b = _run(OnlineTuner(_perturbed(3), config=cfg, rule=AgentRule(LinearAgent(policy))), LinearPlant())
     assert a.status.state == b.status.state == "converged"
     ra, rb = pd.DataFrame([r.__dict__ for r in a.records]), pd.DataFrame([r.__dict__ for r in b.records])
-    pd.testing.assert_frame_equal(ra, rb, atol=1e-4)  # the agent answers float32
+    learning = list(LEARNING_DEFAULTS)  # the agent has no gain of its own to report
+    pd.testing.assert_frame_equal(ra.drop(columns=learning), rb.drop(columns=learning), atol=1e-4)  # float32
+    assert rb[learning[:-3]].isna().all().all() and not rb["improved"].any()
+    # frozen policy iteration reports the gain it acts with, unchanged, and never an improvement
+    for i, ph in enumerate(PHASES):
+        g = ra.loc[ra.phase == ph, list(GAIN_COLUMNS)].to_numpy()
+        np.testing.assert_array_equal(g, np.tile(policy.gains[i].ravel(), (len(g), 1)))
+    assert not ra["improved"].any()
 
 
 @pytest.mark.parametrize("name", BUILT_IN + ("agent:compare_agents:zero_agent",))

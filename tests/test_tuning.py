@@ -96,7 +96,7 @@ def test_records_follow_the_impedance_arithmetic():
         assert r.error_peak_deg == pytest.approx(r.peak_prosthesis_deg - r.peak_target_deg)
         x = np.array([r.error_peak_deg, r.error_duration_pct])
         u = np.array([r.dK, r.dB, r.dtheta_e])
-        assert r.cost == pytest.approx(x @ x + u @ np.diag([1e-4, 1.0, 0.1]) @ u)
+        assert r.cost == pytest.approx(x @ x + u @ np.diag(TuningConfig().Ru) @ u)
 
 
 def test_actions_never_leave_the_bounds():
