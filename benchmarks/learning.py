@@ -70,7 +70,8 @@ def main() -> None:
     parser.add_argument("--only", nargs="*", default=["zero", "poor", "default", "paper", "training"])
     parser.add_argument("--out", default="results/learning")
     parser.add_argument("--policy", default="build/policy.json", help="the transferred policy (trained first)")
-    parser.add_argument("--poor-scale", type=float, default=0.3, help="factor on the transferred gains")
+    parser.add_argument("--poor-scale", type=float, default=0.1,
+                        help="factor on the transferred gains (0.1: frozen convergence takes over 30 updates)")
     args = parser.parse_args()
     out, policy = Path(args.out), Path(args.policy)
     out.mkdir(parents=True, exist_ok=True)
