@@ -22,11 +22,13 @@ old one. Local workers share a snapshot unpacked for the run and removed after i
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import multiprocessing
 import os
 import re
 import shutil
+import signal
 import tempfile
 import traceback
 import uuid
@@ -158,6 +160,11 @@ class Executor(Protocol):
     def close(self) -> None: ...
 
 
+def _ignore_interrupts() -> None:
+    """A local worker's initializer: SIGINT is the client's to handle (it stops the workers)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 class LocalExecutor:
     """Worker processes on this machine: ``workers`` of them (default: one per core)."""
 
@@ -196,7 +203,8 @@ class LocalExecutor:
         if not jobs:
             return []
         lost: list[Job] = []
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=self._context)
+        pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=self._context,
+                                   initializer=_ignore_interrupts)
         try:
             futures = {pool.submit(execute, job, fmu_dir): job for job in jobs}
             for future in as_completed(futures):
@@ -208,6 +216,11 @@ class LocalExecutor:
                     continue
                 on_outcome(job, outcome)
         except BaseException:
+            # Ctrl-C or an error on the client: the workers (which ignore SIGINT, so that a terminal's
+            # Ctrl-C does not print a traceback from each) are stopped, not waited for.
+            for process in list((getattr(pool, "_processes", None) or {}).values()):
+                with contextlib.suppress(OSError):
+                    process.terminate()
             pool.shutdown(wait=False, cancel_futures=True)
             raise
         pool.shutdown(wait=True)

@@ -2,10 +2,14 @@
 (:mod:`kneecosim.cosim.executors`).
 
 A folder holds a record of what its results were made with (a JSON file, e.g. ``config.json``) and one
-file per job, written atomically as each job ends. Run again on the same folder with the same record, the
-jobs whose files are there and readable are not run again; an unreadable file is kept aside as
-``<name>.corrupt`` and its job rerun; a different record is an error before anything is written. What a
-result is and how it is stored is the caller's: a :class:`ResultStore`.
+file per job, written atomically as each job ends; each result file carries the record's identity (a
+hash of its settings but those that may differ between runs). Run again on the same folder with the same
+record, the jobs whose files are there, readable, of this record and final are not run again (a job that
+errored is: :meth:`ResultStore.final`); an unreadable file, or one of another record, is kept aside as
+``<name>.corrupt`` and its job rerun; a different record is an error before anything is written. A folder
+whose record is missing or unreadable is taken only if every result file in it carries this record's
+identity (then the record is written again); otherwise it is an error, since its results would be mixed
+with others. What a result is and how it is stored is the caller's: a :class:`ResultStore`.
 """
 
 from __future__ import annotations
@@ -35,14 +39,25 @@ class ResultStore(Protocol[R]):
     def path(self, out_dir: Path, key: int) -> Path:
         """The result file of job ``key`` in ``out_dir``."""
 
+    def files(self, out_dir: Path) -> list[Path]:
+        """Every result file in ``out_dir`` (of any job, this run's or not)."""
+
+    def identity(self, path: Path) -> str | None:
+        """The record identity the result file ``path`` carries (None: written before files carried one);
+        :class:`ResultFileError` if it is unreadable."""
+
     def read(self, path: Path, job: Job) -> R:
         """The result in ``path``; :class:`ResultFileError` if it is unreadable or not ``job``'s."""
 
-    def write(self, path: Path, result: R) -> Path:
-        """Write ``result`` to ``path`` atomically."""
+    def write(self, path: Path, result: R, identity: str) -> Path:
+        """Write ``result`` to ``path`` atomically, carrying the record identity ``identity``."""
 
     def result(self, job: Job, outcome: Outcome) -> R:
         """The result to store for ``job``'s ``outcome`` (its value checked, or its error recorded)."""
+
+    def final(self, result: R) -> bool:
+        """Whether ``result`` stands (True), or a resumed batch runs its job again (False: e.g. a job
+        that errored or lost its hardware)."""
 
 
 def read_record(path: Path) -> dict | None:
@@ -60,14 +75,33 @@ def read_record(path: Path) -> dict | None:
     return data
 
 
+def record_identity(record: Mapping[str, Any], not_identity: Collection[str] = ()) -> str:
+    """The identity of a record: the SHA-256 of its settings but ``not_identity``, as canonical JSON."""
+    import hashlib
+    import json
+
+    settings = {k: v for k, v in record.items() if k not in set(not_identity)}
+    return hashlib.sha256(json.dumps(settings, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
 def check_folder(out_dir: Path, record_file: str, record: Mapping[str, Any],
-                 not_identity: Collection[str] = ()) -> None:
+                 not_identity: Collection[str] = (), store: ResultStore | None = None) -> None:
     """Raise if ``out_dir`` holds results made with another record (naming the settings that differ);
-    the keys ``not_identity`` may differ."""
+    the keys ``not_identity`` may differ. Without a readable record, the folder's result files (``store``)
+    must all carry this record's identity."""
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"batch folder {out_dir} exists and is not a folder")
-    old = read_record(out_dir / record_file)
+    try:
+        old = read_record(out_dir / record_file)
+    except ValueError as exc:
+        if store is None:
+            raise
+        _check_orphans(out_dir, store, record_identity(record, not_identity), f"{exc}")
+        return
     if old is None:
+        if store is not None:
+            _check_orphans(out_dir, store, record_identity(record, not_identity),
+                           f"{out_dir / record_file} does not exist")
         return
     keys = sorted((set(old) | set(record)) - set(not_identity))
     differ = [k for k in keys if old.get(k) != record.get(k)]
@@ -77,8 +111,35 @@ def check_folder(out_dir: Path, record_file: str, record: Mapping[str, Any],
                          "use another folder, or the same configuration to resume it")
 
 
-def scan(out_dir: Path, jobs: Sequence[Job], store: ResultStore[R]) -> tuple[dict[int, R], dict[int, str]]:
-    """The results already in ``out_dir`` (readable and the job's), and the unreadable ones with why."""
+def _check_orphans(out_dir: Path, store: ResultStore, identity: str, why: str) -> None:
+    """The folder has no readable record (``why``): raise unless each of its result files carries ``identity``."""
+    files = store.files(out_dir)
+    if not files:
+        return
+    other = []
+    for path in files:
+        try:
+            found = store.identity(path)
+        except ResultFileError:
+            found = "unreadable"
+        if found != identity:
+            what = {"unreadable": "unreadable", None: "carries no configuration identity"}.get(
+                found, "made with another configuration")
+            other.append(f"{path.name}: {what}")
+    if other:
+        shown = "; ".join(other[:3]) + (f"; and {len(other) - 3} more" if len(other) > 3 else "")
+        raise ValueError(f"batch folder {out_dir}: {why}, and {len(other)} of its {len(files)} result files were "
+                         f"not made with this configuration ({shown}); its results would be mixed with this "
+                         "configuration's: use another folder (or restore its record)")
+    log.warning("%s; all %d result files in %s carry this configuration's identity: resuming, the record is "
+                "written again", why, len(files), out_dir)
+
+
+def scan(out_dir: Path, jobs: Sequence[Job], store: ResultStore[R], identity: str | None = None,
+         ) -> tuple[dict[int, R], dict[int, str]]:
+    """The results already in ``out_dir`` that stand (readable, the job's, and final: see
+    :meth:`ResultStore.final`), and the unreadable ones with why. A result that is not final is in
+    neither: its job runs again and its file is replaced."""
     done: dict[int, R] = {}
     corrupt: dict[int, str] = {}
     for job in jobs:
@@ -86,9 +147,16 @@ def scan(out_dir: Path, jobs: Sequence[Job], store: ResultStore[R]) -> tuple[dic
         if not path.exists():
             continue
         try:
-            done[job.key] = store.read(path, job)
+            found = store.identity(path)
+            if identity is not None and found is not None and found != identity:
+                raise ResultFileError(f"result file {path} was made with another configuration (identity "
+                                      f"{found[:12]}…, this one's {identity[:12]}…)")
+            result = store.read(path, job)
         except ResultFileError as exc:
             corrupt[job.key] = str(exc)
+            continue
+        if store.final(result):
+            done[job.key] = result
     return done, corrupt
 
 
@@ -120,8 +188,9 @@ def run_resumable(
     else:
         for fn in {job.fn for job in jobs}:
             check_picklable(fn)
-    check_folder(out_dir, record_file, record, not_identity)
-    done, corrupt = scan(out_dir, jobs, store)
+    check_folder(out_dir, record_file, record, not_identity, store)
+    identity = record_identity(record, not_identity)
+    done, corrupt = scan(out_dir, jobs, store, identity)
     executor = make_executor(workers, scheduler)  # connects to Dask: fails here, before any write
     try:
         write_json_atomic(out_dir / record_file, dict(record))
@@ -135,7 +204,7 @@ def run_resumable(
 
         def on_outcome(job: Job, outcome: Outcome) -> None:
             result = store.result(job, outcome)
-            store.write(store.path(out_dir, job.key), result)
+            store.write(store.path(out_dir, job.key), result, identity)
             done[job.key] = result
             if on_result is not None:
                 on_result(job, result, done)

@@ -28,7 +28,7 @@ import numpy as np
 import pandas as pd
 
 from kneecosim.cosim.executors import FmuBundle, Job, Outcome
-from kneecosim.cosim.resumable import ResultFileError, read_record, run_resumable
+from kneecosim.cosim.resumable import ResultFileError, read_record, record_identity, run_resumable, scan
 from kneecosim.files import write_atomic, write_parquet_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
@@ -41,9 +41,18 @@ log = logging.getLogger("kneecosim.batch")
 TRIAL_COLUMNS = ("k", "phase", "peak_prosthesis_deg", "peak_target_deg", "duration_prosthesis_s",
                  "duration_target_s", "error_peak_deg", "error_duration_pct", "dK", "dB", "dtheta_e",
                  "K", "B", "theta_e", "cost")
-SUMMARY_COLUMNS = ("trial", "seed", "status", "reason", "updates_to_converge", "gait_cycles") + tuple(
+RMSE_COLUMNS = tuple(
     f"rmse_{what}_{when}_{ph}" for ph in PHASES for what in ("peak", "duration") for when in ("initial", "final"))
-STATUSES = ("converged", "failed", "errored")
+HARDWARE_COLUMN = "hardware"
+"""The summary's column of the hardware record (JSON text: counters, fault, fault time, pacer; null
+without hardware). A trial function's summary row may leave it out: it is filled from the result's
+``hardware``."""
+SUMMARY_COLUMNS = ("trial", "seed", "status", "reason", "updates_to_converge", "gait_cycles") + RMSE_COLUMNS + (
+    HARDWARE_COLUMN,)
+STATUSES = ("converged", "failed", "faulted", "errored")
+RETRIED = ("faulted", "errored")
+"""Statuses a resumed batch runs again: the trial did not end on its own terms (a hardware fault, an
+error), so a rerun (the bench back, the FMUs fixed) may finish it. ``converged`` and ``failed`` are results."""
 CONFIG_FILE = "config.json"
 SUMMARY_FILE = "summary.parquet"
 TRIALS_DIR = "trials"
@@ -303,6 +312,10 @@ def resolve(config: BatchConfig) -> ResolvedBatch:
     initial = None
     if config.initial_impedance is not None:
         table = ImpedanceTable.load(config.initial_impedance)
+        bad = table.violations()
+        if bad:  # the tuner starts from the table clipped to the safe bounds: say so
+            log.warning("initial impedance file %s: clipped to the safe bounds: %s", config.initial_impedance,
+                        "; ".join(bad))
         initial = tuple(tuple(float(x) for x in row) for row in table.values)
     return ResolvedBatch(config, gains, FmuBundle.from_paths(paths), actuator, initial)
 
@@ -360,7 +373,11 @@ def normalize_result(result: Any, spec: TrialSpec) -> TrialResult:
     if bad:
         raise ValueError(f"updates phases {bad} are not among {list(PHASES)}")
     row = dict(result.summary)
-    missing = [c for c in SUMMARY_COLUMNS if c not in row]
+    row.pop(HARDWARE_COLUMN, None)
+    hardware = result.hardware
+    if hardware is not None and not isinstance(hardware, Mapping):
+        raise ValueError(f"hardware is a {type(hardware).__name__}, not a mapping (or None)")
+    missing = [c for c in SUMMARY_COLUMNS if c not in row and c != HARDWARE_COLUMN]
     extra = [c for c in row if c not in SUMMARY_COLUMNS]
     if missing or extra:
         raise ValueError(f"summary keys: missing {missing}, unexpected {extra}")
@@ -375,20 +392,31 @@ def normalize_result(result: Any, spec: TrialSpec) -> TrialResult:
         if r.ndim != 1 or r.shape != left.shape:
             raise ValueError(f"profile at k = {p.get('k')}: knee_r_deg and knee_l_deg must be 1-D of one length")
         profiles.append({"k": int(p["k"]), "knee_r_deg": r, "knee_l_deg": left})
-    return TrialResult(updates=df, summary=row, profiles=profiles)
+    hardware = _json_safe(dict(hardware)) if hardware is not None else None
+    row[HARDWARE_COLUMN] = hardware_text(hardware)
+    return TrialResult(updates=df, summary=row, profiles=profiles, hardware=hardware)
+
+
+def hardware_text(hardware: Mapping[str, Any] | None) -> str | None:
+    """The summary's ``hardware`` cell: the record as JSON text (None without hardware)."""
+    return None if hardware is None else json.dumps(_json_safe(hardware), sort_keys=True)
 
 
 def errored_result(spec: TrialSpec, reason: str) -> TrialResult:
     """The result of a trial that raised or was lost: no updates, status ``errored`` with ``reason``."""
-    return TrialResult(empty_updates(), summarize(empty_updates(), spec.trial, spec.seed, "errored", reason, None, 0))
+    summary = summarize(empty_updates(), spec.trial, spec.seed, "errored", reason, None, 0)
+    summary[HARDWARE_COLUMN] = None
+    return TrialResult(empty_updates(), summary)
 
 
 def trial_path(batch_dir: Path, trial: int) -> Path:
     return Path(batch_dir) / TRIALS_DIR / f"trial_{trial:04d}.parquet"
 
 
-def write_trial(path: Path, result: TrialResult) -> Path:
-    """One trial's file: its updates as rows, its summary and profiles as JSON in the schema metadata."""
+def write_trial(path: Path, result: TrialResult, *, identity: str | None = None) -> Path:
+    """One trial's file: its updates as rows, its summary and profiles as JSON in the schema metadata,
+    with ``identity``, the identity of the batch configuration that made it
+    (:func:`kneecosim.cosim.resumable.record_identity` of ``config.json``)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -396,7 +424,7 @@ def write_trial(path: Path, result: TrialResult) -> Path:
     payload = {"format": TRIAL_FORMAT, "version": FORMAT_VERSION, "summary": result.summary,
                "profiles": [{"k": p["k"], "knee_r_deg": p["knee_r_deg"], "knee_l_deg": p["knee_l_deg"]}
                             for p in result.profiles],
-               "hardware": result.hardware}
+               "hardware": result.hardware, "config_identity": identity}
     meta = dict(table.schema.metadata or {})
     meta[TRIAL_META_KEY] = json.dumps(_json_safe(payload), allow_nan=False).encode()
     table = table.replace_schema_metadata(meta)
@@ -406,9 +434,33 @@ def write_trial(path: Path, result: TrialResult) -> Path:
 def _summary_row(row: Mapping[str, Any]) -> dict:
     """A summary row read back from JSON: null RMSEs as NaN."""
     out = dict(row)
-    for c in SUMMARY_COLUMNS[6:]:
+    for c in RMSE_COLUMNS:
         out[c] = math.nan if out.get(c) is None else float(out[c])
     return out
+
+
+def _trial_payload(path: Path, schema) -> dict:
+    try:
+        payload = json.loads((schema.metadata or {})[TRIAL_META_KEY])
+    except (KeyError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise TrialFileError(f"trial file {path} is unreadable: {type(exc).__name__}: {exc}") from exc
+    if not isinstance(payload, dict) or payload.get("format") != TRIAL_FORMAT:
+        raise TrialFileError(f"trial file {path} is not a kneecosim trial (format must be {TRIAL_FORMAT!r})")
+    return payload
+
+
+def trial_identity(path: Path) -> str | None:
+    """The identity of the configuration a trial file was made with (None in files written before
+    trial files carried it); :class:`TrialFileError` if the file is unreadable."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        schema = pq.read_schema(path)
+    except (OSError, pa.ArrowException) as exc:
+        raise TrialFileError(f"trial file {path} is unreadable: {type(exc).__name__}: {exc}") from exc
+    found = _trial_payload(Path(path), schema).get("config_identity")
+    return found if isinstance(found, str) else None
 
 
 def read_trial(path: Path) -> TrialResult:
@@ -427,24 +479,31 @@ def read_trial(path: Path) -> TrialResult:
         raise TrialFileError(f"trial file {path} is not a kneecosim trial (format must be {TRIAL_FORMAT!r})")
     df = table.to_pandas()
     summary = payload.get("summary")
+    hardware = payload.get("hardware")
+    if isinstance(summary, dict) and HARDWARE_COLUMN not in summary:  # written before the column existed
+        summary = {**summary, HARDWARE_COLUMN: hardware_text(hardware) if isinstance(hardware, dict) else None}
     if list(df.columns) != list(TRIAL_COLUMNS) or not isinstance(summary, dict) \
             or sorted(summary) != sorted(SUMMARY_COLUMNS) or summary.get("status") not in STATUSES:
         raise TrialFileError(f"trial file {path} does not hold the contract's columns and summary row")
     profiles = [{"k": int(p["k"]), "knee_r_deg": np.asarray(p["knee_r_deg"], dtype=float),
                  "knee_l_deg": np.asarray(p["knee_l_deg"], dtype=float)} for p in payload.get("profiles", [])]
     return TrialResult(updates=_typed_updates(df), summary=_summary_row(summary), profiles=profiles,
-                       hardware=payload.get("hardware"))
+                       hardware=hardware)
 
 
 def summary_frame(rows: list[Mapping[str, Any]]) -> pd.DataFrame:
     """``summary.parquet``'s table from summary rows (``updates_to_converge`` nullable)."""
-    df = pd.DataFrame([{c: r[c] for c in SUMMARY_COLUMNS} for r in rows], columns=list(SUMMARY_COLUMNS))
+    df = pd.DataFrame([{c: r[c] if c != HARDWARE_COLUMN else r.get(c) for c in SUMMARY_COLUMNS} for r in rows],
+                      columns=list(SUMMARY_COLUMNS))
     df["updates_to_converge"] = pd.array(
         [None if v is None or (isinstance(v, float) and math.isnan(v)) else int(v) for v in df["updates_to_converge"]],
         dtype="Int64")
-    types = {c: "float64" for c in SUMMARY_COLUMNS[6:]}
+    types = {c: "float64" for c in RMSE_COLUMNS}
     types.update(trial="int64", seed="int64", gait_cycles="int64", status="str", reason="str")
-    return df.astype(types)
+    df = df.astype(types)
+    df[HARDWARE_COLUMN] = pd.array([None if v is None or (isinstance(v, float) and math.isnan(v)) else str(v)
+                                    for v in df[HARDWARE_COLUMN]], dtype=object)
+    return df
 
 
 # ---------------------------------------------------------------------------------------- the batch
@@ -464,6 +523,12 @@ class TrialFiles:
     def path(self, out_dir: Path, key: int) -> Path:
         return trial_path(out_dir, key)
 
+    def files(self, out_dir: Path) -> list[Path]:
+        return sorted((Path(out_dir) / TRIALS_DIR).glob("trial_*.parquet"))
+
+    def identity(self, path: Path) -> str | None:
+        return trial_identity(path)
+
     def read(self, path: Path, job: Job) -> TrialResult:
         spec: TrialSpec = job.arg
         result = read_trial(path)
@@ -473,8 +538,8 @@ class TrialFiles:
                                  f"expected trial {spec.trial} seed {spec.seed}")
         return result
 
-    def write(self, path: Path, result: TrialResult) -> Path:
-        return write_trial(path, result)
+    def write(self, path: Path, result: TrialResult, identity: str | None = None) -> Path:
+        return write_trial(path, result, identity=identity)
 
     def result(self, job: Job, outcome: Outcome) -> TrialResult:
         spec: TrialSpec = job.arg
@@ -484,6 +549,9 @@ class TrialFiles:
             return normalize_result(outcome.value, spec)
         except (ValueError, TypeError, KeyError) as exc:
             return errored_result(spec, f"the trial function returned an invalid result: {exc}")
+
+    def final(self, result: TrialResult) -> bool:
+        return result.summary["status"] not in RETRIED
 
 
 class _Progress:
@@ -525,28 +593,46 @@ def run_batch(
     if not callable(trial_fn):
         raise ValueError(f"trial_fn = {trial_fn!r} must be callable as trial_fn(fmu_dir, spec)")
     out_dir = Path(out_dir)
-    if read_batch_config(out_dir) is None and out_dir.exists() and not out_dir.is_dir():
+    if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"batch folder {out_dir} exists and is not a folder")
-    resolved = resolve(config)
+    try:
+        old = read_batch_config(out_dir)
+    except ValueError:
+        old = None  # run_resumable decides whether the folder can be taken without its record
+    held = old.get("trials") if old else None
+    if isinstance(held, int) and not isinstance(held, bool) and held > config.trials:
+        # A batch folder is extended, never shrunk: the trials beyond the ones asked for stay in it and in
+        # its summary (trial i has seed seed + i whatever the count, so they are this batch's trials).
+        log.warning("batch folder %s holds %d trials: running the first %d asked for; config.json and the "
+                    "summary keep all %d (a batch folder is extended, never shrunk)", out_dir, held, config.trials,
+                    held)
+        resolved = resolve(dataclasses.replace(config, trials=held))
+    else:
+        resolved = resolve(config)
     specs = resolved.specs()
+    store = TrialFiles()
+    jobs = [Job(s.trial, trial_fn, s) for s in specs]
+    extra = jobs[config.trials:]  # only read: the trials already there beyond the ones asked for
+    kept, _ = scan(out_dir, extra, store, record_identity(resolved.record(), NOT_IDENTITY)) if extra else ({}, {})
     bar: _Progress | None = None
 
     def on_start(done: Mapping[int, TrialResult]) -> None:
         nonlocal bar
-        bar = _Progress(len(specs), done, progress)
+        bar = _Progress(len(specs), {**kept, **done}, progress)
 
     def on_result(job: Job, result: TrialResult, done: Mapping[int, TrialResult]) -> None:
-        _write_summary(out_dir, specs, done)  # a batch stopped now still has the summary of what finished
+        # a batch stopped now still has the summary of what finished
+        _write_summary(out_dir, specs, {**kept, **done})
         bar.add(result.summary["status"])
 
     try:
-        done = run_resumable(out_dir, [Job(s.trial, trial_fn, s) for s in specs], resolved.fmus, TrialFiles(),
+        done = run_resumable(out_dir, jobs[:config.trials], resolved.fmus, store,
                              record=resolved.record(), record_file=CONFIG_FILE, not_identity=NOT_IDENTITY,
                              workers=workers, scheduler=scheduler, on_start=on_start, on_result=on_result)
     finally:
         if bar is not None:
             bar.close()
-    return _write_summary(out_dir, specs, done)
+    return _write_summary(out_dir, specs, {**kept, **done})
 
 
 def _write_summary(out_dir: Path, specs: list[TrialSpec], done: Mapping[int, TrialResult]) -> pd.DataFrame:
@@ -583,9 +669,38 @@ def add_batch_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     return parser
 
 
+def cause_line(reason: str) -> str:
+    """The one line of a trial's reason that names the cause (a traceback's last line)."""
+    lines = [line.strip() for line in str(reason).strip().splitlines() if line.strip()]
+    return lines[-1] if lines else "(no reason recorded)"
+
+
+def batch_verdict(summary: pd.DataFrame) -> tuple[int, str | None]:
+    """The exit code of a batch's command and the line that says why it is not 0 (or a note, for 0).
+
+    1 when a trial faulted (its hardware was lost: the batch could not do what was asked) or when
+    every trial errored (nothing was measured); a batch with some errored trials exits 0 with a note.
+    Faulted and errored trials are run again when the batch is resumed (:data:`RETRIED`)."""
+    status = summary["status"]
+    faulted = summary[status == "faulted"]
+    errored = summary[status == "errored"]
+    if len(faulted):
+        first = faulted.iloc[0]
+        return 1, (f"{len(faulted)} of {len(summary)} trials faulted (trial {int(first['trial'])}: "
+                   f"{cause_line(first['reason'])}); run the batch again on this folder to retry them")
+    if len(summary) and len(errored) == len(summary):
+        return 1, (f"every trial errored (trial {int(errored.iloc[0]['trial'])}: "
+                   f"{cause_line(errored.iloc[0]['reason'])})")
+    if len(errored):
+        return 0, (f"note: {len(errored)} of {len(summary)} trials errored (trial {int(errored.iloc[0]['trial'])}: "
+                   f"{cause_line(errored.iloc[0]['reason'])}); a rerun on this folder retries them")
+    return 0, None
+
+
 def cli_batch(args: argparse.Namespace, *, trial_fn: TrialFn | None = None) -> int:
-    """``kneecosim batch``: run the batch, print one line of counts; 0 when the batch completed
-    (whatever its trials' statuses). Errors raise ``ValueError``/``FileNotFoundError``/``RuntimeError``."""
+    """``kneecosim batch``: run the batch, print one line of counts; the exit code of
+    :func:`batch_verdict` (0 when the batch completed, 1 when a trial faulted or every trial errored,
+    with one line on stderr naming the cause). Errors raise ``ValueError``/``FileNotFoundError``/``RuntimeError``."""
     config = load_batch_config(getattr(args, "config", None), trials=getattr(args, "trials", None),
                                seed=getattr(args, "seed", None), policy=getattr(args, "policy", None),
                                fmu_dir=getattr(args, "fmus", None), subject=getattr(args, "subject", None))
@@ -595,4 +710,7 @@ def cli_batch(args: argparse.Namespace, *, trial_fn: TrialFn | None = None) -> i
     counts = summary["status"].value_counts()
     print(f"{len(summary)} trials: " + ", ".join(f"{counts.get(s, 0)} {s}" for s in STATUSES)
           + f" -> {Path(args.out) / SUMMARY_FILE}")
-    return 0
+    code, why = batch_verdict(summary)
+    if why:
+        print(f"kneecosim batch: {'error: ' if code else ''}{why}", file=sys.stderr)
+    return code

@@ -36,8 +36,10 @@ def _cmd_walk(args: argparse.Namespace) -> int:
 
     if args.cycles < 1:
         raise ValueError(f"--cycles {args.cycles} must be at least 1")
+    from kneecosim.files import ensure_folder
     from kneecosim.models.subjects import load_subject
 
+    ensure_folder(Path(args.out))  # before the walk, not after it
     impedance = ImpedanceTable.load(Path(args.impedance)) if args.impedance else None
     walker = load_subject(args.subject)
     if args.treadmill_speed is not None:
@@ -54,6 +56,11 @@ def _cmd_walk(args: argparse.Namespace) -> int:
             print(f"  {name:32s} {value:10.3f}")
     for name, path in paths.items():
         print(f"{name}: {path}")
+    hw = result.hardware
+    if hw is not None and hw.get("faulted"):
+        print(f"kneecosim walk: error: the hardware actuator faulted at t = {hw['fault_time']:.3f} s after "
+              f"{len(gait)} complete cycles: {hw['fault_reason']}", file=sys.stderr)
+        return 1
     if result.fallen_at is not None:
         print(f"the walker fell at t = {result.fallen_at:.3f} s after {len(gait)} complete cycles", file=sys.stderr)
         return 1
@@ -93,7 +100,7 @@ def _default_dhdp_networks(fmu_dir: Path, policy: Path) -> Path:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from kneecosim.batch import load_batch_config, run_batch, verbose_tuning_trial
+    from kneecosim.batch import batch_verdict, cause_line, load_batch_config, run_batch, verbose_tuning_trial
     from kneecosim.models.subjects import load_subject
     from kneecosim.report import cli_report
 
@@ -112,7 +119,10 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     row = summary.iloc[0]
     print(f"trial {int(row['trial'])} (seed {int(row['seed'])}): {row['status']} - {row['reason']}")
     cli_report(argparse.Namespace(dir=args.out))
-    return 0
+    code, why = batch_verdict(summary)
+    if code:
+        print(f"kneecosim tune: error: trial {row['status']}: {cause_line(row['reason'])}", file=sys.stderr)
+    return code
 
 
 def _cmd_train_policy(args: argparse.Namespace) -> int:
@@ -251,9 +261,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except (ValueError, FileNotFoundError, RuntimeError) as exc:
-        print(f"kneecosim {args.command}: error: {exc}", file=sys.stderr)
+    except KeyboardInterrupt:
+        # what finished is on disk (every file is written atomically); a batch resumes from it
+        print(f"kneecosim {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, OSError, RuntimeError) as exc:  # RuntimeError: ComponentError too
+        # the expected failures (bad settings and files, the file system, ports, lost devices): one line
+        print(f"kneecosim {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+
+
+def _one_line(exc: BaseException) -> str:
+    """An expected error as one line: its message (an OSError's with its file), lines joined."""
+    if isinstance(exc, OSError) and exc.strerror and exc.filename:
+        text = f"{exc.strerror}: {exc.filename}"
+    else:
+        text = str(exc) or type(exc).__name__
+    return " ".join(line.strip() for line in text.splitlines() if line.strip())
 
 
 if __name__ == "__main__":

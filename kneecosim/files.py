@@ -77,3 +77,23 @@ def read_json(path: Path | str, what: str) -> Any:
         return json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise ValueError(f"{what} {path} is not valid JSON: {exc}") from exc
+
+
+def ensure_folder(path: Path | str, what: str = "output folder") -> Path:
+    """Create the folder ``path`` (and its parents) if needed and check it can be written, before any
+    work is done for it: a :class:`ValueError` naming it and the cause otherwise (it exists as a file,
+    a parent is a file, no permission, a read-only file system)."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{what} {path} exists and is not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot create {what} {path}: {exc.strerror or exc}") from exc
+    try:  # os.access says yes to root even on a read-only mount: try it
+        fd, probe = tempfile.mkstemp(prefix=".write-test.", dir=path)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ValueError(f"cannot write into {what} {path}: {exc.strerror or exc}") from exc
+    return path

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -32,7 +33,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from kneecosim.batch import STATUSES, TrialFileError, read_batch_config, read_summary, read_trial, trial_path
+from kneecosim.batch import RETRIED, STATUSES, TrialFileError, read_batch_config, read_summary, read_trial, trial_path
 from kneecosim.files import save_figure, write_text_atomic
 from kneecosim.models.phases import PHASES
 from kneecosim.trial import TrialResult
@@ -297,6 +298,21 @@ def _config_line(batch: Batch) -> str:
             f"{t.max_updates} updates; initial policy: {policy}; actuator: {c.get('actuator')}.")
 
 
+def unfinished_note(batch: Batch) -> str | None:
+    """One line saying the batch is unfinished (trials missing from its summary, or faulted or errored
+    ones a resume runs again), None when every trial of its configuration has a result."""
+    c, summary = batch.config or {}, batch.summary
+    expected = c.get("trials", len(summary))
+    retried = int(summary["status"].isin(RETRIED).sum())
+    missing = max(0, expected - len(summary))
+    if not missing and not retried:
+        return None
+    parts = [f"{missing} have not run" if missing else "", f"{retried} faulted or errored" if retried else ""]
+    return (f"Unfinished batch: {len(summary) - retried} of its {expected} trials have a result "
+            f"({', '.join(p for p in parts if p)}); the numbers below cover only the trials in the summary. "
+            "Run `kneecosim batch` on this folder again to finish it.")
+
+
 def _trial_lines(summary: pd.DataFrame) -> list[str]:
     counts = summary["status"].value_counts()
     lines = [", ".join(f"{counts.get(s, 0)} {s}" for s in STATUSES) + "."]
@@ -324,6 +340,7 @@ def _write_report(batch: Batch) -> tuple[Path, Headline]:
     which = f"trial {ex} ({'the first converged' if converged else 'none converged: the first trial'})"
     text = "\n".join([
         f"# Batch report: {path.name}", "", _config_line(batch), "",
+        *((f"**{unfinished_note(batch)}**", "") if unfinished_note(batch) else ()),
         "## Headline numbers (the paper's Section IV-A)", "", format_table(h), "", _definitions(), "",
         "## Trials", "", *_trial_lines(batch.summary), "",
         "## Figures (as the paper's Fig. 3)", "",
@@ -346,7 +363,10 @@ def add_report_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
 
 def cli_report(args: argparse.Namespace) -> int:
     """``kneecosim report DIR``: write the report, print the headline table and the report's path."""
-    path, headline = _write_report(load_batch(Path(args.dir)))
+    batch = load_batch(Path(args.dir))
+    path, headline = _write_report(batch)
     print(format_table(headline))
     print(f"report: {path}")
+    if unfinished_note(batch):
+        print(f"kneecosim report: warning: {unfinished_note(batch)}", file=sys.stderr)
     return 0

@@ -90,6 +90,11 @@ class WalkerFell(RuntimeError):
     """The walker's ``fallen`` output turned 1."""
 
 
+class HardwareFault(RuntimeError):
+    """The hardware actuator's adapter faulted (lost device, refused session, device error): the trial
+    cannot go on, since from then on the knee gets zero torque."""
+
+
 class Unpaired(RuntimeError):
     """The intact knee gave no cycle to pair with the prosthesis's, several times running."""
 
@@ -131,6 +136,7 @@ class GaitCycles:
             self._strikes: list[float] = []
             self._last_phase = int(self.controller.phase)
             self.execution.initialize()
+            self._check_hardware()
         except BaseException:
             with contextlib.suppress(Exception):  # the set-up error is the one to report
                 self.system.close()  # nobody else can: the caller never gets this object
@@ -145,11 +151,19 @@ class GaitCycles:
         ph = self.controller.phase
         struck = ph == 0 and self._last_phase == 3
         self._last_phase = ph
-        return struck or ex.value("walker.fallen") > 0.5
+        return struck or ex.value("walker.fallen") > 0.5 or (self.hardware and ex.value("actuator.hil_faulted") > 0.5)
+
+    def _check_hardware(self) -> None:
+        """Raise :class:`HardwareFault` with the adapter's reason once the hardware actuator has faulted."""
+        if self.hardware:
+            adapter = self.system.component("actuator")
+            if adapter.faulted:
+                raise HardwareFault(f"hardware fault at t = {adapter.fault_time:.3f} s: {adapter.fault_reason}")
 
     def _run_to_strike(self) -> float:
         t_limit = self.execution.time + self.max_cycle_s
         self.execution.run_until(t_limit, stop=self._strike)
+        self._check_hardware()
         if self.execution.value("walker.fallen") > 0.5:
             raise WalkerFell(f"the walker fell at t = {self.execution.time:.3f} s")
         if self.execution.time >= t_limit - 1e-9:
@@ -258,7 +272,8 @@ def run_trial(
     intact: IntactMeasurement | None = None, profile_every: int = 5,
 ) -> TrialResult:
     """One tuning trial from ``initial`` (default: nominal ±20 % drawn from ``seed``). Never raises for
-    a failing trial: a fall or a co-simulation error ends it with its reason.
+    a failing trial: a fall ends it ``failed``, a hardware fault ``faulted`` (with the adapter's reason)
+    and a co-simulation error ``errored``, each with its reason.
 
     ``rule``: the decision rule's factory (:data:`tuner.tuning.RuleFactory`, e.g. a tuner of
     :mod:`tuner.tuners`); None is the paper's policy iteration from ``policy``. Every rule runs in this
@@ -296,6 +311,8 @@ def run_trial(
     except WalkerFell as exc:
         tuner.fail(str(exc))
         status, reason = "failed", str(exc)
+    except HardwareFault as exc:
+        status, reason = "faulted", str(exc)
     except (ComponentError, RuntimeError, ValueError, FloatingPointError) as exc:
         status, reason = "errored", "".join(traceback.format_exception_only(exc)).strip()
     finally:

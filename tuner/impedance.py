@@ -77,13 +77,18 @@ class ImpedanceTable:
         return self.values[:, 2]
 
     def violations(self, bounds: ImpedanceBounds = DEFAULT_BOUNDS) -> list[str]:
-        """Human-readable list of entries outside ``bounds`` (empty when inside)."""
+        """Human-readable list of entries outside ``bounds`` (empty when inside); θe in degrees, as
+        impedance files and clinicians give it."""
         out = []
         for i, ph in enumerate(PHASES):
             for j, col in enumerate(COLUMNS):
                 v, lo, hi = self.values[i, j], bounds.lower[i, j], bounds.upper[i, j]
                 if not lo <= v <= hi:
-                    out.append(f"{col} of {ph} = {v:.6g} outside [{lo:.6g}, {hi:.6g}]")
+                    if col == "theta_e":
+                        v, lo, hi = math.degrees(v), math.degrees(lo), math.degrees(hi)
+                        out.append(f"theta_e of {ph} = {v:.6g}° outside [{lo:.6g}°, {hi:.6g}°]")
+                    else:
+                        out.append(f"{col} of {ph} = {v:.6g} outside [{lo:.6g}, {hi:.6g}]")
         return out
 
     def clipped(self, bounds: ImpedanceBounds = DEFAULT_BOUNDS) -> ImpedanceTable:
@@ -105,10 +110,11 @@ class ImpedanceTable:
             row = data[ph]
             if not isinstance(row, dict) or set(row) != {"K", "B", "theta_e_deg"}:
                 raise ValueError(f"{source}: phase {ph} needs exactly the keys K, B, theta_e_deg, got {row!r}")
-            try:
-                rows.append([float(row["K"]), float(row["B"]), math.radians(float(row["theta_e_deg"]))])
-            except (TypeError, ValueError) as exc:
-                raise ValueError(f"{source}: phase {ph} has a non-numeric value: {row!r}") from exc
+            for key in ("K", "B", "theta_e_deg"):
+                v = row[key]
+                if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                    raise ValueError(f"{source}: {ph}.{key} = {v!r} must be a finite number")
+            rows.append([float(row["K"]), float(row["B"]), math.radians(float(row["theta_e_deg"]))])
         return cls(np.array(rows))
 
     def save(self, path: Path) -> None:
