@@ -69,6 +69,42 @@ class TrialFileError(ResultFileError):
     """A trial file that cannot be read or is not a kneecosim trial."""
 
 
+_TUNING_DEFAULTS = {f.name: f.default for f in dataclasses.fields(TuningConfig)}
+_TUNING_RANGES = {  # what TuningConfig itself does not check: (low, high), both included
+    "window": (1, math.inf), "max_updates": (1, math.inf), "pi_window": (1, math.inf),
+    "blend": (0.0, 1.0), "min_fit": (-math.inf, 1.0), "max_gain_growth": (0.0, math.inf),
+}
+
+
+def _is_number(value: Any) -> bool:
+    return not isinstance(value, bool) and isinstance(value, int | float | np.integer | np.floating) \
+        and math.isfinite(value)
+
+
+def check_tuning_values(values: Mapping[str, Any], source: str) -> None:
+    """Each tuning setting of ``values`` checked by type, the type of :class:`TuningConfig`'s default
+    (an integer, a number, true/false, or a list of that many numbers), and by the ranges
+    ``TuningConfig`` does not check itself; a :class:`ValueError` naming ``source`` and the key."""
+    for key, value in values.items():
+        default = _TUNING_DEFAULTS[key]
+        if isinstance(default, bool):
+            ok, want = isinstance(value, bool | np.bool_), "true or false"
+        elif isinstance(default, int):
+            ok, want = not isinstance(value, bool) and isinstance(value, int | np.integer), "an integer"
+        elif isinstance(default, float):
+            ok, want = _is_number(value), "a finite number"
+        elif isinstance(default, tuple):
+            ok = isinstance(value, list | tuple) and len(value) == len(default) and all(map(_is_number, value))
+            want = f"a list of {len(default)} finite numbers"
+        else:  # a setting of another kind: TuningConfig checks it
+            continue
+        if not ok:
+            raise ValueError(f"{source}: tuning {key} = {value!r} must be {want}")
+        lo, hi = _TUNING_RANGES.get(key, (-math.inf, math.inf))
+        if key in _TUNING_RANGES and not lo <= value <= hi:
+            raise ValueError(f"{source}: tuning {key} = {value!r} must be in [{lo:g}, {hi:g}]")
+
+
 def _positive_int(name: str, value: Any, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
         raise ValueError(f"batch config {name} = {value!r} must be an integer >= {minimum}")
@@ -125,6 +161,7 @@ class BatchConfig:
         object.__setattr__(self, "spread", float(spread))
         if not isinstance(self.tuning, TuningConfig):
             raise ValueError(f"batch config tuning = {self.tuning!r} must be a TuningConfig")
+        check_tuning_values(dataclasses.asdict(self.tuning), "batch config")
         if self.policy is not None:
             if not isinstance(self.policy, str | os.PathLike) or not str(self.policy):
                 raise ValueError(f"batch config policy = {self.policy!r} must be a file path or None")
@@ -135,7 +172,8 @@ class BatchConfig:
             object.__setattr__(self, key, _parameter_pairs(key, getattr(self, key)))
         if self.subject is not None:
             if not isinstance(self.subject, str):
-                raise ValueError(f"batch config subject = {self.subject!r} must be a subject name (models/subjects)")
+                raise ValueError(f"batch config subject = {self.subject!r} must be a subject name (models/subjects) "
+                                 "or a subject file's path")
             self.walker()  # an unknown subject is an error here, naming the subjects there are
         if not isinstance(self.actuator, str) or not self.actuator:
             raise ValueError(f"batch config actuator = {self.actuator!r} must be an FMU file name or udp://host:port")
@@ -143,6 +181,9 @@ class BatchConfig:
             raise ValueError(f"batch config fmu_dir = {self.fmu_dir!r} must be a folder path")
         object.__setattr__(self, "fmu_dir", Path(self.fmu_dir))
         if self.initial_impedance is not None:
+            if not isinstance(self.initial_impedance, str | os.PathLike) or not str(self.initial_impedance):
+                raise ValueError(f"batch config initial_impedance = {self.initial_impedance!r} must be an impedance "
+                                 "file path (JSON) or unset")
             object.__setattr__(self, "initial_impedance", Path(self.initial_impedance))
 
     def walker(self) -> tuple[tuple[str, float], ...]:
@@ -171,15 +212,20 @@ class BatchConfig:
         unknown = sorted(set(tuning) - set(TUNING_KEYS))
         if unknown:
             raise ValueError(f"{source}: unknown keys in tuning {unknown}; allowed keys: {', '.join(TUNING_KEYS)}")
+        check_tuning_values(tuning, source)  # by type first: TuningConfig's own checks assume the types
         tuning = {k: tuple(v) if isinstance(v, list) else v for k, v in tuning.items()}
         try:
             kwargs["tuning"] = TuningConfig(**tuning)
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{source}: {exc}") from exc
-        for key in ("policy", "fmu_dir", "initial_impedance"):
+        from kneecosim.models.subjects import is_subject_file
+
+        for key in ("policy", "fmu_dir", "initial_impedance", "subject"):
             value = kwargs.get(key)
+            if key == "subject" and not (isinstance(value, str) and is_subject_file(value)):
+                continue  # a subject's name, not a file
             if isinstance(value, str) and value and base is not None and not Path(value).is_absolute():
-                kwargs[key] = base / value
+                kwargs[key] = base / value if key != "subject" else str(base / value)
         return cls(**kwargs)
 
     def with_overrides(self, **overrides: Any) -> BatchConfig:
@@ -309,6 +355,10 @@ def resolve(config: BatchConfig) -> ResolvedBatch:
             raise ValueError(f"batch config actuator = {actuator!r} must not be named walker.fmu")
         paths[p.name] = p if p.is_absolute() else config.fmu_dir / p
         actuator = p.name
+    if "walker.fmu" in paths and paths["walker.fmu"].is_file():
+        check_parameters("walker_parameters", config.walker(), paths["walker.fmu"])
+    if not config.actuator.startswith("udp://") and paths[actuator].is_file():
+        check_parameters("actuator_parameters", config.actuator_parameters, paths[actuator])
     initial = None
     if config.initial_impedance is not None:
         table = ImpedanceTable.load(config.initial_impedance)
@@ -318,6 +368,29 @@ def resolve(config: BatchConfig) -> ResolvedBatch:
                         "; ".join(bad))
         initial = tuple(tuple(float(x) for x in row) for row in table.values)
     return ResolvedBatch(config, gains, FmuBundle.from_paths(paths), actuator, initial)
+
+
+def check_parameters(key: str, params: tuple[tuple[str, float], ...], fmu: Path) -> None:
+    """Each of ``params`` must be a parameter of the FMU ``fmu`` within its declared range: a
+    :class:`ValueError` naming the setting ``key`` and the parameter (checked here, before any trial, as
+    ``walk`` checks them before it starts; an unreadable FMU is left to the FMU's own checks)."""
+    if not params:
+        return
+    from fmpy import read_model_description
+
+    try:
+        md = read_model_description(str(fmu))
+    except Exception:  # noqa: BLE001 - a broken FMU gets its own clear error when it is loaded
+        return
+    declared = {v.name: v for v in md.modelVariables if v.causality == "parameter"}
+    for name, value in params:
+        v = declared.get(name)
+        if v is None:
+            raise ValueError(f"batch config {key}[{name!r}]: {fmu.name} has no parameter {name!r}")
+        lo = float(v.min) if v.min is not None else -math.inf
+        hi = float(v.max) if v.max is not None else math.inf
+        if not lo <= value <= hi:
+            raise ValueError(f"batch config {key}[{name!r}] = {value!r} is outside {fmu.name}'s range [{lo:g}, {hi:g}]")
 
 
 def _json_safe(obj: Any) -> Any:
@@ -663,8 +736,8 @@ def add_batch_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     parser.add_argument("--config", help=f"batch configuration file (.toml or .json; keys: {', '.join(CONFIG_KEYS)})")
     parser.add_argument("--policy", help="initial policy file (JSON; default: the config file's, else zero gains)")
     parser.add_argument("--fmus", help=f"folder holding the FMUs (default: the config file's, else {DEFAULT_FMU_DIR})")
-    parser.add_argument("--subject", help="virtual subject (models/subjects; default: the config file's, else the "
-                                          "nominal walker)")
+    parser.add_argument("--subject", help="virtual subject: a name of models/subjects or a subject file's path "
+                                          "(.toml) (default: the config file's, else the nominal walker)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 

@@ -68,6 +68,7 @@ def _cmd_walk(args: argparse.Namespace) -> int:
 
 
 DEFAULT_POLICY = Path("build/policy.json")
+SUBJECT_HELP = "virtual subject: a name of models/subjects or a subject file's path (.toml) (default: %(default)s)"
 TUNE_MODES = ("sim", "human")
 
 
@@ -203,7 +204,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p = sub.add_parser("walk", help="walk N gait cycles at a fixed prosthesis impedance; prints the gait table")
     p.add_argument("--cycles", type=int, default=20, help="prosthesis gait cycles (default: %(default)s)")
     p.add_argument("--impedance", help="impedance table JSON (phases STF..SWE with K, B, theta_e_deg)")
-    p.add_argument("--subject", default="nominal", help="virtual subject (models/subjects; default: %(default)s)")
+    p.add_argument("--subject", default="nominal", help=SUBJECT_HELP)
     p.add_argument("--treadmill-speed", type=float, help="walk on a treadmill belt at this speed [m/s] (default: "
                                                           "overground)")
     _add_actuator_arguments(p)
@@ -217,7 +218,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=TUNE_MODES, default="sim",
                    help="sim: the paper's simulation protocol; human: its human-experiment protocol (update every 4 "
                         "cycles, 2° and 3 %%, goniometer on the intact knee, treadmill) (default: %(default)s)")
-    p.add_argument("--subject", default="nominal", help="virtual subject (models/subjects; default: %(default)s)")
+    p.add_argument("--subject", default="nominal", help=SUBJECT_HELP)
     p.add_argument("--treadmill-speed", type=float,
                    help="human mode: belt speed in m/s, 0 = overground (default: the subject's speed)")
     p.add_argument("--max-updates", type=int, help="human mode: end the trial after this many updates (default: 80)")

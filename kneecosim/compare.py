@@ -29,7 +29,14 @@ from kneecosim.batch import (
 from kneecosim.files import save_figure, write_parquet_atomic, write_text_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
-from kneecosim.models.subjects import TRAINING_SUBJECT, load_subject, read_subject, subject_names, tuning_subjects
+from kneecosim.models.subjects import (
+    TRAINING_SUBJECT,
+    is_subject_file,
+    load_subject,
+    read_subject,
+    subject_names,
+    tuning_subjects,
+)
 from kneecosim.trial import TrialResult
 from kneecosim.tuner.dhdp import DHDPNetworks
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, nominal_impedance
@@ -157,8 +164,9 @@ def record_networks(folder: Path, networks: DHDPNetworks) -> None:
 
 
 def tuner_folder(out_dir: Path, tuner: str, subject: str) -> Path:
-    """The batch folder of one tuner and subject (``agent:m:a`` → ``agent_m_a``)."""
-    return Path(out_dir) / "trials" / tuner.replace(":", "_").replace(os.sep, "_") / subject
+    """The batch folder of one tuner and subject (``agent:m:a`` → ``agent_m_a``; a subject file by its stem)."""
+    label = Path(subject).stem if is_subject_file(subject) else subject
+    return Path(out_dir) / "trials" / tuner.replace(":", "_").replace(os.sep, "_") / label
 
 
 def worst_excursion(updates: pd.DataFrame) -> tuple[float, str]:

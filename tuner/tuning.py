@@ -120,13 +120,28 @@ class Policy:
 
     @classmethod
     def load(cls, path: Path) -> Policy:
+        """Read a policy file; a bad one gets a :class:`ValueError` naming the file, phase and entry."""
         data = read_json(path, "policy file")
         if not isinstance(data, dict) or data.get("format") != "kneecosim-policy":
             raise ValueError(f"policy file {path} is not a kneecosim policy (format must be 'kneecosim-policy')")
-        gains = data.get("gains", {})
-        if set(gains) != set(PHASES):
-            raise ValueError(f"policy file {path}: gains need the phases {list(PHASES)}, got {sorted(gains)}")
-        return cls(np.array([gains[ph] for ph in PHASES], dtype=float))
+        gains = data.get("gains")
+        if not isinstance(gains, dict) or set(gains) != set(PHASES):
+            found = sorted(gains) if isinstance(gains, dict) else type(gains).__name__
+            raise ValueError(f"policy file {path}: gains need the phases {list(PHASES)}, got {found}")
+        out = np.zeros((4, N_ACTION, N_STATE))
+        for p, ph in enumerate(PHASES):
+            g = gains[ph]
+            if not (isinstance(g, list) and len(g) == N_ACTION and all(isinstance(r, list) and len(r) == N_STATE
+                                                                       for r in g)):
+                raise ValueError(f"policy file {path}: gains {ph} = {g!r} must be a 3 × 2 list of numbers "
+                                 "(rows dK, dB, dtheta_e_deg; columns dP_deg, dD_pct)")
+            for a in range(N_ACTION):
+                for x in range(N_STATE):
+                    v = g[a][x]
+                    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                        raise ValueError(f"policy file {path}: gains {ph}[{a}][{x}] = {v!r} must be a finite number")
+                    out[p, a, x] = v
+        return cls(out)
 
 
 @dataclass(frozen=True)

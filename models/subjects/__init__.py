@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 import re
 import tempfile
 import tomllib
@@ -148,15 +149,46 @@ def _number(path: Path, key: str, value: Any, lo: float, hi: float) -> float:
     return float(value)
 
 
-def read_subject(name: str) -> VirtualSubject:
-    """Subject ``name`` with its walker FMU parameters (see the module docstring)."""
+def is_subject_file(name: str) -> bool:
+    """Whether ``name`` names a subject file (a path: it ends with ``.toml`` or holds a folder) rather
+    than a subject of ``models/subjects/``."""
+    return name.endswith(".toml") or "/" in name or (os.sep in name)
+
+
+def subject_path(name: str) -> Path:
+    """The file of subject ``name``: a subject of ``models/subjects/`` by its name, or a path to a
+    subject file (``.toml``); a :class:`ValueError` if there is none."""
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"subject {name!r} must be a subject name (models/subjects) or a subject file path")
+    if is_subject_file(name):
+        path = Path(name).expanduser()
+        if not path.is_file():
+            raise ValueError(f"subject file {path} does not exist")
+        return path
     path = SUBJECT_DIR / f"{name}.toml"
     if not path.is_file():
-        raise ValueError(f"no virtual subject {name!r}; subjects are {list(subject_names())}")
-    data = tomllib.loads(path.read_text())
+        raise ValueError(f"no virtual subject {name!r}; subjects are {list(subject_names())}, or give a "
+                         "subject file's path (.toml)")
+    return path
+
+
+def read_subject(name: str) -> VirtualSubject:
+    """Subject ``name`` (a name of ``models/subjects/`` or a subject file's path) with its walker FMU
+    parameters (see the module docstring). Every key is checked by type and range, with the file and
+    the key in the error."""
+    path = subject_path(name)
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"subject file {path} does not parse as TOML: {exc}") from exc
     unknown = sorted(set(data) - _KEYS)
     if unknown:
         raise ValueError(f"subject file {path}: unknown keys {unknown}; allowed: {sorted(_KEYS)}")
+    for key in ("parameters", "anthropometry"):
+        if not isinstance(data.get(key, {}), dict):
+            raise ValueError(f"subject file {path}: {key} = {data[key]!r} must be a table ([{key}])")
+    if not isinstance(data.get("description", ""), str):
+        raise ValueError(f"subject file {path}: description = {data['description']!r} must be a string")
     from kneecosim.models.build_walker_osim import Subject as Reference
 
     ref = Reference()
@@ -182,7 +214,8 @@ def read_subject(name: str) -> VirtualSubject:
                 continue
             scaled[k] = values.get(k, v.start) * similarity_factor(v.unit, fm, fh)
         values = {**{k: values[k] for k in values if k not in scaled}, **scaled, **body}
-    return VirtualSubject(name=name, description=str(data.get("description", "")).strip(), speed=speed,
+    return VirtualSubject(name=path.stem if is_subject_file(name) else name,
+                          description=str(data.get("description", "")).strip(), speed=speed,
                           mass=mass, height=height, parameters=MappingProxyType(values))
 
 
