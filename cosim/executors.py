@@ -40,6 +40,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+from kneecosim.files import mark_owned
+
 CONNECT_TIMEOUT_S = 4.0
 """How long to wait for a Dask scheduler before giving up [s]."""
 MAX_SHARED_LOSSES = 2
@@ -182,6 +184,7 @@ class LocalExecutor:
         # The workers share this machine's disk: one snapshot of the FMUs for this run (immune to a
         # rebuild while the batch runs), removed when it ends.
         with tempfile.TemporaryDirectory(prefix="kneecosim-run-") as tmp:
+            mark_owned(tmp)  # removed later by another process if this one is killed (kneecosim.files)
             fmu_dir = fmus.materialize(Path(tmp))
             losses: Counter[int] = Counter()
             pending = list(jobs)

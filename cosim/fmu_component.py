@@ -11,7 +11,9 @@ to the three standard calls for any other FMU.
 An FMU file is extracted to a temporary folder (``kneecosim-<stem>-*``) shared by the instances of
 the same unchanged file open at the same time; the last one's :meth:`FMUComponent.close` removes it.
 A component that is never closed releases its hold when it is garbage-collected or at interpreter
-exit (``weakref.finalize``), and one whose construction fails holds nothing.
+exit (``weakref.finalize``), and one whose construction fails holds nothing. A process killed with -9
+cleans nothing: each folder names its process (:func:`kneecosim.files.mark_owned`), and the next process
+to extract an FMU removes the folders of processes that have ended.
 
 Logging: fmpy's native proxy (which formats the FMU's printf-style messages) forwards to a single
 process-wide Python logger; ours routes each message to the instance it came from by the callback's
@@ -56,6 +58,7 @@ from fmpy.fmi2 import (
 from fmpy.model_description import ModelDescription, read_model_description
 
 from kneecosim.cosim.component import ComponentError
+from kneecosim.files import mark_owned, remove_stale_folders
 from kneecosim.fmus.locations import PLATFORM, binary_entry
 
 FUSED_STEP_FUNCTION = "kneecosim_step"
@@ -115,6 +118,19 @@ def _cleanup_unpacked() -> None:
 atexit.register(_cleanup_unpacked)
 
 
+EXTRACTION_PREFIX = "kneecosim-"
+_swept: set[int] = set()
+
+
+def _sweep_stale_once() -> None:
+    """Once per process, before its first extraction: remove the extraction folders (and batch snapshots)
+    of processes that ended without cleaning up (killed with -9), told by their owner file."""
+    if os.getpid() in _swept:
+        return
+    _swept.add(os.getpid())
+    remove_stale_folders(tempfile.gettempdir(), EXTRACTION_PREFIX)
+
+
 def _float_or_none(text: str | None) -> float | None:
     return None if text is None else float(text)
 
@@ -143,8 +159,10 @@ def acquire_fmu(path: str | os.PathLike[str]) -> _Unpacked:
         md = _descriptions.get(file_key)
         if md is None:
             md = _check_fmu_archive(p)
-        directory = Path(tempfile.mkdtemp(prefix=f"kneecosim-{p.stem}-"))
+        _sweep_stale_once()
+        directory = Path(tempfile.mkdtemp(prefix=f"{EXTRACTION_PREFIX}{p.stem}-"))
         try:
+            mark_owned(directory)
             with zipfile.ZipFile(p) as zf:
                 zf.extractall(directory)
         except BaseException:

@@ -61,6 +61,9 @@ CONFIG_FORMAT, TRIAL_FORMAT, FORMAT_VERSION = "kneecosim-batch", "kneecosim-tria
 CONFIG_KEYS = ("trials", "seed", "spread", "tuning", "policy", "subject", "walker_parameters", "actuator",
                "fmu_dir", "initial_impedance", "actuator_parameters", "compensation")
 TUNING_KEYS = tuple(f.name for f in dataclasses.fields(TuningConfig))
+ZERO_POLICY = "zero"
+"""The reserved policy name: start from zero gains (no transfer), on the command line (``--policy zero``)
+and in a configuration file (``policy = "zero"``)."""
 # Settings that may differ between runs on one folder (they do not change any trial's numbers).
 NOT_IDENTITY = ("trials", "fmu_dir", "policy_file")
 
@@ -220,6 +223,8 @@ class BatchConfig:
             raise ValueError(f"{source}: {exc}") from exc
         from kneecosim.models.subjects import is_subject_file
 
+        if kwargs.get("policy") == ZERO_POLICY:
+            kwargs["policy"] = None
         for key in ("policy", "fmu_dir", "initial_impedance", "subject"):
             value = kwargs.get(key)
             if key == "subject" and not (isinstance(value, str) and is_subject_file(value)):
@@ -236,11 +241,9 @@ class BatchConfig:
         return dataclasses.replace(self, **{k: v for k, v in overrides.items() if v is not None})
 
 
-def load_batch_config(path: Path | str | None = None, **overrides: Any) -> BatchConfig:
-    """The configuration in ``path`` (``.toml`` or ``.json``; None: the defaults), with ``overrides``
-    (e.g. ``trials=30, seed=None``: command-line options win over the file, unset ones are ignored)."""
-    if path is None:
-        return BatchConfig().with_overrides(**overrides)
+def read_config_file(path: Path | str) -> dict:
+    """The settings of a batch configuration file as written (``.toml`` or ``.json``), unchecked; a
+    clear error if it is missing or does not parse."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"batch config file {path} does not exist")
@@ -254,6 +257,18 @@ def load_batch_config(path: Path | str | None = None, **overrides: Any) -> Batch
             raise ValueError(f"batch config file {path}: suffix {path.suffix!r} must be .toml or .json")
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"batch config file {path} does not parse: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ValueError(f"batch config file {path}: must be a table of settings, got {type(data).__name__}")
+    return data
+
+
+def load_batch_config(path: Path | str | None = None, **overrides: Any) -> BatchConfig:
+    """The configuration in ``path`` (``.toml`` or ``.json``; None: the defaults), with ``overrides``
+    (e.g. ``trials=30, seed=None``: command-line options win over the file, unset ones are ignored)."""
+    if path is None:
+        return BatchConfig().with_overrides(**overrides)
+    path = Path(path)
+    data = read_config_file(path)
     return BatchConfig.from_mapping(data, source=f"batch config file {path}", base=path.parent).with_overrides(
         **overrides)
 
@@ -734,7 +749,9 @@ def add_batch_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     parser.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
     parser.add_argument("--scheduler", help="Dask scheduler address tcp://host:port (instead of local workers)")
     parser.add_argument("--config", help=f"batch configuration file (.toml or .json; keys: {', '.join(CONFIG_KEYS)})")
-    parser.add_argument("--policy", help="initial policy file (JSON; default: the config file's, else zero gains)")
+    parser.add_argument("--policy", help="initial policy file (JSON), or 'zero' (a reserved word: zero gains, no "
+                                         "transfer) (default: the config file's, else the training session's "
+                                         "build/policy.json, trained first if missing)")
     parser.add_argument("--fmus", help=f"folder holding the FMUs (default: the config file's, else {DEFAULT_FMU_DIR})")
     parser.add_argument("--subject", help="virtual subject: a name of models/subjects or a subject file's path "
                                           "(.toml) (default: the config file's, else the nominal walker)")
@@ -770,13 +787,25 @@ def batch_verdict(summary: pd.DataFrame) -> tuple[int, str | None]:
     return 0, None
 
 
-def cli_batch(args: argparse.Namespace, *, trial_fn: TrialFn | None = None) -> int:
+_FROM_ARGS = object()
+
+
+def cli_batch(args: argparse.Namespace, *, trial_fn: TrialFn | None = None, policy: Any = _FROM_ARGS) -> int:
     """``kneecosim batch``: run the batch, print one line of counts; the exit code of
     :func:`batch_verdict` (0 when the batch completed, 1 when a trial faulted or every trial errored,
-    with one line on stderr naming the cause). Errors raise ``ValueError``/``FileNotFoundError``/``RuntimeError``."""
+    with one line on stderr naming the cause). Errors raise ``ValueError``/``FileNotFoundError``/``RuntimeError``.
+
+    ``policy``: the initial policy file, None for zero gains (the command line resolves ``--policy`` and
+    its default); left out, ``args.policy`` (``zero`` or a file) or else the config file's is used."""
+    arg_policy = getattr(args, "policy", None)
     config = load_batch_config(getattr(args, "config", None), trials=getattr(args, "trials", None),
-                               seed=getattr(args, "seed", None), policy=getattr(args, "policy", None),
+                               seed=getattr(args, "seed", None),
+                               policy=None if arg_policy == ZERO_POLICY else arg_policy,
                                fmu_dir=getattr(args, "fmus", None), subject=getattr(args, "subject", None))
+    if policy is not _FROM_ARGS:
+        config = dataclasses.replace(config, policy=policy)
+    elif arg_policy == ZERO_POLICY:
+        config = dataclasses.replace(config, policy=None)
     summary = run_batch(Path(args.out), config, workers=getattr(args, "workers", None),
                         scheduler=getattr(args, "scheduler", None), trial_fn=trial_fn,
                         progress=not getattr(args, "quiet", False))

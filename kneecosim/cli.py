@@ -72,6 +72,21 @@ SUBJECT_HELP = "virtual subject: a name of models/subjects or a subject file's p
 TUNE_MODES = ("sim", "human")
 
 
+def _policy_choice(arg: str | None, fmu_dir: Path, config_file: str | None = None) -> Path | None:
+    """The initial policy of ``batch``, ``tune`` and ``compare``: ``--policy zero`` is zero gains (None),
+    ``--policy FILE`` that file; unset, the configuration file's ``policy`` if it sets one, else the
+    training session's (:func:`_default_policy`, trained first if missing)."""
+    from kneecosim.batch import ZERO_POLICY, load_batch_config, read_config_file
+
+    if arg == ZERO_POLICY:
+        return None
+    if arg:
+        return Path(arg)
+    if config_file is not None and "policy" in read_config_file(config_file):
+        return load_batch_config(config_file).policy
+    return _default_policy(fmu_dir)
+
+
 def _default_policy(fmu_dir: Path) -> Path:
     """The trained policy at :data:`DEFAULT_POLICY`, made by a training session first if missing."""
     if not DEFAULT_POLICY.is_file():
@@ -86,13 +101,15 @@ def _default_policy(fmu_dir: Path) -> Path:
 DEFAULT_DHDP_NETWORKS = Path("build/dhdp.json")
 
 
-def _default_dhdp_networks(fmu_dir: Path, policy: Path) -> Path:
+def _default_dhdp_networks(fmu_dir: Path, policy: Path | None) -> Path:
     """The pretrained dHDP networks at :data:`DEFAULT_DHDP_NETWORKS`, made by their training session on
     the training subject first if missing or cloned from another policy than ``policy``."""
+    import numpy as np
+
     from kneecosim.dhdp_training import networks_match_policy, pretrain_dhdp
     from kneecosim.tuner.tuning import Policy
 
-    transferred = Policy.load(policy)
+    transferred = Policy.load(policy) if policy is not None else Policy(np.zeros((4, 3, 2)))
     if not (DEFAULT_DHDP_NETWORKS.is_file() and networks_match_policy(DEFAULT_DHDP_NETWORKS, transferred)):
         print(f"no dHDP networks from {policy} at {DEFAULT_DHDP_NETWORKS}: running their training session on the "
               "training subject first")
@@ -111,8 +128,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     if args.mode == "human":
         from kneecosim.tune_human import cli_tune_human
 
-        return cli_tune_human(args, lambda: Path(args.policy or _default_policy(Path(args.fmus))))
-    policy = args.policy or _default_policy(Path(args.fmus))
+        return cli_tune_human(args, lambda: _policy_choice(args.policy, Path(args.fmus)))
+    policy = _policy_choice(args.policy, Path(args.fmus))
     config = load_batch_config(None, trials=1, seed=args.seed, policy=policy, fmu_dir=args.fmus,
                                actuator=args.actuator, initial_impedance=args.initial_impedance,
                                subject=args.subject)
@@ -140,16 +157,19 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
 
 
 def _cmd_batch(args: argparse.Namespace) -> int:
-    from kneecosim.batch import cli_batch
+    from kneecosim.batch import cli_batch, load_batch_config
 
-    return cli_batch(args)
+    fmu_dir = Path(args.fmus) if args.fmus else load_batch_config(args.config).fmu_dir
+    return cli_batch(args, policy=_policy_choice(args.policy, fmu_dir, args.config))
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
+    from kneecosim.batch import load_batch_config
     from kneecosim.compare import cli_compare
 
-    policy = Path(args.policy) if args.policy else _default_policy(Path(args.fmus))
-    return cli_compare(args, policy=policy, dhdp_networks=lambda: _default_dhdp_networks(Path(args.fmus), policy))
+    fmu_dir = Path(args.fmus) if args.fmus else load_batch_config(args.config).fmu_dir
+    policy = _policy_choice(args.policy, fmu_dir, args.config)
+    return cli_compare(args, policy=policy, dhdp_networks=lambda: _default_dhdp_networks(fmu_dir, policy))
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
@@ -214,7 +234,8 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p = sub.add_parser("tune", help="one tuning trial from impedances drawn within ±20 %% of nominal")
     p.add_argument("--seed", type=int, default=0, help="seed of the initial impedance draw (default: %(default)s)")
     p.add_argument("--initial-impedance", help="start from this impedance table (JSON) instead of a draw")
-    p.add_argument("--policy", help=f"initial policy file (default: {DEFAULT_POLICY}, trained first if missing)")
+    p.add_argument("--policy", help=f"initial policy file, or 'zero' (a reserved word: zero gains, no transfer) "
+                                    f"(default: {DEFAULT_POLICY}, trained first if missing)")
     p.add_argument("--mode", choices=TUNE_MODES, default="sim",
                    help="sim: the paper's simulation protocol; human: its human-experiment protocol (update every 4 "
                         "cycles, 2° and 3 %%, goniometer on the intact knee, treadmill) (default: %(default)s)")

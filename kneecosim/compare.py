@@ -8,6 +8,7 @@ The protocols, the outputs and the excursion measure: ``docs/tuners.md``, "The c
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 from collections.abc import Callable
@@ -65,9 +66,12 @@ class ComparisonConfig:
     :mod:`kneecosim.models.subjects`; default all but the training subject) × ``seeds`` trials (seeds ``seed`` to
     ``seed + seeds − 1``), initial impedances within ±``spread`` of nominal, the transferred ``policy``
     file (policy iteration starts from it; the linear agent is it), the tuning settings, and the
-    pretrained dHDP networks file (needed by ``dhdp``; trained on a subject not compared)."""
+    pretrained dHDP networks file (needed by ``dhdp``; trained on a subject not compared). ``policy``
+    None starts from zero gains (no transfer). ``base``: a batch configuration whose other settings
+    (walker and actuator parameters, the actuator, compensation, initial impedance) every (tuner,
+    subject) batch takes (``kneecosim compare --config FILE``)."""
 
-    policy: Path
+    policy: Path | None
     tuners: tuple[str, ...] = BUILT_IN
     subjects: tuple[str, ...] = field(default_factory=default_subjects)
     seeds: int = 10
@@ -79,6 +83,7 @@ class ComparisonConfig:
     mode: str = "sim"
     """``sim`` or ``human`` (module docstring); ``human`` replaces the default ``tuning`` by the human
     protocol's."""
+    base: BatchConfig = field(default_factory=BatchConfig)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -100,7 +105,9 @@ class ComparisonConfig:
             load_subject(s)  # a clear error naming the subjects there are
         if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
             raise ValueError(f"comparison seeds = {self.seeds!r} must be an integer >= 1 (trials per subject)")
-        if not Path(self.policy).is_file():
+        if not isinstance(self.base, BatchConfig):
+            raise ValueError(f"comparison base = {self.base!r} must be a BatchConfig")
+        if self.policy is not None and not Path(self.policy).is_file():
             raise FileNotFoundError(f"policy file {self.policy} does not exist (make it: `kneecosim train-policy`)")
         self.batch(self.subjects[0])  # the batch settings' own checks (spread, tuning)
         needs = [t for t in self.tuners if t in NEEDS_NETWORKS]
@@ -123,8 +130,10 @@ class ComparisonConfig:
         """The batch of one subject (the same for every tuner); in the human protocol on a treadmill at
         the subject's speed."""
         belt = {"treadmill_speed": read_subject(subject).speed} if self.mode == "human" else {}
-        return BatchConfig(trials=self.seeds, seed=self.seed, spread=self.spread, tuning=self.tuning,
-                           policy=Path(self.policy), subject=subject, walker_parameters=belt, fmu_dir=self.fmu_dir)
+        return dataclasses.replace(
+            self.base, trials=self.seeds, seed=self.seed, spread=self.spread, tuning=self.tuning,
+            policy=Path(self.policy) if self.policy is not None else None, subject=subject,
+            walker_parameters=dict(self.base.walker_parameters) | belt, fmu_dir=self.fmu_dir)
 
     def protocol(self, subject: str):
         """The human protocol of ``subject`` (:class:`kneecosim.human_mode.HumanProtocol`; None in ``sim``)."""
@@ -360,18 +369,25 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
                         help="also compare this Gymnasium agent (predict(obs) or callable; repeatable)")
     parser.add_argument("--subjects", help="comma-separated virtual subjects (default: all but the training "
                                            f"subject {TRAINING_SUBJECT!r})")
-    parser.add_argument("--seeds", type=int, default=10, help="trials per subject and tuner (default: %(default)s)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of trial 0; trial i uses seed + i (default: 0)")
-    parser.add_argument("--spread", type=float, default=0.2,
-                        help="initial impedances uniform within ± this fraction of nominal (default: %(default)s)")
+    parser.add_argument("--config", help="batch configuration file (.toml or .json, as `kneecosim batch --config`): "
+                                         "spread, subject, walker and actuator parameters, compensation, tuning, "
+                                         "initial impedance, policy; the options here override it")
+    parser.add_argument("--seeds", type=int, help="trials per subject and tuner (default: the config file's trials, "
+                                                  "else 10)")
+    parser.add_argument("--seed", type=int, help="seed of trial 0; trial i uses seed + i (default: the config "
+                                                 "file's, else 0)")
+    parser.add_argument("--spread", type=float,
+                        help="initial impedances uniform within ± this fraction of nominal (default: the config "
+                             "file's, else 0.2)")
     parser.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
     parser.add_argument("--scheduler", help="Dask scheduler address tcp://host:port (instead of local workers)")
-    parser.add_argument("--policy", help="transferred initial policy (JSON; default: build/policy.json, trained "
-                                         "first if missing)")
+    parser.add_argument("--policy", help="transferred initial policy (JSON), or 'zero' (a reserved word: zero "
+                                         "gains, no transfer) (default: the config file's, else build/policy.json, "
+                                         "trained first if missing)")
     parser.add_argument("--dhdp-networks", help="pretrained dHDP networks (JSON) of the tuner dhdp (default: "
                                                 "build/dhdp.json, trained first on the training subject if "
                                                 "missing or made from another policy)")
-    parser.add_argument("--fmus", default=str(DEFAULT_FMU_DIR), help="folder holding the FMUs (default: %(default)s)")
+    parser.add_argument("--fmus", help=f"folder holding the FMUs (default: the config file's, else {DEFAULT_FMU_DIR})")
     parser.add_argument("--mode", choices=MODES, default="sim",
                         help="sim: the paper's simulation protocol; human: its human-experiment protocol (4 cycles "
                              "per update, 2° and 3 %%, goniometer, treadmill) (default: %(default)s)")
@@ -379,10 +395,17 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
     return parser
 
 
-def cli_compare(args: argparse.Namespace, *, policy: Path, dhdp_networks: Callable[[], Path] | None = None) -> int:
-    """``kneecosim compare``: run the comparison, print the table; 0 when it completed. ``dhdp_networks``
-    gives the pretrained networks' file (called only when a tuner needs them and ``--dhdp-networks``
-    is not given, so that they are trained only then)."""
+def cli_compare(args: argparse.Namespace, *, policy: Path | None,
+                dhdp_networks: Callable[[], Path] | None = None) -> int:
+    """``kneecosim compare``: run the comparison, print the table; 0 when it completed. ``policy``: the
+    initial policy file (None: zero gains). ``dhdp_networks`` gives the pretrained networks' file (called
+    only when a tuner needs them and ``--dhdp-networks`` is not given, so that they are trained only
+    then). ``--config FILE`` gives the batch settings; the other options override them."""
+    from kneecosim.batch import load_batch_config, read_config_file
+
+    config_file = getattr(args, "config", None)
+    base = load_batch_config(config_file) if config_file else BatchConfig()
+    raw = read_config_file(config_file) if config_file else {}
     tuners = _names(args.tuners) or BUILT_IN
     tuners = tuple(tuners) + tuple(f"{AGENT_PREFIX}{a}" for a in args.agent)
     for t in tuners:
@@ -393,11 +416,22 @@ def cli_compare(args: argparse.Namespace, *, policy: Path, dhdp_networks: Callab
             networks_file = Path(args.dhdp_networks)
         elif dhdp_networks is not None:
             networks_file = dhdp_networks()
-    kwargs = {"subjects": _names(args.subjects)} if args.subjects is not None else {}
-    config = ComparisonConfig(policy=Path(policy), tuners=tuners, seeds=args.seeds, seed=args.seed,
-                              spread=args.spread, fmu_dir=Path(args.fmus), dhdp_networks=networks_file,
-                              mode=args.mode, **kwargs)
-    transferred, networks = Policy.load(Path(policy)), config.networks()
+    kwargs = {}
+    if args.subjects is not None:
+        kwargs["subjects"] = _names(args.subjects)
+    elif base.subject is not None:
+        kwargs["subjects"] = (base.subject,)
+    if "tuning" in raw:
+        kwargs["tuning"] = base.tuning
+    seeds = args.seeds if args.seeds is not None else (base.trials if "trials" in raw else 10)
+    config = ComparisonConfig(
+        policy=Path(policy) if policy is not None else None, tuners=tuners, seeds=seeds,
+        seed=args.seed if args.seed is not None else base.seed,
+        spread=args.spread if args.spread is not None else base.spread,
+        fmu_dir=Path(args.fmus) if args.fmus else base.fmu_dir, dhdp_networks=networks_file, mode=args.mode,
+        base=dataclasses.replace(base, subject=None, policy=None), **kwargs)
+    transferred = Policy.load(Path(policy)) if policy is not None else Policy(np.zeros((4, 3, 2)))
+    networks = config.networks()
     for name in config.tuners:
         rule_factory(name, transferred, networks)  # an agent that cannot be loaded fails here, before any trial
     df = run_comparison(Path(args.out), config, workers=args.workers, scheduler=args.scheduler,

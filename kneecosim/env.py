@@ -26,6 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
+from kneecosim.gym_registration import register_envs
 from kneecosim.trial import GaitCycles, Unpaired, WalkerFell, perturbed_impedance
 from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.spaces import action_space, observation_space
@@ -121,3 +122,6 @@ class TuningEnv(gym.Env):
         if self._cycles is not None:
             self._cycles.close()
             self._cycles = None
+
+
+register_envs()  # gymnasium.make("kneecosim/Tuning-v0", **kwargs) builds TuningEnv(**kwargs)

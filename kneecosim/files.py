@@ -97,3 +97,55 @@ def ensure_folder(path: Path | str, what: str = "output folder") -> Path:
     except OSError as exc:
         raise ValueError(f"cannot write into {what} {path}: {exc.strerror or exc}") from exc
     return path
+
+
+OWNER_FILE = ".kneecosim-owner"
+"""In a temporary folder of the project: the id (and start time) of the process that made it, so that
+a later process can remove the folder once its maker is gone (killed with -9, nothing cleaned up)."""
+
+
+def _process_start(pid: int) -> str:
+    """The start time of process ``pid`` (clock ticks since boot, from ``/proc``; "" where unknown)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        return stat[stat.rindex(")") + 2:].split()[19]
+    except (OSError, ValueError, IndexError):
+        return ""
+
+
+def mark_owned(folder: Path | str) -> None:
+    """Record in ``folder`` that this process made it (see :data:`OWNER_FILE`)."""
+    pid = os.getpid()
+    (Path(folder) / OWNER_FILE).write_text(f"{pid} {_process_start(pid)}\n")
+
+
+def _owner_alive(folder: Path) -> bool:
+    try:
+        pid_text, _, start = (folder / OWNER_FILE).read_text().strip().partition(" ")
+        pid = int(pid_text)
+    except (OSError, ValueError):
+        return True  # no owner recorded (or unreadable): not ours to judge
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return not start or _process_start(pid) in ("", start)  # a reused pid is another process
+
+
+def remove_stale_folders(parent: Path | str, prefix: str) -> list[Path]:
+    """Remove the folders ``parent/prefix*`` marked by :func:`mark_owned` whose process has ended; the
+    folders removed."""
+    import shutil
+
+    removed = []
+    try:
+        candidates = [p for p in Path(parent).glob(f"{prefix}*") if p.is_dir()]
+    except OSError:
+        return removed
+    for folder in candidates:
+        if (folder / OWNER_FILE).is_file() and not _owner_alive(folder):
+            shutil.rmtree(folder, ignore_errors=True)
+            removed.append(folder)
+    return removed

@@ -424,16 +424,23 @@ def test_foreign_or_corrupt_serialized_state_is_refused(slaves) -> None:
 
 
 def test_non_finite_input_is_refused_naming_the_variable(slaves) -> None:
+    """After the fmi2Error of a refused input the instance refuses doStep (naming the cause) until
+    fmi2Reset, as the standard says: only reset or free may follow an error."""
     s = slaves("osc")
-    s.start()
     for bad in (math.nan, math.inf):
+        s.start()
         with pytest.raises(FMICallException) as exc:
             s.set({"F": bad})
         assert exc.value.status == fmi2Error
         msg = s.errors()[-1]
         assert "'F'" in msg and ("nan" in msg if math.isnan(bad) else "inf" in msg)
         assert s.get("F")[0] == 0.0  # not applied
-    s.step(1e-3)
+        with pytest.raises(FMICallException):
+            s.step(1e-3)
+        assert "DoStep refused" in s.errors()[-1] and "'F'" in s.errors()[-1], s.errors()[-1]
+        s.fmu.reset()
+    s.start()
+    s.step(1e-3)  # usable again after the reset
 
 
 def test_out_of_range_parameter_is_refused_with_the_allowed_range(slaves) -> None:

@@ -154,10 +154,12 @@ def test_bad_inputs_are_reported_by_step_io_as_by_set_inputs(walker_fmu: Path, b
         assert msg_fused == msg_plain
         assert "fmi2SetReal returned Error at t = 0.001 s" in msg_fused
         assert "'prosthesis_knee_torque'" in msg_fused and why in msg_fused, msg_fused
-        # the value was not applied and nothing stepped: both instances go on alike from t = 1 ms
+        # the value was not applied and nothing stepped; after the fmi2Error both refuse to step alike
+        # (the standard: only reset or free may follow), until a reset
         assert fused.time == plain.time == H
-        a = three_calls(plain, None, H, H)
-        assert np.array_equal(fused.step_io(None, H, H), a)
+        refused_plain = error_of(lambda: three_calls(plain, None, H, H))
+        refused_fused = error_of(lambda: fused.step_io(None, H, H))
+        assert "refused" in refused_plain and "refused" in refused_fused, (refused_plain, refused_fused)
     finally:
         fused.close()
         plain.close()

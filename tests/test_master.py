@@ -540,8 +540,12 @@ def test_fmu_error_names_fmu_function_time_and_logger_message(msd_fmu):
         msg = str(e.value)
         assert "'plant'" in msg and "msd.fmu" in msg and "fmi2SetReal" in msg and "t = 0.001" in msg
         assert "outside the allowed range" in msg and "force" in msg  # the FMU's own logger message
-        with pytest.raises(ComponentError, match=r"fmi2DoStep returned Error at t = 0\.001 s.*step size"):
-            c.step(0.001, -1.0)
+        # after the refused input the FMU refuses to step, naming the input it refused
+        with pytest.raises(ComponentError, match=r"fmi2DoStep returned Error at t = 0\.001 s.*refused.*force"):
+            c.step(0.001, 0.001)
+        c.setup(0.0, {})  # a reset: the instance steps again
+        with pytest.raises(ComponentError, match=r"fmi2DoStep returned Error at t = 0 s.*step size"):
+            c.step(0.0, -1.0)
 
 
 def test_fmu_unknown_parameter_lists_the_parameters(msd_fmu):

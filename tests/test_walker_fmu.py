@@ -352,14 +352,17 @@ def test_parameter_outside_its_range_is_refused_naming_it(walker_fmu: Path, name
 def test_nan_and_out_of_range_inputs_are_refused_naming_the_input(walker_fmu: Path):
     w = FMUComponent(walker_fmu, "walker")
     try:
-        w.setup(0.0, {"human_control": 0.0})
-        w.set_inputs(np.array([10.0]))
-        w.step(0.0, H)
         for bad, why in ((math.nan, "not finite"), (math.inf, "not finite"), (1e4, "outside the allowed range")):
+            w.setup(0.0, {"human_control": 0.0})  # a reset: the instance steps again
+            w.set_inputs(np.array([10.0]))
+            w.step(0.0, H)
             with pytest.raises(ComponentError) as err:
                 w.set_inputs(np.array([bad]))
             msg = str(err.value)
             assert "'prosthesis_knee_torque'" in msg and why in msg, msg
+            # After the fmi2Error the FMU refuses to step (the standard: only reset or free may follow).
+            with pytest.raises(ComponentError, match="refused"):
+                w.step(H, H)
     finally:
         w.close()
     # Through the master: the run stops with the FMU's reason.

@@ -12,8 +12,11 @@
  * set to kc_init(p). Inputs are settable at any time before termination.
  *
  * Failure policy: never abort, never crash. Bad values in fmi2SetReal are refused with fmi2Error and a
- * logger message, and not applied (the instance stays usable). A state that turns non-finite in a step
- * puts the instance into an error mode in which doStep is refused until fmi2SetFMUstate or fmi2Reset.
+ * logger message, and not applied. Before initialization ends the instance stays usable (a parameter may
+ * be set again); once stepping, a refused input value puts it into the error mode, as the standard says that
+ * after fmi2Error only fmi2Reset, fmi2FreeInstance (or restoring a state) may follow. A state that turns
+ * non-finite in a step does the same. In the error mode doStep is refused, naming the first cause, until
+ * fmi2SetFMUstate or fmi2Reset.
  * No allocation happens after fmi2Instantiate except for FMU states.
  *
  * Besides the FMI 2.0 functions the library exports kneecosim_step (SetReal + DoStep + GetReal in one call,
@@ -90,6 +93,7 @@ typedef struct {
     int category_on[N_CATEGORIES];
     double start_time;
     char msg[1024];
+    char refused[512]; /* why the error mode was entered by a refused input ("" otherwise) */
 } Instance;
 
 /* ------------------------------------------------------------------------------------------------ */
@@ -373,6 +377,7 @@ fmi2Status fmi2Reset(fmi2Component comp) {
     if (c == NULL) return fmi2Error;
     set_start_values(c);
     c->start_time = 0.0;
+    c->refused[0] = '\0';
     return fmi2OK;
 }
 
@@ -450,6 +455,15 @@ fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
         fmi2ValueReference r = vr[i];
         if (!admissible(c, r, value[i])) {
             status = fmi2Error;
+            if (c->d.mode == MODE_STEP && r < VR_OUTPUT0) {
+                /* a refused input value (not a misuse of the API, which leaves the instance as it was);
+                 * admissible() has logged the reason into c->msg */
+                snprintf(c->refused, sizeof c->refused, "%s", c->logger != NULL ? c->msg : "value not admissible");
+                c->d.mode = MODE_ERROR;
+                c->d.failed_state = -1;
+                c->d.failed_time = c->d.time;
+                break;
+            }
             continue;
         }
         if (r < VR_OUTPUT0)
@@ -530,6 +544,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate FMUstate) {
     if (s == NULL || s->magic != SNAPSHOT_MAGIC)
         return fail(c, "fmi2SetFMUstate: not an FMU state of %s", KC_MODEL_NAME);
     c->d = s->d;
+    c->refused[0] = '\0';
     return fmi2OK;
 }
 
@@ -711,6 +726,10 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
             return fail(c, "fmi2DoStep refused: state '%s' became non-finite at t = %.17g s; restore a state "
                            "with fmi2SetFMUstate or call fmi2Reset",
                         kc_state_names[c->d.failed_state], c->d.failed_time);
+        if (c->refused[0] != '\0')
+            return fail(c, "fmi2DoStep refused: an input was refused with fmi2Error at t = %.17g s (%s); call "
+                           "fmi2Reset or restore a state with fmi2SetFMUstate",
+                        c->d.failed_time, c->refused);
         return fail(c, "fmi2DoStep refused: the instance is in error mode");
     }
     if (c->d.mode != MODE_STEP)
