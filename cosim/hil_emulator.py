@@ -38,7 +38,7 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import FrameType
 
@@ -186,6 +186,8 @@ class HILEmulator:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._sock: socket.socket | None = None
+        self.on_session: Callable[[int, tuple[str, int]], None] | None = None
+        """Called (on the serving thread) when a client opens a session: ``(session, (host, port))``."""
         self._wake_r, self._wake_w = socket.socketpair()
         self._pending: list[tuple[float, int, bytes, tuple[str, int]]] = []
         self._pending_n = 0
@@ -395,6 +397,8 @@ class HILEmulator:
         self._count("hellos")
         self._send_now(sock, Welcome(hello.session, self._time_us, VERSION, VERSION,
                                      seconds_to_us(self.watchdog_s)), addr)
+        if self.on_session is not None:
+            self.on_session(hello.session, addr)
 
     def _fault(self, reason: str) -> None:
         self._latched |= Status.FAULT | Status.SAFE_STOP
@@ -532,6 +536,8 @@ def run(args: argparse.Namespace) -> int:
     def on_signal(signum: int, frame: FrameType | None) -> None:
         emulator.request_stop()
 
+    emulator.on_session = lambda session, addr: print(f"hil-emulator: session {session} from {addr[0]}:{addr[1]}",
+                                                      flush=True)
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         emulator.bind()
