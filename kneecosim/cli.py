@@ -36,8 +36,10 @@ def _cmd_walk(args: argparse.Namespace) -> int:
 
     if args.cycles < 1:
         raise ValueError(f"--cycles {args.cycles} must be at least 1")
+    from kneecosim.files import ensure_folder
     from kneecosim.models.subjects import load_subject
 
+    ensure_folder(Path(args.out))  # before the walk, not after it
     impedance = ImpedanceTable.load(Path(args.impedance)) if args.impedance else None
     walker = load_subject(args.subject)
     if args.treadmill_speed is not None:
@@ -54,6 +56,11 @@ def _cmd_walk(args: argparse.Namespace) -> int:
             print(f"  {name:32s} {value:10.3f}")
     for name, path in paths.items():
         print(f"{name}: {path}")
+    hw = result.hardware
+    if hw is not None and hw.get("faulted"):
+        print(f"kneecosim walk: error: the hardware actuator faulted at t = {hw['fault_time']:.3f} s after "
+              f"{len(gait)} complete cycles: {hw['fault_reason']}", file=sys.stderr)
+        return 1
     if result.fallen_at is not None:
         print(f"the walker fell at t = {result.fallen_at:.3f} s after {len(gait)} complete cycles", file=sys.stderr)
         return 1
@@ -61,7 +68,23 @@ def _cmd_walk(args: argparse.Namespace) -> int:
 
 
 DEFAULT_POLICY = Path("build/policy.json")
+SUBJECT_HELP = "virtual subject: a name of models/subjects or a subject file's path (.toml) (default: %(default)s)"
 TUNE_MODES = ("sim", "human")
+
+
+def _policy_choice(arg: str | None, fmu_dir: Path, config_file: str | None = None) -> Path | None:
+    """The initial policy of ``batch``, ``tune`` and ``compare``: ``--policy zero`` is zero gains (None),
+    ``--policy FILE`` that file; unset, the configuration file's ``policy`` if it sets one, else the
+    training session's (:func:`_default_policy`, trained first if missing)."""
+    from kneecosim.batch import ZERO_POLICY, load_batch_config, read_config_file
+
+    if arg == ZERO_POLICY:
+        return None
+    if arg:
+        return Path(arg)
+    if config_file is not None and "policy" in read_config_file(config_file):
+        return load_batch_config(config_file).policy
+    return _default_policy(fmu_dir)
 
 
 def _default_policy(fmu_dir: Path) -> Path:
@@ -78,13 +101,15 @@ def _default_policy(fmu_dir: Path) -> Path:
 DEFAULT_DHDP_NETWORKS = Path("build/dhdp.json")
 
 
-def _default_dhdp_networks(fmu_dir: Path, policy: Path) -> Path:
+def _default_dhdp_networks(fmu_dir: Path, policy: Path | None) -> Path:
     """The pretrained dHDP networks at :data:`DEFAULT_DHDP_NETWORKS`, made by their training session on
     the training subject first if missing or cloned from another policy than ``policy``."""
+    import numpy as np
+
     from kneecosim.dhdp_training import networks_match_policy, pretrain_dhdp
     from kneecosim.tuner.tuning import Policy
 
-    transferred = Policy.load(policy)
+    transferred = Policy.load(policy) if policy is not None else Policy(np.zeros((4, 3, 2)))
     if not (DEFAULT_DHDP_NETWORKS.is_file() and networks_match_policy(DEFAULT_DHDP_NETWORKS, transferred)):
         print(f"no dHDP networks from {policy} at {DEFAULT_DHDP_NETWORKS}: running their training session on the "
               "training subject first")
@@ -93,7 +118,7 @@ def _default_dhdp_networks(fmu_dir: Path, policy: Path) -> Path:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from kneecosim.batch import load_batch_config, run_batch, verbose_tuning_trial
+    from kneecosim.batch import batch_verdict, cause_line, load_batch_config, run_batch, verbose_tuning_trial
     from kneecosim.models.subjects import load_subject
     from kneecosim.report import cli_report
 
@@ -103,8 +128,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     if args.mode == "human":
         from kneecosim.tune_human import cli_tune_human
 
-        return cli_tune_human(args, lambda: Path(args.policy or _default_policy(Path(args.fmus))))
-    policy = args.policy or _default_policy(Path(args.fmus))
+        return cli_tune_human(args, lambda: _policy_choice(args.policy, Path(args.fmus)))
+    policy = _policy_choice(args.policy, Path(args.fmus))
     config = load_batch_config(None, trials=1, seed=args.seed, policy=policy, fmu_dir=args.fmus,
                                actuator=args.actuator, initial_impedance=args.initial_impedance,
                                subject=args.subject)
@@ -112,7 +137,10 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     row = summary.iloc[0]
     print(f"trial {int(row['trial'])} (seed {int(row['seed'])}): {row['status']} - {row['reason']}")
     cli_report(argparse.Namespace(dir=args.out))
-    return 0
+    code, why = batch_verdict(summary)
+    if code:
+        print(f"kneecosim tune: error: trial {row['status']}: {cause_line(row['reason'])}", file=sys.stderr)
+    return code
 
 
 def _cmd_train_policy(args: argparse.Namespace) -> int:
@@ -129,16 +157,19 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
 
 
 def _cmd_batch(args: argparse.Namespace) -> int:
-    from kneecosim.batch import cli_batch
+    from kneecosim.batch import cli_batch, load_batch_config
 
-    return cli_batch(args)
+    fmu_dir = Path(args.fmus) if args.fmus else load_batch_config(args.config).fmu_dir
+    return cli_batch(args, policy=_policy_choice(args.policy, fmu_dir, args.config))
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
+    from kneecosim.batch import load_batch_config
     from kneecosim.compare import cli_compare
 
-    policy = Path(args.policy) if args.policy else _default_policy(Path(args.fmus))
-    return cli_compare(args, policy=policy, dhdp_networks=lambda: _default_dhdp_networks(Path(args.fmus), policy))
+    fmu_dir = Path(args.fmus) if args.fmus else load_batch_config(args.config).fmu_dir
+    policy = _policy_choice(args.policy, fmu_dir, args.config)
+    return cli_compare(args, policy=policy, dhdp_networks=lambda: _default_dhdp_networks(fmu_dir, policy))
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
@@ -193,7 +224,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p = sub.add_parser("walk", help="walk N gait cycles at a fixed prosthesis impedance; prints the gait table")
     p.add_argument("--cycles", type=int, default=20, help="prosthesis gait cycles (default: %(default)s)")
     p.add_argument("--impedance", help="impedance table JSON (phases STF..SWE with K, B, theta_e_deg)")
-    p.add_argument("--subject", default="nominal", help="virtual subject (models/subjects; default: %(default)s)")
+    p.add_argument("--subject", default="nominal", help=SUBJECT_HELP)
     p.add_argument("--treadmill-speed", type=float, help="walk on a treadmill belt at this speed [m/s] (default: "
                                                           "overground)")
     _add_actuator_arguments(p)
@@ -203,11 +234,12 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p = sub.add_parser("tune", help="one tuning trial from impedances drawn within ±20 %% of nominal")
     p.add_argument("--seed", type=int, default=0, help="seed of the initial impedance draw (default: %(default)s)")
     p.add_argument("--initial-impedance", help="start from this impedance table (JSON) instead of a draw")
-    p.add_argument("--policy", help=f"initial policy file (default: {DEFAULT_POLICY}, trained first if missing)")
+    p.add_argument("--policy", help=f"initial policy file, or 'zero' (a reserved word: zero gains, no transfer) "
+                                    f"(default: {DEFAULT_POLICY}, trained first if missing)")
     p.add_argument("--mode", choices=TUNE_MODES, default="sim",
                    help="sim: the paper's simulation protocol; human: its human-experiment protocol (update every 4 "
                         "cycles, 2° and 3 %%, goniometer on the intact knee, treadmill) (default: %(default)s)")
-    p.add_argument("--subject", default="nominal", help="virtual subject (models/subjects; default: %(default)s)")
+    p.add_argument("--subject", default="nominal", help=SUBJECT_HELP)
     p.add_argument("--treadmill-speed", type=float,
                    help="human mode: belt speed in m/s, 0 = overground (default: the subject's speed)")
     p.add_argument("--max-updates", type=int, help="human mode: end the trial after this many updates (default: 80)")
@@ -251,9 +283,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except (ValueError, FileNotFoundError, RuntimeError) as exc:
-        print(f"kneecosim {args.command}: error: {exc}", file=sys.stderr)
+    except KeyboardInterrupt:
+        # what finished is on disk (every file is written atomically); a batch resumes from it
+        print(f"kneecosim {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, OSError, RuntimeError) as exc:  # RuntimeError: ComponentError too
+        # the expected failures (bad settings and files, the file system, ports, lost devices): one line
+        print(f"kneecosim {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+
+
+def _one_line(exc: BaseException) -> str:
+    """An expected error as one line: its message (an OSError's with its file), lines joined."""
+    if isinstance(exc, OSError) and exc.strerror and exc.filename:
+        text = f"{exc.strerror}: {exc.filename}"
+    else:
+        text = str(exc) or type(exc).__name__
+    return " ".join(line.strip() for line in text.splitlines() if line.strip())
 
 
 if __name__ == "__main__":
