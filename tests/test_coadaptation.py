@@ -13,18 +13,27 @@ import pytest
 
 from kneecosim.batch import read_trial, trial_path
 from kneecosim.cli import main
+from kneecosim.tuner.tuning import Policy
 
 RISE_DEG = 2.0
 """The stated size of the co-adaptation: the intact stance-flexion peak moves by at least this much [deg]
 between the first 3 and the last 5 updates (measured: AB1 +2.3 to +4.7°, AB2 −5.1 to −6.3° on seeds 0–4)."""
 
 
+SLOW_POLICY = 0.3
+"""Factor on the transferred gains: the trained policy mirrors the knee within about 10 updates, before
+the human has adapted much; a tuner this much slower (as the paper's, about 20 updates) lets the
+co-adaptation play out while it converges."""
+
+
 @pytest.fixture(scope="module")
 def human_trials(fmu_dir, policy_file, tmp_path_factory):
     out = {}
+    slow = tmp_path_factory.mktemp("policy") / "slow.json"
+    Policy(Policy.load(policy_file).gains * SLOW_POLICY).save(slow)
     for subject in ("AB1", "AB2", "nominal"):
         folder = tmp_path_factory.mktemp(f"human-{subject}")
-        code = main(["tune", "--mode", "human", "--subject", subject, "--seed", "0", "--policy", str(policy_file),
+        code = main(["tune", "--mode", "human", "--subject", subject, "--seed", "0", "--policy", str(slow),
                      "--fmus", str(fmu_dir), "--out", str(folder)])
         assert code == 0
         out[subject] = read_trial(trial_path(folder, 0))
