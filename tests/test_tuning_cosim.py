@@ -47,7 +47,7 @@ def test_same_seed_same_numbers(fmu_dir, policy):
     a = run_trial(fmu_dir, seed=3, policy=policy, config=cfg).updates
     b = run_trial(fmu_dir, seed=3, policy=policy, config=cfg).updates
     assert len(a) > 0
-    np.testing.assert_array_equal(a.drop(columns="phase").to_numpy(), b.drop(columns="phase").to_numpy())
+    pd.testing.assert_frame_equal(a, b, check_exact=True)  # NaN learning columns compare equal here
 
 
 def test_cycle_window_is_bit_identical_to_masking_the_whole_history(fmu_dir, policy, monkeypatch):
