@@ -8,10 +8,11 @@ import argparse
 import dataclasses
 import functools
 import json
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from kneecosim.batch import load_batch_config, read_trial, run_batch, trial_path
+from kneecosim.batch import batch_verdict, cause_line, load_batch_config, read_trial, run_batch, trial_path
 from kneecosim.files import read_json, write_json_atomic
 from kneecosim.human_mode import (
     HUMAN_TUNING,
@@ -61,7 +62,10 @@ def cli_tune_human(args: argparse.Namespace, policy: Callable[[], Path]) -> int:
     report = write_human_report(out)
     print(human_summary(read_trial(trial_path(out, int(row["trial"]))), tuning, args.subject))
     print(f"report: {report}")
-    return 0
+    code, _ = batch_verdict(summary)
+    if code:
+        print(f"kneecosim tune: error: trial {row['status']}: {cause_line(row['reason'])}", file=sys.stderr)
+    return code
 
 
 def _json_record(record: dict) -> dict:

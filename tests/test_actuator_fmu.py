@@ -304,10 +304,13 @@ def test_nan_torque_command_is_an_fmi_error_naming_it(make) -> None:
     assert err.value.status == fmi2Error
     errors = [m for s, m in act.messages if s >= fmi2Error]
     assert errors and "torque_command" in errors[-1]
-    # Refused, not applied: the instance keeps stepping on the last good command.
-    act.step(1e-3, 3)
+    # Refused, not applied: the outputs keep the last good command's, and after the fmi2Error the instance
+    # refuses to step (the standard: only reset or free may follow), naming the input it refused.
     assert np.isfinite(act.get("knee_torque")[0])
-    assert act.get("knee_torque")[0] == pytest.approx(5.0 - steady_losses(0.4, 1.0), rel=1e-6)
+    with pytest.raises(FMICallException):
+        act.step(1e-3)
+    errors = [m for s, m in act.messages if s >= fmi2Error]
+    assert "DoStep refused" in errors[-1] and "torque_command" in errors[-1], errors[-1]
 
 
 # ------------------------------------------------------------------------- the drive over the normative gait

@@ -274,7 +274,8 @@ def test_5_faulted_and_errored_trials_are_retried_and_results_are_not(fmu_dir, t
         assert s["status"].tolist() == ["faulted", "errored"] and json.loads(s.loc[0, "hardware"])["faulted"]
         bench.touch()  # the bench is back: both are run again
         assert cli_batch(args, trial_fn=bench_trial) == 0
-        assert calls.read_text().split() == ["0", "1", "0", "1"]
+        runs = calls.read_text().split()  # the workers run them in any order
+        assert sorted(runs[:2]) == sorted(runs[2:]) == ["0", "1"]
         calls.unlink()
         # converged and failed trials are results: a resume runs none of them
         args3 = argparse.Namespace(out=str(tmp_path / "c"), trials=3, fmus=str(fmu_dir), quiet=True, policy="zero")
