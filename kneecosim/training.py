@@ -21,7 +21,7 @@ import scipy.linalg
 
 from kneecosim.models.phases import PHASES
 from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
-from kneecosim.tuner.reference import improvement_step, optimal_gains, relative_distance
+from kneecosim.tuner.reference import cost_to_go, improvement_step, optimal_gains, relative_distance
 from kneecosim.tuner.tuning import Policy, TuningConfig
 
 Measure = Callable[[ImpedanceTable], np.ndarray]
@@ -152,8 +152,7 @@ def model_bellman_fit(updates: pd.DataFrame, J: np.ndarray, G: np.ndarray, confi
         x, u, c, xn = transitions(updates, ph)
         if len(x) < 3:
             continue
-        Acl = np.sqrt(config.gamma) * (np.eye(2) + J[i] @ G[i])
-        P = scipy.linalg.solve_discrete_lyapunov(Acl.T, Q + G[i].T @ R @ G[i])
+        P = cost_to_go(J[i], G[i], Q, R, config.gamma)
         AB = np.hstack([np.eye(2), J[i]])
         H = scipy.linalg.block_diag(Q, R) + config.gamma * AB.T @ P @ AB
         z, zn = np.hstack([x, u]), np.hstack([xn, xn @ G[i].T])

@@ -43,10 +43,17 @@ def improvement_step(J: ArrayLike, G: ArrayLike, Rx: ArrayLike, Ru: ArrayLike, g
     Q, R = np.diag(np.asarray(Rx, dtype=float)), np.diag(np.asarray(Ru, dtype=float))
     out = []
     for Jp, Gp in zip(J, G, strict=True):
-        Acl = np.sqrt(gamma) * (np.eye(2) + Jp @ Gp)
-        rho = max(abs(np.linalg.eigvals(Acl)))
-        if rho >= 1:
-            raise ValueError(f"gain {Gp.tolist()} does not stabilise the discounted loop (spectral radius {rho:.3g})")
-        P = scipy.linalg.solve_discrete_lyapunov(Acl.T, Q + Gp.T @ R @ Gp)
+        P = cost_to_go(Jp, Gp, Q, R, gamma)
         out.append(-np.linalg.solve(R + gamma * Jp.T @ P @ Jp, gamma * Jp.T @ P))
     return np.array(out)
+
+
+def cost_to_go(Jp: np.ndarray, Gp: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: float) -> np.ndarray:
+    """``P`` (2, 2) with ``V(x) = xᵀ P x`` the discounted cost of the gain ``Gp`` (3, 2) on ``x' = x + Jp u``
+    for stage weights ``Q``, ``R`` (the discounted Lyapunov equation); an error if ``Gp`` does not
+    stabilise the discounted loop."""
+    Acl = np.sqrt(gamma) * (np.eye(2) + Jp @ Gp)
+    rho = max(abs(np.linalg.eigvals(Acl)))
+    if rho >= 1:
+        raise ValueError(f"gain {Gp.tolist()} does not stabilise the discounted loop (spectral radius {rho:.3g})")
+    return scipy.linalg.solve_discrete_lyapunov(Acl.T, Q + Gp.T @ R @ Gp)
