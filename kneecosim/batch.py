@@ -34,6 +34,7 @@ from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.trial import TrialResult, perturbed_impedance, run_trial, summarize
 from kneecosim.tuner.impedance import ImpedanceTable
+from kneecosim.tuner.symmetry import INDEX_COLUMNS, SYMMETRY_COLUMNS
 from kneecosim.tuner.tuning import GAIN_COLUMNS, Policy, RuleFactory, TuningConfig
 
 log = logging.getLogger("kneecosim.batch")
@@ -41,18 +42,24 @@ log = logging.getLogger("kneecosim.batch")
 TRIAL_COLUMNS = ("k", "phase", "peak_prosthesis_deg", "peak_target_deg", "duration_prosthesis_s",
                  "duration_target_s", "error_peak_deg", "error_duration_pct", "dK", "dB", "dtheta_e",
                  "K", "B", "theta_e", "cost", "gain_K_dP", "gain_K_dD", "gain_B_dP", "gain_B_dD", "gain_theta_dP",
-                 "gain_theta_dD", "improved", "bellman_fit", "pi_samples")
+                 "gain_theta_dD", "improved", "bellman_fit", "pi_samples") + SYMMETRY_COLUMNS
 LEARNING_DEFAULTS = {**dict.fromkeys(GAIN_COLUMNS + ("bellman_fit",), math.nan), "improved": False, "pi_samples": 0.0}
 """The learning columns (:class:`kneecosim.tuner.tuning.UpdateRecord`) and their values for a rule that does
 not learn: a trial function may leave them out."""
+SYMMETRY_DEFAULTS = dict.fromkeys(SYMMETRY_COLUMNS, math.nan)
+"""Both legs' gait measures and symmetry indices per update (:mod:`kneecosim.tuner.symmetry`); a trial
+function may leave them out (unknown)."""
 RMSE_COLUMNS = tuple(
     f"rmse_{what}_{when}_{ph}" for ph in PHASES for what in ("peak", "duration") for when in ("initial", "final"))
 HARDWARE_COLUMN = "hardware"
 """The summary's column of the hardware record (JSON text: counters, fault, fault time, pacer; null
 without hardware). A trial function's summary row may leave it out: it is filled from the result's
 ``hardware``."""
+SYMMETRY_SUMMARY_COLUMNS = tuple(f"{c}_{when}" for c in INDEX_COLUMNS for when in ("initial", "final"))
+"""Each symmetry index's mean over a trial's first and last 10 updates (:func:`kneecosim.trial.summarize`);
+a trial function's summary row may leave them out (NaN)."""
 SUMMARY_COLUMNS = ("trial", "seed", "status", "reason", "updates_to_converge", "gait_cycles") + RMSE_COLUMNS + (
-    HARDWARE_COLUMN,)
+    SYMMETRY_SUMMARY_COLUMNS + (HARDWARE_COLUMN,))
 STATUSES = ("converged", "failed", "faulted", "errored")
 RETRIED = ("faulted", "errored")
 """Statuses a resumed batch runs again: the trial did not end on its own terms (a hardware fault, an
@@ -452,7 +459,7 @@ def normalize_result(result: Any, spec: TrialSpec) -> TrialResult:
         raise ValueError(f"updates is a {type(df).__name__}, not a DataFrame")
     if df.empty and not set(TRIAL_COLUMNS) <= set(df.columns):
         df = empty_updates()
-    df = df.assign(**{c: v for c, v in LEARNING_DEFAULTS.items() if c not in df.columns})
+    df = df.assign(**{c: v for c, v in (LEARNING_DEFAULTS | SYMMETRY_DEFAULTS).items() if c not in df.columns})
     missing = [c for c in TRIAL_COLUMNS if c not in df.columns]
     extra = [c for c in df.columns if c not in TRIAL_COLUMNS]
     if missing or extra:
@@ -467,6 +474,7 @@ def normalize_result(result: Any, spec: TrialSpec) -> TrialResult:
         raise ValueError(f"updates phases {bad} are not among {list(PHASES)}")
     row = dict(result.summary)
     row.pop(HARDWARE_COLUMN, None)
+    row = {**dict.fromkeys(SYMMETRY_SUMMARY_COLUMNS, math.nan), **row}
     hardware = result.hardware
     if hardware is not None and not isinstance(hardware, Mapping):
         raise ValueError(f"hardware is a {type(hardware).__name__}, not a mapping (or None)")
@@ -591,7 +599,7 @@ def summary_frame(rows: list[Mapping[str, Any]]) -> pd.DataFrame:
     df["updates_to_converge"] = pd.array(
         [None if v is None or (isinstance(v, float) and math.isnan(v)) else int(v) for v in df["updates_to_converge"]],
         dtype="Int64")
-    types = {c: "float64" for c in RMSE_COLUMNS}
+    types = {c: "float64" for c in RMSE_COLUMNS + SYMMETRY_SUMMARY_COLUMNS}
     types.update(trial="int64", seed="int64", gait_cycles="int64", status="str", reason="str")
     df = df.astype(types)
     df[HARDWARE_COLUMN] = pd.array([None if v is None or (isinstance(v, float) and math.isnan(v)) else str(v)

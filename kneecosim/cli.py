@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
+from kneecosim.tuner.gait_events import DEFAULT_THRESHOLD_N
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
@@ -46,14 +47,19 @@ def _cmd_walk(args: argparse.Namespace) -> int:
         from kneecosim.human_mode import treadmill_parameters, walker_parameter_names
 
         walker |= treadmill_parameters(args.treadmill_speed, walker_parameter_names(Path(args.fmus) / "walker.fmu"))
-    result = walk(Path(args.fmus), args.cycles, impedance, actuator=args.actuator, walker_parameters=walker or None)
+    result = walk(Path(args.fmus), args.cycles, impedance, actuator=args.actuator, walker_parameters=walker or None,
+                  grf_threshold=args.grf_threshold)
     paths = write_walk(result, Path(args.out))
     gait = result.gait
     if len(gait):
-        mean = gait.drop(columns=["cycle", "start_s"]).mean()
+        from kneecosim.tuner.symmetry import SYMMETRY_COLUMNS
+        from kneecosim.walk import symmetry_lines
+
+        mean = gait.drop(columns=["cycle", "start_s", *SYMMETRY_COLUMNS]).mean()
         print(f"gait table: {len(gait)} cycles; mean row:")
         for name, value in mean.items():
             print(f"  {name:32s} {value:10.3f}")
+        print("\n".join(symmetry_lines(gait)))
     for name, path in paths.items():
         print(f"{name}: {path}")
     hw = result.hardware
@@ -227,6 +233,9 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--subject", default="nominal", help=SUBJECT_HELP)
     p.add_argument("--treadmill-speed", type=float, help="walk on a treadmill belt at this speed [m/s] (default: "
                                                           "overground)")
+    p.add_argument("--grf-threshold", type=float, default=DEFAULT_THRESHOLD_N,
+                   help="vertical foot force [N] above which a foot is on the ground, for the gait events of the "
+                        "symmetry columns (default: %(default)s)")
     _add_actuator_arguments(p)
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=_cmd_walk)

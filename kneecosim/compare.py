@@ -38,9 +38,12 @@ from kneecosim.models.subjects import (
     subject_names,
     tuning_subjects,
 )
+from kneecosim.symmetry_report import MEASURE_LABELS, final_symmetry
 from kneecosim.trial import TrialResult
 from kneecosim.tuner.dhdp import DHDPNetworks
+from kneecosim.tuner.gait_events import MEASURES
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, nominal_impedance
+from kneecosim.tuner.symmetry import INDEX_COLUMNS, INDEX_LABELS, INDICES, index_column
 from kneecosim.tuner.tuners import AGENT_PREFIX, BUILT_IN, NEEDS_NETWORKS, check_tuner_name, rule_factory
 from kneecosim.tuner.tuning import Policy, TuningConfig
 
@@ -49,7 +52,8 @@ NETWORKS_FILE = "dhdp_networks.json"
 """In a tuner's folder (``trials/dhdp/``): the networks its trials started from (a resume must use the same)."""
 ROW_COLUMNS = ("tuner", "subject", "seed", "status", "reason", "updates_to_converge", "gait_cycles") + tuple(
     f"final_rmse_{what}_{ph}" for what in ("peak_deg", "duration_pct") for ph in PHASES) + (
-    "worst_excursion_pct", "worst_excursion_parameter")
+    "worst_excursion_pct", "worst_excursion_parameter") + tuple(f"final_{c}" for c in INDEX_COLUMNS)
+"""A ``comparison.parquet`` row; ``final_sym_*``: each symmetry index's mean over the trial's last 10 updates."""
 
 
 MODES = ("sim", "human")
@@ -208,6 +212,7 @@ def trial_row(tuner: str, subject: str, result: TrialResult) -> dict:
         for ph in PHASES:
             row[f"final_rmse_{what}_{ph}"] = float(s[f"rmse_{key}_final_{ph}"])
     row.update(worst_excursion_pct=excursion, worst_excursion_parameter=where)
+    row.update({f"final_{c}": v for c, v in final_symmetry(result).items()})
     return row
 
 
@@ -316,6 +321,18 @@ def comparison_table(df: pd.DataFrame, max_updates: int = TuningConfig().max_upd
     for (tuner, subject), d in df.groupby(["tuner", "subject"], sort=False):
         ok = int((d["status"] == "converged").sum())
         lines.append(f"| {tuner} | {subject} | {ok}/{len(d)} | {_mean_sd(d['updates_to_converge'])} |")
+    lines += ["", "## Gait symmetry at the end of tuning", "",
+              "Each index's mean over a trial's last 10 updates, mean (SD) over the trials (every trial, converged "
+              "or not); Robinson's SI and (i − p)/(i + p) are 0 for a symmetric gait, the ratio p/i is 1 "
+              "(`docs/symmetry.md`).", "",
+              "| tuner | index | " + " | ".join(MEASURE_LABELS[m] for m in MEASURES) + " |",
+              "|---|---|" + "---|" * len(MEASURES)]
+    for tuner, d in df.groupby("tuner", sort=False):
+        for x in INDICES:
+            digits = 2 if x == "si" else 4
+            cells = [_mean_sd(d[f"final_{index_column(x, m)}"], digits) if f"final_{index_column(x, m)}" in d
+                     else "–" for m in MEASURES]
+            lines.append(f"| {tuner} | {INDEX_LABELS[x]} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

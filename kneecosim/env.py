@@ -14,7 +14,8 @@ FSM's safe bounds, the update records, the convergence and failure tests), so an
 bounds, or the walker fell; ``truncated`` after ``max_updates``. ``reset(options=...)`` may fix the
 trial: ``initial`` (an :class:`~kneecosim.tuner.impedance.ImpedanceTable` or a (4, 3) array, SI) instead of the
 ±``spread`` draw from the episode's seed. ``info`` carries the impedance in force, ``k``, the
-trial's ``records`` so far and, at the end, ``status`` and ``reason``.
+trial's ``records`` so far, the last observed cycle's gait ``symmetry`` (both legs' measures and the
+indices of :mod:`kneecosim.tuner.symmetry`, for a reward of one's own) and, at the end, ``status`` and ``reason``.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from kneecosim.gym_registration import register_envs
 from kneecosim.trial import GaitCycles, Unpaired, WalkerFell, perturbed_impedance
 from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.spaces import action_space, observation_space
+from kneecosim.tuner.symmetry import symmetry_row
 from kneecosim.tuner.tuning import OnlineTuner, Transition, TuningConfig
 
 
@@ -60,6 +62,7 @@ class TuningEnv(gym.Env):
         self.observation_space = observation_space()
         self.action_space = action_space()
         self._cycles: GaitCycles | None = None
+        self._symmetry: dict[str, float] = symmetry_row(None)
         self.tuner: OnlineTuner | None = None
 
     @property
@@ -71,7 +74,8 @@ class TuningEnv(gym.Env):
     def _info(self, **extra: Any) -> dict[str, Any]:
         t = self.tuner
         assert t is not None
-        return {"impedance": t.impedance.values.copy(), "k": t.k, "records": list(t.records), **extra}
+        return {"impedance": t.impedance.values.copy(), "k": t.k, "records": list(t.records),
+                "symmetry": dict(self._symmetry), **extra}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -91,6 +95,7 @@ class TuningEnv(gym.Env):
                                   intact=self.intact)
         self._cycles.warm_up()
         pair = self._cycles.next_pair(self.config.cycles_per_update)
+        self._symmetry = pair.symmetry
         obs = self.tuner.observe(pair.prosthesis, pair.intact).astype(np.float32)
         return obs, self._info(trial_seed=trial_seed)
 
@@ -107,6 +112,7 @@ class TuningEnv(gym.Env):
         if tuner.status.state == "running":
             try:
                 pair = self._cycles.next_pair(self.config.cycles_per_update)
+                self._symmetry = pair.symmetry
                 obs = tuner.observe(pair.prosthesis, pair.intact).astype(np.float32)
             except (WalkerFell, Unpaired) as exc:
                 tuner.fail(str(exc))

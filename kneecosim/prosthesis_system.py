@@ -70,6 +70,7 @@ def build_prosthesis_system(
     actuator_options: Mapping[str, object] | None = None,
     intact_observer: bool = True,
     sensors: Sequence[Sensor] = (),
+    controller_step: float = CONTROLLER_STEP,
 ) -> System:
     """Walker + actuator + controller, connected. ``actuator``: an FMU path (relative paths are taken
     in ``fmu_dir``) or ``udp://host:port`` for hardware in the loop; ``actuator_options`` are its
@@ -85,21 +86,22 @@ def build_prosthesis_system(
     Its output ``intact_phase.phase`` is what the tuner segments the intact knee with.
 
     ``sensors`` are stepped after the controller and before the walker, so that, like the controller,
-    they sample the walker's outputs at the start of their step."""
+    they sample the walker's outputs at the start of their step. ``controller_step`` [s]: the controller's
+    (and the intact observer's and limiter's) sampling period, a multiple of :data:`BASE_STEP`."""
     fmu_dir = Path(fmu_dir)
     system = System(BASE_STEP)
     controller = controller or ProsthesisController("controller")
     made: list[Component] = []  # components made here, closed if the system cannot be completed
     command = "controller.torque_command"
     try:
-        system.add(controller, step=CONTROLLER_STEP)
+        system.add(controller, step=controller_step)
         if torque_limit is not None:
-            system.add(torque_limiter(torque_limit), step=CONTROLLER_STEP)
+            system.add(torque_limiter(torque_limit), step=controller_step)
             system.connect("controller.torque_command -> torque_limit.torque_command")
             command = "torque_limit.torque"
         if intact_observer:
             system.add(ProsthesisController("intact_phase", thresholds=controller.thresholds, compensation=False),
-                       step=CONTROLLER_STEP)
+                       step=controller_step)
         for sensor in sensors:
             system.add(sensor.component, step=sensor.step)
         if actuator is not None:

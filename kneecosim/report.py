@@ -2,7 +2,7 @@
 ANOVA of initial against final errors, and figures like the paper's Fig. 3.
 
     write_report("results/study")      # report.md, fig_rmse.png, fig_example.png, fig_profiles.png,
-                                       # fig_gains.png
+                                       # fig_gains.png, fig_symmetry.png
     print(headline_table("results/study"))
 
 Definitions (written into the report as well):
@@ -32,11 +32,14 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from kneecosim.batch import RETRIED, STATUSES, TrialFileError, read_batch_config, read_summary, read_trial, trial_path
 from kneecosim.files import save_figure, write_text_atomic
+from kneecosim.first_last import WINDOW, anova_p, first_last, rms
 from kneecosim.models.phases import PHASES
+from kneecosim.plotting import empty_panel
+from kneecosim.symmetry_report import FIGURE_FILE as SYMMETRY_FIGURE
+from kneecosim.symmetry_report import symmetry_section
 from kneecosim.trial import TrialResult
 from kneecosim.tuner.reference import relative_distance
 from kneecosim.tuner.tuning import GAIN_COLUMNS, Policy, TuningConfig
@@ -45,11 +48,9 @@ DEFAULT_POLICY_FILE = Path("build/policy.json")
 """Where the training session writes its policy (``kneecosim train-policy``): the reference's source
 for batches started from zero gains."""
 
-WINDOW = 10
-"""Updates at the start and at the end of each trial that the RMSEs and the ANOVA compare."""
 REPORT_FILE = "report.md"
 FIGURES = {"rmse": "fig_rmse.png", "example": "fig_example.png", "profiles": "fig_profiles.png",
-           "gains": "fig_gains.png"}
+           "gains": "fig_gains.png", "symmetry": SYMMETRY_FIGURE}
 DASH = "–"
 ERROR_COLUMNS = {"peak": "error_peak_deg", "duration": "error_duration_pct"}
 
@@ -110,36 +111,12 @@ def load_batch(batch_dir: Path | str) -> Batch:
     return Batch(batch_dir, summary, trials, read_batch_config(batch_dir))
 
 
-def first_last(updates: pd.DataFrame, column: str, window: int = WINDOW) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Per phase, ``column`` at the first and at the last ``window`` updates of one trial (by ``k``)."""
-    out = {}
-    for ph in PHASES:
-        e = updates.loc[updates["phase"] == ph].sort_values("k", kind="stable")[column].to_numpy(dtype=float)
-        out[ph] = (e[:window], e[-window:] if e.size else e)
-    return out
-
-
 def pooled_errors(trials: Mapping[int, TrialResult], what: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Per phase, the first-10 and last-10 errors (``what``: peak or duration) of all trials, pooled."""
     column = ERROR_COLUMNS[what]
     parts = [first_last(r.updates, column) for _, r in sorted(trials.items())]
     return {ph: (np.concatenate([p[ph][0] for p in parts] or [np.array([])]),
                  np.concatenate([p[ph][1] for p in parts] or [np.array([])])) for ph in PHASES}
-
-
-def rms(x: np.ndarray) -> float:
-    """Root mean square (NaN for no samples)."""
-    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else math.nan
-
-
-def anova_p(a: np.ndarray, b: np.ndarray) -> float:
-    """p-value of ``scipy.stats.f_oneway(a, b)``; NaN when a group has fewer than 2 samples or the
-    test is undefined (no variance at all)."""
-    if len(a) < 2 or len(b) < 2:
-        return math.nan
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # a constant input: scipy warns and returns NaN, which we show
-        return float(stats.f_oneway(a, b).pvalue)
 
 
 def compute_headline(summary: pd.DataFrame, trials: Mapping[int, TrialResult]) -> Headline:
@@ -221,10 +198,6 @@ def example_trial(batch: Batch) -> int | None:
     if len(conv):
         return int(conv.iloc[0])
     return int(s["trial"].iloc[0]) if len(s) else None
-
-
-def empty_panel(ax, text: str) -> None:
-    ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes, color="0.4")
 
 
 def figure_example(result: TrialResult | None, tuning: TuningConfig, path: Path) -> Path:
@@ -473,6 +446,7 @@ def _write_report(batch: Batch) -> tuple[Path, Headline]:
         "D) The learning itself: the relative distance of each trial's gain to the reference against k (grey; "
         "black: median), and the dominant gain entry (Δθe per degree of peak error; median and IQR) beside the "
         "reference (dashed).", "", f"![learned gains]({FIGURES['gains']})", "",
+        symmetry_section(batch.trials.values(), path / FIGURES["symmetry"]),
     ])
     return write_text_atomic(path / REPORT_FILE, text), h
 

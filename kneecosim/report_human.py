@@ -1,6 +1,6 @@
 """The human-mode report: the paper's Fig. 4 and the numbers of its Section IV-B for one trial.
 
-    write_human_report("results/human_AB1")    # human_report.md and fig_human.png in that folder
+    write_human_report("results/human_AB1")    # human_report.md, fig_human.png and fig_symmetry.png there
 
 Fig. 4 of the paper, for one subject: the peak error [deg] and the duration error [% of the gait
 cycle] of each phase against the impedance update, with the tolerance band; and both knees' profiles
@@ -25,9 +25,12 @@ import pandas as pd
 
 from kneecosim.batch import read_batch_config, read_summary, read_trial, trial_path
 from kneecosim.files import read_json, save_figure, write_text_atomic
+from kneecosim.first_last import WINDOW, first_last, rms
 from kneecosim.human_mode import PROTOCOL_FILE
 from kneecosim.models.phases import PHASES
-from kneecosim.report import WINDOW, empty_panel, first_last, rms
+from kneecosim.plotting import empty_panel
+from kneecosim.symmetry_report import FIGURE_FILE as SYMMETRY_FIGURE
+from kneecosim.symmetry_report import symmetry_section
 from kneecosim.trial import TrialResult
 from kneecosim.tuner.tuning import TuningConfig
 
@@ -185,5 +188,6 @@ def write_human_report(out_dir: Path | str) -> Path:
         f"the prosthesis (blue, solid) and the intact knee as measured by the goniometer (red, dashed), each over its "
         f"own gait cycle, averaged every {PROFILE_BLOCK} updates, light (early) to dark (late).", "",
         f"![Fig. 4]({FIGURE_FILE})", "",
+        symmetry_section([result], out_dir / SYMMETRY_FIGURE),
     ])
     return write_text_atomic(out_dir / REPORT_FILE, text)

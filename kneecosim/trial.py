@@ -22,15 +22,19 @@ import pandas as pd
 from kneecosim.cosim.component import ComponentError
 from kneecosim.cosim.master import Execution
 from kneecosim.cosim.recorder import Recorder
+from kneecosim.first_last import per_update
 from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import BASE_STEP, CONTROLLER_STEP, Sensor, build_prosthesis_system
 from kneecosim.tuner.features import CycleFeatures, pair_cycles, prosthesis_features
 from kneecosim.tuner.fsm import ActuatorCompensation, FSMThresholds, ProsthesisController, refine_phase
+from kneecosim.tuner.gait_events import DEFAULT_THRESHOLD_N, BilateralStride, bilateral_strides, stride_near
 from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
+from kneecosim.tuner.symmetry import INDEX_COLUMNS, mean_symmetry, symmetry_row
 from kneecosim.tuner.tuning import OnlineTuner, Policy, RuleFactory, TuningConfig
 
 SIGNALS = ("walker.knee_r", "walker.knee_l", "walker.knee_r_u", "walker.knee_l_u", "walker.grf_r_y",
-           "walker.grf_l_y", "controller.phase", "intact_phase.phase", "walker.pelvis_tx")
+           "walker.grf_l_y", "controller.phase", "intact_phase.phase", "walker.pelvis_tx", "walker.foot_r_x",
+           "walker.foot_l_x")
 FEATURE_DECIMATION = 1  # every base step, so the sample at a heel strike already shows the new phase
 WARMUP_STRIKES = 2  # prosthesis heel strikes before the first update (the start-up transient)
 PROFILE_POINTS = 101
@@ -64,6 +68,13 @@ def fsm_cycles(signals: dict[str, np.ndarray], fsm: str, side: str, thresholds: 
     phase = refine_phase(signals[f"{fsm}.phase"], signals[f"walker.knee_{side}_u"], signals[f"walker.grf_{side}_y"],
                          thresholds, ticks)
     return prosthesis_features(signals["time"], signals[f"walker.knee_{side}"], phase)
+
+
+def record_strides(signals: dict[str, np.ndarray], grf_threshold: float = DEFAULT_THRESHOLD_N) -> list[BilateralStride]:
+    """Every complete bilateral stride of a record (keys as :data:`SIGNALS`, plus ``time``), the right leg
+    being the prosthesis: :func:`tuner.gait_events.bilateral_strides` on the feet's forces and positions."""
+    return bilateral_strides(signals["time"], signals["walker.grf_r_y"], signals["walker.grf_l_y"],
+                             signals["walker.foot_r_x"], signals["walker.foot_l_x"], threshold_n=grf_threshold)
 
 
 class IntactMeasurement(Protocol):
@@ -101,12 +112,15 @@ class Unpaired(RuntimeError):
 
 @dataclass(frozen=True)
 class CyclePair:
-    """A finished prosthesis cycle, its intact partner, and both knees over it (deg, 0–100 %)."""
+    """A finished prosthesis cycle, its intact partner, both knees over it (deg, 0–100 %), and both legs'
+    gait measures and symmetry indices over it (:func:`tuner.symmetry.symmetry_row`; NaN without a
+    complete bilateral stride)."""
 
     prosthesis: CycleFeatures
     intact: CycleFeatures
     knee_r_deg: np.ndarray
     knee_l_deg: np.ndarray
+    symmetry: dict[str, float] = field(default_factory=lambda: symmetry_row(None))
 
 
 class GaitCycles:
@@ -207,7 +221,8 @@ class GaitCycles:
         grid = p.start_s + np.linspace(0.0, 1.0, PROFILE_POINTS) * p.duration_s
         intact_deg = (np.degrees(np.interp(grid, t, knee_l)) if self.intact is None
                       else self.intact.profile_deg(col, i, PROFILE_POINTS))
-        return CyclePair(p, i, np.degrees(np.interp(grid, t, knee_r)), intact_deg)
+        symmetry = symmetry_row(stride_near(record_strides(col), p.start_s))
+        return CyclePair(p, i, np.degrees(np.interp(grid, t, knee_r)), intact_deg, symmetry)
 
     def next_pair(self, cycles: int = 1, max_missing: int = 5) -> CyclePair:
         """The next update's pair: ``cycles`` prosthesis cycles run and the paired ones averaged
@@ -247,7 +262,7 @@ class TrialResult:
 def summarize(updates: pd.DataFrame, trial: int, seed: int, status: str, reason: str,
               updates_to_converge: int | None, gait_cycles: int) -> dict:
     """The ``summary.parquet`` row of a trial (``docs/architecture.md``, "Batch folders"): RMSE over the
-    first and last 10 updates.
+    first and last 10 updates, and each symmetry index's mean over them (NaN-aware; NaN without values).
 
     ``updates``: rows of :data:`kneecosim.batch.TRIAL_COLUMNS` (errors in deg and %) in any order; "first"
     and "last" are by ``k`` (a stable sort, so rows of one ``k`` keep their order)."""
@@ -261,6 +276,10 @@ def summarize(updates: pd.DataFrame, trial: int, seed: int, status: str, reason:
             e = d[col].to_numpy() if len(d) else np.array([])
             row[f"rmse_{what}_initial_{ph}"] = float(np.sqrt(np.mean(e[:10] ** 2))) if e.size else math.nan
             row[f"rmse_{what}_final_{ph}"] = float(np.sqrt(np.mean(e[-10:] ** 2))) if e.size else math.nan
+    for c in INDEX_COLUMNS:
+        for when, part in zip(("initial", "final"), per_update(updates, c), strict=True):
+            part = part[np.isfinite(part)]
+            row[f"{c}_{when}"] = float(part.mean()) if part.size else math.nan
     return row
 
 
@@ -290,6 +309,7 @@ def run_trial(
     else:
         tuner = OnlineTuner(table, config=cfg, rule=rule(cfg, rng), rng=rng)
     profiles: list[dict] = []
+    symmetry: dict[int, dict[str, float]] = {}
     status, reason = "running", ""
     cycles: GaitCycles | None = None
     try:
@@ -304,6 +324,7 @@ def run_trial(
                 break
             if tuner.k % profile_every == 0:
                 profiles.append({"k": tuner.k, "knee_r_deg": pair.knee_r_deg, "knee_l_deg": pair.knee_l_deg})
+            symmetry[tuner.k] = pair.symmetry
             cycles.apply(tuner.update(pair.prosthesis, pair.intact))
             if progress is not None:
                 progress(tuner)
@@ -319,11 +340,21 @@ def run_trial(
         hardware = cycles.hardware_record() if cycles is not None else None
         if cycles is not None:
             cycles.close()
-    updates = pd.DataFrame([r.__dict__ for r in tuner.records])
+    updates = with_symmetry(pd.DataFrame([r.__dict__ for r in tuner.records]), symmetry)
     gait_cycles = cycles.cycles if cycles is not None else 0
     summary = summarize(updates, trial, seed, status, reason,
                         tuner.status.updates_to_converge if status == "converged" else None, gait_cycles)
     return TrialResult(updates=updates, summary=summary, profiles=profiles, hardware=hardware)
+
+
+def with_symmetry(updates: pd.DataFrame, symmetry: dict[int, dict[str, float]]) -> pd.DataFrame:
+    """The trial's rows with the symmetry columns of each update's gait cycles (the same values in the
+    four phase rows of an update; NaN for an update without them)."""
+    if not len(updates):
+        return updates
+    blank = symmetry_row(None)
+    extra = pd.DataFrame([symmetry.get(int(k), blank) for k in updates["k"]], index=updates.index)
+    return pd.concat([updates, extra], axis=1)
 
 
 def _average(pairs: list[CyclePair]) -> CyclePair:
@@ -333,4 +364,5 @@ def _average(pairs: list[CyclePair]) -> CyclePair:
                              tuple(np.mean([c.peak_deg for c in cs], axis=0)),
                              tuple(np.mean([c.phase_duration_s for c in cs], axis=0)))
     return CyclePair(mean([p.prosthesis for p in pairs]), mean([p.intact for p in pairs]),
-                     np.mean([p.knee_r_deg for p in pairs], axis=0), np.mean([p.knee_l_deg for p in pairs], axis=0))
+                     np.mean([p.knee_r_deg for p in pairs], axis=0), np.mean([p.knee_l_deg for p in pairs], axis=0),
+                     mean_symmetry([p.symmetry for p in pairs]))

@@ -7,6 +7,7 @@ normalised gait cycle), and returns the gait table.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,17 +18,20 @@ from kneecosim.cosim.master import Execution
 from kneecosim.cosim.recorder import Recorder
 from kneecosim.files import save_figure, write_json_atomic, write_parquet_atomic
 from kneecosim.models.phases import PHASES
-from kneecosim.prosthesis_system import BASE_STEP, build_prosthesis_system
-from kneecosim.trial import knee_cycles
+from kneecosim.prosthesis_system import BASE_STEP, CONTROLLER_STEP, build_prosthesis_system
+from kneecosim.trial import knee_cycles, record_strides
 from kneecosim.tuner.features import pair_cycles
 from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
+from kneecosim.tuner.gait_events import DEFAULT_THRESHOLD_N, MEASURES, UNITS, stride_near
 from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
+from kneecosim.tuner.symmetry import index_column, measure_column, symmetry_row
 
 GRAVITY = 9.81
 RECORDED = (
     "walker.pelvis_tx", "walker.pelvis_ty", "walker.pelvis_tx_u", "walker.hip_r", "walker.hip_l",
     "walker.knee_r", "walker.knee_l", "walker.knee_r_u", "walker.knee_l_u",
-    "walker.grf_r_x", "walker.grf_r_y", "walker.grf_l_x", "walker.grf_l_y", "walker.fallen",
+    "walker.grf_r_x", "walker.grf_r_y", "walker.grf_l_x", "walker.grf_l_y", "walker.foot_r_x", "walker.foot_l_x",
+    "walker.fallen",
     "controller.phase", "intact_phase.phase", "controller.torque_command", "actuator.knee_torque",
     "actuator.motor_current",
     "actuator.motor_voltage", "actuator.saturated", "walker.stance_peak_l", "walker.adapt_theta_e",
@@ -47,14 +51,20 @@ class WalkResult:
 
 
 def gait_table(ts: pd.DataFrame, body_mass: float, thresholds: FSMThresholds | None = None,
-               belt_speed: float = 0.0) -> pd.DataFrame:
+               belt_speed: float = 0.0, *, ticks: int = round(CONTROLLER_STEP / BASE_STEP),
+               grf_threshold: float = DEFAULT_THRESHOLD_N) -> pd.DataFrame:
     """One row per complete prosthesis gait cycle: timing, speed, cadence, stride length, both knees'
     feature angles [deg] and phase durations [s] (segmented as the tuner segments them:
-    :func:`kneecosim.trial.knee_cycles`), and the peak vertical foot force [body weights]. Speed and stride
-    are over the ground surface: on a treadmill the belt's travel (``belt_speed`` [m/s]) is added."""
+    :func:`kneecosim.trial.knee_cycles`, with the controller's sampling period of ``ticks`` base steps),
+    the peak vertical foot force [body weights], and both legs' stance, swing and step times [s], step
+    lengths [m] and their symmetry indices (:mod:`kneecosim.tuner.symmetry`; gait events where a foot's
+    vertical force crosses ``grf_threshold`` [N]; NaN where the cycle has no complete bilateral stride).
+    Speed and stride are over the ground surface: on a treadmill the belt's travel (``belt_speed``
+    [m/s]) is added."""
     t = ts["time"].to_numpy()
-    pros, intact = knee_cycles({c: ts[c].to_numpy() for c in ts.columns}, thresholds or FSMThresholds())
+    pros, intact = knee_cycles({c: ts[c].to_numpy() for c in ts.columns}, thresholds or FSMThresholds(), ticks)
     partner = {p.start_s: i for p, i in pair_cycles(pros, intact)} if intact else {}
+    strides = record_strides({c: ts[c].to_numpy() for c in ts.columns}, grf_threshold)
     x = ts["walker.pelvis_tx"].to_numpy()
     fy = np.maximum(ts["walker.grf_r_y"].to_numpy(), ts["walker.grf_l_y"].to_numpy())
     rows = []
@@ -73,24 +83,38 @@ def gait_table(ts: pd.DataFrame, body_mass: float, thresholds: FSMThresholds | N
             row[f"prosthesis_duration_{ph}_s"] = c.phase_duration_s[i]
             row[f"intact_peak_{ph}_deg"] = match.peak_deg[i] if match is not None else np.nan
             row[f"intact_duration_{ph}_s"] = match.phase_duration_s[i] if match is not None else np.nan
+        row |= symmetry_row(stride_near(strides, t0))
         rows.append(row)
     return pd.DataFrame(rows)
 
 
 def walk(
     fmu_dir: Path, cycles: int, impedance: ImpedanceTable | None = None, *, max_time: float | None = None,
-    actuator: str = "actuator.fmu", walker_parameters: dict[str, float] | None = None,
-    actuator_options: dict[str, object] | None = None,
+    actuator: str | None = "actuator.fmu", walker_parameters: dict[str, float] | None = None,
+    actuator_options: dict[str, object] | None = None, torque_limit: float | None = None,
+    compensation: bool = True, controller_step: float = CONTROLLER_STEP,
+    grf_threshold: float = DEFAULT_THRESHOLD_N,
 ) -> WalkResult:
-    """Run until ``cycles`` prosthesis gait cycles are complete, the walker falls, or ``max_time`` [s]."""
+    """Run until ``cycles`` prosthesis gait cycles are complete, the walker falls, or ``max_time`` [s].
+
+    ``actuator``: an FMU file in ``fmu_dir``, ``udp://host:port`` (hardware), or None (the controller's
+    command straight on the knee, clipped to ± ``torque_limit`` [N·m] when given); ``compensation``: the
+    controller's feed-forward of the actuator's friction and inertia (pointless without an actuator);
+    ``controller_step``: the controller's sampling period [s] (a multiple of the 1 ms base step);
+    ``grf_threshold``: the vertical foot force [N] that dates the gait events of the symmetry columns."""
     if cycles < 1:
         raise ValueError(f"cycles = {cycles} must be at least 1")
-    controller = ProsthesisController("controller", impedance=impedance or nominal_impedance())
+    if not (math.isfinite(grf_threshold) and grf_threshold >= 0):
+        raise ValueError(f"grf_threshold = {grf_threshold} must be a finite force >= 0 N")
+    controller = ProsthesisController("controller", impedance=impedance or nominal_impedance(),
+                                      compensation=compensation)
     max_time = max_time if max_time is not None else 2.0 * cycles + 5.0
     system = build_prosthesis_system(fmu_dir, controller, actuator=actuator, walker_parameters=walker_parameters,
-                                     actuator_options=actuator_options)
-    recorder = Recorder(RECORDED, capacity=int(max_time / BASE_STEP) + 2)
-    hardware = actuator.startswith("udp://")
+                                     actuator_options=actuator_options, torque_limit=torque_limit,
+                                     controller_step=controller_step)
+    recorded = RECORDED if actuator is not None else tuple(r for r in RECORDED if not r.startswith("actuator."))
+    recorder = Recorder(recorded, capacity=int(max_time / BASE_STEP) + 2)
+    hardware = actuator is not None and actuator.startswith("udp://")
     with system:
         # Hardware keeps its own clock: the master paces its steps to the wall clock.
         execution = Execution(system, real_time_factor=1.0 if hardware else None)
@@ -106,10 +130,27 @@ def walk(
             hw = hardware_record(system.component("actuator"), execution.pacer)
     ts = recorder.to_dataframe()
     params = walker_parameters or {}
-    gait = gait_table(ts, walker_mass(params), controller.thresholds, params.get("treadmill_speed", 0.0))
+    gait = gait_table(ts, walker_mass(params), controller.thresholds, params.get("treadmill_speed", 0.0),
+                      ticks=round(controller_step / BASE_STEP), grf_threshold=grf_threshold)
     return WalkResult(timeseries=ts, gait=gait,
                       fallen_at=t_end if fallen else None,
                       hardware=hw)
+
+
+def symmetry_lines(gait: pd.DataFrame) -> list[str]:
+    """The printed summary of a walk's gait symmetry: per measure both sides' means and the mean indices."""
+    lines = [f"gait symmetry over {int(gait['sym_si_stance_time'].notna().sum())} bilateral strides "
+             "(p: prosthesis, i: intact; mean (SD)):",
+             f"  {'measure':12s} {'p':>8s} {'i':>8s} {'SI [%]':>15s} {'p/i':>17s} {'(i-p)/(i+p)':>17s}"]
+    for m in MEASURES:
+        p, i = (gait[measure_column(m, side)].mean() for side in ("prosthesis", "intact"))
+        cells = []
+        for x, digits in (("si", 2), ("ratio", 4), ("nd", 4)):
+            v = gait[index_column(x, m)]
+            cells.append(f"{v.mean():.{digits}f} ({v.std(ddof=1):.{digits}f})")
+        lines.append(f"  {m:12s} {p:8.3f} {i:8.3f} {cells[0]:>15s} {cells[1]:>17s} {cells[2]:>17s}"
+                     f"   [{UNITS[m]}]")
+    return lines
 
 
 class HeelStrikeStop:

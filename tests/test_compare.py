@@ -9,11 +9,12 @@ import pandas as pd
 import pytest
 from test_tuning import LinearPlant, _gauss_newton_policy, _perturbed, _run
 
-from kneecosim.batch import LEARNING_DEFAULTS
+from kneecosim.batch import LEARNING_DEFAULTS, read_trial, trial_path
 from kneecosim.cli import main
 from kneecosim.compare import PLOT_FILE, RESULT_FILE, TABLE_FILE, censored_updates, tuner_folder, worst_excursion
 from kneecosim.dhdp_training import PRETRAINED_CONFIG, initial_networks
 from kneecosim.models.phases import PHASES
+from kneecosim.symmetry_report import final_symmetry
 from kneecosim.tuner.agents import AgentRule, LinearAgent, load_agent
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, nominal_impedance
 from kneecosim.tuner.spaces import ACTION_HIGH
@@ -105,8 +106,6 @@ def test_kneecosim_compare_end_to_end_and_resumes(fmu_dir, policy_file, tmp_path
     # Every tuner starts every trial from the same table: the first update's rows agree.
     first = {}
     for t in tuners:
-        from kneecosim.batch import read_trial, trial_path
-
         u = read_trial(trial_path(tuner_folder(out, t, "nominal"), 0)).updates
         first[t] = u[u.k == 0][["K", "B", "theta_e"]].to_numpy()
     for t in tuners[1:]:
@@ -127,6 +126,13 @@ def test_kneecosim_compare_end_to_end_and_resumes(fmu_dir, policy_file, tmp_path
     # The agent that never changes anything cannot converge from an out-of-tolerance start (nor fewer
     # than the 10 updates of the window); the excursion column is filled for every trial.
     assert df.worst_excursion_pct.notna().all()
+    # Each trial's final gait symmetry is in its row and, per tuner, in the table.
+    assert df["final_sym_si_step_length"].notna().all() and df["final_sym_ratio_stance_time"].between(0.7, 1.3).all()
+    mine = final_symmetry(read_trial(trial_path(tuner_folder(out, "policy-iteration", df.subject.iloc[0]), 0)))
+    assert df.set_index(["tuner", "seed"]).loc[("policy-iteration", 0), "final_sym_si_step_length"] == \
+        pytest.approx(mine["sym_si_step_length"])
+    assert "## Gait symmetry at the end of tuning" in table
+    assert "| policy-iteration | Robinson SI [%] |" in table
     zero = by["agent:compare_agents:zero_agent"]
     assert (zero.status != "converged").all() or (zero.updates_to_converge == 10).all()
     # A second run finds every trial on disk and runs none again.
