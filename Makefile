@@ -44,9 +44,12 @@ run: fmus $(POLICY)
 actuator: fmus
 	$(BIN)/kneecosim run --fmus $(FMU_DIR) --out results/actuator
 
+# Two passes: the suite on every core (pytest-xdist, one test file per worker), then the real-time tests
+# alone, because they are paced to the wall clock and a busy core would make them miss their deadlines.
 test: fmus
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --dist loadfile -m "not realtime"
+	$(BIN)/python -m pytest -m realtime
 
 lint: setup
 	$(BIN)/ruff check .

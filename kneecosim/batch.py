@@ -583,6 +583,10 @@ def read_trial(path: Path) -> TrialResult:
     hardware = payload.get("hardware")
     if isinstance(summary, dict) and HARDWARE_COLUMN not in summary:  # written before the column existed
         summary = {**summary, HARDWARE_COLUMN: hardware_text(hardware) if isinstance(hardware, dict) else None}
+    if isinstance(summary, dict) and not any(c in summary for c in SYMMETRY_SUMMARY_COLUMNS):
+        summary = {**summary, **dict.fromkeys(SYMMETRY_SUMMARY_COLUMNS, math.nan)}  # written before symmetry
+    if not any(c in df.columns for c in SYMMETRY_COLUMNS):
+        df = df.assign(**SYMMETRY_DEFAULTS)
     if list(df.columns) != list(TRIAL_COLUMNS) or not isinstance(summary, dict) \
             or sorted(summary) != sorted(SUMMARY_COLUMNS) or summary.get("status") not in STATUSES:
         raise TrialFileError(f"trial file {path} does not hold the contract's columns and summary row")

@@ -30,6 +30,8 @@ import pytest
 
 from kneecosim.batch import (
     CONFIG_FILE,
+    SYMMETRY_COLUMNS,
+    SYMMETRY_SUMMARY_COLUMNS,
     BatchConfig,
     TrialSpec,
     batch_verdict,
@@ -132,6 +134,7 @@ class Emulator:
 # ---------------------------------------------------------------------------------------- case 1: a lost device
 
 @pytest.mark.timeout(180)
+@pytest.mark.realtime  # a real-time walk over UDP against an emulator process
 def test_1_lost_device_ends_the_trial_faulted_with_its_record_and_a_non_zero_exit(fmu_dir, tmp_path):
     emu = Emulator(fmu_dir / "actuator.fmu")
     proc = subprocess.Popen([sys.executable, "-m", "kneecosim.cli", "tune", "--actuator", emu.address, "--policy",
@@ -163,6 +166,7 @@ def test_1_lost_device_ends_the_trial_faulted_with_its_record_and_a_non_zero_exi
 # ---------------------------------------------------------------------------------------- case 2: walk after a fault
 
 @pytest.mark.timeout(120)
+@pytest.mark.realtime  # a real-time walk over UDP against an emulator process
 def test_2_walk_exits_non_zero_naming_the_hardware_fault(fmu_dir, tmp_path):
     emu = Emulator(fmu_dir / "actuator.fmu")
     proc = subprocess.Popen([sys.executable, "-m", "kneecosim.cli", "walk", "--cycles", "20", "--actuator",
@@ -467,7 +471,8 @@ def test_subject_files_name_the_file_and_the_key(tmp_path):
 
 
 def test_errored_results_round_trip_and_old_trial_files_still_read(fmu_dir, tmp_path):
-    """A trial file written before the summary had its hardware column still reads (so does its folder)."""
+    """A trial file written before the summary had its hardware column and before gait symmetry was recorded
+    still reads (so does its folder)."""
     import pyarrow.parquet as pq
 
     folder = tmp_path / "b"
@@ -477,9 +482,14 @@ def test_errored_results_round_trip_and_old_trial_files_still_read(fmu_dir, tmp_
     meta = dict(table.schema.metadata)
     payload = json.loads(meta[b"kneecosim.trial"])
     del payload["summary"]["hardware"], payload["config_identity"]
+    for c in SYMMETRY_SUMMARY_COLUMNS:  # and before gait symmetry was recorded
+        del payload["summary"][c]
     meta[b"kneecosim.trial"] = json.dumps(payload).encode()
+    table = table.drop_columns(list(SYMMETRY_COLUMNS))
     pq.write_table(table.replace_schema_metadata(meta), path)
-    assert read_trial(path).summary["hardware"] is None and trial_identity(path) is None
+    old = read_trial(path)
+    assert old.summary["hardware"] is None and trial_identity(path) is None
+    assert np.isnan(old.summary["sym_si_step_length_final"]) and old.updates["sym_si_step_length"].isna().all()
     summary = run_batch(folder, BatchConfig(trials=1, fmu_dir=fmu_dir), workers=1, trial_fn=converging_trial,
                         progress=False)
     assert summary["status"].tolist() == ["converged"]

@@ -47,7 +47,8 @@ H = 0.001
 N_REF = 3000  # 3 s of walking at 1 kHz (2.7 gait cycles of 1.1 s)
 TRAJ = knee_trajectory(np.arange(N_REF) * H)
 
-pytestmark = pytest.mark.timeout(60)
+# the adapter, the emulator and the pacer run against the wall clock: run alone (make test)
+pytestmark = [pytest.mark.timeout(60), pytest.mark.realtime]
 
 
 def _drive(component: Component, n: int, inputs: Callable[[int], tuple[float, float, float]] | None = None,

@@ -20,6 +20,9 @@ import pytest
 
 from kneecosim.walk import walk, write_walk
 
+# walks over UDP in real time against an emulator process: run alone (make test)
+pytestmark = pytest.mark.realtime
+
 WALK_S = 5.0
 
 

@@ -388,6 +388,7 @@ def test_function_component_output_shape_is_checked():
         ex.step()
 
 
+@pytest.mark.realtime  # measures the wall clock
 def test_real_time_pacing_keeps_simulated_time_at_the_wall_clock():
     import time
 

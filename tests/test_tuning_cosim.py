@@ -121,7 +121,8 @@ def test_an_agent_through_the_environment_is_the_same_trial_as_in_the_trial_loop
     finally:
         env.close()
     episode = pd.DataFrame([r.__dict__ for r in info["records"]])
-    pd.testing.assert_frame_equal(episode, loop.updates)
+    pd.testing.assert_frame_equal(episode, loop.updates[episode.columns])  # the loop adds the gait symmetry
+    assert np.isfinite(info["symmetry"]["sym_si_step_length"])
     assert info["status"] == loop.summary["status"] and steps == len(loop.updates) // 4
     assert done == (loop.summary["status"] != "failed" or "not converged" not in loop.summary["reason"])
     with pytest.raises(ValueError, match="options \\['subject'\\] are not known"):
