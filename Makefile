@@ -44,11 +44,11 @@ run: fmus $(POLICY)
 actuator: fmus
 	$(BIN)/kneecosim run --fmus $(FMU_DIR) --out results/actuator
 
-# Two passes: the suite on every core (pytest-xdist; tests/conftest.py keeps some files whole), then the real-time tests
+# Two passes: the suite on every core (pytest-xdist, a test file per worker at a time), then the real-time tests
 # alone, because they are paced to the wall clock and a busy core would make them miss their deadlines.
 test: fmus
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -n auto --dist loadgroup -m "not realtime"
+	$(BIN)/python -m pytest -n auto --dist loadfile -m "not realtime"
 	$(BIN)/python -m pytest -m realtime
 
 lint: setup

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -64,3 +66,23 @@ def pytest_collection_modifyitems(config, items) -> None:
         name = item.module.__name__.rsplit(".", 1)[-1]
         if name in WHOLE_FILES:
             item.add_marker(pytest.mark.xdist_group(name))
+
+
+KERNEL = "kneecosim-test"
+"""The Jupyter kernel of the notebook tests (tests/test_notebooks.py, tests/test_notebook_co_adaptation.py)."""
+
+
+@pytest.fixture(scope="module")
+def kernel() -> Iterator[str]:
+    """A kernelspec whose argv runs ``sys.executable``, found through ``JUPYTER_PATH`` (temporary folder)."""
+    import tempfile
+
+    from ipykernel.kernelspec import install
+    from jupyter_client.kernelspec import KernelSpecManager
+
+    with tempfile.TemporaryDirectory(prefix="kneecosim-kernel-") as prefix, pytest.MonkeyPatch.context() as mp:
+        install(kernel_name=KERNEL, display_name="kneecosim test", prefix=prefix)
+        mp.setenv("JUPYTER_PATH", str(Path(prefix) / "share" / "jupyter"))
+        spec = KernelSpecManager().get_kernel_spec(KERNEL)
+        assert spec.argv[0] == sys.executable, spec.argv
+        yield KERNEL
