@@ -241,3 +241,19 @@ def test_a_real_trial_records_symmetry_at_every_update(fmu_dir, policy_file):
     v = one["sym_si_step_length"].to_numpy()
     assert s["sym_si_step_length_initial"] == pytest.approx(np.nanmean(v[:10]))
     assert s["sym_si_step_length_final"] == pytest.approx(np.nanmean(v[-10:]))
+
+
+def test_walk_writes_and_prints_the_symmetry_and_checks_its_threshold(fmu_dir, tmp_path, capsys):
+    from kneecosim.cli import main
+
+    assert main(["walk", "--cycles", "6", "--fmus", str(fmu_dir), "--out", str(tmp_path / "w")]) == 0
+    gait = pd.read_parquet(tmp_path / "w" / "gait.parquet")
+    assert set(SYMMETRY_COLUMNS) <= set(gait.columns)
+    assert gait["sym_si_step_length"].notna().sum() >= 4
+    out = capsys.readouterr().out
+    assert "gait symmetry over" in out and "step_length" in out
+    line = next(x for x in out.splitlines() if x.strip().startswith("stance_time") and "[s]" in x)
+    assert f"{gait['stance_time_prosthesis_s'].mean():.3f}" in line
+    assert main(["walk", "--cycles", "2", "--fmus", str(fmu_dir), "--grf-threshold", "-5",
+                 "--out", str(tmp_path / "bad")]) == 2
+    assert "grf_threshold = -5.0 must be a finite force >= 0 N" in capsys.readouterr().err
