@@ -206,7 +206,8 @@ def test_tuning_notebook_on_a_synthetic_batch(kernel: str, batch_dir: Path, tmp_
 
     # Fig. 3A-C, impedance trajectories, histogram, all trials' errors
     assert images(nb) >= 6
-    assert sorted(p.name for p in figs.glob("*.png")) == ["fig_example.png", "fig_profiles.png", "fig_rmse.png"]
+    assert sorted(p.name for p in figs.glob("*.png")) == ["fig_example.png", "fig_profiles.png", "fig_rmse.png",
+        "fig_symmetry.png"]
     assert sorted(p.relative_to(batch_dir) for p in batch_dir.rglob("*")) == before  # the batch folder is untouched
 
     expected = 1 if trial is None else trial  # trial 0 failed: the report's example is the first converged
