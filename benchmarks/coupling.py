@@ -1,0 +1,79 @@
+"""How much of each phase's error does its own impedance move? The full sensitivity across phases.
+
+Usage: ``python benchmarks/coupling.py [--subject transfer] [--cycles 6]``
+
+The per-phase learner (the paper's, and ``tuner/policy_iteration.py``) models phase p's errors
+``x_p = [ΔP_p, ΔD_p]`` as moved by phase p's impedance change ``u_p`` only. This measures the whole
+8 × 12 sensitivity of the errors (prosthesis − intact half a cycle earlier, as the tuner's state) to all
+12 impedance values, by central differences of walks at the nominal impedance (the steps of
+``kneecosim.training.estimate_sensitivity``: 10 % of K and B, 1.5° of θe), and prints, per feature and
+impedance phase, the response's norm per scaled action (10 % of K, 10 % of B, 2° of θe together), and
+the share of the squared response that the feature's own phase has: what the per-phase learner can
+see; the rest reaches it as noise whenever another phase explores or learns.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from kneecosim.fmus.locations import DEFAULT_FMU_DIR
+from kneecosim.models.phases import PHASES
+from kneecosim.models.subjects import load_subject
+from kneecosim.training import REL_STEP, THETA_STEP_DEG
+from kneecosim.trial import GaitCycles
+from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
+
+
+def errors(table: ImpedanceTable, walker: dict[str, float], cycles: int) -> np.ndarray:
+    """Mean (4, 2) errors [deg, % of cycle] over ``cycles`` cycles after 3 of warm-up."""
+    g = GaitCycles(DEFAULT_FMU_DIR, table, walker_parameters=walker)
+    try:
+        g.warm_up(3)
+        rows = []
+        for _ in range(cycles):
+            pair = g.next_cycle()
+            if pair is None:
+                continue
+            p, i = pair.prosthesis, pair.intact
+            rows.append(np.column_stack([np.subtract(p.peak_deg, i.peak_deg),
+                                         100 * (np.asarray(p.phase_duration_s) / p.duration_s
+                                                - np.asarray(i.phase_duration_s) / i.duration_s)]))
+    finally:
+        g.close()
+    return np.mean(rows, axis=0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--subject", default="transfer", help="virtual subject (default: %(default)s, the training one)")
+    ap.add_argument("--cycles", type=int, default=6, help="cycles per walk (default: %(default)s)")
+    args = ap.parse_args()
+    walker = load_subject(args.subject)
+    base = nominal_impedance().values
+    J = np.zeros((4, 2, 4, 3))  # feature phase, feature, impedance phase, impedance value
+    for q in range(4):
+        for j in range(3):
+            h = REL_STEP[j] * abs(base[q, j]) if j < 2 else np.radians(THETA_STEP_DEG)
+            h_action = h if j < 2 else THETA_STEP_DEG
+            plus, minus = base.copy(), base.copy()
+            plus[q, j] += h
+            minus[q, j] -= h
+            d = errors(ImpedanceTable(plus), walker, args.cycles) - errors(ImpedanceTable(minus), walker, args.cycles)
+            J[:, :, q, j] = d / (2 * h_action)
+    scale = np.column_stack([0.1 * np.abs(base[:, 0]), 0.1 * np.abs(base[:, 1]), np.full(4, 2.0)])
+    response = np.linalg.norm(J * scale[None, None], axis=3)  # (4, 2, 4)
+    print(f"subject {args.subject}: error response per scaled action (10 % K, 10 % B, 2° θe), by impedance phase\n")
+    print("| feature | " + " | ".join(f"{q} impedance" for q in PHASES)
+          + " | own phase's share of the squared response |")
+    print("|---|" + "---|" * 5)
+    for what, r, unit in (("peak", 0, "deg"), ("duration", 1, "%")):
+        for p, ph in enumerate(PHASES):
+            row = response[p, r]
+            share = row[p] ** 2 / np.sum(row ** 2)
+            print(f"| {ph} {what} [{unit}] | " + " | ".join(f"{v:.2f}" for v in row) + f" | {100 * share:.0f} % |")
+
+
+if __name__ == "__main__":
+    main()
