@@ -45,14 +45,12 @@ def errors(table: ImpedanceTable, walker: dict[str, float], cycles: int) -> np.n
     return np.mean(rows, axis=0)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--subject", default="transfer", help="virtual subject (default: %(default)s, the training one)")
-    ap.add_argument("--cycles", type=int, default=6, help="cycles per walk (default: %(default)s)")
-    args = ap.parse_args()
-    walker = load_subject(args.subject)
+def full_sensitivity(subject: str = "transfer", cycles: int = 6) -> np.ndarray:
+    """The (4, 2, 4, 3) sensitivity of the errors (feature phase, feature) to the impedance (phase, value),
+    per action unit (K in N·m/rad, B in N·m·s/rad, θe in degrees), by central differences at nominal."""
+    walker = load_subject(subject)
     base = nominal_impedance().values
-    J = np.zeros((4, 2, 4, 3))  # feature phase, feature, impedance phase, impedance value
+    J = np.zeros((4, 2, 4, 3))
     for q in range(4):
         for j in range(3):
             h = REL_STEP[j] * abs(base[q, j]) if j < 2 else np.radians(THETA_STEP_DEG)
@@ -60,8 +58,18 @@ def main() -> None:
             plus, minus = base.copy(), base.copy()
             plus[q, j] += h
             minus[q, j] -= h
-            d = errors(ImpedanceTable(plus), walker, args.cycles) - errors(ImpedanceTable(minus), walker, args.cycles)
+            d = errors(ImpedanceTable(plus), walker, cycles) - errors(ImpedanceTable(minus), walker, cycles)
             J[:, :, q, j] = d / (2 * h_action)
+    return J
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--subject", default="transfer", help="virtual subject (default: %(default)s, the training one)")
+    ap.add_argument("--cycles", type=int, default=6, help="cycles per walk (default: %(default)s)")
+    args = ap.parse_args()
+    base = nominal_impedance().values
+    J = full_sensitivity(args.subject, args.cycles)
     scale = np.column_stack([0.1 * np.abs(base[:, 0]), 0.1 * np.abs(base[:, 1]), np.full(4, 2.0)])
     response = np.linalg.norm(J * scale[None, None], axis=3)  # (4, 2, 4)
     print(f"subject {args.subject}: error response per scaled action (10 % K, 10 % B, 2° θe), by impedance phase\n")
