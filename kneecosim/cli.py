@@ -4,6 +4,7 @@ so ``kneecosim --help`` answers at once."""
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -37,6 +38,8 @@ def _cmd_walk(args: argparse.Namespace) -> int:
 
     if args.cycles < 1:
         raise ValueError(f"--cycles {args.cycles} must be at least 1")
+    if not (math.isfinite(args.grf_threshold) and args.grf_threshold >= 0):
+        raise ValueError(f"--grf-threshold {args.grf_threshold} must be a finite force >= 0 N")
     from kneecosim.files import ensure_folder
     from kneecosim.models.subjects import load_subject
 

@@ -256,4 +256,5 @@ def test_walk_writes_and_prints_the_symmetry_and_checks_its_threshold(fmu_dir, t
     assert f"{gait['stance_time_prosthesis_s'].mean():.3f}" in line
     assert main(["walk", "--cycles", "2", "--fmus", str(fmu_dir), "--grf-threshold", "-5",
                  "--out", str(tmp_path / "bad")]) == 2
-    assert "grf_threshold = -5.0 must be a finite force >= 0 N" in capsys.readouterr().err
+    assert "--grf-threshold -5.0 must be a finite force >= 0 N" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()  # refused before anything is written
