@@ -5,8 +5,8 @@ Usage: ``python benchmarks/coupling.py [--subject transfer] [--cycles 6]``
 The per-phase learner (the paper's, and ``tuner/policy_iteration.py``) models phase p's errors
 ``x_p = [ΔP_p, ΔD_p]`` as moved by phase p's impedance change ``u_p`` only. This measures the whole
 8 × 12 sensitivity of the errors (prosthesis − intact half a cycle earlier, as the tuner's state) to all
-12 impedance values, by central differences of walks at the nominal impedance (the steps of
-``kneecosim.training.estimate_sensitivity``: 10 % of K and B, 1.5° of θe), and prints, per feature and
+12 impedance values, by central differences of walks at the nominal impedance (the training session's
+``kneecosim.training.estimate_full_sensitivity``: 10 % of K and B, 1.5° of θe), and prints, per feature and
 impedance phase, the response's norm per scaled action (10 % of K, 10 % of B, 2° of θe together), and
 the share of the squared response that the feature's own phase has: what the per-phase learner can
 see; the rest reaches it as noise whenever another phase explores or learns.
@@ -21,46 +21,15 @@ import numpy as np
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.models.subjects import load_subject
-from kneecosim.training import REL_STEP, THETA_STEP_DEG
-from kneecosim.trial import GaitCycles
-from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
-
-
-def errors(table: ImpedanceTable, walker: dict[str, float], cycles: int) -> np.ndarray:
-    """Mean (4, 2) errors [deg, % of cycle] over ``cycles`` cycles after 3 of warm-up."""
-    g = GaitCycles(DEFAULT_FMU_DIR, table, walker_parameters=walker)
-    try:
-        g.warm_up(3)
-        rows = []
-        for _ in range(cycles):
-            pair = g.next_cycle()
-            if pair is None:
-                continue
-            p, i = pair.prosthesis, pair.intact
-            rows.append(np.column_stack([np.subtract(p.peak_deg, i.peak_deg),
-                                         100 * (np.asarray(p.phase_duration_s) / p.duration_s
-                                                - np.asarray(i.phase_duration_s) / i.duration_s)]))
-    finally:
-        g.close()
-    return np.mean(rows, axis=0)
+from kneecosim.training import estimate_full_sensitivity, walk_features
+from kneecosim.tuner.impedance import nominal_impedance
 
 
 def full_sensitivity(subject: str = "transfer", cycles: int = 6) -> np.ndarray:
     """The (4, 2, 4, 3) sensitivity of the errors (feature phase, feature) to the impedance (phase, value),
     per action unit (K in N·m/rad, B in N·m·s/rad, θe in degrees), by central differences at nominal."""
-    walker = load_subject(subject)
-    base = nominal_impedance().values
-    J = np.zeros((4, 2, 4, 3))
-    for q in range(4):
-        for j in range(3):
-            h = REL_STEP[j] * abs(base[q, j]) if j < 2 else np.radians(THETA_STEP_DEG)
-            h_action = h if j < 2 else THETA_STEP_DEG
-            plus, minus = base.copy(), base.copy()
-            plus[q, j] += h
-            minus[q, j] -= h
-            d = errors(ImpedanceTable(plus), walker, cycles) - errors(ImpedanceTable(minus), walker, cycles)
-            J[:, :, q, j] = d / (2 * h_action)
-    return J
+    measure = walk_features(DEFAULT_FMU_DIR, cycles, load_subject(subject), against_intact=True)
+    return estimate_full_sensitivity(measure)
 
 
 def main() -> None:

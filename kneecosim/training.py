@@ -33,23 +33,32 @@ REL_STEP = (0.10, 0.10)
 THETA_STEP_DEG = 1.5
 
 
-def estimate_sensitivity(measure: Measure, base: ImpedanceTable | None = None) -> np.ndarray:
-    """Per-phase sensitivities J of shape (4, 2, 3) by central differences of ``measure``."""
+def estimate_full_sensitivity(measure: Measure, base: ImpedanceTable | None = None) -> np.ndarray:
+    """The sensitivities of every phase's features to every phase's impedance, shape (4, 2, 4, 3): feature
+    phase, feature, impedance phase, impedance value; per action unit (K in N·m/rad, B in N·m·s/rad, θe in
+    degrees), by central differences of ``measure`` (24 measurements)."""
     base = base or nominal_impedance()
-    J = np.zeros((4, 2, 3))
-    for p in range(4):
+    J = np.zeros((4, 2, 4, 3))
+    for q in range(4):
         for j in range(3):
             if j < 2:
-                h = REL_STEP[j] * max(abs(base.values[p, j]), 1e-3)
+                h = REL_STEP[j] * max(abs(base.values[q, j]), 1e-3)
                 h_action = h
             else:
                 h = np.radians(THETA_STEP_DEG)
                 h_action = THETA_STEP_DEG
             plus, minus = base.values.copy(), base.values.copy()
-            plus[p, j] += h
-            minus[p, j] -= h
-            J[p, :, j] = (measure(ImpedanceTable(plus))[p] - measure(ImpedanceTable(minus))[p]) / (2 * h_action)
+            plus[q, j] += h
+            minus[q, j] -= h
+            J[:, :, q, j] = (measure(ImpedanceTable(plus)) - measure(ImpedanceTable(minus))) / (2 * h_action)
     return J
+
+
+def estimate_sensitivity(measure: Measure, base: ImpedanceTable | None = None) -> np.ndarray:
+    """Per-phase sensitivities J of shape (4, 2, 3): each phase's features to its own impedance, the
+    diagonal blocks of :func:`estimate_full_sensitivity` (what the per-phase local model uses)."""
+    J = estimate_full_sensitivity(measure, base)
+    return np.array([J[p, :, p, :] for p in range(4)])
 
 
 def gauss_newton_policy(J: np.ndarray, alpha: float = 0.5, scale: np.ndarray | None = None,
@@ -83,10 +92,15 @@ def gauss_newton_policy(J: np.ndarray, alpha: float = 0.5, scale: np.ndarray | N
     return Policy(np.array(gains))
 
 
-def walk_features(fmu_dir: Path, cycles: int = 6, walker_parameters: dict[str, float] | None = None) -> Measure:
+def walk_features(fmu_dir: Path, cycles: int = 6, walker_parameters: dict[str, float] | None = None, *,
+                  against_intact: bool = False) -> Measure:
     """A :data:`Measure` from walks of the co-simulation: mean prosthesis features over ``cycles``
-    cycles after a warm-up, duration in percent of each cycle."""
+    cycles after a warm-up, duration in percent of each cycle; ``against_intact``: the errors instead,
+    prosthesis minus its intact partner (the tuner's state)."""
     from kneecosim.trial import GaitCycles
+
+    def features(c) -> np.ndarray:
+        return np.column_stack([c.peak_deg, 100 * np.asarray(c.phase_duration_s) / c.duration_s])
 
     def measure(table: ImpedanceTable) -> np.ndarray:
         g = GaitCycles(fmu_dir, table, walker_parameters=walker_parameters)
@@ -97,8 +111,8 @@ def walk_features(fmu_dir: Path, cycles: int = 6, walker_parameters: dict[str, f
                 pair = g.next_cycle()
                 if pair is None:
                     continue
-                c = pair.prosthesis
-                rows.append(np.column_stack([c.peak_deg, 100 * np.asarray(c.phase_duration_s) / c.duration_s]))
+                f = features(pair.prosthesis)
+                rows.append(f - features(pair.intact) if against_intact else f)
         finally:
             g.close()
         if not rows:
