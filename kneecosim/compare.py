@@ -38,7 +38,7 @@ from kneecosim.models.subjects import (
     subject_names,
     tuning_subjects,
 )
-from kneecosim.symmetry_report import MEASURE_LABELS, final_symmetry
+from kneecosim.symmetry_report import MEASURE_LABELS
 from kneecosim.trial import TrialResult
 from kneecosim.tuner.dhdp import DHDPNetworks
 from kneecosim.tuner.gait_events import MEASURES
@@ -212,7 +212,7 @@ def trial_row(tuner: str, subject: str, result: TrialResult) -> dict:
         for ph in PHASES:
             row[f"final_rmse_{what}_{ph}"] = float(s[f"rmse_{key}_final_{ph}"])
     row.update(worst_excursion_pct=excursion, worst_excursion_parameter=where)
-    row.update({f"final_{c}": v for c, v in final_symmetry(result).items()})
+    row.update({f"final_{c}": float(s[f"{c}_final"]) for c in INDEX_COLUMNS})
     return row
 
 
@@ -330,8 +330,7 @@ def comparison_table(df: pd.DataFrame, max_updates: int = TuningConfig().max_upd
     for tuner, d in df.groupby("tuner", sort=False):
         for x in INDICES:
             digits = 2 if x == "si" else 4
-            cells = [_mean_sd(d[f"final_{index_column(x, m)}"], digits) if f"final_{index_column(x, m)}" in d
-                     else "–" for m in MEASURES]
+            cells = [_mean_sd(d[f"final_{index_column(x, m)}"], digits) for m in MEASURES]
             lines.append(f"| {tuner} | {INDEX_LABELS[x]} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

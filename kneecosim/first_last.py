@@ -15,6 +15,7 @@ import pandas as pd
 from scipy import stats
 
 from kneecosim.models.phases import PHASES
+from kneecosim.tuner.symmetry import finite_mean
 
 WINDOW = 10
 """Updates at the start and at the end of each trial that the RMSEs and the ANOVA compare."""
@@ -36,6 +37,13 @@ def per_update(updates: pd.DataFrame, column: str, window: int = WINDOW) -> tupl
         return np.array([]), np.array([])
     v = updates.sort_values("k", kind="stable").drop_duplicates("k")[column].to_numpy(dtype=float)
     return v[:window], v[-window:]
+
+
+def per_update_means(updates: pd.DataFrame, column: str, window: int = WINDOW) -> tuple[float, float]:
+    """The means of a per-update ``column``'s finite values at the first and at the last ``window``
+    updates of one trial (:func:`per_update`; NaN where there are none)."""
+    first, last = per_update(updates, column, window)
+    return finite_mean(first), finite_mean(last)
 
 
 def rms(x: np.ndarray) -> float:

@@ -21,7 +21,7 @@ from kneecosim.first_last import WINDOW, anova_p, per_update
 from kneecosim.plotting import empty_panel
 from kneecosim.trial import TrialResult
 from kneecosim.tuner.gait_events import DEFAULT_THRESHOLD_N, MEASURES
-from kneecosim.tuner.symmetry import INDEX_LABELS, INDICES, PERFECT, deviation, index_column
+from kneecosim.tuner.symmetry import INDEX_LABELS, INDICES, PERFECT, deviation, finite_mean, index_column
 
 FIGURE_FILE = "fig_symmetry.png"
 MEASURE_LABELS = {"stance_time": "stance time", "swing_time": "swing time", "step_time": "step time",
@@ -52,8 +52,8 @@ def symmetry_stats(pooled: dict[str, tuple[np.ndarray, np.ndarray]]) -> pd.DataF
             a, b = pooled[index_column(x, m)]
             rows.append({
                 "measure": m, "symmetry_index": x, "n_first": a.size, "n_last": b.size,
-                "mean_first": _mean(a), "sd_first": _sd(a), "mean_last": _mean(b), "sd_last": _sd(b),
-                "deviation_first": _mean(deviation(x, a)), "deviation_last": _mean(deviation(x, b)),
+                "mean_first": finite_mean(a), "sd_first": _sd(a), "mean_last": finite_mean(b), "sd_last": _sd(b),
+                "deviation_first": finite_mean(deviation(x, a)), "deviation_last": finite_mean(deviation(x, b)),
                 "p": anova_p(deviation(x, a), deviation(x, b)),
             })
     return pd.DataFrame(rows)
@@ -90,17 +90,6 @@ def symmetry_section(results: Iterable[TrialResult], figure: Path | None = None,
     return "\n".join(lines)
 
 
-def final_symmetry(result: TrialResult, window: int = WINDOW) -> dict[str, float]:
-    """Each index's mean over a trial's last ``window`` updates (NaN where none), keyed by index column."""
-    out = {}
-    for x in INDICES:
-        for m in MEASURES:
-            c = index_column(x, m)
-            v = per_update(result.updates, c, window)[1]
-            out[c] = _mean(v[np.isfinite(v)])
-    return out
-
-
 def figure_symmetry(pooled: dict[str, tuple[np.ndarray, np.ndarray]], path: Path, window: int = WINDOW) -> Path:
     """Fig. E: one panel per index (rows) and measure (columns), box plots of the first and last values."""
     from matplotlib.figure import Figure
@@ -122,10 +111,6 @@ def figure_symmetry(pooled: dict[str, tuple[np.ndarray, np.ndarray]], path: Path
             if c == 0:
                 ax.set_ylabel(INDEX_LABELS[x])
     return save_figure(fig, path)
-
-
-def _mean(a: np.ndarray) -> float:
-    return float(np.mean(a)) if np.size(a) else float("nan")
 
 
 def _sd(a: np.ndarray) -> float:

@@ -22,7 +22,7 @@ import pandas as pd
 from kneecosim.cosim.component import ComponentError
 from kneecosim.cosim.master import Execution
 from kneecosim.cosim.recorder import Recorder
-from kneecosim.first_last import per_update
+from kneecosim.first_last import per_update_means
 from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import BASE_STEP, CONTROLLER_STEP, Sensor, build_prosthesis_system
 from kneecosim.tuner.features import CycleFeatures, pair_cycles, prosthesis_features
@@ -277,9 +277,7 @@ def summarize(updates: pd.DataFrame, trial: int, seed: int, status: str, reason:
             row[f"rmse_{what}_initial_{ph}"] = float(np.sqrt(np.mean(e[:10] ** 2))) if e.size else math.nan
             row[f"rmse_{what}_final_{ph}"] = float(np.sqrt(np.mean(e[-10:] ** 2))) if e.size else math.nan
     for c in INDEX_COLUMNS:
-        for when, part in zip(("initial", "final"), per_update(updates, c), strict=True):
-            part = part[np.isfinite(part)]
-            row[f"{c}_{when}"] = float(part.mean()) if part.size else math.nan
+        row[f"{c}_initial"], row[f"{c}_final"] = per_update_means(updates, c)
     return row
 
 

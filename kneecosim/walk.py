@@ -62,9 +62,10 @@ def gait_table(ts: pd.DataFrame, body_mass: float, thresholds: FSMThresholds | N
     Speed and stride are over the ground surface: on a treadmill the belt's travel (``belt_speed``
     [m/s]) is added."""
     t = ts["time"].to_numpy()
-    pros, intact = knee_cycles({c: ts[c].to_numpy() for c in ts.columns}, thresholds or FSMThresholds(), ticks)
+    signals = {c: ts[c].to_numpy() for c in ts.columns}
+    pros, intact = knee_cycles(signals, thresholds or FSMThresholds(), ticks)
     partner = {p.start_s: i for p, i in pair_cycles(pros, intact)} if intact else {}
-    strides = record_strides({c: ts[c].to_numpy() for c in ts.columns}, grf_threshold)
+    strides = record_strides(signals, grf_threshold)
     x = ts["walker.pelvis_tx"].to_numpy()
     fy = np.maximum(ts["walker.grf_r_y"].to_numpy(), ts["walker.grf_l_y"].to_numpy())
     rows = []

@@ -13,8 +13,8 @@ from kneecosim.batch import LEARNING_DEFAULTS, read_trial, trial_path
 from kneecosim.cli import main
 from kneecosim.compare import PLOT_FILE, RESULT_FILE, TABLE_FILE, censored_updates, tuner_folder, worst_excursion
 from kneecosim.dhdp_training import PRETRAINED_CONFIG, initial_networks
+from kneecosim.first_last import per_update_means
 from kneecosim.models.phases import PHASES
-from kneecosim.symmetry_report import final_symmetry
 from kneecosim.tuner.agents import AgentRule, LinearAgent, load_agent
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, nominal_impedance
 from kneecosim.tuner.spaces import ACTION_HIGH
@@ -128,9 +128,9 @@ def test_kneecosim_compare_end_to_end_and_resumes(fmu_dir, policy_file, tmp_path
     assert df.worst_excursion_pct.notna().all()
     # Each trial's final gait symmetry is in its row and, per tuner, in the table.
     assert df["final_sym_si_step_length"].notna().all() and df["final_sym_ratio_stance_time"].between(0.7, 1.3).all()
-    mine = final_symmetry(read_trial(trial_path(tuner_folder(out, "policy-iteration", df.subject.iloc[0]), 0)))
+    mine = read_trial(trial_path(tuner_folder(out, "policy-iteration", df.subject.iloc[0]), 0))
     assert df.set_index(["tuner", "seed"]).loc[("policy-iteration", 0), "final_sym_si_step_length"] == \
-        pytest.approx(mine["sym_si_step_length"])
+        pytest.approx(per_update_means(mine.updates, "sym_si_step_length")[1])
     assert "## Gait symmetry at the end of tuning" in table
     assert "| policy-iteration | Robinson SI [%] |" in table
     zero = by["agent:compare_agents:zero_agent"]

@@ -198,7 +198,8 @@ def synthetic_trial(values: list[float], column: str = "sym_si_step_length") -> 
 def test_report_statistics_pool_the_first_and_last_updates_and_test_their_distances():
     from scipy import stats
 
-    from kneecosim.symmetry_report import final_symmetry, pooled_symmetry, symmetry_markdown, symmetry_stats
+    from kneecosim.first_last import per_update_means
+    from kneecosim.symmetry_report import pooled_symmetry, symmetry_markdown, symmetry_stats
 
     a = synthetic_trial([10.0, -8.0, 6.0, 5.0, 4.0, 3.0, 2.0, 2.0, 1.0, 1.0, 0.5, -0.5, 0.2, 0.1])
     b = synthetic_trial([12.0, 9.0, math.nan, 7.0])  # short: first and last overlap; a NaN update is left out
@@ -213,7 +214,7 @@ def test_report_statistics_pool_the_first_and_last_updates_and_test_their_distan
     stance = symmetry_stats(pooled).set_index(["measure", "symmetry_index"]).loc[("stance_time", "si")]
     assert stance["n_first"] == 0 and math.isnan(stance["mean_first"]) and math.isnan(stance["p"])
     assert "| step length | Robinson SI [%] |" in symmetry_markdown(symmetry_stats(pooled))
-    assert final_symmetry(a)["sym_si_step_length"] == pytest.approx(np.mean(last[:10]))
+    assert per_update_means(a.updates, "sym_si_step_length")[1] == pytest.approx(np.mean(last[:10]))
 
 
 def test_a_real_trial_records_symmetry_at_every_update(fmu_dir, policy_file):

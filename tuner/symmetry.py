@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from kneecosim.tuner.gait_events import MEASURES, UNITS, BilateralStride
 
@@ -86,7 +87,7 @@ def mean_symmetry(rows: list[dict[str, float]]) -> dict[str, float]:
     of the means (Robinson's convention: the index of the mean values)."""
     if not rows:
         return symmetry_row(None)
-    mean = {c: _nanmean([r[c] for r in rows]) for c in MEASURE_COLUMNS}
+    mean = {c: finite_mean([r[c] for r in rows]) for c in MEASURE_COLUMNS}
     p = {m: mean[measure_column(m, "prosthesis")] for m in MEASURES}
     i = {m: mean[measure_column(m, "intact")] for m in MEASURES}
     return symmetry_from_measures(p, i)
@@ -97,7 +98,8 @@ def deviation(index: str, value: np.ndarray | float) -> np.ndarray:
     return np.abs(np.asarray(value, dtype=float) - PERFECT[index])
 
 
-def _nanmean(values: list[float]) -> float:
+def finite_mean(values: ArrayLike) -> float:
+    """The mean of the finite values; NaN when there are none."""
     a = np.asarray(values, dtype=float)
     a = a[np.isfinite(a)]
     return float(a.mean()) if a.size else math.nan
