@@ -22,11 +22,13 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from test_hil_walk import Emulator as HILEmulatorProcess
 
 from kneecosim.batch import (
     CONFIG_FILE,
@@ -105,18 +107,8 @@ def broken_trial(fmu_dir: Path, spec: TrialSpec) -> TrialResult:
     raise RuntimeError("the walker FMU is broken")
 
 
-class Emulator:
-    """``kneecosim hil-emulator`` in its own process on a free loopback port; it announces each session."""
-
-    def __init__(self, fmu: Path) -> None:
-        cmd = [sys.executable, "-m", "kneecosim.cli", "hil-emulator", "--fmu", str(fmu), "--port", "0"]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        line = self.proc.stdout.readline()
-        m = re.search(r"udp://127\.0\.0\.1:(\d+)", line)
-        if not m:
-            self.proc.kill()
-            raise RuntimeError(f"hil-emulator did not announce its address: {line!r}")
-        self.address = f"udp://127.0.0.1:{m.group(1)}"
+class Emulator(HILEmulatorProcess):
+    """``kneecosim hil-emulator`` in its own process (tests/test_hil_walk.py); it announces each session."""
 
     def kill_at_session(self) -> None:
         """Wait for the client's session, then ``kill -9`` (the lost device)."""
@@ -125,10 +117,19 @@ class Emulator:
         time.sleep(0.5)
         self.kill()
 
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGKILL)
-        self.proc.wait(timeout=5)
+
+def finish_after(proc: subprocess.Popen, emu: Emulator, fault: Callable[[], None], timeout: float,
+                 ) -> subprocess.CompletedProcess:
+    """Fault the bench (``fault()``, which kills the emulator), then wait for the command's exit; the
+    emulator and the command are killed whatever happens."""
+    try:
+        fault()
+        stdout, stderr = proc.communicate(timeout=timeout)
+    finally:
+        emu.kill()
+        if proc.poll() is None:
+            proc.kill()
+    return subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
 
 
 # ---------------------------------------------------------------------------------------- case 1: a lost device
@@ -140,17 +141,15 @@ def test_1_lost_device_ends_the_trial_faulted_with_its_record_and_a_non_zero_exi
     proc = subprocess.Popen([sys.executable, "-m", "kneecosim.cli", "tune", "--actuator", emu.address, "--policy",
                              "zero", "--fmus", str(fmu_dir), "--out", "t"], cwd=tmp_path, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    try:
+
+    def at_first_update() -> None:
         for line in proc.stdout:  # the first update: the trial is walking on the bench
             if line.startswith("k="):
                 break
         emu.kill()
-        stdout, stderr = proc.communicate(timeout=120)
-    finally:
-        emu.kill()
-        if proc.poll() is None:
-            proc.kill()
-    out = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
+
+    out = finish_after(proc, emu, at_first_update, timeout=120)
+    stdout, stderr = out.stdout, out.stderr
     assert out.returncode == 1, stderr
     one_line_error(out, "kneecosim tune: error: trial faulted", "hardware fault", "no reply")
     assert "failed" not in stdout.split("trial 0")[-1].split("\n")[0]
@@ -172,15 +171,8 @@ def test_2_walk_exits_non_zero_naming_the_hardware_fault(fmu_dir, tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "kneecosim.cli", "walk", "--cycles", "20", "--actuator",
                              emu.address, "--fmus", str(fmu_dir), "--out", "w"], cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        emu.kill_at_session()
-        stdout, stderr = proc.communicate(timeout=90)
-    finally:
-        emu.kill()
-        if proc.poll() is None:
-            proc.kill()
-    out = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
-    assert out.returncode == 1, stderr
+    out = finish_after(proc, emu, emu.kill_at_session, timeout=90)
+    assert out.returncode == 1, out.stderr
     one_line_error(out, "kneecosim walk: error: the hardware actuator faulted at t =", "no reply")
     assert json.loads((tmp_path / "w" / "hardware.json").read_text())["faulted"]
 
