@@ -5,7 +5,12 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 FMU_DIR := build/fmus
 
-.PHONY: run test setup fmus lint bench clean actuator
+# Every matrix in kneecosim is small (at most a few dozen rows), where OpenBLAS's worker threads only spin; with a
+# process per core (pytest-xdist, the batch's workers) they oversubscribe the cores: one of the suite's numerical
+# tests took 39 s with them and 10 s without on this 2-core machine under load.
+export OPENBLAS_NUM_THREADS ?= 1
+
+.PHONY: run test check setup fmus lint bench clean actuator
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -44,12 +49,18 @@ run: fmus $(POLICY)
 actuator: fmus
 	$(BIN)/kneecosim run --fmus $(FMU_DIR) --out results/actuator
 
-# Two passes: the suite on every core (pytest-xdist, a test file per worker at a time), then the real-time tests
-# alone, because they are paced to the wall clock and a busy core would make them miss their deadlines.
+# Two passes: the unit and integration suite on every core (pytest-xdist, a test file per worker at a time), then
+# the real-time tests alone, because they are paced to the wall clock and a busy core would make them miss their
+# deadlines. The acceptance tier (seed sweeps, statistical claims, long walks, comparisons, notebook runs) is
+# left to `make check`.
 test: fmus
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -n auto --dist loadfile -m "not realtime"
+	$(BIN)/python -m pytest -n auto --dist loadfile -m "not realtime and not acceptance"
 	$(BIN)/python -m pytest -m realtime
+
+# What CI runs: `make test`, then the acceptance tier on every core (none of its tests is paced to the wall clock).
+check: test
+	$(BIN)/python -m pytest -n auto --dist loadfile -m acceptance
 
 lint: setup
 	$(BIN)/ruff check .

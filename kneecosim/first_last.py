@@ -12,7 +12,6 @@ import warnings
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from kneecosim.models.phases import PHASES
 from kneecosim.tuner.symmetry import finite_mean
@@ -54,6 +53,10 @@ def rms(x: np.ndarray) -> float:
 def anova_p(a: np.ndarray, b: np.ndarray) -> float:
     """p-value of ``scipy.stats.f_oneway(a, b)``; NaN when a group has fewer than 2 samples or the
     test is undefined (no variance at all)."""
+    # Imported here: scipy.stats costs about a second to import, and every batch worker and command loads this
+    # module through kneecosim.trial while only the reports test anything.
+    from scipy import stats
+
     if len(a) < 2 or len(b) < 2:
         return math.nan
     with warnings.catch_warnings():

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import fcntl
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -26,29 +27,52 @@ def actuator_fmu(fmu_dir: Path) -> Path:
     return fmu_dir / "actuator.fmu"
 
 
+def _built_once(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory, name: str,
+                build: Callable[[Path], None]) -> Path:
+    """``name`` made by ``build(path)`` once per test run, not once per pytest-xdist worker: the workers share
+    the run's base temporary folder, and the first worker to need the file builds it under an exclusive lock
+    while the others wait for it (a worker that never needs it never waits)."""
+    base = tmp_path_factory.getbasetemp()
+    if hasattr(request.config, "workerinput"):  # an xdist worker: its folder sits in the run's
+        base = base.parent
+    folder = base / "shared"
+    folder.mkdir(exist_ok=True)
+    path = folder / name
+    with open(folder / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not path.exists():
+            build(path)  # every builder writes through kneecosim.files: the file appears whole or not at all
+    return path
+
+
 @pytest.fixture(scope="session")
-def policy_file(fmu_dir: Path, tmp_path_factory) -> Path:
+def policy_file(fmu_dir: Path, request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """An initial policy from a short training session on the training subject (one policy-iteration
-    round of two trials; the CLI's default runs two rounds of four): shared by every test that tunes."""
+    round of two trials; the CLI's default runs two rounds of four): shared by every test that tunes,
+    trained once per test run."""
     from kneecosim.models.subjects import training_subject
     from kneecosim.training import train_policy
 
-    path = tmp_path_factory.mktemp("policy") / "policy.json"
-    train_policy(fmu_dir, path, walker_parameters=training_subject(), rounds=2, trials=2, progress=None)
-    return path
+    def build(path: Path) -> None:
+        train_policy(fmu_dir, path, walker_parameters=training_subject(), rounds=2, trials=2, progress=None)
+
+    return _built_once(request, tmp_path_factory, "policy.json", build)
 
 
 @pytest.fixture(scope="session")
-def dhdp_networks_file(fmu_dir: Path, policy_file: Path, tmp_path_factory) -> Path:
+def dhdp_networks_file(fmu_dir: Path, policy_file: Path, request: pytest.FixtureRequest,
+                       tmp_path_factory: pytest.TempPathFactory) -> Path:
     """dHDP networks from a short training session on the training subject (two critic-only trials and
-    two online ones; the CLI's default runs more): shared by the tests of the pretrained dHDP."""
+    two online ones; the CLI's default runs more): shared by the tests of the pretrained dHDP, trained once
+    per test run."""
     from kneecosim.dhdp_training import PretrainingConfig, pretrain_dhdp
     from kneecosim.tuner.tuning import Policy
 
-    path = tmp_path_factory.mktemp("dhdp") / "dhdp.json"
-    pretrain_dhdp(fmu_dir, path, Policy.load(policy_file), session=PretrainingConfig(critic_trials=2, trials=2),
-                  progress=None)
-    return path
+    def build(path: Path) -> None:
+        pretrain_dhdp(fmu_dir, path, Policy.load(policy_file), session=PretrainingConfig(critic_trials=2, trials=2),
+                      progress=None)
+
+    return _built_once(request, tmp_path_factory, "dhdp.json", build)
 
 
 # Files whose module-scoped fixtures are expensive (a walk, a notebook run, an FMU instance): under

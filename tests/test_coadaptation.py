@@ -20,6 +20,9 @@ RISE_DEG = 2.0
 between the first 3 and the last 5 updates (measured: AB1 +2.3 to +4.7°, AB2 −5.1 to −6.3° on seeds 0–4)."""
 
 
+pytestmark = pytest.mark.acceptance
+
+
 SLOW_POLICY = 0.3
 """Factor on the transferred gains: the trained policy mirrors the knee within about 10 updates, before
 the human has adapted much; a tuner this much slower (as the paper's, about 20 updates) lets the

@@ -91,6 +91,7 @@ def test_censored_updates_count_a_failure_as_max_updates():
     assert censored_updates(d, 80).tolist() == [12.0, 80.0, 20.0]
 
 
+@pytest.mark.acceptance
 def test_kneecosim_compare_end_to_end_and_resumes(fmu_dir, policy_file, tmp_path, capsys):
     out = tmp_path / "cmp"
     argv = ["compare", "--out", str(out), "--seeds", "4", "--subjects", "nominal", "--workers", "2",

@@ -359,22 +359,25 @@ def test_7_a_read_only_output_folder_is_refused_before_any_work(tmp_path, monkey
 @pytest.mark.timeout(120)
 def test_7_ctrl_c_on_a_batch_prints_one_line_and_keeps_what_finished(fmu_dir, tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "kneecosim.cli", "batch", "--policy", "zero", "--fmus",
-                             str(fmu_dir), "--trials", "4", "--workers", "2", "--out", "b"], cwd=tmp_path,
+                             str(fmu_dir), "--trials", "8", "--workers", "2", "--out", "b"], cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    trials = tmp_path / "b" / "trials"
     try:
-        seen = ""
-        while "trials:" not in seen:  # the progress bar: the workers are running trials
-            ch = proc.stderr.read(1)
-            assert ch, seen
-            seen += ch
-        time.sleep(2.0)
+        # Ctrl-C once the first trial has finished: with 8 trials on 2 workers, others are still running then,
+        # however fast this machine is (a fixed delay would race the batch's end).
+        deadline = time.monotonic() + 90
+        while not (trials.is_dir() and any(trials.glob("trial_*.parquet"))):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "no trial finished within 90 s"
+            time.sleep(0.01)
         os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C in a terminal: the whole process group
         stdout, stderr = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    stderr = seen + stderr
+    finished = sorted(trials.glob("trial_*.parquet"))
     assert proc.returncode == 130, stderr
+    assert 1 <= len(finished) < 8, [p.name for p in finished]  # what had finished is kept, the rest did not run
     assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
     assert stderr.strip().splitlines()[-1] == "kneecosim batch: interrupted"
     assert (tmp_path / "b" / CONFIG_FILE).is_file()

@@ -22,6 +22,9 @@ CO_ADAPTATION_PROBE = (
     ' "compare_dir": str(compare_dir), "trials": len(comparison)}')
 
 
+pytestmark = pytest.mark.acceptance
+
+
 def co_adaptation_params(fmu_dir: Path, policy_file: Path, root: Path, **over) -> dict:
     """Small runs, every folder under ``root``: two subjects, one comparison subject, two tuners, two seeds."""
     return dict(FMU_DIR=str(fmu_dir), POLICY=str(policy_file), SUBJECTS=("AB1", "AB2"), NO_ADAPT_SUBJECT="AB1",

@@ -116,6 +116,7 @@ def check_current_loop_lines(nb: nbformat.NotebookNode) -> None:
         assert float(m.group(2)) == pytest.approx(pm, abs=0.0051)
 
 
+@pytest.mark.acceptance
 def test_saturation_notebook_over_the_normative_gait(kernel: str, fmu_dir: Path, tmp_path: Path) -> None:
     cycle = 1.1
     params = dict(TIMESERIES=None, FMU_DIR=str(fmu_dir), OUT_DIR=str(tmp_path / "out"), CYCLES=4,
@@ -151,6 +152,7 @@ def test_saturation_notebook_over_the_normative_gait(kernel: str, fmu_dir: Path,
     assert speed[0.55]["SWF"] + speed[0.55]["SWE"] > speed[0.55]["STF"] + speed[0.55]["STE"]
 
 
+@pytest.mark.acceptance
 def test_saturation_notebook_over_a_walk(kernel: str, fmu_dir: Path, tmp_path: Path) -> None:
     """A `kneecosim walk` time series (here one second of walking): phases from the FSM's column."""
     from kneecosim.walk import walk, write_walk
@@ -190,6 +192,7 @@ def batch_dir(tmp_path: Path) -> Path:
 TUNING_PROBE = '{"trial": trial, "converged": sorted(converged.tolist()), "rows": len(trials_table)}'
 
 
+@pytest.mark.acceptance
 @pytest.mark.parametrize("trial", [None, 3], ids=["report-example", "errored-trial"])
 def test_tuning_notebook_on_a_synthetic_batch(kernel: str, batch_dir: Path, tmp_path: Path, trial: int | None
                                               ) -> None:

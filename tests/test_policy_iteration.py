@@ -625,9 +625,19 @@ def samples_to_tolerance(errors: np.ndarray, tol: float = ACCEPT_TOL) -> int | N
     return None
 
 
-@pytest.mark.parametrize("noise_sd", [0.0, ACCEPT_NOISE_SD], ids=["noise-free", "noisy"])
-@pytest.mark.parametrize("gamma", [0.8, 0.95])
-@pytest.mark.parametrize("case", range(5))
+def _acceptance_cases() -> list:
+    """Every (case, γ, noise) of the sweep; ``make test`` runs the tuner's case, noisy, at the tuner's γ, and
+    ``make check`` all 20 (the acceptance tier)."""
+    cases = []
+    for case in range(5):
+        for gamma in (0.8, 0.95):
+            for noise_sd, noise in ((0.0, "noise-free"), (ACCEPT_NOISE_SD, "noisy")):
+                tier = () if (case, gamma, noise_sd) == (4, 0.8, ACCEPT_NOISE_SD) else (pytest.mark.acceptance,)
+                cases.append(pytest.param(case, gamma, noise_sd, marks=tier, id=f"{case}-{gamma}-{noise}"))
+    return cases
+
+
+@pytest.mark.parametrize("case, gamma, noise_sd", _acceptance_cases())
 def test_acceptance_online_pi_from_zero_reaches_dlqr_within_40_samples(case: int, gamma: float, noise_sd: float):
     B, Rx, Ru = acceptance_case(case)
     late, late_scaled = [], []
@@ -639,6 +649,7 @@ def test_acceptance_online_pi_from_zero_reaches_dlqr_within_40_samples(case: int
     assert max(late_scaled) <= ACCEPT_TOL, f"seeds beyond 10 % (scaled rows): {np.round(late_scaled, 3)}"
 
 
+@pytest.mark.acceptance
 def test_acceptance_model_free_lstd_without_noise() -> None:
     """The model-free LSTD-Q (no transition model, no known A) meets the same test noise-free (it is
     exact with the 16 samples that determine the 16 unknowns); with noise it does not (docs §6)."""

@@ -105,6 +105,7 @@ def walks(fmu_dir):
     return out
 
 
+@pytest.mark.acceptance
 @pytest.mark.parametrize("name", ["nominal", "AB1", "AB2", "transfer"])
 def test_every_subject_walks_200_cycles_at_its_speed(walks, name):
     w, subject = walks[name], read_subject(name)
@@ -121,6 +122,7 @@ def test_every_subject_walks_200_cycles_at_its_speed(walks, name):
     assert w.gait["peak_grf_bw"].to_numpy()[SETTLE:].max() < 3.2
 
 
+@pytest.mark.acceptance
 def test_stride_noise_gives_human_variability(walks):
     """The noisy subjects vary from stride to stride as healthy adults do (knee peaks ~1–2° SD, stride
     time a few %), the noise-free nominal subject does not vary at all."""
@@ -132,6 +134,7 @@ def test_stride_noise_gives_human_variability(walks):
     assert 0.003 < cv.std() / cv.mean() < 0.05
 
 
+@pytest.mark.acceptance
 def test_without_adaptation_the_intact_knee_stays_within_its_stride_noise(walks):
     """Adaptation off: over 200 cycles the intact knee's features do not drift: the means of the first and
     the last 60 cycles agree within 3 standard errors of their difference, for every phase's peak and
@@ -155,6 +158,7 @@ def intact_profiles(ts, points: int = 101) -> np.ndarray:
     return np.array([np.interp(a + grid * (b - a), t, knee) for a, b in zip(strikes[:-1], strikes[1:], strict=True)])
 
 
+@pytest.mark.acceptance
 def test_without_adaptation_the_whole_intact_profile_stays_within_its_noise(walks):
     """Point by point over the gait cycle, the mean intact profile of the last 60 cycles equals that of
     the first 60 (after the start-up) within 4 standard errors; with the adaptation on, AB1's differs."""
@@ -169,6 +173,7 @@ def test_without_adaptation_the_whole_intact_profile_stays_within_its_noise(walk
         assert (z.max() > 4.0) == drifts
 
 
+@pytest.mark.acceptance
 def test_adaptation_moves_the_intact_stance_flexion_in_the_subjects_direction(walks):
     """AB1's intact stance flexion grows, AB2's shrinks, by several degrees, and the adapted offset stays
     within its stated size."""

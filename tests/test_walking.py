@@ -55,12 +55,17 @@ def test_prosthesis_phase_sequence_is_always_the_papers(nominal_walk):
     assert {STF, STE, SWF, SWE} <= set(phase.tolist())
 
 
-def test_robust_to_a_badly_tuned_prosthesis(fmu_dir):
+@pytest.mark.parametrize("seeds, must_walk", [
+    pytest.param(range(3), 3, id="3-seeds"),
+    pytest.param(range(30), 29, marks=pytest.mark.acceptance, id="30-seeds"),
+])
+def test_robust_to_a_badly_tuned_prosthesis(fmu_dir, seeds: range, must_walk: int):
     survived = []
-    for seed in range(30):
+    for seed in seeds:
         result = walk(fmu_dir, cycles=50, impedance=perturbed_impedance(seed, 0.2))
         survived.append(result.fallen_at is None and len(result.gait) >= 50)
-    assert sum(survived) >= 29, f"only {sum(survived)} of 30 perturbed prostheses walked 50 cycles"
+    assert sum(survived) >= must_walk, (
+        f"only {sum(survived)} of {len(seeds)} perturbed prostheses walked 50 cycles")
 
 
 def test_gait_search_walk_is_the_standard_systems_and_scores_its_knee_cycles(fmu_dir):
