@@ -63,6 +63,8 @@ from kneecosim.fmus.locations import PLATFORM, binary_entry
 
 FUSED_STEP_FUNCTION = "kneecosim_step"
 """The wrapper's extra export: ``fmi2SetReal`` + ``fmi2DoStep`` + ``fmi2GetReal`` in one foreign call."""
+SUBSTEP_COUNTS_FUNCTION = "kneecosim_substep_counts"
+"""The wrapper's diagnostic export: how the doSteps ran their substeps (:meth:`FMUComponent.substep_counts`)."""
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 
 
@@ -540,6 +542,20 @@ class FMUComponent:
             self._t = self._time
             self._status_error("fmi2GetReal", s)
         return self._y
+
+    def substep_counts(self) -> tuple[int, int] | None:
+        """How this instance's steps ran their internal substeps since it was instantiated, as the wrapper's
+        ``kneecosim_substep_counts`` reports them: (composed calls, each covering a group of substeps in one,
+        substeps run one by one); ``None`` for an FMU without that extension."""
+        if self._c is None:
+            raise ComponentError(f"FMU {self.name!r}: no instance (call setup() first)")
+        try:
+            counts = self._fmi(SUBSTEP_COUNTS_FUNCTION)
+        except AttributeError:
+            return None
+        composed, explicit = ctypes.c_longlong(0), ctypes.c_longlong(0)
+        self._check(counts(self._c, ctypes.byref(composed), ctypes.byref(explicit)), SUBSTEP_COUNTS_FUNCTION)
+        return composed.value, explicit.value
 
     @property
     def has_fused_step(self) -> bool:

@@ -84,13 +84,16 @@ def compiler_version(compiler: str = COMPILER) -> str:
 
 
 def compile_shared_library(
-    sources: Sequence[Path], output: Path, include_dirs: Sequence[Path] = (), *, compiler: str = COMPILER
+    sources: Sequence[Path], output: Path, include_dirs: Sequence[Path] = (), *, compiler: str = COMPILER,
+    cflags: Sequence[str] | None = None,
 ) -> None:
-    """Compile C ``sources`` into the shared library ``output``; :class:`FMUBuildError` with cc's stderr on failure."""
+    """Compile C ``sources`` into the shared library ``output`` with ``cflags`` (default :data:`CFLAGS`);
+    :class:`FMUBuildError` with cc's stderr on failure."""
     exe = shutil.which(compiler)
     if exe is None:
         raise FMUBuildError(f"C compiler {compiler!r} not found on PATH; install gcc or clang as 'cc'")
-    cmd = [exe, *CFLAGS, *(f"-I{d}" for d in include_dirs), "-o", str(output), *map(str, sources), *LIBS]
+    flags = CFLAGS if cflags is None else tuple(cflags)
+    cmd = [exe, *flags, *(f"-I{d}" for d in include_dirs), "-o", str(output), *map(str, sources), *LIBS]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         raise FMUBuildError(
@@ -114,9 +117,11 @@ def _wrapper_files() -> list[tuple[str, bytes]]:
 
 
 def cache_key(
-    spec: ModelSpec, generated: GeneratedSources, model_description: str, wrapper: list[tuple[str, bytes]]
+    spec: ModelSpec, generated: GeneratedSources, model_description: str, wrapper: list[tuple[str, bytes]],
+    cflags: Sequence[str] | None = None,
 ) -> str:
-    """SHA-256 (hex) over everything the FMU of ``spec`` depends on."""
+    """SHA-256 (hex) over everything the FMU of ``spec`` depends on (compiled with ``cflags``, default
+    :data:`CFLAGS`)."""
     h = hashlib.sha256()
 
     def feed(label: str, data: bytes) -> None:
@@ -132,7 +137,7 @@ def cache_key(
     for name, data in wrapper:
         feed(f"wrapper/{name}", data)
     feed("compiler", compiler_version().encode())
-    feed("flags", " ".join(CFLAGS + LIBS).encode())
+    feed("flags", " ".join((*(CFLAGS if cflags is None else cflags), *LIBS)).encode())
     for src in spec.sources:
         path = Path(src)
         if not path.is_file():
@@ -169,8 +174,12 @@ def _zip_entry(zf: zipfile.ZipFile, name: str, data: bytes) -> None:
     zf.writestr(info, data)
 
 
-def build(spec: ModelSpec, out_dir: Path, *, force: bool = False) -> BuildResult:
+def build(spec: ModelSpec, out_dir: Path, *, force: bool = False, cflags: Sequence[str] | None = None
+          ) -> BuildResult:
     """Build ``out_dir/<spec.name>.fmu`` unless the cache says it is current (or ``force``).
+
+    ``cflags``: the compiler flags (default :data:`CFLAGS`, what every shipped FMU is built with; other
+    flags are for measuring them, ``benchmarks/actuator_cost.py``).
 
     Raises :class:`FMUBuildError` naming the model when generation, compilation or validation fails.
     """
@@ -187,7 +196,7 @@ def build(spec: ModelSpec, out_dir: Path, *, force: bool = False) -> BuildResult
     source_files = tuple(sorted({n for n, _ in wrapper} | {n for n, _ in generated.files}))
     c_files = tuple(n for n in source_files if n.endswith(".c"))
     description = model_description_xml(spec, generated.guid, source_files=c_files)
-    key = cache_key(spec, generated, description, wrapper)
+    key = cache_key(spec, generated, description, wrapper, cflags)
 
     with _lock(out_dir, spec.name):
         if not force and fmu.is_file() and _cached_key(fmu) == key:
@@ -202,7 +211,7 @@ def build(spec: ModelSpec, out_dir: Path, *, force: bool = False) -> BuildResult
                 (src_dir / name).write_text(text)
             lib = Path(tmp) / f"{spec.name}.so"
             try:
-                compile_shared_library([src_dir / n for n in c_files], lib, [src_dir])
+                compile_shared_library([src_dir / n for n in c_files], lib, [src_dir], cflags=cflags)
             except FMUBuildError as exc:
                 raise FMUBuildError(f"model {spec.name!r}: {exc}") from exc
 

@@ -5,12 +5,14 @@ C functions with fixed names (:data:`C_FUNCTIONS`) and reads the sizes and varia
 ``model_config.h``. This module writes both from a :class:`kneecosim.fmus.spec.ModelSpec`:
 
 - ``kc_model.c`` / ``kc_model.h``: ``casadi.CodeGenerator`` output for ``spec.init``, ``spec.step`` and
-  ``spec.output`` renamed ``kc_init``, ``kc_step`` and ``kc_output``, standalone (no CasADi at run time).
-  Before generation every function is wrapped so that all its inputs and its output are dense column
+  ``spec.output`` renamed ``kc_init``, ``kc_step`` and ``kc_output`` (and ``spec.multistep`` as
+  ``kc_multistep`` when the model has one), standalone (no CasADi at run time).
+  Before generation every function is wrapped so that all its inputs and outputs are dense column
   vectors: the wrapper then reads and writes plain ``double`` arrays, whatever shape or sparsity the
   model chose (a structural zero in an output would otherwise simply not be written).
 - ``model_config.h``: sizes, variable tables (name, causality, start, min, max; index = value
-  reference), state names, internal step, model name and GUID.
+  reference), state names, internal step, the steps of one ``kc_multistep`` call
+  (``KC_MULTISTEP_SUBSTEPS``, 0 without one), model name and GUID.
 
 The GUID is a hash of everything the binary's behaviour depends on, so an FMU built from the same spec
 has the same GUID and a changed model a new one.
@@ -32,15 +34,20 @@ CASADI_SOURCE = "kc_model.c"
 CASADI_HEADER = "kc_model.h"
 CONFIG_HEADER = "model_config.h"
 
-C_FUNCTIONS: dict[str, str] = {"init": "kc_init", "step": "kc_step", "output": "kc_output"}
-"""C name of each :class:`ModelSpec` function in the generated code (the wrapper calls these)."""
+C_FUNCTIONS: dict[str, str] = {"init": "kc_init", "step": "kc_step", "output": "kc_output",
+                               "multistep": "kc_multistep"}
+"""C name of each :class:`ModelSpec` function in the generated code (the wrapper calls these; ``multistep``
+only when the spec has one)."""
 
 _ARG_NAMES: dict[str, tuple[str, ...]] = {
     "init": ("p",),
     "step": ("x", "u", "p", "h"),
     "output": ("x", "u", "p"),
+    "multistep": ("x", "u", "p", "h"),
 }
-_RES_NAMES: dict[str, str] = {"init": "x0", "step": "x_next", "output": "y"}
+_RES_NAMES: dict[str, tuple[str, ...]] = {
+    "init": ("x0",), "step": ("x_next",), "output": ("y",), "multistep": ("x_next", "explicit"),
+}
 
 CODEGEN_OPTIONS: dict[str, object] = {
     "with_header": True,
@@ -70,7 +77,7 @@ class GeneratedSources:
 
 
 def dense_column_function(f: ca.Function, c_name: str, sizes: tuple[int, ...], role: str) -> ca.Function:
-    """``f`` renamed ``c_name``, taking dense column inputs of lengths ``sizes`` and returning one dense column.
+    """``f`` renamed ``c_name``, taking dense column inputs of lengths ``sizes`` and returning dense columns.
 
     An ``SXFunction`` stays SX (scalar code, fastest C); anything else is wrapped in MX so that
     constructs SX cannot express (linear solvers, nested calls) keep their structure.
@@ -79,18 +86,18 @@ def dense_column_function(f: ca.Function, c_name: str, sizes: tuple[int, ...], r
     names = _ARG_NAMES[role]
     args = [sym(name, n, 1) for name, n in zip(names, sizes, strict=True)]
     shaped = [ca.reshape(a, f.size1_in(i), f.size2_in(i)) for i, a in enumerate(args)]
-    out = f.call(shaped)[0]
-    out = ca.densify(ca.reshape(out, out.numel(), 1))
-    return ca.Function(c_name, args, [out], list(names), [_RES_NAMES[role]])
+    outs = [ca.densify(ca.reshape(out, out.numel(), 1)) for out in f.call(shaped)]
+    return ca.Function(c_name, args, outs, list(names), list(_RES_NAMES[role][: len(outs)]))
 
 
 def casadi_sources(spec: ModelSpec) -> tuple[str, str]:
     """CasADi C code ``(kc_model.c, kc_model.h)`` for the three functions of ``spec``."""
     n, nu, npar = spec.n_states, len(spec.inputs), len(spec.parameters)
-    sizes = {"init": (npar,), "step": (n, nu, npar, 1), "output": (n, nu, npar)}
+    sizes = {"init": (npar,), "step": (n, nu, npar, 1), "output": (n, nu, npar), "multistep": (n, nu, npar, 1)}
     cg = ca.CodeGenerator(CASADI_SOURCE, CODEGEN_OPTIONS)
     for role, c_name in C_FUNCTIONS.items():
-        cg.add(dense_column_function(getattr(spec, role), c_name, sizes[role], role))
+        if getattr(spec, role) is not None:
+            cg.add(dense_column_function(getattr(spec, role), c_name, sizes[role], role))
     with tempfile.TemporaryDirectory(prefix="kc_codegen_") as tmp:
         prefix = str(Path(tmp)) + "/"
         cg.generate(prefix)
@@ -109,6 +116,8 @@ def model_guid(spec: ModelSpec, casadi_c: str) -> str:
         spec.name,
         spec.description,
         repr(spec.internal_step),
+        # Only when there is one: the GUID of a model without multistep stays what it was.
+        *([f"multistep {spec.multistep_substeps}"] if spec.multistep_substeps else []),
         spec.version,
         *(_variable_signature(v) for v in spec.variables),
         *spec.state_names,
@@ -175,6 +184,8 @@ def config_header(spec: ModelSpec, guid: str) -> str:
         f"#define KC_N_PARAMETERS {len(spec.parameters)}",
         f"#define KC_N_VARIABLES {len(variables)}",
         f"#define KC_INTERNAL_STEP {c_double(spec.internal_step)}",
+        "/* Internal steps of one kc_multistep call (0: the model has none, doStep runs kc_step only). */",
+        f"#define KC_MULTISTEP_SUBSTEPS {spec.multistep_substeps}",
         "",
         "/* Causality codes of kc_variable_causality. */",
         *(f"#define KC_{name.upper()} {code}" for name, code in CAUSALITY_CODES.items()),

@@ -9,6 +9,10 @@ every model. The contract of the three functions:
   integration scheme (semi-implicit Euler, RK4, ...) and any discrete state (FSM phases are just
   entries of ``x``), so the wrapper only loops this function inside ``doStep``.
 - ``output(x, u, p) -> y``: the outputs (length ``len(outputs)``) at the current state and inputs.
+- optionally ``multistep(x, u, p, h) -> (x_next, explicit)``: ``multistep_substeps`` steps of ``step`` in one
+  call (the inputs are held over a ``doStep``), equal to them up to rounding wherever ``explicit`` is 0. Where
+  the model cannot vouch for that (``explicit`` non-zero: e.g. a limit could act within the steps) the wrapper
+  discards the result and runs the steps one by one with ``step``, so ``step`` stays the definition.
 
 Inputs, outputs and parameters are ordered as listed; that order is the vector layout of ``u``, ``y``
 and ``p`` in the three functions and it also fixes the FMI value references (see :func:`value_references`).
@@ -78,6 +82,10 @@ class ModelSpec:
     """Bumped by the model when its equations change in a way the spec's text does not show."""
     sources: tuple[str, ...] = field(default_factory=tuple)
     """Files whose content the FMU depends on beyond the spec (e.g. the ``.osim``); part of the cache key."""
+    multistep: ca.Function | None = None
+    """Optional: ``multistep_substeps`` internal steps in one call (see the module docstring)."""
+    multistep_substeps: int = 0
+    """Internal steps one ``multistep`` call covers (0 when there is none)."""
 
     def __post_init__(self) -> None:
         if not self.name.isidentifier():
@@ -93,12 +101,19 @@ class ModelSpec:
                 raise ValueError(f"model {self.name!r}: {v.name!r} is listed as {want} but is {v.causality}")
         if not (self.internal_step > 0 and math.isfinite(self.internal_step)):
             raise ValueError(f"model {self.name!r}: internal_step {self.internal_step} must be positive")
+        if (self.multistep is None) != (self.multistep_substeps == 0) or self.multistep_substeps < 0:
+            raise ValueError(
+                f"model {self.name!r}: multistep and multistep_substeps go together (a function and a count >= 1; "
+                f"or None and 0); got {self.multistep!r} and {self.multistep_substeps!r}"
+            )
         n, nu, ny, npar = len(self.state_names), len(self.inputs), len(self.outputs), len(self.parameters)
         expect = {
             "init": ([npar], [n]),
             "step": ([n, nu, npar, 1], [n]),
             "output": ([n, nu, npar], [ny]),
         }
+        if self.multistep is not None:
+            expect["multistep"] = ([n, nu, npar, 1], [n, 1])
         for fname, (ins, outs) in expect.items():
             f: ca.Function = getattr(self, fname)
             got_in = [f.size1_in(i) * f.size2_in(i) for i in range(f.n_in())]

@@ -3,11 +3,14 @@
  *
  * One hand-written file serves every model. The model comes in through two generated files:
  *   kc_model.h     - CasADi-generated kc_init(p) -> x0, kc_step(x, u, p, h) -> x_next and
- *                    kc_output(x, u, p) -> y (dense column vectors; see fmus/codegen.py)
+ *                    kc_output(x, u, p) -> y (dense column vectors; see fmus/codegen.py), and, when
+ *                    KC_MULTISTEP_SUBSTEPS > 0, kc_multistep(x, u, p, h) -> (x_next, explicit)
  *   model_config.h - sizes, variable tables indexed by value reference, state names, GUID.
  *
  * Value references: inputs 0..NU-1, outputs NU..NU+NY-1, parameters NU+NY..NV-1.
- * doStep(H) runs n = ceil(H / KC_INTERNAL_STEP - 1e-9) equal substeps of kc_step.
+ * doStep(H) runs n = ceil(H / KC_INTERNAL_STEP - 1e-9) equal substeps of kc_step. A model with a
+ * kc_multistep covers each whole group of KC_MULTISTEP_SUBSTEPS substeps with one call of it, unless it
+ * flags the group as explicit (or its result is not finite): then that group runs substep by substep.
  * Parameters have variability "fixed": settable until the end of initialization, when the state is
  * set to kc_init(p). Inputs are settable at any time before termination.
  *
@@ -20,7 +23,8 @@
  * No allocation happens after fmi2Instantiate except for FMU states.
  *
  * Besides the FMI 2.0 functions the library exports kneecosim_step (SetReal + DoStep + GetReal in one call,
- * for importers to whom a foreign call is expensive; see its comment near the end of this file).
+ * for importers to whom a foreign call is expensive) and kneecosim_substep_counts (how the substeps ran);
+ * see their comments near the end of this file.
  */
 
 #include <math.h>
@@ -83,6 +87,12 @@ typedef struct {
     casadi_int *iw;
     casadi_real *w;
     int mem_init, mem_step, mem_output;
+#if KC_MULTISTEP_SUBSTEPS > 0
+    int mem_multistep;
+#endif
+    /* Diagnostics since instantiation (not part of an FMU state): kc_multistep calls whose result was
+     * used, and substeps run one by one with kc_step. */
+    long long composed_calls, explicit_substeps;
     /* Callbacks, copied at instantiation (the caller's struct need not outlive the call). */
     fmi2CallbackLogger logger;
     fmi2CallbackAllocateMemory allocate;
@@ -265,6 +275,13 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     if (r > sz_res) sz_res = r;
     if (iw > sz_iw) sz_iw = iw;
     if (w > sz_w) sz_w = w;
+#if KC_MULTISTEP_SUBSTEPS > 0
+    kc_multistep_work(&a, &r, &iw, &w);
+    if (a > sz_arg) sz_arg = a;
+    if (r > sz_res) sz_res = r;
+    if (iw > sz_iw) sz_iw = iw;
+    if (w > sz_w) sz_w = w;
+#endif
     /* +1: never ask the allocator for zero bytes (it may return NULL for that). */
     c->arg = (const casadi_real **)c->allocate((size_t)sz_arg + 1, sizeof(casadi_real *));
     c->res = (casadi_real **)c->allocate((size_t)sz_res + 1, sizeof(casadi_real *));
@@ -288,6 +305,12 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     c->mem_init = kc_init_checkout();
     c->mem_step = kc_step_checkout();
     c->mem_output = kc_output_checkout();
+#if KC_MULTISTEP_SUBSTEPS > 0
+    kc_multistep_incref();
+    c->mem_multistep = kc_multistep_checkout();
+#endif
+    c->composed_calls = 0;
+    c->explicit_substeps = 0;
 
     c->logging_on = loggingOn ? 1 : 0;
     for (k = 0; k < N_CATEGORIES; k++) c->category_on[k] = c->logging_on;
@@ -305,6 +328,10 @@ void fmi2FreeInstance(fmi2Component comp) {
     kc_init_decref();
     kc_step_decref();
     kc_output_decref();
+#if KC_MULTISTEP_SUBSTEPS > 0
+    kc_multistep_release(c->mem_multistep);
+    kc_multistep_decref();
+#endif
     c->release((void *)c->arg);
     c->release(c->res);
     c->release(c->iw);
@@ -712,13 +739,64 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component comp, const fmi2ValueRefer
                 KC_MODEL_NAME);
 }
 
+/* Substep k (0-based, of n in the step of size n h from t0) with kc_step. On failure the instance enters the
+ * error mode and fmi2Error is returned, with x left at the last finite state. */
+static fmi2Status explicit_substep(Instance *c, double t0, double h, long k, long n) {
+    int i;
+    c->arg[0] = c->d.x;
+    c->arg[1] = c->d.u;
+    c->arg[2] = c->d.p;
+    c->arg[3] = &h;
+    c->res[0] = c->x_next;
+    if (kc_step(c->arg, c->res, c->iw, c->w, c->mem_step)) {
+        c->d.mode = MODE_ERROR;
+        c->d.failed_state = -1;
+        return fail(c, "fmi2DoStep: the model's step function failed at t = %.17g s", t0 + k * h);
+    }
+    i = first_nonfinite(c->x_next, NX);
+    if (i >= 0) {
+        /* x keeps the last finite state, so outputs and a post-mortem stay meaningful. */
+        c->d.mode = MODE_ERROR;
+        c->d.failed_state = i;
+        c->d.failed_time = t0 + (double)(k + 1) * h;
+        c->d.time = t0 + (double)k * h;
+        c->d.y_valid = 0;
+        return fail(c, "fmi2DoStep: state '%s' became %g at t = %.17g s (substep %ld of %ld of the step "
+                       "from t = %.17g s); the FMU refuses further steps",
+                    kc_state_names[i], c->x_next[i], c->d.failed_time, k + 1, n, t0);
+    }
+    memcpy(c->d.x, c->x_next, NX * sizeof(double));
+    c->explicit_substeps++;
+    return fmi2OK;
+}
+
+#if KC_MULTISTEP_SUBSTEPS > 0
+/* KC_MULTISTEP_SUBSTEPS substeps of h in one kc_multistep call. Returns 1 when its result was taken; 0 when
+ * the model flagged it as explicit (a limit may act within the group), it failed, or a state is not finite:
+ * x is then untouched and the caller runs the substeps with kc_step, which is the model's definition (and
+ * reports a failure with its substep and time). */
+static int composed_substeps(Instance *c, double h) {
+    double explicit_flag = 1.0;
+    c->arg[0] = c->d.x;
+    c->arg[1] = c->d.u;
+    c->arg[2] = c->d.p;
+    c->arg[3] = &h;
+    c->res[0] = c->x_next;
+    c->res[1] = &explicit_flag;
+    if (kc_multistep(c->arg, c->res, c->iw, c->w, c->mem_multistep)) return 0;
+    if (explicit_flag != 0.0 || first_nonfinite(c->x_next, NX) >= 0) return 0;
+    memcpy(c->d.x, c->x_next, NX * sizeof(double));
+    c->composed_calls++;
+    return 1;
+}
+#endif
+
 fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
     Instance *c = (Instance *)comp;
     const double t0 = currentCommunicationPoint, H = communicationStepSize;
     double n_real, h;
     long n, k;
-    int i;
     (void)noSetFMUStatePriorToCurrentPoint;
     if (c == NULL) return fmi2Error;
     if (c->d.mode == MODE_ERROR) {
@@ -749,29 +827,15 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
     /* The model is time-invariant: the master's clock is adopted, so the two cannot drift apart. */
     c->d.time = t0;
     for (k = 0; k < n; k++) {
-        c->arg[0] = c->d.x;
-        c->arg[1] = c->d.u;
-        c->arg[2] = c->d.p;
-        c->arg[3] = &h;
-        c->res[0] = c->x_next;
-        if (kc_step(c->arg, c->res, c->iw, c->w, c->mem_step)) {
-            c->d.mode = MODE_ERROR;
-            c->d.failed_state = -1;
-            return fail(c, "fmi2DoStep: the model's step function failed at t = %.17g s", t0 + k * h);
+#if KC_MULTISTEP_SUBSTEPS > 0
+        /* Each whole group of KC_MULTISTEP_SUBSTEPS substeps (counted from the step's start) in one call
+         * where the model vouches for it; a group it does not, and the remainder, substep by substep. */
+        if (k % KC_MULTISTEP_SUBSTEPS == 0 && n - k >= KC_MULTISTEP_SUBSTEPS && composed_substeps(c, h)) {
+            k += KC_MULTISTEP_SUBSTEPS - 1;
+            continue;
         }
-        i = first_nonfinite(c->x_next, NX);
-        if (i >= 0) {
-            /* x keeps the last finite state, so outputs and a post-mortem stay meaningful. */
-            c->d.mode = MODE_ERROR;
-            c->d.failed_state = i;
-            c->d.failed_time = t0 + (double)(k + 1) * h;
-            c->d.time = t0 + (double)k * h;
-            c->d.y_valid = 0;
-            return fail(c, "fmi2DoStep: state '%s' became %g at t = %.17g s (substep %ld of %ld of the step "
-                           "from t = %.17g s); the FMU refuses further steps",
-                        kc_state_names[i], c->x_next[i], c->d.failed_time, k + 1, n, t0);
-        }
-        memcpy(c->d.x, c->x_next, NX * sizeof(double));
+#endif
+        if (explicit_substep(c, t0, h, k, n) != fmi2OK) return fmi2Error;
     }
     c->d.time = t0 + H;
     c->d.y_valid = 0;
@@ -779,8 +843,8 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
 }
 
 /* ------------------------------------------------------------------------------------------------ */
-/* kneecosim extension: one communication step in one call (left out when KNEECOSIM_NO_FUSED_STEP is  */
-/* defined: the FMU then exports the standard FMI 2.0 functions only)                                */
+/* kneecosim extensions: one communication step in one call, and the substep counts (left out when     */
+/* KNEECOSIM_NO_FUSED_STEP is defined: the FMU then exports the standard FMI 2.0 functions only)      */
 #ifndef KNEECOSIM_NO_FUSED_STEP
 
 /* kneecosim_step: fmi2SetReal(vr_in, n_in, u), then fmi2DoStep(t, h, noSetFMUStatePriorToCurrentPoint =
@@ -808,6 +872,19 @@ FMI2_Export fmi2Status kneecosim_step(fmi2Component comp, const fmi2ValueReferen
     status = fmi2GetReal(comp, vr_out, n_out, y);
     if (status != fmi2OK) return status;
     if (failed_call != NULL) *failed_call = 0;
+    return fmi2OK;
+}
+
+/* kneecosim_substep_counts: how this instance's doSteps ran their substeps since instantiation (fmi2Reset
+ * and FMU states leave the counts alone): *composed_calls kc_multistep calls whose result was used (each
+ * KC_MULTISTEP_SUBSTEPS substeps; always 0 for a model without kc_multistep), *explicit_substeps substeps
+ * run one by one with kc_step. Diagnostics for tests and benchmarks; either pointer may be NULL. */
+FMI2_Export fmi2Status kneecosim_substep_counts(fmi2Component comp, long long *composed_calls,
+                                                long long *explicit_substeps) {
+    Instance *c = (Instance *)comp;
+    if (c == NULL) return fmi2Error;
+    if (composed_calls != NULL) *composed_calls = c->composed_calls;
+    if (explicit_substeps != NULL) *explicit_substeps = c->explicit_substeps;
     return fmi2OK;
 }
 #endif /* KNEECOSIM_NO_FUSED_STEP */
