@@ -317,8 +317,101 @@ OUTPUT_NAMES = (
 )
 
 
-def _equations() -> dict[str, ca.Function]:
-    """init, step and output as CasADi functions of (x, u, p_fmu[, h]); see :func:`fmu_spec`."""
+COMPOSED_SAMPLES = 20
+"""Samples of the current loop that one composed step covers: a 1 ms communication step at 20 kHz [1]."""
+
+RAIL_MARGIN = 1e-6
+"""Relative distance below the voltage rail [1] within which a composed step is not trusted (the samples then
+run one by one): far above the rounding of the check, far below any voltage that matters."""
+
+
+def filter_after(z1: Any, z2: Any, started: Any, omega: Any, tf: Any, t: Any) -> tuple[ca.SX, ca.SX]:
+    """The two velocity filter stages [rad/s] after ``t`` s at a constant knee velocity ``omega`` [rad/s] (exact).
+
+    ``tf`` [s] is each stage's time constant. The filter starts at the first velocity it sees
+    (``started`` < 0.5: the stages jump to ``omega``), so a non-zero initial speed is no acceleration spike.
+    """
+    e1 = ca.if_else(started > 0.5, z1 - omega, 0.0)
+    e2 = ca.if_else(started > 0.5, z2 - omega, 0.0)
+    decay = ca.exp(-t / tf)
+    # Exact solution of the two equal stages over t at constant omega.
+    return omega + e1 * decay, omega + (e2 + e1 * t / tf) * decay
+
+
+def current_loop_sample(
+    current: Any, integ: Any, i_ref: Any, omega_m: Any, kp: Any, ki: Any, p: Sym, h: Any
+) -> tuple[ca.SX, ca.SX]:
+    """One sample of the PI current loop: (motor current [A], integrator [V]) after ``h`` s, rail and all.
+
+    ``i_ref`` [A] is the (clamped) current reference, ``omega_m`` [rad/s] the motor speed; both are held over
+    the sample, as the voltage is.
+    """
+    v_cmd, v, _ = pi_voltage(i_ref, current, integ, kp, p)
+    e = i_ref - current
+    # Conditional integration: hold the integrator while the rail binds and the error pushes further in.
+    v_max = p.max_duty * p.supply_voltage
+    winding_up = ca.logic_or(ca.logic_and(v_cmd > v_max, e > 0), ca.logic_and(v_cmd < -v_max, e < 0))
+    integ_next = ca.if_else(winding_up, integ, integ + ki * h * e)
+    return electrical_step(current, v, omega_m, p, h), integ_next
+
+
+def _affine_power(m: ca.SX, b: ca.SX, n: int) -> tuple[ca.SX, ca.SX]:
+    """``(P, c)`` with ``F^n(x) = P x + c`` for the affine map ``F(x) = m x + b`` (``n >= 1``), by binary powers:
+    ``F^(2j) = F^j o F^j`` costs one product of two affine maps, so ``n`` = 20 costs five of them."""
+    power_m, power_b = m, b  # F^(2^j)
+    acc: tuple[ca.SX, ca.SX] | None = None
+    while True:
+        if n & 1:
+            acc = (power_m, power_b) if acc is None else (power_m @ acc[0], power_m @ acc[1] + power_b)
+        n >>= 1
+        if not n:
+            return acc  # type: ignore[return-value]
+        power_m, power_b = power_m @ power_m, power_m @ power_b + power_b
+
+
+def composed_current_loop(
+    current: Any, integ: Any, i_ref: Any, omega_m: Any, kp: Any, ki: Any, p: Sym, h: Any, n: int
+) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """``n`` samples of :func:`current_loop_sample` in one map, valid while the rail does not bind.
+
+    Returns (current [A], integrator [V], explicit [1]): ``explicit`` is 1 when the commanded voltage of
+    one of the ``n`` samples comes within :data:`RAIL_MARGIN` of the rail; the composed result is then not
+    the model's and the samples must run one by one. Otherwise the clamp and the anti-windup condition are
+    inactive at every sample, each sample is the affine map ``x -> M x + b`` of ``x = (current,
+    integrator)`` with ``M``, ``b`` fixed by the held inputs, and ``n`` samples are ``M^n x + S b`` (see
+    ``docs/actuator.md``, "One communication step in one map").
+    """
+    R, Kt = p.winding_resistance, p.torque_constant
+    a = ca.exp(-R * h / p.winding_inductance)  # the electrical decay over one sample
+    g = (1.0 - a) / R  # current gained per volt over one sample [A/V]
+    ki_h = ki * h
+    m11 = a - g * kp
+    m = ca.vertcat(ca.horzcat(m11, g), ca.horzcat(-ki_h, 1.0))
+    b = ca.vertcat(g * (kp * i_ref - Kt * omega_m), ki_h * i_ref)
+    x0 = ca.vertcat(current, integ)
+    power_m, power_b = _affine_power(m, b, n)
+    x_n = power_m @ x0 + power_b
+    # The commanded voltage y_k = c x_k + d of sample k follows, by Cayley-Hamilton (M^2 = tr M M - det M I),
+    # y_(k+2) = tr M y_(k+1) - det M y_k + kappa: three flops a sample instead of the state's eight.
+    c = ca.horzcat(-kp, 1.0)
+    d = kp * i_ref
+    tr, det = m11 + 1.0, m11 + g * ki_h
+    kappa = c @ (m @ b + (1.0 - tr) * b) + d * (1.0 - tr + det)
+    near = (1.0 - RAIL_MARGIN) * p.max_duty * p.supply_voltage
+    y_prev, y = c @ x0 + d, c @ (m @ x0 + b) + d
+    # An "or" of comparisons, not a running fmax: C's fmax is a library call (NaN rules), a comparison is not.
+    # A NaN compares false here, but then the composed state is NaN too and the wrapper runs the samples.
+    explicit = ca.fabs(y_prev) > near
+    if n > 1:
+        explicit = ca.logic_or(explicit, ca.fabs(y) > near)
+    for _ in range(2, n):
+        y_prev, y = y, tr * y - det * y_prev + kappa
+        explicit = ca.logic_or(explicit, ca.fabs(y) > near)
+    return x_n[0], x_n[1], ca.if_else(explicit, 1.0, 0.0)
+
+
+def _equations(compose: bool = True) -> dict[str, ca.Function]:
+    """init, step, output (and, with ``compose``, multistep) as CasADi functions; see :func:`fmu_spec`."""
     x = ca.SX.sym("x", len(STATE_NAMES))
     u = ca.SX.sym("u", len(INPUT_NAMES))
     p_phys, p = symbolic_params()
@@ -328,29 +421,31 @@ def _equations() -> dict[str, ca.Function]:
     current, integ, z1, z2, started = x[0], x[1], x[2], x[3], x[4]
     tau_cmd, theta, omega = u[0], u[1], u[2]
 
+    # Functions of the inputs and parameters only: held over a communication step.
     omega_m = motor_speed(theta, omega, p)
     i_ref, i_limited = current_reference(tau_cmd, theta, p)
-    v_cmd, v, v_limited = pi_voltage(i_ref, current, integ, kp, p)
-    e = i_ref - current
-
-    # Conditional integration: hold the integrator while the rail binds and the error pushes further in.
-    v_max = p.max_duty * p.supply_voltage
-    winding_up = ca.logic_or(ca.logic_and(v_cmd > v_max, e > 0), ca.logic_and(v_cmd < -v_max, e < 0))
-    integ_next = ca.if_else(winding_up, integ, integ + ki * h * e)
-    current_next = electrical_step(current, v, omega_m, p, h)
-    # The filter starts at the first velocity it sees, so a non-zero initial speed is no acceleration spike.
-    e1 = ca.if_else(started > 0.5, z1 - omega, 0.0)
-    e2 = ca.if_else(started > 0.5, z2 - omega, 0.0)
     tf = p.accel_filter_time_constant
-    decay = ca.exp(-h / tf)
-    # Exact solution of the two equal stages over h at constant omega.
-    z1_next = omega + e1 * decay
-    z2_next = omega + (e2 + e1 * h / tf) * decay
+
+    current_next, integ_next = current_loop_sample(current, integ, i_ref, omega_m, kp, ki, p, h)
+    z1_next, z2_next = filter_after(z1, z2, started, omega, tf, h)
     step = ca.Function(
         "actuator_step", [x, u, p_fmu, h], [ca.vertcat(current_next, integ_next, z1_next, z2_next, 1.0)],
         ["x", "u", "p", "h"], ["x_next"],
     )
+    functions = {"step": step}
+    if compose:
+        n = COMPOSED_SAMPLES
+        current_n, integ_n, explicit = composed_current_loop(current, integ, i_ref, omega_m, kp, ki, p, h, n)
+        z1_n, z2_n = filter_after(z1, z2, started, omega, tf, n * h)
+        functions["multistep"] = ca.Function(
+            "actuator_multistep", [x, u, p_fmu, h],
+            [ca.vertcat(current_n, integ_n, z1_n, z2_n, 1.0), explicit],
+            ["x", "u", "p", "h"], ["x_next", "explicit"],
+            # The helpers compute the moment arm for the reference and again for the motor speed; once is enough.
+            {"cse": True},
+        )
 
+    _, v, v_limited = pi_voltage(i_ref, current, integ, kp, p)
     alpha_hat = (z1 - z2) / tf
     net_motor_torque = (
         p.torque_constant * current
@@ -362,12 +457,14 @@ def _equations() -> dict[str, ca.Function]:
     y = ca.vertcat(
         knee_torque_from_force(force, theta, p), current, v, omega_m, force, moment_arm(theta, p), saturated
     )
-    output = ca.Function("actuator_output", [x, u, p_fmu], [y], ["x", "u", "p"], ["y"])
-    init = ca.Function("actuator_init", [p_fmu], [ca.DM.zeros(len(STATE_NAMES))], ["p"], ["x0"])
-    return {"init": init, "step": step, "output": output}
+    functions["output"] = ca.Function("actuator_output", [x, u, p_fmu], [y], ["x", "u", "p"], ["y"])
+    functions["init"] = ca.Function("actuator_init", [p_fmu], [ca.DM.zeros(len(STATE_NAMES))], ["p"], ["x0"])
+    return functions
 
 
-def fmu_spec(params: ActuatorParams | None = None, gains: CurrentGains | None = None) -> ModelSpec:
+def fmu_spec(
+    params: ActuatorParams | None = None, gains: CurrentGains | None = None, *, compose_samples: bool = True
+) -> ModelSpec:
     """The actuator as an FMU model (``kneecosim.fmus.spec.ModelSpec``), with ``params``/``gains`` as start values.
 
     Inputs ``torque_command`` [N.m], ``knee_angle`` [rad], ``knee_velocity`` [rad/s]; outputs
@@ -375,6 +472,11 @@ def fmu_spec(params: ActuatorParams | None = None, gains: CurrentGains | None = 
     ``screw_force`` [N], ``moment_arm`` [m], ``saturated`` [1]; parameters every :class:`ActuatorParams`
     field and ``current_kp`` [V/A], ``current_ki`` [V/(A.s)]. States: motor current [A], PI integrator
     [V], the two velocity filter stages [rad/s], a started flag. Internal step :data:`CURRENT_LOOP_PERIOD`.
+
+    ``compose_samples`` (default): the spec also has a ``multistep`` function, :data:`COMPOSED_SAMPLES`
+    samples in one composed map wherever the voltage rail does not bind (:func:`composed_current_loop`);
+    the same discrete model to rounding. ``False`` gives the FMU that runs every sample one by one (the
+    baseline of ``benchmarks/actuator_cost.py`` and of the agreement tests).
     """
     params = ActuatorParams() if params is None else params
     gains = design_current_gains(params) if gains is None else gains
@@ -404,7 +506,7 @@ def fmu_spec(params: ActuatorParams | None = None, gains: CurrentGains | None = 
         Variable("current_ki", "parameter", "V/(A.s)", "Integral gain of the PI current loop", gains.ki,
                  0.0, 1e7),
     )
-    eq = _equations()
+    eq = _equations(compose=compose_samples)
     return ModelSpec(
         name="actuator",
         description="Powered knee actuator: DC motor, belt, ball screw, slider-crank, PI current loop",
@@ -417,6 +519,8 @@ def fmu_spec(params: ActuatorParams | None = None, gains: CurrentGains | None = 
         output=eq["output"],
         internal_step=CURRENT_LOOP_PERIOD,
         version="1",
+        multistep=eq.get("multistep"),
+        multistep_substeps=COMPOSED_SAMPLES if compose_samples else 0,
     )
 
 
