@@ -132,3 +132,26 @@ def run_actuator_trajectory(
         saturated_fraction=float(np.mean(steady["actuator.saturated"] > 0.5)),
         timeseries=out,
     )
+
+
+def input_tapes(cycles: int = 10, cycle_duration: float = 1.1, body_mass: float = 72.0, seed: int = 0,
+                ) -> dict[str, np.ndarray]:
+    """Input sequences for ``actuator.fmu``, one row per 1 ms step (held over it): ``torque_command`` [N·m],
+    ``knee_angle`` [rad], ``knee_velocity`` [rad/s], in the FMU's input order; ``cycles`` gait cycles long.
+
+    - ``normative gait``: what :func:`run_actuator_trajectory` feeds (``kneecosim run``): the normative knee
+      of a ``body_mass`` [kg] subject at the end of each step;
+    - ``saturating gait``: the same with 4 times the torque and twice the knee speed, so that the current
+      limit binds in stance and the voltage rail in the fast swing (some 20 % of the steps saturated);
+    - ``random``: independent uniform draws every step (``seed``) over ±150 N·m, -0.3 to 2.5 rad and
+      ±12 rad/s: every step a jump, and the rail often.
+
+    The tapes of the composed step's agreement and cost (``tests/test_actuator_fmu.py``,
+    ``benchmarks/actuator_cost.py``).
+    """
+    n = round(cycles * cycle_duration / BASE_STEP)
+    k = knee_trajectory((np.arange(n) + 1) * BASE_STEP, cycle_duration, body_mass)
+    gait = np.column_stack([k.torque, k.angle, k.velocity])
+    rng = np.random.default_rng(seed)
+    random = np.column_stack([rng.uniform(-150.0, 150.0, n), rng.uniform(-0.3, 2.5, n), rng.uniform(-12.0, 12.0, n)])
+    return {"normative gait": gait, "saturating gait": gait * np.array([4.0, 1.0, 2.0]), "random": random}

@@ -5,7 +5,9 @@
 - :func:`decay_spec`: ``x' = -x`` with the exact step ``x exp(-h)`` (MX, no inputs, no parameters), for
   the zero-size tables of the wrapper.
 - :func:`blowup_spec`: a state squared every step, which overflows to ``inf`` at a predictable step,
-  next to a state that stays put.
+  next to a state that stays put (optionally with a ``multistep`` that squares a group of steps at once).
+- :func:`counter_spec`: a count that adds its input every step, with a ``multistep`` of 4 steps that
+  flags negative increments as explicit (and then returns a wrong count, which the wrapper must discard).
 """
 
 from __future__ import annotations
@@ -87,8 +89,11 @@ def decay_spec(*, name: str = "decay") -> ModelSpec:
     )
 
 
-def blowup_spec(*, name: str = "blowup") -> ModelSpec:
-    """States ``calm`` (constant) and ``boom`` (squared every internal step, from ``boom_0 / init_scale``)."""
+def blowup_spec(*, name: str = "blowup", multistep_substeps: int = 0) -> ModelSpec:
+    """States ``calm`` (constant) and ``boom`` (squared every internal step, from ``boom_0 / init_scale``).
+
+    ``multistep_substeps`` > 0 adds a ``multistep`` that squares that many times in one call (never flagged
+    explicit): where it overflows the wrapper must still find, step by step, the substep that did."""
     parameters = (
         Variable("boom_0", "parameter", "1", "initial value of boom", start=2.0, min=0.0, max=1e300),
         Variable("init_scale", "parameter", "1", "divides boom_0 at initialization", start=1.0, min=0.0, max=1e3),
@@ -111,6 +116,40 @@ def blowup_spec(*, name: str = "blowup") -> ModelSpec:
         step=ca.Function("step", [x, u, p, h], [ca.vertcat(x[0], x[1] * x[1])]),
         output=ca.Function("output", [x, u, p], [x]),
         internal_step=1e-3,
+        multistep=_squarings(x, u, p, h, multistep_substeps) if multistep_substeps else None,
+        multistep_substeps=multistep_substeps,
+    )
+
+
+def _squarings(x: ca.SX, u: ca.SX, p: ca.SX, h: ca.SX, n: int) -> ca.Function:
+    boom = x[1]
+    for _ in range(n):
+        boom = boom * boom
+    return ca.Function("multistep", [x, u, p, h], [ca.vertcat(x[0], boom), 0.0])
+
+
+def counter_spec(*, name: str = "counter") -> ModelSpec:
+    """``count`` adds ``increment`` every internal step (1 ms); ``multistep`` adds 4 increments at once, and
+    flags a negative increment as explicit, returning 1000 too many (so a flagged result that were used
+    would show)."""
+    x = ca.SX.sym("x", 1)
+    u = ca.SX.sym("u", 1)
+    p = ca.SX.sym("p", 0)
+    h = ca.SX.sym("h")
+    flagged = ca.if_else(u[0] < 0, 1.0, 0.0)
+    return ModelSpec(
+        name=name,
+        description="a counter (test model)",
+        inputs=(Variable("increment", "input", "1", "added every internal step", start=1.0, min=-10.0, max=10.0),),
+        outputs=(Variable("count_out", "output", "1", "the count"),),
+        parameters=(),
+        state_names=("count",),
+        init=ca.Function("init", [p], [ca.SX(0.0)]),
+        step=ca.Function("step", [x, u, p, h], [x + u]),
+        output=ca.Function("output", [x, u, p], [x]),
+        internal_step=1e-3,
+        multistep=ca.Function("multistep", [x, u, p, h], [x + 4 * u + 1000.0 * flagged, flagged]),
+        multistep_substeps=4,
     )
 
 

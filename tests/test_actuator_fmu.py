@@ -359,3 +359,80 @@ def test_run_actuator_trajectory_scales_the_command_by_a_number_or_a_function_of
     for bad in (float("nan"), "2", True):
         with pytest.raises(ValueError, match="torque_scale"):
             run_actuator_trajectory(fmu_dir, tmp_path / "bad", 1, cycle, torque_scale=bad)
+
+
+# --- The composed step against the FMU that runs every sample (the parent's code path) ------------------
+
+H_COMM = 1e-3
+
+
+@pytest.fixture(scope="module")
+def sample_by_sample_fmu(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """actuator.fmu as it was before the composed step: each 1 ms runs its 20 samples one by one."""
+    from kneecosim.fmus.build import build
+
+    return build(A.fmu_spec(compose_samples=False), tmp_path_factory.mktemp("sample_by_sample")).path
+
+
+def _run(path: Path, tape: np.ndarray, h: float = H_COMM) -> tuple[np.ndarray, tuple[int, int] | None]:
+    """Outputs after each step of ``tape`` (one row of inputs per step of ``h`` s) and the substep counts."""
+    from kneecosim.cosim.fmu_component import FMUComponent
+
+    c = FMUComponent(path, "actuator")
+    try:
+        c.setup(0.0, {})
+        y = np.array([c.step_io(u, k * h, h).copy() for k, u in enumerate(tape)])
+        return y, c.substep_counts()
+    finally:
+        c.close()
+
+
+def test_composed_fmu_matches_the_sample_by_sample_fmu_to_rounding(actuator_fmu: Path, sample_by_sample_fmu: Path
+                                                                    ) -> None:
+    """5 gait cycles of each tape (5500 steps): every output within 1e-9 of its range, and the explicit
+    samples run where the rail binds (the saturating tapes) and nowhere in the normative gait."""
+    from kneecosim.actuator_run import input_tapes
+
+    for name, tape in input_tapes(cycles=5).items():
+        got, (composed, explicit) = _run(actuator_fmu, tape)
+        want, none = _run(sample_by_sample_fmu, tape)
+        assert none == (0, 20 * len(tape))  # the oracle never composes
+        scale = np.max(np.abs(want), axis=0)
+        scale[scale == 0.0] = 1.0
+        assert np.max(np.abs(got - want) / scale) < 1e-9, name
+        assert np.array_equal(got[:, 6], want[:, 6]), name  # the saturated flag, step for step
+        assert composed * 20 + explicit == 20 * len(tape)
+        if name == "normative gait":
+            assert explicit == 0
+        else:
+            assert explicit >= 20 * 100 and np.mean(want[:, 6]) > 0.1, name
+
+
+def test_explicit_samples_run_while_the_rail_binds(actuator_fmu: Path, sample_by_sample_fmu: Path) -> None:
+    """At 12 rad/s the back-EMF (58 V) exceeds the rail (45.6 V): from rest the rail binds within the
+    first step and stays bound. Every step then runs its samples one by one, the very code of the
+    sample-by-sample FMU, so the two agree bit for bit; a gentle command afterwards composes again."""
+    hard = np.tile([120.0, math.radians(46.5), 12.0], (200, 1))
+    got, counts = _run(actuator_fmu, hard)
+    want, _ = _run(sample_by_sample_fmu, hard)
+    assert counts == (0, 20 * 200)
+    assert np.array_equal(got, want)
+    assert np.all(got[:, 6] == 1.0) and np.allclose(np.abs(got[:, 2]), V_MAX, rtol=0, atol=1e-12)
+    gentle = np.vstack([hard, np.tile([5.0, 0.5, 0.0], (100, 1))])
+    _, (composed, explicit) = _run(actuator_fmu, gentle)
+    assert explicit >= 20 * 200 and composed >= 90  # the loop settles off the rail within a few steps
+
+
+@pytest.mark.parametrize("h, groups, rest", [(0.5e-3, 0, 10), (2.5e-3, 2, 10), (4e-3, 4, 0)])
+def test_steps_of_other_sizes_compose_their_whole_groups(actuator_fmu: Path, sample_by_sample_fmu: Path,
+                                                         h: float, groups: int, rest: int) -> None:
+    """A doStep covers each whole group of 20 samples in one map and runs the remainder one by one."""
+    from kneecosim.actuator_run import input_tapes
+
+    tape = input_tapes(cycles=1)["normative gait"][:400]
+    got, counts = _run(actuator_fmu, tape, h)
+    want, _ = _run(sample_by_sample_fmu, tape, h)
+    assert counts == (groups * len(tape), rest * len(tape))
+    scale = np.max(np.abs(want), axis=0)
+    scale[scale == 0.0] = 1.0
+    assert np.max(np.abs(got - want) / scale) < 1e-9

@@ -10,6 +10,7 @@ import control as ct
 import numpy as np
 import pytest
 
+from kneecosim.fmus.spec import ModelSpec
 from kneecosim.models import actuator as A
 
 P = A.ActuatorParams()
@@ -266,3 +267,89 @@ def test_reflected_inertia_and_friction_at_the_knee() -> None:
             wm = n * omega
             tf = P.coulomb_friction * math.tanh(wm / P.friction_smoothing_speed) + P.viscous_friction * wm
             assert _f(A.reflected_friction(th, omega, PN)) == pytest.approx(P.screw_efficiency * n * tf, rel=1e-6)
+
+
+# --- The composed step: 20 samples in one map where the rail does not bind --------------------------------
+
+V_MAX = P.max_duty * P.supply_voltage
+N = A.COMPOSED_SAMPLES
+H = A.CURRENT_LOOP_PERIOD
+
+
+def _samples(spec: ModelSpec, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The oracle: the spec's own ``step`` run sample by sample. Returns the states after each of the
+    ``N`` samples (5, N) and the applied voltage [V] at each sample's start (N,), from ``output``."""
+    xs = np.array(spec.step.mapaccum(N)(x, np.tile(u, (N, 1)).T, np.tile(p, (N, 1)).T, np.full((1, N), H)))
+    starts = np.column_stack([x, xs[:, :-1]])
+    v = np.array(spec.output.map(N)(starts, np.tile(u, (N, 1)).T, np.tile(p, (N, 1)).T))[2]
+    return xs, v
+
+
+def _agreement(spec: ModelSpec, p: np.ndarray, tape: np.ndarray) -> tuple[float, int, int]:
+    """Along the sample-by-sample trajectory of ``tape`` (one row of inputs per 1 ms step), the largest
+    relative difference of a composed step's state from the samples' where it vouches for itself, and how
+    many steps it did and did not. Asserts that it vouches exactly where no sample's voltage is at the rail."""
+    x = np.array(spec.init(p)).ravel()
+    worst, composed, explicit = 0.0, 0, 0
+    for u in tape:
+        xs, v = _samples(spec, x, u, p)
+        x_n, flag = (np.array(r).ravel() for r in spec.multistep(x, u, p, H))
+        if flag[0] == 0.0:
+            # Sound: no sample of the step touched the rail, so the clamp and the anti-windup never acted.
+            assert np.all(np.abs(v) < V_MAX), (u, v)
+            worst = max(worst, float(np.max(np.abs(x_n - xs[:, -1]) / (1.0 + np.abs(xs[:, -1])))))
+            composed += 1
+        else:
+            # Not needlessly explicit: a sample came within the margin of the rail.
+            assert np.max(np.abs(v)) >= V_MAX * (1 - 2 * A.RAIL_MARGIN), (u, v)
+            explicit += 1
+        x = xs[:, -1]
+    return worst, composed, explicit
+
+
+def test_composed_step_equals_the_samples_to_rounding_and_vouches_only_off_the_rail() -> None:
+    from kneecosim.actuator_run import input_tapes
+
+    spec, p = A.fmu_spec(P), A.fmu_parameter_vector(P)
+    tapes = input_tapes(cycles=2)
+    for name, tape in tapes.items():
+        worst, composed, explicit = _agreement(spec, p, tape[::2])  # every other ms: 1100 steps a tape
+        assert worst < 1e-12, name
+        assert composed > 0, name
+        if name != "normative gait":  # the normative gait never reaches the rail; the others do, often
+            assert explicit > 50, name
+
+
+def test_composed_step_takes_the_current_and_force_limits_in_its_stride() -> None:
+    """The current reference is clamped on the held inputs alone: a step on the current limit (or on the
+    screw force limit, with a weaker screw) is still one affine map, composed, not explicit."""
+    for params in (P, dataclasses.replace(P, screw_force_limit=1500.0)):
+        spec, p = A.fmu_spec(params), A.fmu_parameter_vector(params)
+        u = np.array([200.0, 0.8, 0.5])  # far beyond either limit, at a knee speed that leaves headroom
+        assert np.array(spec.output(np.zeros(5), u, p)).ravel()[6] == 1.0  # the limit binds
+        worst, composed, explicit = _agreement(spec, p, np.tile(u, (40, 1)))
+        assert worst < 1e-12 and explicit == 0 and composed == 40
+
+
+def test_composed_step_holds_for_other_gains_and_without_integral_action() -> None:
+    """The map is composed from the affine sample in general (no fixed point assumed): ki = 0, where the
+    loop has no equilibrium, and gains near the sampled loop's stability limit compose as well."""
+    from kneecosim.actuator_run import input_tapes
+
+    tape = input_tapes(cycles=1)["random"][:300]
+    nominal = A.design_current_gains(P)
+    for gains in (A.CurrentGains(kp=nominal.kp, ki=0.0), A.CurrentGains(kp=4 * nominal.kp, ki=4 * nominal.ki)):
+        spec, p = A.fmu_spec(P, gains), A.fmu_parameter_vector(P, gains)
+        worst, composed, _ = _agreement(spec, p, tape)
+        assert worst < 1e-11 and composed > 0, gains
+
+
+def test_spec_without_composition_is_the_sample_by_sample_model() -> None:
+    plain, composed = A.fmu_spec(compose_samples=False), A.fmu_spec()
+    assert plain.multistep is None and plain.multistep_substeps == 0
+    assert composed.multistep_substeps == N == round(1e-3 / H)
+    x, u, p = ca.SX.sym("x", 5), ca.SX.sym("u", 3), ca.SX.sym("p", len(A.fmu_parameter_vector()))
+    h = ca.SX.sym("h")
+    # The same step expression either way: the composition adds a function, it changes none.
+    assert str(plain.step(x, u, p, h)) == str(composed.step(x, u, p, h))
+    assert str(plain.output(x, u, p)) == str(composed.output(x, u, p))

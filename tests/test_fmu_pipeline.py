@@ -31,7 +31,7 @@ from fmpy.fmi2 import (
     fmi2LastSuccessfulTime,
 )
 from fmpy.validation import validate_fmu
-from fmu_test_models import blowup_spec, broken_factory, decay_spec, oscillator_spec
+from fmu_test_models import blowup_spec, broken_factory, counter_spec, decay_spec, oscillator_spec
 
 import kneecosim.fmus.build as fb
 from kneecosim.fmus.codegen import c_double, dense_column_function
@@ -45,7 +45,9 @@ from kneecosim.fmus.spec import value_references
 @pytest.fixture(scope="module")
 def built(tmp_path_factory: pytest.TempPathFactory) -> dict[str, fb.BuildResult]:
     out = tmp_path_factory.mktemp("fmus")
-    return {s.name: fb.build(s, out) for s in (oscillator_spec(), decay_spec(), blowup_spec())}
+    specs = (oscillator_spec(), decay_spec(), blowup_spec(), blowup_spec(name="blowup_grouped", multistep_substeps=5),
+             counter_spec())
+    return {s.name: fb.build(s, out) for s in specs}
 
 
 @pytest.fixture(scope="module")
@@ -538,6 +540,66 @@ def test_state_blowup_is_an_error_naming_the_state_and_time(slaves) -> None:
         s.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=20e-3)
     assert f"substep {k_fail} of 20" in s.errors()[-1]
     s.fmu.freeFMUstate(snap)
+
+
+def test_a_multistep_that_overflows_leaves_the_report_to_the_substeps(slaves) -> None:
+    """Groups of 5 squarings in one call: the group that overflows is run again step by step, so the
+    error names the same substep and time as the model without multistep."""
+    messages = {}
+    for model in ("blowup", "blowup_grouped"):
+        s = slaves(model)
+        s.start()
+        with pytest.raises(FMICallException):
+            s.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=20e-3)
+        messages[model] = s.errors()[-1]
+        assert s.get("boom_out")[0] == 2.0 ** 2 ** 9  # the last finite state: after substep 9 of 20
+    assert messages["blowup_grouped"] == messages["blowup"]
+    assert "substep 10 of 20" in messages["blowup"]
+
+
+def test_multistep_covers_whole_groups_and_is_discarded_where_flagged(built) -> None:
+    """The counter's multistep adds 4 increments; flagged (a negative increment) it returns 1000 too many,
+    which the wrapper must discard for the 4 steps one by one. The counts say which path ran."""
+    from kneecosim.cosim.fmu_component import FMUComponent
+
+    c = FMUComponent(built["counter"].path, "counter")
+    try:
+        c.setup(0.0, {})
+        assert c.substep_counts() == (0, 0)
+        assert c.step_io(np.array([1.0]), 0.0, 4e-3)[0] == 4.0
+        assert c.substep_counts() == (1, 0)
+        assert c.step_io(np.array([1.0]), 4e-3, 10e-3)[0] == 14.0  # two groups and two steps
+        assert c.substep_counts() == (3, 2)
+        assert c.step_io(np.array([-1.0]), 14e-3, 8e-3)[0] == 6.0  # flagged: 8 steps one by one
+        assert c.substep_counts() == (3, 10)
+        assert c.step_io(np.array([2.0]), 22e-3, 3e-3)[0] == 12.0  # shorter than a group
+        assert c.substep_counts() == (3, 13)
+    finally:
+        c.close()
+
+
+def test_a_model_without_multistep_counts_every_substep_as_explicit(built) -> None:
+    from kneecosim.cosim.fmu_component import FMUComponent
+
+    c = FMUComponent(built["osc"].path, "osc")
+    try:
+        c.setup(0.0, {})
+        c.step_io(np.array([1.0]), 0.0, 7e-3)
+        assert c.substep_counts() == (0, 7)
+    finally:
+        c.close()
+
+
+def test_spec_refuses_a_multistep_without_its_count_or_of_the_wrong_shape() -> None:
+    import dataclasses
+
+    spec = counter_spec()
+    with pytest.raises(ValueError, match="go together"):
+        dataclasses.replace(spec, multistep_substeps=0)
+    with pytest.raises(ValueError, match="go together"):
+        dataclasses.replace(spec, multistep=None)
+    with pytest.raises(ValueError, match="multistep"):
+        dataclasses.replace(spec, multistep=spec.step)  # no explicit output
 
 
 def test_non_finite_initial_state_is_an_error_naming_the_state(slaves) -> None:
