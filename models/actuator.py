@@ -441,8 +441,6 @@ def _equations(compose: bool = True) -> dict[str, ca.Function]:
             "actuator_multistep", [x, u, p_fmu, h],
             [ca.vertcat(current_n, integ_n, z1_n, z2_n, 1.0), explicit],
             ["x", "u", "p", "h"], ["x_next", "explicit"],
-            # The helpers compute the moment arm for the reference and again for the motor speed; once is enough.
-            {"cse": True},
         )
 
     _, v, v_limited = pi_voltage(i_ref, current, integ, kp, p)
