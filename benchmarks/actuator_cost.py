@@ -1,6 +1,7 @@
 """The actuator FMU's C per simulated millisecond: the composed step against the sample-by-sample one, and the flags.
 
-Usage: ``python benchmarks/actuator_cost.py [--rounds R] [--no-flags] [--walk-seconds S]`` (about 1.5 min)
+Usage: ``python benchmarks/actuator_cost.py [--rounds R] [--no-flags] [--walk-seconds S] [--figure PNG]``
+(about 1.5 min)
 
 Two actuator FMUs are built from this tree in the same run, with the shipped compiler flags
 (``kneecosim.fmus.build.CFLAGS``):
@@ -15,7 +16,9 @@ Two actuator FMUs are built from this tree in the same run, with the shipped com
 1. **Agreement**, on the tapes of :func:`kneecosim.actuator_run.input_tapes` (10 gait cycles each, 11 000
    steps of 1 ms): for every output the largest difference between the two FMUs over the run, divided by the
    output's largest magnitude (the worst output is printed), the steps whose ``saturated`` flag differs, and
-   how the composed FMU ran its steps (``FMUComponent.substep_counts``).
+   how the composed FMU ran its steps (``FMUComponent.substep_counts``). ``--figure``: the trajectories of
+   both FMUs over the first 2.2 s of each gait tape and 0.1 s of the random one (knee torque and motor
+   voltage), and their differences over the whole run.
 2. **Cost**, best of ``--rounds`` interleaved rounds (the machine is shared; the least disturbed run is the
    minimum), as ratios sample by sample / composed:
    - one long ``fmi2DoStep(0, 2)`` with the inputs held (10 N·m, 0.4 rad, 0.5 rad/s; the issue's measure of the
@@ -132,13 +135,19 @@ def casadi_options(generator: dict[str, object], function: dict[str, object]) ->
         yield
 
 
-def agreement(fmus: dict[str, Path]) -> None:
+Runs = dict[str, tuple[np.ndarray, np.ndarray]]
+"""Per tape: the outputs of the sample-by-sample FMU and of the composed one, one row per step."""
+
+
+def agreement(fmus: dict[str, Path]) -> Runs:
     names = A.OUTPUT_NAMES
+    runs: Runs = {}
     print("1. Agreement, composed against sample by sample (10 gait cycles, 11 000 steps of 1 ms each)")
     print(f"   {'tape':16s} {'max |diff| / max |y|':>21s} {'(output)':>15s} {'flag differs':>13s} "
           f"{'steps composed':>15s} {'saturated':>10s}")
     for name, tape in input_tapes().items():
         (want, _), (got, (composed, explicit)) = (run_tape(fmus[k], tape) for k in LABELS)
+        runs[name] = (want, got)
         scale = np.max(np.abs(want), axis=0)
         scale[scale == 0.0] = 1.0
         rel = np.max(np.abs(got - want), axis=0) / scale
@@ -147,6 +156,40 @@ def agreement(fmus: dict[str, Path]) -> None:
         print(f"   {name:16s} {rel[k]:21.1e} {names[k]:>15s} {flags:13d} "
               f"{100 * composed / len(tape):14.1f}% {100 * np.mean(want[:, 6]):9.1f}%")
         assert explicit == 20 * (len(tape) - composed)
+    return runs
+
+
+def figure(runs: Runs, path: Path) -> None:
+    """Both FMUs' knee torque and motor voltage at the start of each tape, and their differences over all of it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shown = {"knee_torque": "knee torque [N·m]", "motor_voltage": "motor voltage [V]"}
+    cols = [A.OUTPUT_NAMES.index(n) for n in shown]
+    fig, axes = plt.subplots(len(cols) + 1, len(runs), figsize=(5 * len(runs), 8), squeeze=False)
+    for j, (name, (want, got)) in enumerate(runs.items()):
+        t = (np.arange(len(want)) + 1) * H
+        window = t <= (0.1 if name == "random" else 2.2)  # a jump every step: a tenth of a second shows them
+        for i, (col, label) in enumerate(zip(cols, shown.values(), strict=True)):
+            ax = axes[i, j]
+            ax.plot(t[window], want[window, col], lw=2.5, color="0.7", label=LABELS[0])
+            ax.plot(t[window], got[window, col], lw=0.8, color="C0", label=LABELS[1])
+            ax.set_ylabel(label)
+        axes[0, j].set_title(name)
+        axes[0, j].legend(loc="upper right", fontsize=8)
+        ax = axes[-1, j]
+        for col, label in zip(cols, shown, strict=True):
+            scale = max(float(np.max(np.abs(want[:, col]))), 1e-300)
+            ax.semilogy(t, np.maximum(np.abs(got[:, col] - want[:, col]) / scale, 1e-18), lw=0.5, label=label)
+        ax.set_ylabel("|difference| / max |y|")
+        ax.set_xlabel("time [s]")
+        ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    print(f"   figure: {path}")
 
 
 def costs(fmus: dict[str, Path], walker: Path, rounds: int) -> None:
@@ -218,6 +261,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=7, help="interleaved rounds of every timing (default 7)")
     ap.add_argument("--no-flags", action="store_true", help="skip the compiler flags (part 4)")
     ap.add_argument("--walk-seconds", type=float, default=10.0, help="length of the walk of part 3 [s]")
+    ap.add_argument("--figure", type=Path, default=None, help="write the trajectories' figure here (PNG)")
     args = ap.parse_args()
     if args.rounds < 1:
         ap.error("--rounds must be at least 1")
@@ -228,7 +272,9 @@ def main() -> None:
                 LABELS[1]: build(A.fmu_spec(), dirs[LABELS[1]]).path}
         for d in dirs.values():
             build(MODELS["walker"](), d)
-        agreement(fmus)
+        runs = agreement(fmus)
+        if args.figure is not None:
+            figure(runs, args.figure)
         costs(fmus, dirs[LABELS[1]] / "walker.fmu", args.rounds)
         walk(dirs, args.walk_seconds)
         if not args.no_flags:
