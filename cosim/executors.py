@@ -302,3 +302,29 @@ def make_executor(workers: int | None = None, scheduler: str | None = None) -> L
         return DaskExecutor(scheduler)
     return LocalExecutor(workers)
 
+
+def map_jobs(fn: Callable[[Path, Any], Any], args: Sequence[Any], fmu_dir: Path, fmu_names: Sequence[str],
+             workers: int = 1) -> list[Any]:
+    """``[fn(fmu_dir, a) for a in args]`` on ``workers`` local processes (1: in this process), in the order of
+    ``args``; ``fmu_names`` are the files of ``fmu_dir`` the workers need (a snapshot, as a batch's). Every job
+    must succeed: the first that failed is raised as a ``RuntimeError`` with its index and traceback."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers = {workers!r} must be a positive integer")
+    if workers == 1 or len(args) <= 1:
+        return [fn(Path(fmu_dir), a) for a in args]
+    values: dict[int, Any] = {}
+    errors: dict[int, str] = {}
+
+    def collect(job: Job, outcome: Outcome) -> None:
+        if outcome.ok:
+            values[job.key] = outcome.value
+        else:
+            errors[job.key] = outcome.error
+
+    bundle = FmuBundle.from_paths({name: Path(fmu_dir) / name for name in fmu_names})
+    LocalExecutor(workers).run([Job(i, fn, a) for i, a in enumerate(args)], bundle, collect)
+    if errors:
+        first = min(errors)
+        raise RuntimeError(f"job {first} of {len(args)} failed:\n{errors[first]}")
+    return [values[i] for i in range(len(args))]
+

@@ -158,7 +158,7 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
     from kneecosim.training import train_policy
 
     policy = train_policy(Path(args.fmus), Path(args.out), walker_parameters=training_subject(), cycles=args.cycles,
-                          rounds=args.rounds, trials=args.trials)
+                          rounds=args.rounds, trials=args.trials, workers=args.workers)
     for i, ph in enumerate(PHASES):
         print(f"{ph}: gain {policy.gains[i].round(4).tolist()}")
     print(f"policy: {args.out}")
@@ -264,6 +264,8 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--cycles", type=int, default=6, help="gait cycles per sensitivity walk (default: %(default)s)")
     p.add_argument("--rounds", type=int, default=4, help="policy-iteration rounds (default: %(default)s)")
     p.add_argument("--trials", type=int, default=4, help="tuning trials per round (default: %(default)s)")
+    p.add_argument("--workers", type=int, help="local worker processes for the walks and trials (default: one "
+                   "per core; the policy is the same for any number)")
     p.add_argument("--fmus", default=str(DEFAULT_FMU_DIR), help="folder holding the FMUs (default: %(default)s)")
     p.set_defaults(func=_cmd_train_policy)
 

@@ -10,6 +10,7 @@ optimum is the reference every report draws. See docs/learning.md.
 from __future__ import annotations
 
 import dataclasses
+import os
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -19,6 +20,7 @@ import numpy as np
 import pandas as pd
 import scipy.linalg
 
+from kneecosim.cosim.executors import map_jobs
 from kneecosim.models.phases import PHASES
 from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
 from kneecosim.tuner.reference import cost_to_go, improvement_step, optimal_gains, relative_distance
@@ -32,32 +34,54 @@ Measure = Callable[[ImpedanceTable], np.ndarray]
 REL_STEP = (0.10, 0.10)
 THETA_STEP_DEG = 1.5
 
+FMU_NAMES = ("walker.fmu", "actuator.fmu")
+"""The FMUs a training walk or trial needs."""
 
-def estimate_full_sensitivity(measure: Measure, base: ImpedanceTable | None = None) -> np.ndarray:
-    """The sensitivities of every phase's features to every phase's impedance, shape (4, 2, 4, 3): feature
-    phase, feature, impedance phase, impedance value; per action unit (K in N·m/rad, B in N·m·s/rad, θe in
-    degrees), by central differences of ``measure`` (24 measurements)."""
-    base = base or nominal_impedance()
-    J = np.zeros((4, 2, 4, 3))
+
+def sensitivity_tables(base: ImpedanceTable) -> tuple[list[ImpedanceTable], np.ndarray]:
+    """The 24 impedance tables of the central differences about ``base`` (each value up, then down, phase by
+    phase and value by value) and each value's step in action units (4, 3)."""
+    tables, steps = [], np.zeros((4, 3))
     for q in range(4):
         for j in range(3):
             if j < 2:
                 h = REL_STEP[j] * max(abs(base.values[q, j]), 1e-3)
-                h_action = h
+                steps[q, j] = h
             else:
                 h = np.radians(THETA_STEP_DEG)
-                h_action = THETA_STEP_DEG
+                steps[q, j] = THETA_STEP_DEG
             plus, minus = base.values.copy(), base.values.copy()
             plus[q, j] += h
             minus[q, j] -= h
-            J[:, :, q, j] = (measure(ImpedanceTable(plus)) - measure(ImpedanceTable(minus))) / (2 * h_action)
+            tables += [ImpedanceTable(plus), ImpedanceTable(minus)]
+    return tables, steps
+
+
+def estimate_full_sensitivity(measure: Measure, base: ImpedanceTable | None = None, workers: int = 1) -> np.ndarray:
+    """The sensitivities of every phase's features to every phase's impedance, shape (4, 2, 4, 3): feature
+    phase, feature, impedance phase, impedance value; per action unit (K in N·m/rad, B in N·m·s/rad, θe in
+    degrees), by central differences of ``measure`` (24 measurements). With ``workers`` > 1 the
+    measurements of a :class:`WalkFeatures` run on that many local processes (the same numbers)."""
+    tables, steps = sensitivity_tables(base or nominal_impedance())
+    if workers > 1:
+        if not isinstance(measure, WalkFeatures):
+            raise ValueError(f"workers = {workers} needs a WalkFeatures measure (walks in worker processes), "
+                             f"got {measure!r}")
+        values = map_jobs(_measure_in_worker, [(measure, t) for t in tables], measure.fmu_dir, FMU_NAMES,
+                          workers)
+    else:
+        values = [measure(t) for t in tables]
+    J = np.zeros((4, 2, 4, 3))
+    for i in range(12):
+        q, j = divmod(i, 3)
+        J[:, :, q, j] = (values[2 * i] - values[2 * i + 1]) / (2 * steps[q, j])
     return J
 
 
-def estimate_sensitivity(measure: Measure, base: ImpedanceTable | None = None) -> np.ndarray:
+def estimate_sensitivity(measure: Measure, base: ImpedanceTable | None = None, workers: int = 1) -> np.ndarray:
     """Per-phase sensitivities J of shape (4, 2, 3): each phase's features to its own impedance, the
     diagonal blocks of :func:`estimate_full_sensitivity` (what the per-phase local model uses)."""
-    J = estimate_full_sensitivity(measure, base)
+    J = estimate_full_sensitivity(measure, base, workers)
     return np.array([J[p, :, p, :] for p in range(4)])
 
 
@@ -92,34 +116,56 @@ def gauss_newton_policy(J: np.ndarray, alpha: float = 0.5, scale: np.ndarray | N
     return Policy(np.array(gains))
 
 
-def walk_features(fmu_dir: Path, cycles: int = 6, walker_parameters: dict[str, float] | None = None, *,
-                  against_intact: bool = False) -> Measure:
-    """A :data:`Measure` from walks of the co-simulation: mean prosthesis features over ``cycles``
-    cycles after a warm-up, duration in percent of each cycle; ``against_intact``: the errors instead,
-    prosthesis minus its intact partner (the tuner's state)."""
-    from kneecosim.trial import GaitCycles
+@dataclass(frozen=True)
+class WalkFeatures:
+    """A :data:`Measure` from walks of the co-simulation: mean prosthesis features over ``cycles`` cycles after
+    a warm-up of 3, duration in percent of each cycle; ``against_intact``: the errors instead, prosthesis
+    minus its intact partner (the tuner's state). Plain data, so that worker processes can run it."""
 
-    def features(c) -> np.ndarray:
-        return np.column_stack([c.peak_deg, 100 * np.asarray(c.phase_duration_s) / c.duration_s])
+    fmu_dir: Path
+    cycles: int = 6
+    walker_parameters: dict[str, float] | None = None
+    against_intact: bool = False
 
-    def measure(table: ImpedanceTable) -> np.ndarray:
-        g = GaitCycles(fmu_dir, table, walker_parameters=walker_parameters)
+    def __call__(self, table: ImpedanceTable) -> np.ndarray:
+        from kneecosim.trial import GaitCycles
+
+        def features(c) -> np.ndarray:
+            return np.column_stack([c.peak_deg, 100 * np.asarray(c.phase_duration_s) / c.duration_s])
+
+        g = GaitCycles(self.fmu_dir, table, walker_parameters=self.walker_parameters)
         try:
             g.warm_up(3)
             rows = []
-            for _ in range(cycles):
+            for _ in range(self.cycles):
                 pair = g.next_cycle()
                 if pair is None:
                     continue
                 f = features(pair.prosthesis)
-                rows.append(f - features(pair.intact) if against_intact else f)
+                rows.append(f - features(pair.intact) if self.against_intact else f)
         finally:
             g.close()
         if not rows:
             raise RuntimeError("no complete prosthesis cycle in the sensitivity walk")
         return np.mean(rows, axis=0)
 
-    return measure
+
+def walk_features(fmu_dir: Path, cycles: int = 6, walker_parameters: dict[str, float] | None = None, *,
+                  against_intact: bool = False) -> WalkFeatures:
+    """The :class:`WalkFeatures` measure of ``fmu_dir``'s FMUs."""
+    return WalkFeatures(Path(fmu_dir), cycles, walker_parameters, against_intact)
+
+
+def _measure_in_worker(fmu_dir: Path, arg: tuple[WalkFeatures, ImpedanceTable]) -> np.ndarray:
+    measure, table = arg
+    return dataclasses.replace(measure, fmu_dir=fmu_dir)(table)  # the worker's snapshot of the same FMUs
+
+
+def _frozen_trial_in_worker(fmu_dir: Path, arg: tuple) -> object:
+    from kneecosim.trial import run_trial
+
+    seed, gains, config, walker_parameters = arg
+    return run_trial(fmu_dir, seed, policy=Policy(gains), config=config, walker_parameters=walker_parameters)
 
 
 def transitions(updates: pd.DataFrame, phase: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -179,7 +225,7 @@ def model_bellman_fit(updates: pd.DataFrame, J: np.ndarray, G: np.ndarray, confi
 
 def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] | None = None,
                  cycles: int = 6, rounds: int = 4, trials: int = 4, seed: int = 10_000,
-                 config: TuningConfig | None = None, progress=print) -> Policy:
+                 config: TuningConfig | None = None, progress=print, workers: int | None = None) -> Policy:
     """The training session on the subject ``walker_parameters``; saves the policy to ``out`` with its
     learning curve and the optimum it approaches.
 
@@ -189,19 +235,29 @@ def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] |
        discounted Lyapunov equation) and improved (:func:`tuner.reference.improvement_step`). The last
        improvement is the result, not the best of noisy rounds; the rounds converge to the model's
        optimum (:func:`tuner.reference.optimal_gains`), the reference of every report. docs/learning.md.
-    """
-    from kneecosim.trial import run_trial
 
+    The rounds' policies depend on the model alone, not on the trials that measure them, so the 24 walks of
+    step 1 and then every round's trials run at once on ``workers`` local processes (default: one per core);
+    the numbers are the same for any ``workers``.
+    """
     fmu_dir = Path(fmu_dir)
+    workers = workers if workers is not None else (os.cpu_count() or 1)
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers = {workers!r} must be a positive integer")
     cfg = config or TuningConfig(max_updates=60)
     frozen = dataclasses.replace(cfg, learn=False)
-    J = estimate_sensitivity(walk_features(fmu_dir, cycles, walker_parameters))
+    J = estimate_sensitivity(walk_features(fmu_dir, cycles, walker_parameters), workers=workers)
     optimum = optimal_gains(J, cfg.Rx, cfg.Ru, cfg.gamma)
-    policy = Policy.zero()
+    policies = [Policy.zero()]
+    for _ in range(rounds):
+        policies.append(Policy(improvement_step(J, policies[-1].gains, cfg.Rx, cfg.Ru, cfg.gamma)))
+    jobs = [(seed + r * trials + j, policies[r].gains, frozen, walker_parameters)
+            for r in range(rounds) for j in range(trials)]
+    measured = map_jobs(_frozen_trial_in_worker, jobs, fmu_dir, FMU_NAMES, workers)
     curve: list[TrainingRound] = []
     for r in range(rounds):
-        results = [run_trial(fmu_dir, seed + r * trials + j, policy=policy, config=frozen,
-                             walker_parameters=walker_parameters) for j in range(trials)]
+        policy = policies[r]
+        results = measured[r * trials:(r + 1) * trials]
         updates = [res.summary["updates_to_converge"] if res.summary["status"] == "converged" else cfg.max_updates
                    for res in results]
         with warnings.catch_warnings():
@@ -213,7 +269,7 @@ def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] |
         curve.append(rnd)
         if progress is not None:
             progress(rnd.line())
-        policy = Policy(improvement_step(J, policy.gains, cfg.Rx, cfg.Ru, cfg.gamma))
+    policy = policies[rounds]
     policy.save(out, training={"rounds": [dataclasses.asdict(c) for c in curve],
                                "final_distance": relative_distance(policy.gains, optimum).round(6).tolist()},
                 reference={"sensitivity": J.tolist(), "Rx": list(cfg.Rx), "Ru": list(cfg.Ru), "gamma": cfg.gamma,

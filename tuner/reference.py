@@ -3,12 +3,13 @@
 Near its operating point a phase's error evolves as ``x_{k+1} = x_k + J u_k`` (the state is an error
 and the action an impedance increment), with ``J`` the identified sensitivity of the features to the
 impedance. The tuner minimises ``Σ γ^k (xᵀ R_x x + uᵀ R_u u)``; for this model the minimiser is the
-discounted LQR gain, ``dlqr(√γ I, √γ J, R_x, R_u)`` (python-control). See docs/learning.md.
+discounted LQR gain, ``dlqr(√γ I, √γ J, R_x, R_u)``, computed here from scipy's discrete algebraic Riccati
+solver (python-control's ``dlqr`` is the tests' oracle; importing it costs seconds, a training session's tenth).
+See docs/learning.md.
 """
 
 from __future__ import annotations
 
-import control
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
@@ -24,7 +25,12 @@ def optimal_gains(J: ArrayLike, Rx: ArrayLike, Ru: ArrayLike, gamma: float) -> n
         raise ValueError(f"gamma = {gamma} must be in (0, 1]")
     Q, R = np.diag(np.asarray(Rx, dtype=float)), np.diag(np.asarray(Ru, dtype=float))
     s = np.sqrt(gamma)
-    return np.array([-np.asarray(control.dlqr(s * np.eye(2), s * Jp, Q, R)[0]) for Jp in J])
+    out = []
+    for Jp in J:
+        A, B = s * np.eye(2), s * Jp
+        P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+        out.append(-np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A))  # u = G x, dlqr's K with the sign turned
+    return np.array(out)
 
 
 def relative_distance(G: ArrayLike, G_ref: ArrayLike) -> np.ndarray:

@@ -1,0 +1,70 @@
+"""``cosim.executors.map_jobs``: jobs on local worker processes, values back in the order of their arguments, and
+the training session that uses it (its numbers do not depend on the number of workers)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kneecosim.cosim.executors import map_jobs
+
+
+def square_with_pid(fmu_dir: Path, x: int) -> tuple[int, int, bytes]:
+    return x * x, os.getpid(), (fmu_dir / "walker.fmu").read_bytes()
+
+
+def fails_on_three(fmu_dir: Path, x: int) -> int:
+    if x == 3:
+        raise ValueError("three is refused")
+    return x
+
+
+@pytest.fixture
+def fmus(tmp_path: Path) -> Path:
+    d = tmp_path / "fmus"
+    d.mkdir()
+    (d / "walker.fmu").write_bytes(b"walker bytes")
+    return d
+
+
+def test_values_come_back_in_argument_order_from_worker_processes(fmus: Path) -> None:
+    args = list(range(12))
+    out = map_jobs(square_with_pid, args, fmus, ["walker.fmu"], workers=2)
+    assert [v for v, _, _ in out] == [x * x for x in args]
+    assert {pid for _, pid, _ in out} - {os.getpid()}, "the jobs ran in this process"
+    assert {b for _, _, b in out} == {b"walker bytes"}  # the workers read a snapshot of the same FMUs
+    inline = map_jobs(square_with_pid, args, fmus, ["walker.fmu"], workers=1)
+    assert [v for v, _, _ in inline] == [v for v, _, _ in out] and {pid for _, pid, _ in inline} == {os.getpid()}
+
+
+def test_a_failed_job_is_raised_with_its_index_and_traceback(fmus: Path) -> None:
+    with pytest.raises(RuntimeError, match=r"job 3 of 5 failed:(.|\n)*ValueError: three is refused"):
+        map_jobs(fails_on_three, range(5), fmus, ["walker.fmu"], workers=2)
+
+
+@pytest.mark.parametrize("workers", [0, -1, 1.5, True])
+def test_bad_worker_counts_are_named(fmus: Path, workers) -> None:
+    with pytest.raises(ValueError, match=rf"workers = {workers!r} must be a positive integer"):
+        map_jobs(square_with_pid, [1], fmus, ["walker.fmu"], workers=workers)
+
+
+def test_parallel_sensitivity_needs_a_measure_the_workers_can_run() -> None:
+    from kneecosim.training import estimate_full_sensitivity
+
+    with pytest.raises(ValueError, match="workers = 2 needs a WalkFeatures measure"):
+        estimate_full_sensitivity(lambda table: np.zeros((4, 2)), workers=2)
+
+
+@pytest.mark.acceptance
+def test_the_training_session_is_the_same_on_one_or_two_workers(fmu_dir: Path, tmp_path: Path) -> None:
+    from kneecosim.models.subjects import training_subject
+    from kneecosim.training import train_policy
+
+    paths = [tmp_path / f"policy_{w}.json" for w in (1, 2)]
+    for w, path in zip((1, 2), paths, strict=True):
+        train_policy(fmu_dir, path, walker_parameters=training_subject(), cycles=2, rounds=1, trials=2,
+                     progress=None, workers=w)
+    assert paths[0].read_bytes() == paths[1].read_bytes()
