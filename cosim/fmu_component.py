@@ -58,9 +58,11 @@ from fmpy.fmi2 import (
 from fmpy.model_description import ModelDescription, read_model_description
 
 from kneecosim.cosim.component import ComponentError
+from kneecosim.cosim.native_loop import NativeBinding
 from kneecosim.files import mark_owned, remove_stale_folders
 from kneecosim.fmus.locations import PLATFORM, binary_entry
 
+_HOT_METHODS = ("step_io", "set_inputs", "step", "get_outputs")
 FUSED_STEP_FUNCTION = "kneecosim_step"
 """The wrapper's extra export: ``fmi2SetReal`` + ``fmi2DoStep`` + ``fmi2GetReal`` in one foreign call."""
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
@@ -593,6 +595,50 @@ class FMUComponent:
         self._t = self._time
         self._status_error("fmi2GetReal", status)
         return self._y
+
+    # -- the master's native loop ------------------------------------------------------------------
+
+    def native_binding(self) -> NativeBinding | None:
+        """The addresses the master's native loop (:mod:`kneecosim.cosim.native_loop`) steps this FMU with,
+        making the very calls :meth:`step_io` makes on the same buffers; ``None`` before :meth:`setup`,
+        after :meth:`close`, and when :meth:`step_io`, :meth:`set_inputs`, :meth:`step` or
+        :meth:`get_outputs` is replaced (on the instance or by a subclass), since the loop would bypass it."""
+        if not self._initialized or self._closed or self._slave is None:
+            return None
+        cls = type(self)
+        for name in _HOT_METHODS:
+            if name in self.__dict__ or getattr(cls, name) is not getattr(FMUComponent, name):
+                return None
+
+        def addr(obj: object) -> int:
+            return ctypes.cast(obj, ctypes.c_void_p).value or 0
+
+        return NativeBinding(
+            instance=self._c.value or 0, set_real=addr(self._set_real), do_step=addr(self._do_step),
+            get_real=addr(self._get_real), fused=addr(self._fused_step) if self._fused_step is not None else 0,
+            vr_in=ctypes.addressof(self._vr_in), n_in=self._n_in.value, u=ctypes.addressof(self._buf_in),
+            vr_out=ctypes.addressof(self._vr_out), n_out=self._n_out.value, y=ctypes.addressof(self._buf_out),
+            failed_call=ctypes.addressof(self._failed_call), allow_warnings=bool(self.allow_warnings))
+
+    @property
+    def ready(self) -> bool:
+        """Whether the FMU is set up and not closed (a native binding is valid only while it is)."""
+        return self._initialized and not self._closed
+
+    def native_stepped(self, time: float) -> None:
+        """The native loop stepped this FMU up to ``time`` [s] (what :attr:`time` reports)."""
+        self._time = time
+
+    def native_failed(self, call: int, status: int, t: float, h: float) -> None:
+        """Raise, for a step from ``t`` by ``h`` [s] the native loop made, the error :meth:`step_io` raises
+        when its ``call`` (1 ``fmi2SetReal``, 2 ``fmi2DoStep``, 3 ``fmi2GetReal``) returned ``status``."""
+        if call not in (1, 2, 3):
+            raise ValueError(f"FMU {self.name!r}: native call {call!r} is not 1, 2 or 3")
+        self._time = t + h if call == 3 else t
+        self._t = self._time
+        self._status_error(("fmi2SetReal", "fmi2DoStep", "fmi2GetReal")[call - 1], status)
+        raise ComponentError(f"FMU {self.name!r}: the native loop reported status {status} of call {call}, "
+                             "which this component accepts")
 
     # -- state -----------------------------------------------------------------------------------
 

@@ -14,13 +14,16 @@ from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
 
+from kneecosim.cosim.native_loop import END, ERROR, FULL, PENDING, STOP, NativeLoop, SlotSpec, load_native_loop
 from kneecosim.cosim.realtime import RealTimePacer
+from kneecosim.cosim.recorder import Recorder
 from kneecosim.cosim.system import System, SystemConfigError, split_signal
 
 Algorithm = Literal["gauss-seidel", "jacobi"]
 StopCondition = Callable[["Execution"], bool]
 
 _MAX_SCHEDULE = 100_000  # longest precomputed cycle of "who steps when" (lcm of the step multiples)
+_MAX_SPAN = 10_000  # most base steps in one call of the native loop (Ctrl-C is seen between calls)
 
 
 @runtime_checkable
@@ -43,6 +46,21 @@ class RunResult:
     reason: Literal["t_end", "stop"]
 
 
+@dataclass(frozen=True)
+class NativeStop:
+    """How a stop condition lets the native loop run between its calls (its ``native_stop(execution)``).
+
+    ``above``: ``(signal, level)`` pairs; ``call_after``: a component name or ``None``. The promise: after a
+    base step in which ``call_after`` did not step (any base step, for ``None``), calling the stop
+    condition has no effect and returns whether some ``signal`` exceeds its ``level`` (``value > level``,
+    false for NaN). The master then calls it only after the base steps in which ``call_after`` stepped
+    (and after any base step Python handles anyway) and tests the thresholds itself after the others, so
+    a run stops after the same base step, with the same state, as when it is called after every one."""
+
+    above: tuple[tuple[str, float], ...] = ()
+    call_after: str | None = None
+
+
 @dataclass(frozen=True, slots=True)
 class _Slot:
     """One component in the hot loop: everything resolved once to integers, views and bound methods."""
@@ -50,6 +68,7 @@ class _Slot:
     component: object
     multiple: int
     step: float
+    offset: int  # where its outputs start in the value vector
     inputs: np.ndarray | None  # indices into the value vector, one per input; None if no inputs
     gather: bool  # some input is connected, so the inputs must be gathered before every step
     buffer: np.ndarray  # where the inputs are gathered (no allocation per step)
@@ -95,6 +114,10 @@ class Execution:
     ``pacer``: a :class:`kneecosim.cosim.realtime.RealTimePacer` (or anything with ``reset()``/``wait_next()``)
     to use instead, e.g. one with an injected clock.
 
+    ``native_loop``: run the FMU-to-FMU exchange between Python's turns in C
+    (:mod:`kneecosim.cosim.native_loop`; bit-identical results, see :attr:`native_components`); ``False``
+    keeps every base step in the Python loop.
+
     The system's components, connections and constants are read once, here. One execution per trial:
     a new ``Execution(system)`` re-runs every component's ``setup``, which resets it (FMUs included).
     """
@@ -108,6 +131,7 @@ class Execution:
         parameters: Mapping[str, float] | None = None,
         real_time_factor: float | None = None,
         pacer: RealTimePacer | None = None,
+        native_loop: bool = True,
     ) -> None:
         if algorithm not in ("gauss-seidel", "jacobi"):
             raise ValueError(f"algorithm {algorithm!r} is not one of 'gauss-seidel', 'jacobi'")
@@ -130,6 +154,13 @@ class Execution:
         self._params = self._split_parameters(parameters or {})
         self._layout()
         self._observers: list[tuple[Callable[[int, float, np.ndarray], None], int]] = []
+        self._recorders: list[Recorder | None] = []  # per observer: the Recorder the native loop may fill
+        if not isinstance(native_loop, bool):
+            raise TypeError(f"native_loop {native_loop!r} must be True or False")
+        self._native_wanted = native_loop
+        self._native: NativeLoop | None | bool = None  # None: not planned yet; False: no native loop
+        self._native_slots: tuple[tuple[int, object, int, float], ...] = ()
+        self._native_cuts: tuple[tuple[int, int], ...] = ()
         self._observer_plan: tuple[int, tuple[tuple[Callable[[int, float, np.ndarray], None], ...], ...] | None] = \
             (1, ((),))  # (period, observers due after base step j: [j % period]); see _plan_observers
         self._step = 0
@@ -195,6 +226,7 @@ class Execution:
                 component=comp,
                 multiple=m.multiple,
                 step=m.multiple * self.base_step,
+                offset=lo,
                 inputs=np.array(idx, dtype=np.intp) if idx else None,
                 gather=connected,
                 buffer=buf,
@@ -268,6 +300,8 @@ class Execution:
         else:
             raise TypeError(f"observer {observer!r} has no observe() method and is not callable")
         self._observers.append((fn, n))
+        self._recorders.append(observer if type(observer) is Recorder and "observe" not in vars(observer) else None)
+        self._native = None  # re-planned with this observer at the next run
         self._plan_observers()
         if self._initialized:
             fn(self._step, self.time, self._view)
@@ -281,6 +315,97 @@ class Execution:
             if period <= _MAX_SCHEDULE else None
         )
         self._observer_plan = (period, due)
+
+    # -- the native loop ---------------------------------------------------------------------------
+
+    @property
+    def native_components(self) -> tuple[str, ...]:
+        """Names of the components the native loop steps (empty: every base step runs in Python; planned
+        at the first step after :meth:`initialize`). The others are stepped by the Python loop."""
+        plan = self._native_plan()
+        return tuple(comp.name for _, comp, _, _ in self._native_slots) if plan else ()
+
+    def _native_plan(self) -> NativeLoop | None:
+        """The native loop of the current set-up and observers (built on first use), or ``None``."""
+        plan = self._native
+        if plan is None:
+            plan = self._native = self._build_native() or False
+        elif plan and not all(comp.ready for _, comp, _, _ in self._native_slots):
+            plan = self._native = False  # closed behind the master's back: Python reports it
+        return plan or None
+
+    def _build_native(self) -> NativeLoop | None:
+        if not self._native_wanted or self._schedule is None or not self._initialized:
+            return None
+        fn = load_native_loop()
+        if fn is None:
+            return None
+        specs, natives = [], []
+        for k, s in enumerate(self._slots):
+            comp = s.component
+            bind = getattr(comp, "native_binding", None)
+            binding = bind() if callable(bind) and _step_io_of(comp) is not None else None
+            # the loop gathers into the component's own input buffer: the one the Python loop uses
+            if binding is not None and s.inputs is not None and s.buffer.ctypes.data != binding.u:
+                binding = None
+            if binding is not None:
+                natives.append((k, comp, s.multiple, s.step))
+            specs.append(SlotSpec(multiple=s.multiple, step=s.step, inputs=s.inputs, gather=s.gather,
+                                  offset=s.offset, n_out=s.out.size, binding=binding))
+        if not natives:
+            return None
+        recorders = [(rec, n) for (_, n), rec in zip(self._observers, self._recorders, strict=True) if rec]
+        due = [(n, 0) for (_, n), rec in zip(self._observers, self._recorders, strict=True) if rec is None]
+        self._native_slots = tuple(natives)
+        native = {k for k, *_ in natives}
+        cuts = []
+        for r in range(self._period):
+            active = [k for k, s in enumerate(self._slots) if r % s.multiple == 0]
+            python = [i for i, k in enumerate(active) if k not in native]
+            # Gauss-Seidel: the Python loop steps the active slots up to its last non-native one, the
+            # native loop the rest of the base step (from slot `first`) and what follows
+            cuts.append((python[-1] + 1, active[python[-1]] + 1) if python else (0, 0))
+        self._native_cuts = tuple(cuts)
+        return NativeLoop(fn, self._v, self.start_time, self.base_step, self.algorithm == "jacobi", specs,
+                          recorders, due)
+
+    def _native_for(self, stop: StopCondition | None) -> NativeLoop | None:
+        """The native loop set for a run with ``stop``, or ``None`` when that run must stay in Python
+        (pacing, a stop condition without :class:`NativeStop`, nothing the loop can step)."""
+        if self.pacer is not None:
+            return None
+        thresholds: list[tuple[int, float]] = []
+        due: list[tuple[int, int]] = []
+        if stop is not None:
+            describe = getattr(stop, "native_stop", None)
+            if not callable(describe):
+                return None
+            ns = describe(self)
+            if not isinstance(ns, NativeStop):
+                raise TypeError(f"stop condition {stop!r}: native_stop() returned {ns!r}, not a NativeStop")
+            for signal, level in ns.above:
+                thresholds.append((self.index(signal), float(level)))
+            if ns.call_after is not None:
+                m = self._multiple_of(ns.call_after)
+                due.append((m, 1 % m))  # after base step j with j % m == 0, i.e. count j + 1 ≡ 1 (mod m)
+        plan = self._native_plan()
+        if plan is not None:
+            plan.set_stop(thresholds, due)
+        return plan
+
+    def _multiple_of(self, name: str) -> int:
+        for m in self.system.members:
+            if m.name == name:
+                return m.multiple
+        raise SystemConfigError(f"NativeStop.call_after {name!r} is not a component of the system "
+                                f"(components: {[m.name for m in self.system.members]})")
+
+    def _native_stepped(self, j: int) -> None:
+        """Tell each native component the time its FMU reached after ``j`` base steps (its last step's
+        ``t + step``, computed as the Python loop computes it)."""
+        t0, h = self.start_time, self.base_step
+        for _, comp, m, step in self._native_slots:
+            comp.native_stepped(t0 + ((j - 1) // m * m) * h + step)
 
     # -- running -----------------------------------------------------------------------------------
 
@@ -302,6 +427,7 @@ class Execution:
         self._step = 0
         self._failed = None
         self._initialized = True
+        self._native = None  # the components were set up anew: bind them again
         for fn, _ in self._observers:
             fn(0, t0, self._view)
         if self.pacer is not None:
@@ -324,7 +450,11 @@ class Execution:
         return RunResult(time=self.time, steps=done, reason="stop" if stopped else "t_end")
 
     def _advance(self, n_steps: int, stop: StopCondition | None) -> tuple[int, bool]:
-        """The only stepping loop (pacing, observers and stop included). Returns (steps done, stopped)."""
+        """The only stepping loop (pacing, observers and stop included). Returns (steps done, stopped).
+
+        With a native loop (:meth:`_native_for`), each turn first hands the base steps to C, which runs
+        them until Python is due (see ``KC_*`` in ``cosim/c/native_loop.c``); the rest of this loop then
+        does exactly what it does without one, for the one base step (or its Python part) that needs it."""
         if not self._initialized:
             raise RuntimeError("Execution stepping before initialize()")
         if self._failed is not None:
@@ -336,55 +466,90 @@ class Execution:
         observers = self._observers
         jacobi = self.algorithm == "jacobi"
         pace = self.pacer.wait_next if self.pacer is not None else None
+        native = self._native_for(stop)
+        cuts = self._native_cuts
         j0 = self._step
         j = j0
         j_end = j0 + n_steps
         s = None
+        first = 0  # the native loop's first slot in its first base step (after a Python part)
         try:
             t = t0 + j * h
             while j < j_end:
-                active = schedule[j % period] if schedule is not None else \
-                    tuple(x.plan() for x in slots if j % x.multiple == 0)
-                if jacobi:
-                    for s in active:
-                        if s[0]:
-                            take(s[1], out=s[2], mode="clip")
-                    stepped = []  # a step_io's outputs (its own buffer, untouched until its next call)
-                    for s in active:
-                        gather, _, buf, set_inputs, step_fn, step, _, _, _, step_io = s
-                        if step_io is not None:
-                            stepped.append(step_io(buf if gather else None, t, step))
-                            continue
-                        if gather:
-                            set_inputs(buf)
-                        step_fn(t, step)
-                        stepped.append(None)
-                    for s, y in zip(active, stepped, strict=True):
-                        s[7][...] = s[6]() if y is None else y
-                else:
-                    for s in active:
-                        gather, idx, buf, set_inputs, step_fn, step, get_outputs, out, _, step_io = s
-                        if step_io is not None:
+                pending = False
+                if native is not None:
+                    reason, done = native.run(j, min(j_end, j + _MAX_SPAN), first)
+                    first = 0
+                    if done != j:
+                        self._native_stepped(done)
+                    j = self._step = done
+                    t = t0 + j * h
+                    if reason == END:
+                        continue
+                    if reason == STOP:
+                        return j - j0, True
+                    if reason == FULL:
+                        for rec in native.full_recorders():
+                            rec._grow()
+                        continue
+                    if reason == ERROR:
+                        k, call, status = native.failure()
+                        s = slots[k].plan()
+                        slots[k].component.native_failed(call, status, t, slots[k].step)
+                    pending = reason == PENDING  # else PYTHON_STEP: base step j has a Python component
+                if not pending:
+                    active = schedule[j % period] if schedule is not None else \
+                        tuple(x.plan() for x in slots if j % x.multiple == 0)
+                    if jacobi:
+                        for s in active:
+                            if s[0]:
+                                take(s[1], out=s[2], mode="clip")
+                        stepped = []  # a step_io's outputs (its own buffer, untouched until its next call)
+                        for s in active:
+                            gather, _, buf, set_inputs, step_fn, step, _, _, _, step_io = s
+                            if step_io is not None:
+                                stepped.append(step_io(buf if gather else None, t, step))
+                                continue
+                            if gather:
+                                set_inputs(buf)
+                            step_fn(t, step)
+                            stepped.append(None)
+                        for s, y in zip(active, stepped, strict=True):
+                            s[7][...] = s[6]() if y is None else y
+                    else:
+                        cut = None
+                        if native is not None:  # the Python part of a base step the native loop finishes
+                            cut, first = cuts[j % period]
+                            active = active[:cut]
+                        for s in active:
+                            gather, idx, buf, set_inputs, step_fn, step, get_outputs, out, _, step_io = s
+                            if step_io is not None:
+                                if gather:
+                                    take(idx, out=buf, mode="clip")
+                                    out[...] = step_io(buf, t, step)
+                                else:
+                                    out[...] = step_io(None, t, step)
+                                continue
                             if gather:
                                 take(idx, out=buf, mode="clip")
-                                out[...] = step_io(buf, t, step)
-                            else:
-                                out[...] = step_io(None, t, step)
+                                set_inputs(buf)
+                            step_fn(t, step)
+                            out[...] = get_outputs()
+                        if cut is not None:
+                            s = None
                             continue
-                        if gather:
-                            take(idx, out=buf, mode="clip")
-                            set_inputs(buf)
-                        step_fn(t, step)
-                        out[...] = get_outputs()
-                s = None
-                j += 1
-                self._step = j
-                t = t0 + j * h
+                    s = None
+                    j += 1
+                    self._step = j
+                    t = t0 + j * h
                 # observers may be added during a run (from an observer): the plan is read every step
                 obs_period, due = self._observer_plan
                 for fn in (due[j % obs_period] if due is not None else
                            tuple(fn for fn, every in observers if j % every == 0)):
                     fn(j, t, view)
+                if native is not None and self._native is None:  # an observer was added: plan anew
+                    native = self._native_for(stop)
+                    cuts = self._native_cuts
                 if pace is not None:
                     pace()
                 if stop is not None and stop(self):
@@ -397,8 +562,23 @@ class Execution:
         return j - j0, False
 
 
-def signal_above(execution: Execution, signal: str, threshold: float) -> StopCondition:
+class SignalAbove:
+    """A stop condition true once ``signal`` exceeds ``threshold`` (made by :func:`signal_above`); the
+    native loop tests it itself (:class:`NativeStop`)."""
+
+    def __init__(self, execution: Execution, signal: str, threshold: float) -> None:
+        self.signal = signal
+        self.threshold = float(threshold)
+        self._i = execution.index(signal)
+        self._values = execution.values
+
+    def __call__(self, _execution: Execution) -> bool:
+        return bool(self._values[self._i] > self.threshold)
+
+    def native_stop(self, _execution: Execution) -> NativeStop:
+        return NativeStop(above=((self.signal, self.threshold),))
+
+
+def signal_above(execution: Execution, signal: str, threshold: float) -> SignalAbove:
     """A stop condition true once ``signal`` exceeds ``threshold`` (e.g. ``"walker.fallen"``, 0.5)."""
-    i = execution.index(signal)
-    values = execution.values
-    return lambda _ex: bool(values[i] > threshold)
+    return SignalAbove(execution, signal, threshold)

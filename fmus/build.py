@@ -84,19 +84,49 @@ def compiler_version(compiler: str = COMPILER) -> str:
 
 
 def compile_shared_library(
-    sources: Sequence[Path], output: Path, include_dirs: Sequence[Path] = (), *, compiler: str = COMPILER
+    sources: Sequence[Path], output: Path, include_dirs: Sequence[Path] = (), *, compiler: str = COMPILER,
+    extra_flags: Sequence[str] = (),
 ) -> None:
-    """Compile C ``sources`` into the shared library ``output``; :class:`FMUBuildError` with cc's stderr on failure."""
+    """Compile C ``sources`` into the shared library ``output`` (:data:`CFLAGS`, then ``extra_flags``);
+    :class:`FMUBuildError` with cc's stderr on failure."""
     exe = shutil.which(compiler)
     if exe is None:
         raise FMUBuildError(f"C compiler {compiler!r} not found on PATH; install gcc or clang as 'cc'")
-    cmd = [exe, *CFLAGS, *(f"-I{d}" for d in include_dirs), "-o", str(output), *map(str, sources), *LIBS]
+    cmd = [exe, *CFLAGS, *extra_flags, *(f"-I{d}" for d in include_dirs), "-o", str(output), *map(str, sources),
+           *LIBS]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         raise FMUBuildError(
             f"compiling {', '.join(Path(s).name for s in sources)} failed (exit {proc.returncode}).\n"
             f"command: {' '.join(cmd)}\ncompiler output:\n{proc.stderr.strip()}"
         )
+
+
+def build_shared_library(name: str, sources: Sequence[Path], out_dir: Path, *,
+                         extra_flags: Sequence[str] = ()) -> Path:
+    """``out_dir/<name>-<key>.so`` compiled from the C ``sources`` (no FMU: a helper library such as the
+    master's native loop), unless it is already there: ``key`` is a SHA-256 over the sources' names and
+    contents, the compiler's identity and the flags, so a changed input gives a new file and an unchanged
+    one is never recompiled. A lock serializes concurrent builds; the file appears atomically."""
+    h = hashlib.sha256()
+    for src in sources:
+        data = Path(src).read_bytes()
+        h.update(f"source/{Path(src).name}:{len(data)}:".encode())
+        h.update(data)
+    for label, text in (("compiler", compiler_version()), ("flags", " ".join((*CFLAGS, *extra_flags, *LIBS)))):
+        h.update(f"{label}:{len(text)}:{text}".encode())
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    lib = out_dir / f"{name}-{h.hexdigest()[:20]}.so"
+    if lib.is_file():
+        return lib
+    with _lock(out_dir, name):
+        if not lib.is_file():
+            with tempfile.TemporaryDirectory(prefix=f"kc_build_{name}_", dir=out_dir) as tmp:
+                tmp_lib = Path(tmp) / lib.name
+                compile_shared_library(list(sources), tmp_lib, extra_flags=extra_flags)
+                tmp_lib.replace(lib)  # same folder: atomic, a concurrent loader sees all or nothing
+    return lib
 
 
 def _wrapper_files() -> list[tuple[str, bytes]]:

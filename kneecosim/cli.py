@@ -14,11 +14,14 @@ from kneecosim.tuner.gait_events import DEFAULT_THRESHOLD_N
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
+    from kneecosim.cosim.native_loop import build_native_loop
     from kneecosim.fmu_models import build_fmus
 
     paths = build_fmus(Path(args.out), args.model or None)
     for name, path in paths.items():
         print(f"{name}: {path}")
+    # the master's inner loop in C (cached by a hash of its inputs, like the FMUs)
+    print(f"native loop: {build_native_loop()}")
     return 0
 
 
