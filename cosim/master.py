@@ -48,7 +48,8 @@ class RunResult:
 
 @dataclass(frozen=True)
 class NativeStop:
-    """How a stop condition lets the native loop run between its calls (its ``native_stop(execution)``).
+    """How a stop condition lets the native loop run between its calls (its ``native_stop(execution)``,
+    asked at the start of every run; ``None`` there: call it after every base step, in Python).
 
     ``above``: ``(signal, level)`` pairs; ``call_after``: a component name or ``None``. The promise: after a
     base step in which ``call_after`` did not step (any base step, for ``None``), calling the stop
@@ -381,8 +382,10 @@ class Execution:
             if not callable(describe):
                 return None
             ns = describe(self)
+            if ns is None:  # it must be called after every base step (this run)
+                return None
             if not isinstance(ns, NativeStop):
-                raise TypeError(f"stop condition {stop!r}: native_stop() returned {ns!r}, not a NativeStop")
+                raise TypeError(f"stop condition {stop!r}: native_stop() returned {ns!r}, not a NativeStop or None")
             for signal, level in ns.above:
                 thresholds.append((self.index(signal), float(level)))
             if ns.call_after is not None:

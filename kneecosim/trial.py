@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from kneecosim.cosim.component import ComponentError
-from kneecosim.cosim.master import Execution
+from kneecosim.cosim.master import Execution, NativeStop
 from kneecosim.cosim.recorder import Recorder
 from kneecosim.first_last import per_update_means
 from kneecosim.models.phases import PHASES
@@ -97,6 +97,46 @@ class IntactMeasurement(Protocol):
         ...
 
 
+class HeelStrikeStop:
+    """The stop condition of :func:`kneecosim.walk.walk` and of :class:`GaitCycles`: true after ``cycles``
+    complete prosthesis gait cycles (the first heel strike, SWE → STF of ``controller.phase``, ends the
+    start-up swing; cycles count between strikes; ``cycles=0``: at the first heel strike), once the walker
+    has fallen, or (``hardware``) once the actuator adapter has faulted.
+
+    Signal names are resolved once, here; each call reads two or three entries of the live value vector.
+    The phase changes only when the controller steps (100 Hz), so the master's native loop need call this
+    only then and test the fall and the fault itself at every base step (:meth:`native_stop`)."""
+
+    def __init__(self, execution: Execution, controller: ProsthesisController, cycles: int, *,
+                 hardware: bool = False) -> None:
+        self.controller = controller
+        self.cycles = cycles
+        self.strikes = 0
+        """Prosthesis heel strikes seen so far."""
+        self._last_phase = int(controller.phase)
+        self._values = execution.values
+        self._fallen = execution.index("walker.fallen")
+        self._faulted = execution.index("actuator.hil_faulted") if hardware else None
+
+    def __call__(self, _execution: Execution) -> bool:
+        ph = self.controller.phase
+        if ph == 0 and self._last_phase == 3:
+            self.strikes += 1
+        self._last_phase = ph
+        v = self._values
+        faulted = self._faulted is not None and v[self._faulted] > 0.5
+        return bool(self.strikes > self.cycles or v[self._fallen] > 0.5 or faulted)
+
+    def native_stop(self, _execution: Execution) -> NativeStop | None:
+        """Between the controller's steps a call changes nothing and is true only through the fall (or
+        fault) signal; ``None`` (call after every base step) once the cycles are done, since then it is true
+        whatever the signals."""
+        if self.strikes > self.cycles:
+            return None
+        above = (("walker.fallen", 0.5),) + ((("actuator.hil_faulted", 0.5),) if self._faulted is not None else ())
+        return NativeStop(above=above, call_after=self.controller.name)
+
+
 class WalkerFell(RuntimeError):
     """The walker's ``fallen`` output turned 1."""
 
@@ -148,7 +188,6 @@ class GaitCycles:
             self.execution.add_observer(self.recorder)
             self.max_cycle_s = max_cycle_s
             self._strikes: list[float] = []
-            self._last_phase = int(self.controller.phase)
             self.execution.initialize()
             self._check_hardware()
         except BaseException:
@@ -161,12 +200,6 @@ class GaitCycles:
         """Complete prosthesis gait cycles so far (heel strike to heel strike)."""
         return max(0, len(self._strikes) - 1)
 
-    def _strike(self, ex: Execution) -> bool:
-        ph = self.controller.phase
-        struck = ph == 0 and self._last_phase == 3
-        self._last_phase = ph
-        return struck or ex.value("walker.fallen") > 0.5 or (self.hardware and ex.value("actuator.hil_faulted") > 0.5)
-
     def _check_hardware(self) -> None:
         """Raise :class:`HardwareFault` with the adapter's reason once the hardware actuator has faulted."""
         if self.hardware:
@@ -176,7 +209,8 @@ class GaitCycles:
 
     def _run_to_strike(self) -> float:
         t_limit = self.execution.time + self.max_cycle_s
-        self.execution.run_until(t_limit, stop=self._strike)
+        self.execution.run_until(t_limit, stop=HeelStrikeStop(self.execution, self.controller, 0,
+                                                              hardware=self.hardware))
         self._check_hardware()
         if self.execution.value("walker.fallen") > 0.5:
             raise WalkerFell(f"the walker fell at t = {self.execution.time:.3f} s")

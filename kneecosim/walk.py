@@ -19,7 +19,7 @@ from kneecosim.cosim.recorder import Recorder
 from kneecosim.files import save_figure, write_json_atomic, write_parquet_atomic
 from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import BASE_STEP, CONTROLLER_STEP, build_prosthesis_system
-from kneecosim.trial import knee_cycles, record_strides
+from kneecosim.trial import HeelStrikeStop, knee_cycles, record_strides
 from kneecosim.tuner.features import pair_cycles
 from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
 from kneecosim.tuner.gait_events import DEFAULT_THRESHOLD_N, MEASURES, UNITS, stride_near
@@ -152,34 +152,6 @@ def symmetry_lines(gait: pd.DataFrame) -> list[str]:
         lines.append(f"  {m:12s} {p:8.3f} {i:8.3f} {cells[0]:>15s} {cells[1]:>17s} {cells[2]:>17s}"
                      f"   [{UNITS[m]}]")
     return lines
-
-
-class HeelStrikeStop:
-    """The stop condition of :func:`walk`: true after ``cycles`` complete prosthesis gait cycles (the
-    first heel strike, SWE → STF of ``controller.phase``, ends the start-up swing; cycles count between
-    strikes), once the walker has fallen, or (``hardware``) once the actuator adapter has faulted.
-
-    Signal names are resolved once, here; each call reads two or three entries of the live value vector."""
-
-    def __init__(self, execution: Execution, controller: ProsthesisController, cycles: int, *,
-                 hardware: bool = False) -> None:
-        self.controller = controller
-        self.cycles = cycles
-        self.strikes = 0
-        """Prosthesis heel strikes seen so far."""
-        self._last_phase = int(controller.phase)
-        self._values = execution.values
-        self._fallen = execution.index("walker.fallen")
-        self._faulted = execution.index("actuator.hil_faulted") if hardware else None
-
-    def __call__(self, _execution: Execution) -> bool:
-        ph = self.controller.phase
-        if ph == 0 and self._last_phase == 3:
-            self.strikes += 1
-        self._last_phase = ph
-        v = self._values
-        faulted = self._faulted is not None and v[self._faulted] > 0.5
-        return bool(self.strikes > self.cycles or v[self._fallen] > 0.5 or faulted)
 
 
 def walker_mass(walker_parameters: dict[str, float] | None = None) -> float:
