@@ -14,7 +14,18 @@ from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
 
-from kneecosim.cosim.native_loop import END, ERROR, FULL, PENDING, STOP, NativeLoop, SlotSpec, load_native_loop
+from kneecosim.cosim.native_loop import (
+    END,
+    ERROR,
+    FULL,
+    NATIVE_LOOP_ENV,
+    PENDING,
+    STOP,
+    NativeLoop,
+    SlotSpec,
+    load_native_loop,
+    native_loop_default,
+)
 from kneecosim.cosim.realtime import RealTimePacer
 from kneecosim.cosim.recorder import Recorder
 from kneecosim.cosim.system import System, SystemConfigError, split_signal
@@ -97,12 +108,20 @@ _Plan = tuple[bool, "np.ndarray | None", np.ndarray, Callable[[np.ndarray], None
 def _step_io_of(comp: object) -> StepIO | None:
     """``comp.step_io`` if it has one and it is equivalent to the three methods: not when any of
     ``set_inputs``/``step``/``get_outputs`` is replaced on the instance (a wrapper that logs or checks the
-    calls, as tests and benchmarks do), since ``step_io`` would bypass it."""
+    calls, as tests and benchmarks do) or overridden by a subclass, since ``step_io`` would bypass it."""
     fn = getattr(comp, "step_io", None)
     if not callable(fn):
         return None
     own = getattr(comp, "__dict__", {})
     if any(name in own for name in ("set_inputs", "step", "get_outputs")):
+        return None
+    # nor when a subclass overrides one of them below the class that defines step_io
+    mro = type(comp).__mro__
+
+    def depth(name: str) -> int:
+        return next((i for i, k in enumerate(mro) if name in vars(k)), len(mro))
+
+    if any(depth(name) < depth("step_io") for name in ("set_inputs", "step", "get_outputs")):
         return None
     return fn
 
@@ -117,7 +136,8 @@ class Execution:
 
     ``native_loop``: run the FMU-to-FMU exchange between Python's turns in C
     (:mod:`kneecosim.cosim.native_loop`; bit-identical results, see :attr:`native_components`); ``False``
-    keeps every base step in the Python loop.
+    keeps every base step in the Python loop; ``None``: on, unless the environment variable
+    ``KNEECOSIM_NATIVE_LOOP`` is ``0`` (for whole programs, e.g. a batch, run the Python loop).
 
     The system's components, connections and constants are read once, here. One execution per trial:
     a new ``Execution(system)`` re-runs every component's ``setup``, which resets it (FMUs included).
@@ -132,7 +152,7 @@ class Execution:
         parameters: Mapping[str, float] | None = None,
         real_time_factor: float | None = None,
         pacer: RealTimePacer | None = None,
-        native_loop: bool = True,
+        native_loop: bool | None = None,
     ) -> None:
         if algorithm not in ("gauss-seidel", "jacobi"):
             raise ValueError(f"algorithm {algorithm!r} is not one of 'gauss-seidel', 'jacobi'")
@@ -156,8 +176,11 @@ class Execution:
         self._layout()
         self._observers: list[tuple[Callable[[int, float, np.ndarray], None], int]] = []
         self._recorders: list[Recorder | None] = []  # per observer: the Recorder the native loop may fill
+        if native_loop is None:
+            native_loop = native_loop_default()
         if not isinstance(native_loop, bool):
-            raise TypeError(f"native_loop {native_loop!r} must be True or False")
+            raise TypeError(f"native_loop {native_loop!r} must be True, False or None (the default: "
+                            f"on unless ${NATIVE_LOOP_ENV} is 0)")
         self._native_wanted = native_loop
         self._native: NativeLoop | None | bool = None  # None: not planned yet; False: no native loop
         self._native_slots: tuple[tuple[int, object, int, float], ...] = ()
@@ -403,12 +426,16 @@ class Execution:
         raise SystemConfigError(f"NativeStop.call_after {name!r} is not a component of the system "
                                 f"(components: {[m.name for m in self.system.members]})")
 
-    def _native_stepped(self, j: int) -> None:
+    def _native_stepped(self, j: int, failed: int | None = None) -> None:
         """Tell each native component the time its FMU reached after ``j`` base steps (its last step's
-        ``t + step``, computed as the Python loop computes it)."""
+        ``t + step``, computed as the Python loop computes it); ``failed``: the slot that failed in base
+        step ``j``, after the slots before it had stepped."""
         t0, h = self.start_time, self.base_step
-        for _, comp, m, step in self._native_slots:
-            comp.native_stepped(t0 + ((j - 1) // m * m) * h + step)
+        for k, comp, m, step in self._native_slots:
+            if failed is not None and k < failed and j % m == 0:
+                comp.native_stepped(t0 + j * h + step)
+            elif j > 0:
+                comp.native_stepped(t0 + ((j - 1) // m * m) * h + step)
 
     # -- running -----------------------------------------------------------------------------------
 
@@ -482,7 +509,8 @@ class Execution:
                 pending = False
                 if native is not None:
                     reason, done = native.run(j, min(j_end, j + _MAX_SPAN), first)
-                    first = 0
+                    if reason != FULL or done != j:  # FULL before anything of the first step: resume it there
+                        first = 0
                     if done != j:
                         self._native_stepped(done)
                     j = self._step = done
@@ -497,6 +525,7 @@ class Execution:
                         continue
                     if reason == ERROR:
                         k, call, status = native.failure()
+                        self._native_stepped(j, failed=k)
                         s = slots[k].plan()
                         slots[k].component.native_failed(call, status, t, slots[k].step)
                     pending = reason == PENDING  # else PYTHON_STEP: base step j has a Python component

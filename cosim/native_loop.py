@@ -31,6 +31,8 @@ SOURCE = Path(__file__).resolve().parent / "c" / "native_loop.c"
 LIBRARY_NAME = "kneecosim_native_loop"
 # t0 + j·h must round as Python rounds it (no fused multiply-add), so that times are bit-identical
 EXTRA_FLAGS = ("-ffp-contract=off",)
+NATIVE_LOOP_ENV = "KNEECOSIM_NATIVE_LOOP"
+"""Environment variable: ``0`` makes executions run the Python loop unless told otherwise."""
 NATIVE_DIR_ENV = "KNEECOSIM_NATIVE_DIR"
 """Environment variable naming the folder of the compiled loop (default: the user's cache folder)."""
 
@@ -91,6 +93,11 @@ class NativeBinding:
     y: int
     failed_call: int
     allow_warnings: bool
+
+
+def native_loop_default() -> bool:
+    """Whether an execution uses the native loop when not told: yes, unless ``$KNEECOSIM_NATIVE_LOOP`` is ``0``."""
+    return os.environ.get(NATIVE_LOOP_ENV, "1").strip() != "0"
 
 
 def native_loop_dir() -> Path:

@@ -100,7 +100,7 @@ enum {
     KC_PYTHON_STEP = 1, /* base step `step` has a component this loop cannot drive: not started */
     KC_PENDING = 2,     /* base step step-1 was stepped; its observers and stop condition are Python's */
     KC_STOP = 3,        /* a threshold stop condition fired after base step step-1 (rows recorded) */
-    KC_FULL = 4,        /* a recorder due after base step `step` is full: not started */
+    KC_FULL = 4,        /* a recorder due after base step `step` is full: nothing of it done (from `first`) */
     KC_ERROR = 5        /* an FMI call failed in base step `step` (not finished) */
 };
 
