@@ -38,7 +38,9 @@ disturbed), the three loops alternating within each repetition.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import math
+import os
 import statistics
 import time
 from pathlib import Path
@@ -49,14 +51,17 @@ from fmpy.fmi2 import FMU2Slave
 
 from kneecosim.cosim.fmu_component import FMUComponent
 from kneecosim.cosim.master import Execution
+from kneecosim.cosim.native_loop import NATIVE_LOOP_ENV, native_loop_dir
 from kneecosim.cosim.python_component import FunctionComponent
 from kneecosim.cosim.recorder import Recorder
 from kneecosim.cosim.system import System
+from kneecosim.fmus.build import build_shared_library
 from kneecosim.prosthesis_system import BASE_STEP, CONTROLLER_STEP, build_prosthesis_system
 from kneecosim.tuner.fsm import ProsthesisController
 from kneecosim.walk import RECORDED, HeelStrikeStop
 
 H = 0.001
+REPLAY_SOURCE = Path(__file__).resolve().parent / "c" / "fmu_replay.c"
 INPUTS = {"torque_command": 10.0, "knee_angle": 0.4, "knee_velocity": 0.5}
 
 
@@ -149,82 +154,188 @@ def prosthesis_system(fmu_dir: Path) -> tuple[System, ProsthesisController]:
     return build_prosthesis_system(fmu_dir, controller), controller
 
 
-def time_execution(fmu_dir: Path, duration: float, execution: type[Execution] = Execution,
+def time_execution(fmu_dir: Path, duration: float, native: bool,
                    taped: bool = False) -> tuple[float, int, dict[str, np.ndarray], dict[str, list[Step]]]:
     """One run as :func:`kneecosim.walk.walk` does it (recorder of :data:`kneecosim.walk.RECORDED`
-    at every base step, its heel-strike/fall stop condition). Returns the wall time of ``run_until`` [s], the base
-    steps, every component's final outputs and (``taped``) each component's steps."""
+    at every base step, its heel-strike/fall stop condition), in the native loop or the Python loop.
+    Returns the wall time of ``run_until`` [s], the base steps, every component's final outputs and
+    (``taped``) each component's steps (taped components are stepped by the Python loop)."""
     system, controller = prosthesis_system(fmu_dir)
     tapes = {m.name: tape(m.component) for m in system.members} if taped else {}
     with system:
-        ex = execution(system)
+        ex = Execution(system, native_loop=native)
         ex.add_observer(Recorder(RECORDED, capacity=round(duration / BASE_STEP) + 2))
         ex.initialize()
         stop = HeelStrikeStop(ex, controller, cycles=10**6)
         t0 = time.perf_counter()
         r = ex.run_until(duration, stop=stop)
         wall = time.perf_counter() - t0
+        if native and not taped and ex.native_components != FMU_NAMES:
+            raise SystemExit(f"the native loop steps {ex.native_components}, not {FMU_NAMES}")
         final = {m.name: np.array(m.component.get_outputs()) for m in system.members}
     return wall, r.steps, final, tapes
 
 
+def _interleaved(members: dict, tapes: dict[str, list[Step]], names: tuple[str, ...]) -> list[tuple]:
+    """(t, name, u, h) of every taped step of ``names``, in the order the execution made them."""
+    calls = [(t, name, u, h) for name in names for t, h, u in tapes[name]]
+    calls.sort(key=lambda x: x[0])  # stable: same-time steps keep the order of ``names``
+    return calls
+
+
 def replay(fmu_dir: Path, tapes: dict[str, list[Step]], names: tuple[str, ...]) -> tuple[float, dict[str, np.ndarray]]:
-    """Fresh instances of the components ``names`` stepped alone through their tapes, interleaved base step
-    by base step as in the execution: wall time [s] and their final outputs."""
+    """Fresh instances of the components ``names`` stepped alone through their tapes from Python, interleaved
+    base step by base step as in the execution: wall time [s] and their final outputs."""
     system, _ = prosthesis_system(fmu_dir)
     with system:
         members = {m.name: m for m in system.members}
         for name in names:
             members[name].component.setup(0.0, dict(members[name].parameters))
-        # (t, step_io, u, h) in the order the execution stepped them; an FMU's step_io (one foreign call,
-        # as the master steps it), else the three methods
-        calls = []
+        # an FMU's step_io (one foreign call, as the master steps it), else the three methods
+        fns = {}
         for name in names:
             c = members[name].component
-            step_io = getattr(c, "step_io", None) or (lambda u, t, h, c=c: (c.set_inputs(u), c.step(t, h),
-                                                                           c.get_outputs())[2])
-            calls += [(t, k, step_io, u, h) for k, (t, h, u) in enumerate(tapes[name])]
-        calls.sort(key=lambda x: x[0])  # stable: same-time steps keep the order of ``names``
+            fns[name] = getattr(c, "step_io", None) or (lambda u, t, h, c=c: (c.set_inputs(u), c.step(t, h),
+                                                                             c.get_outputs())[2])
+        calls = [(t, fns[name], u, h) for t, name, u, h in _interleaved(members, tapes, names)]
         t0 = time.perf_counter()
-        for t, _k, step_io, u, h in calls:
+        for t, step_io, u, h in calls:
             step_io(u, t, h)
         wall = time.perf_counter() - t0
         final = {name: np.array(members[name].component.get_outputs()) for name in names}
     return wall, final
 
 
-def realistic(fmu_dir: Path, duration: float, repeats: int, execution: type[Execution] = Execution) -> dict[str, float]:
-    """Part 2: best-of-``repeats`` per-base-step times [s] of the execution, the FMUs alone and the Python
-    components alone, on the same work (checked bit-identical)."""
-    _, steps, final, tapes = time_execution(fmu_dir, duration, execution, taped=True)
-    best = {"execution": math.inf, "fmus": math.inf, "python": math.inf}
+class _Fmu(ctypes.Structure):
+    _fields_ = [("instance", ctypes.c_void_p), ("fused", ctypes.c_void_p), ("vr_in", ctypes.c_void_p),
+                ("n_in", ctypes.c_int64), ("u", ctypes.c_void_p), ("vr_out", ctypes.c_void_p),
+                ("n_out", ctypes.c_int64), ("y", ctypes.c_void_p), ("failed_call", ctypes.c_void_p)]
+
+
+def _replay_function() -> ctypes._CFuncPtr:
+    lib = ctypes.CDLL(str(build_shared_library("fmu_replay", [REPLAY_SOURCE], native_loop_dir())))
+    fn = lib.kc_replay
+    fn.restype = ctypes.c_int64
+    return fn
+
+
+def replay_in_c(fmu_dir: Path, tapes: dict[str, list[Step]]) -> tuple[float, dict[str, np.ndarray]]:
+    """The FMUs' C floor: fresh instances of the two FMUs stepped through their tapes by a plain C loop
+    (``benchmarks/c/fmu_replay.c``: copy the inputs, one ``kneecosim_step`` per step, nothing else):
+    wall time [s] and their final outputs."""
+    system, _ = prosthesis_system(fmu_dir)
+    with system:
+        members = {m.name: m for m in system.members}
+        table = (_Fmu * len(FMU_NAMES))()
+        for k, name in enumerate(FMU_NAMES):
+            c = members[name].component
+            c.setup(0.0, dict(members[name].parameters))
+            b = c.native_binding()
+            if b is None or not b.fused:
+                raise SystemExit(f"{name}: no kneecosim_step to replay in C")
+            table[k] = _Fmu(b.instance, b.fused, b.vr_in, b.n_in, b.u, b.vr_out, b.n_out, b.y, b.failed_call)
+        calls = _interleaved(members, tapes, FMU_NAMES)
+        stride = max(len(members[n].component.inputs) for n in FMU_NAMES)
+        which = np.array([FMU_NAMES.index(name) for _, name, _, _ in calls], dtype=np.int64)
+        t = np.array([c[0] for c in calls])
+        h = np.array([c[3] for c in calls])
+        u = np.zeros((len(calls), stride))
+        for k, (_, _, uk, _) in enumerate(calls):
+            u[k, :uk.size] = uk
+        fn = _replay_function()
+        ptr = ctypes.c_void_p
+        t0 = time.perf_counter()
+        failed = fn(table, ctypes.c_int64(len(calls)), ptr(which.ctypes.data), ptr(t.ctypes.data),
+                    ptr(h.ctypes.data), ptr(u.ctypes.data), ctypes.c_int64(stride))
+        wall = time.perf_counter() - t0
+        if failed:
+            raise SystemExit(f"the C replay failed at call {failed - 1}")
+        final = {name: np.array(members[name].component.get_outputs()) for name in FMU_NAMES}
+    return wall, final
+
+
+def realistic(fmu_dir: Path, duration: float, repeats: int) -> dict[str, float]:
+    """Part 2: best-of-``repeats`` per-base-step times [s] of the execution (Python loop and native loop),
+    the FMUs alone (from Python and in C) and the Python components alone, on the same work (checked
+    bit-identical)."""
+    _, steps, final, tapes = time_execution(fmu_dir, duration, native=False, taped=True)
+    keys = ("python loop", "native loop", "fmus", "fmus in C", "python")
+    best = dict.fromkeys(keys, math.inf)
     for _ in range(repeats):
-        wall, n, final_again, _ = time_execution(fmu_dir, duration, execution)
-        if n != steps or any(not np.array_equal(final[k], final_again[k]) for k in final):
-            raise SystemExit("the execution is not reproducible")
-        best["execution"] = min(best["execution"], wall / steps)
-        for key, names in (("fmus", FMU_NAMES), ("python", PYTHON_NAMES)):
-            wall, out = replay(fmu_dir, tapes, names)
+        for key, native in (("python loop", False), ("native loop", True)):
+            wall, n, final_again, _ = time_execution(fmu_dir, duration, native)
+            if n != steps or any(not np.array_equal(final[k], final_again[k]) for k in final):
+                raise SystemExit(f"the execution ({key}) does not reproduce the taped run")
+            best[key] = min(best[key], wall / steps)
+        for key, names in (("fmus", FMU_NAMES), ("python", PYTHON_NAMES), ("fmus in C", FMU_NAMES)):
+            wall, out = replay(fmu_dir, tapes, names) if key != "fmus in C" else replay_in_c(fmu_dir, tapes)
             bad = [k for k in names if not np.array_equal(out[k], final[k])]
             if bad:
-                raise SystemExit(f"replaying {bad} alone does not reproduce the execution's outputs")
+                raise SystemExit(f"replaying {bad} alone ({key}) does not reproduce the execution's outputs")
             best[key] = min(best[key], wall / steps)
     best["steps"] = steps
     return best
 
 
-def report_realistic(t: dict[str, float], duration: float, repeats: int) -> None:
+def report_realistic(t: dict[str, float], repeats: int) -> None:
     us = {k: v * 1e6 for k, v in t.items() if k != "steps"}
-    overhead = us["execution"] - us["fmus"] - us["python"]
+    floor = us["fmus in C"]
     print(f"prosthesis system (controller and intact_phase at {1 / CONTROLLER_STEP:g} Hz, actuator and walker "
-          f"FMUs, recorder of {len(RECORDED)} signals at every step), {t['steps']} base steps of "
-          f"{BASE_STEP * 1e3:g} ms, best of {repeats}")
-    ratio = us["execution"] / us["fmus"]
-    print(f"  Execution.run_until     : {us['execution']:7.2f} us/step   = {ratio:.2f} x the FMUs")
-    print(f"  the two FMUs alone      : {us['fmus']:7.2f} us/step   (step_io, the execution's inputs replayed)")
-    print(f"  the Python controllers  : {us['python']:7.2f} us/step   (their own steps, replayed)")
-    print(f"  master overhead         : {overhead:7.2f} us/step   = {overhead / us['fmus']:.2f} x the FMUs' own cost "
-          "(data flow, schedule, recorder, stop)")
+          f"FMUs, recorder of {len(RECORDED)} signals at every step, heel-strike stop), {t['steps']} base steps "
+          f"of {BASE_STEP * 1e3:g} ms, best of {repeats}")
+    for key, what in (("python loop", "Execution, Python loop (before)"), ("native loop", "Execution, native loop")):
+        print(f"  {what:34s}: {us[key]:7.2f} us/step   = {us[key] / floor:.2f} x the FMUs' C")
+    verdict = "met" if us["native loop"] <= 1.5 * floor else "NOT met"
+    print(f"  {'native / Python loop':34s}: {us['native loop'] / us['python loop']:.2f}   "
+          f"(target: native <= 1.5 x the FMUs' C: {verdict})")
+    print(f"  {'the two FMUs in C (replayed)':34s}: {floor:7.2f} us/step   (the floor: one kneecosim_step "
+          "each, from a C loop)")
+    print(f"  {'the two FMUs from Python (step_io)':34s}: {us['fmus']:7.2f} us/step   = {us['fmus'] / floor:.2f} x "
+          "(one ctypes call each)")
+    print(f"  {'the Python controllers':34s}: {us['python']:7.2f} us/step   (their own steps, replayed)")
+
+
+def env_cycles(fmu_dir: Path, native: bool, updates: int) -> tuple[float, int, int]:
+    """The Gymnasium environment stepped ``updates`` times with a zero action after its reset: wall time
+    of the steps [s], the gait cycles and base steps they ran."""
+    from kneecosim.env import TuningEnv
+
+    os.environ[NATIVE_LOOP_ENV] = "1" if native else "0"  # the env's executions read it when made
+    env = TuningEnv(fmu_dir)
+    try:
+        env.reset(seed=7)
+        c0, j0 = env._cycles.cycles, env._cycles.execution.step_count
+        t0 = time.perf_counter()
+        for _ in range(updates):
+            _, _, terminated, truncated, _ = env.step(np.zeros((4, 3)))
+            if terminated or truncated:
+                break
+        wall = time.perf_counter() - t0
+        return wall, env._cycles.cycles - c0, env._cycles.execution.step_count - j0
+    finally:
+        env.close()
+        os.environ.pop(NATIVE_LOOP_ENV, None)
+
+
+def report_env(fmu_dir: Path, updates: int, repeats: int, floor_s: float) -> None:
+    """Part 3: the environment's gait cycles per second, Python loop against native loop, and the C floor
+    (the cycles per second if only the FMUs' C ran: ``floor_s`` per base step)."""
+    best = {False: 0.0, True: 0.0}
+    per_cycle = 0.0
+    for _ in range(repeats):
+        for native in (False, True):
+            wall, cycles, steps = env_cycles(fmu_dir, native, updates)
+            best[native] = max(best[native], cycles / wall)
+            per_cycle = steps / cycles
+    floor = 1.0 / (floor_s * per_cycle)
+    print(f"Gymnasium environment (kneecosim/Tuning-v0), {updates} updates of one gait cycle "
+          f"(~{per_cycle:.0f} base steps each), best of {repeats}, one process")
+    print(f"  Python loop (before)   : {best[False]:7.1f} gait cycles/s")
+    ok = best[True] >= 150 and best[True] >= 0.7 * floor
+    print(f"  native loop            : {best[True]:7.1f} gait cycles/s   = {best[True] / best[False]:.2f} x the "
+          f"Python loop, {best[True] / floor:.2f} x the C floor (target >= 150/s and >= 0.7 x: "
+          f"{'met' if ok else 'NOT met'})")
+    print(f"  C floor (FMUs' C only) : {floor:7.1f} gait cycles/s")
 
 
 def main() -> None:
@@ -232,6 +343,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20000, help="steps per repetition (default 20000)")
     ap.add_argument("--repeats", type=int, default=5, help="repetitions (default 5)")
     ap.add_argument("--duration", type=float, default=3.0, help="simulated time of part 2 [s] (default 3)")
+    ap.add_argument("--updates", type=int, default=30, help="environment steps of part 3 (default 30)")
     args = ap.parse_args()
 
     from kneecosim.fmu_models import build_fmus
@@ -279,7 +391,9 @@ def main() -> None:
     fused.close()
     system.close()
 
-    report_realistic(realistic(fmu_dir, args.duration, args.repeats), args.duration, args.repeats)
+    t = realistic(fmu_dir, args.duration, args.repeats)
+    report_realistic(t, args.repeats)
+    report_env(fmu_dir, args.updates, args.repeats, t["fmus in C"])
 
 
 if __name__ == "__main__":

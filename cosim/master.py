@@ -387,11 +387,14 @@ class Execution:
             active = [k for k, s in enumerate(self._slots) if r % s.multiple == 0]
             python = [i for i, k in enumerate(active) if k not in native]
             # Gauss-Seidel: the Python loop steps the active slots up to its last non-native one, the
-            # native loop the rest of the base step (from slot `first`) and what follows
+            # native loop the rest of the base step (from slot `first`) and what follows; (0, 0): no
+            # Python part (under Jacobi a base step with one runs wholly in Python)
             cuts.append((python[-1] + 1, active[python[-1]] + 1) if python else (0, 0))
         self._native_cuts = tuple(cuts)
+        # without Python observers, what makes Python due is a stop condition: the loop records the row
+        # of that base step itself (the observers come before the stop condition in either loop)
         return NativeLoop(fn, self._v, self.start_time, self.base_step, self.algorithm == "jacobi", specs,
-                          recorders, due)
+                          recorders, due, record_pending=not due)
 
     def _native_for(self, stop: StopCondition | None) -> NativeLoop | None:
         """The native loop set for a run with ``stop``, or ``None`` when that run must stay in Python
@@ -503,11 +506,14 @@ class Execution:
         j_end = j0 + n_steps
         s = None
         first = 0  # the native loop's first slot in its first base step (after a Python part)
+        if native is not None:
+            native.push_rows()
         try:
             t = t0 + j * h
             while j < j_end:
                 pending = False
-                if native is not None:
+                # a base step with a Python part starts with it (the native loop would return at once)
+                if native is not None and (first or not cuts[j % period][0]):
                     reason, done = native.run(j, min(j_end, j + _MAX_SPAN), first)
                     if reason != FULL or done != j:  # FULL before anything of the first step: resume it there
                         first = 0
@@ -517,11 +523,13 @@ class Execution:
                     t = t0 + j * h
                     if reason == END:
                         continue
+                    native.pull_rows()  # Python code runs next (or the caller's, after a stop)
                     if reason == STOP:
                         return j - j0, True
                     if reason == FULL:
                         for rec in native.full_recorders():
                             rec._grow()
+                        native.push_rows()
                         continue
                     if reason == ERROR:
                         k, call, status = native.failure()
@@ -574,14 +582,21 @@ class Execution:
                     j += 1
                     self._step = j
                     t = t0 + j * h
-                # observers may be added during a run (from an observer): the plan is read every step
-                obs_period, due = self._observer_plan
-                for fn in (due[j % obs_period] if due is not None else
-                           tuple(fn for fn, every in observers if j % every == 0)):
-                    fn(j, t, view)
-                if native is not None and self._native is None:  # an observer was added: plan anew
-                    native = self._native_for(stop)
-                    cuts = self._native_cuts
+                if not (pending and native.record_pending):  # (else no observer is Python's: rows recorded)
+                    if native is not None:
+                        native.pull_rows()  # (a Python step after a span that ended: the rows are the loop's)
+                    # observers may be added during a run (from an observer): the plan is read every step
+                    obs_period, due = self._observer_plan
+                    for fn in (due[j % obs_period] if due is not None else
+                               tuple(fn for fn, every in observers if j % every == 0)):
+                        fn(j, t, view)
+                    if native is not None:
+                        if self._native is None:  # an observer was added: plan anew
+                            native.pull_rows()
+                            native = self._native_for(stop)
+                            cuts = self._native_cuts
+                        if native is not None:
+                            native.push_rows()
                 if pace is not None:
                     pace()
                 if stop is not None and stop(self):
@@ -591,6 +606,9 @@ class Execution:
             where = f"component {s[8].component.name!r}" if s is not None else "an observer or the stop condition"
             e.add_note(f"in {where} during base step {j} (t = {t0 + j * h:.9g} s)")
             raise
+        finally:
+            if native is not None:
+                native.pull_rows()
         return j - j0, False
 
 

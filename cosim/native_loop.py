@@ -70,7 +70,8 @@ class _Due(ctypes.Structure):
 class _Loop(ctypes.Structure):
     _fields_ = [("v", _p), ("t0", _f64), ("h", _f64), ("jacobi", _i64), ("n_slots", _i64), ("slots", _p),
                 ("n_records", _i64), ("records", _p), ("n_thresholds", _i64), ("thresholds", _p),
-                ("n_due", _i64), ("due", _p), ("step", _i64), ("reason", _i64), ("failed_slot", _i64),
+                ("n_due", _i64), ("due", _p), ("record_pending", _i64), ("j_end", _i64), ("first", _i64),
+                ("step", _i64), ("reason", _i64), ("failed_slot", _i64),
                 ("failed_call", _i64), ("failed_status", _i64)]
 
 
@@ -136,8 +137,7 @@ def load_native_loop() -> ctypes._CFuncPtr | None:
                 raise RuntimeError(f"structure {struct.__name__} is {ctypes.sizeof(struct)} bytes here and "
                                    f"{sizes(k)} in {SOURCE.name}")
         fn = lib.kneecosim_loop_run
-        fn.restype = ctypes.c_int
-        fn.argtypes = [ctypes.POINTER(_Loop), _i64, _i64]
+        fn.restype = ctypes.c_int  # no argtypes: the one argument is always a ready byref (no conversion)
     except Exception as exc:  # the Python loop gives the same results, only slower
         _log.warning("the master's native loop is unavailable (%s); executions use the Python loop", exc)
         fn = None
@@ -169,11 +169,15 @@ class NativeLoop:
 
     ``v``: the execution's value vector (float64, contiguous); ``t0``, ``h`` [s]; ``recorders``:
     ``(recorder, every)`` whose rows the loop appends; ``due``: ``(period, residue)`` pairs: Python
-    is due after base step ``j`` when ``(j + 1) % period == residue``."""
+    is due after base step ``j`` when ``(j + 1) % period == residue``; ``record_pending``: the loop also
+    appends the rows of such a base step (there is no Python observer to see the step before them).
+
+    During a run the loop's row counts are the recorders' own: :meth:`pull_rows` hands them to the
+    recorders before Python code looks at them, :meth:`push_rows` back after Python changed them."""
 
     def __init__(self, fn: ctypes._CFuncPtr, v: np.ndarray, t0: float, h: float, jacobi: bool,
                  slots: Sequence[SlotSpec], recorders: Sequence[tuple[Recorder, int]],
-                 due: Sequence[tuple[int, int]]) -> None:
+                 due: Sequence[tuple[int, int]], record_pending: bool) -> None:
         if not (v.dtype == np.float64 and v.flags.c_contiguous):
             raise ValueError("NativeLoop: the value vector must be a contiguous float64 array")
         self._fn = fn
@@ -206,7 +210,8 @@ class NativeLoop:
                      slots=ctypes.addressof(self._slots), n_records=len(recorders),
                      records=ctypes.addressof(self._records), n_thresholds=0,
                      thresholds=ctypes.addressof(self._thresholds), n_due=len(due),
-                     due=ctypes.addressof(self._due))
+                     due=ctypes.addressof(self._due), record_pending=int(record_pending))
+        self.record_pending = record_pending
         self._loop = loop
         self._loop_ref = ctypes.byref(loop)
         self._base_due = len(due)
@@ -223,21 +228,25 @@ class NativeLoop:
 
     def run(self, j: int, j_end: int, first: int) -> tuple[int, int]:
         """Run base steps from ``j`` (its slots from ``first`` on) up to ``j_end`` or an earlier return:
-        ``(reason, base steps done)``; the recorders' row counts are brought up to date."""
+        ``(reason, base steps done)``."""
         L = self._loop
-        L.step = j
-        recs = self._records
-        for k, (rec, _) in enumerate(self._recorders):
-            cr = recs[k]
+        L.step, L.j_end, L.first = j, j_end, first
+        reason = self._fn(self._loop_ref)
+        return reason, L.step
+
+    def push_rows(self) -> None:
+        """The recorders' buffers and row counts to the loop (after Python recorded, grew or cleared)."""
+        for cr, (rec, _), k in zip(self._records, self._recorders, range(len(self._recorders)), strict=False):
             held = self._record_arrays[k]
             if held[0] is not rec._time or held[1] is not rec._data:  # a new recording or a grown buffer
                 self._record_arrays[k] = (rec._time, rec._data)
                 cr.time, cr.data, cr.capacity = _address(rec._time), _address(rec._data), rec._capacity
             cr.rows = rec._n
-        reason = self._fn(self._loop_ref, j_end, first)
-        for k, (rec, _) in enumerate(self._recorders):
-            rec._n = recs[k].rows
-        return reason, L.step
+
+    def pull_rows(self) -> None:
+        """The loop's row counts to the recorders (before Python looks at them)."""
+        for cr, (rec, _) in zip(self._records, self._recorders, strict=False):
+            rec._n = cr.rows
 
     def full_recorders(self) -> list[Recorder]:
         """The recorders due after the next base step that have no room left (after a ``FULL`` return)."""

@@ -22,6 +22,7 @@ import pandas as pd
 import pytest
 from fmu_test_models import blowup_spec, decay_spec, oscillator_spec
 
+import kneecosim.cosim.master as master
 import kneecosim.fmus.build as fb
 from kneecosim.cosim.component import ComponentError, SystemConfigError
 from kneecosim.cosim.fmu_component import FMUComponent
@@ -144,6 +145,17 @@ def test_a_multi_rate_system_runs_bit_identically_in_the_native_loop(fmus, order
     assert len(got.tables[0]) == ref.steps + 1 and len(got.tables[1]) == ref.steps // 7 + 1  # grown, decimated
     held = got.tables[1]["osc3.F"].to_numpy()
     assert np.all(held == 2.5)
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+def test_spans_cut_short_give_the_same_results(fmus, algorithm, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The loop hands back every 3 base steps (as it does every _MAX_SPAN for Ctrl-C), so spans end between
+    Python's base steps and before them."""
+    ref = run_toy(fmus, "python-middle", algorithm, native=False)
+    monkeypatch.setattr(master, "_MAX_SPAN", 3)
+    got = run_toy(fmus, "python-middle", algorithm, native=True)
+    assert got.native
+    assert_identical(ref, got)
 
 
 def test_a_threshold_stop_in_the_native_loop_stops_after_the_first_base_step_above_the_level(fmus) -> None:

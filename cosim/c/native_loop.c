@@ -87,6 +87,11 @@ typedef struct {
     Threshold *thresholds;
     int64_t n_due;
     Due *due;
+    int64_t record_pending; /* record the rows of a base step after which Python is due before returning
+                               (there are no Python observers: what is due is a stop condition) */
+    /* in */
+    int64_t j_end;          /* the span ends before base step j_end */
+    int64_t first;          /* the first base step starts at this slot (the Python loop did the ones before) */
     /* in/out */
     int64_t step;           /* base steps done (j of the next base step) */
     int64_t reason;         /* out: KC_* */
@@ -98,7 +103,8 @@ typedef struct {
 enum {
     KC_END = 0,         /* step == the end of the span */
     KC_PYTHON_STEP = 1, /* base step `step` has a component this loop cannot drive: not started */
-    KC_PENDING = 2,     /* base step step-1 was stepped; its observers and stop condition are Python's */
+    KC_PENDING = 2,     /* base step step-1 was stepped; its observers (unless record_pending: its rows are
+                           recorded) and stop condition are Python's */
     KC_STOP = 3,        /* a threshold stop condition fired after base step step-1 (rows recorded) */
     KC_FULL = 4,        /* a recorder due after base step `step` is full: nothing of it done (from `first`) */
     KC_ERROR = 5        /* an FMI call failed in base step `step` (not finished) */
@@ -156,11 +162,25 @@ static int fail(Loop *L, int64_t k, int call, int status) {
     return KC_ERROR;
 }
 
-/* Run base steps from L->step until j_end (exclusive) or an earlier return (see KC_*). The first base
- * step starts at slot `first` (the Python loop has stepped the slots before it: Gauss-Seidel only). */
-KC_EXPORT int kneecosim_loop_run(Loop *L, int64_t j_end, int64_t first) {
+static void record(Loop *L, int64_t count) {
+    const double t_after = L->t0 + (double)count * L->h;
+    for (int64_t r = 0; r < L->n_records; ++r) {
+        Record *rec = &L->records[r];
+        if (count % rec->every) continue;
+        double *row = rec->data + rec->rows * rec->n_signals;
+        rec->time[rec->rows] = t_after;
+        for (int64_t i = 0; i < rec->n_signals; ++i) row[i] = L->v[rec->index[i]];
+        rec->rows += 1;
+    }
+}
+
+/* Run base steps from L->step until L->j_end (exclusive) or an earlier return (see KC_*). The first base
+ * step starts at slot L->first (the Python loop has stepped the slots before it: Gauss-Seidel only). */
+KC_EXPORT int kneecosim_loop_run(Loop *L) {
     double *v = L->v;
     const double t0 = L->t0, h = L->h;
+    const int64_t j_end = L->j_end;
+    int64_t first = L->first;
     int64_t j = L->step;
     while (j < j_end) {
         const double t = t0 + (double)j * h;
@@ -219,21 +239,12 @@ KC_EXPORT int kneecosim_loop_run(Loop *L, int64_t j_end, int64_t first) {
         L->step = j;
         for (int64_t d = 0; d < L->n_due; ++d) {
             if (count % L->due[d].period == L->due[d].residue) {
+                if (L->record_pending) record(L, count);
                 L->reason = KC_PENDING;
                 return KC_PENDING;
             }
         }
-        {
-            const double t_after = t0 + (double)count * h;
-            for (int64_t r = 0; r < L->n_records; ++r) {
-                Record *rec = &L->records[r];
-                if (count % rec->every) continue;
-                double *row = rec->data + rec->rows * rec->n_signals;
-                rec->time[rec->rows] = t_after;
-                for (int64_t i = 0; i < rec->n_signals; ++i) row[i] = v[rec->index[i]];
-                rec->rows += 1;
-            }
-        }
+        record(L, count);
         for (int64_t k = 0; k < L->n_thresholds; ++k) {
             if (v[L->thresholds[k].index] > L->thresholds[k].level) {
                 L->reason = KC_STOP;
