@@ -126,8 +126,9 @@ def problem() -> Problem:
 # ------------------------------------------------------------------------------------------- the FMU side
 
 
-def fmu_cosim(path: Path, pb: Problem, knee: np.ndarray) -> tuple[np.ndarray, float]:
-    """(a) walker.fmu through the master: q (N + 1, C) at every step, and the wall time [s] of the run."""
+def fmu_cosim(path: Path, pb: Problem, knee: np.ndarray, native: bool = True) -> tuple[np.ndarray, float]:
+    """(a) walker.fmu through the master: q (N + 1, C) at every step, and the wall time [s] of the run.
+    ``native``: the master's native loop steps the walker (else its Python loop, as before it existed)."""
     n = knee.size
     system = System(base_step=H)
     # The source steps first (Gauss-Seidel), so the walker's step from t_k gets knee[k].
@@ -136,7 +137,7 @@ def fmu_cosim(path: Path, pb: Problem, knee: np.ndarray) -> tuple[np.ndarray, fl
     system.add(FMUComponent(path, "walker"), parameters=pb.fmu_parameters)
     system.connect("prosthesis.torque -> walker.prosthesis_knee_torque")
     try:
-        ex = Execution(system)
+        ex = Execution(system, native_loop=native)
         rec = Recorder([f"walker.{c}" for c in pb.coordinate_names], capacity=n + 1)
         ex.add_observer(rec)
         ex.initialize()
@@ -252,8 +253,8 @@ def main(argv: list[str] | None = None) -> int:
     knee = torque_sequence(n)
     held = float(knee[0])  # (b)'s constant torque [N·m]
     cands = list(CANDIDATE_ACCURACIES)
-    wall: dict[str, list[float]] = {k: [] for k in ("cosim", "fast", "fast3", "fmu_call", "restarted", "one_call",
-                                                    "constant")}
+    wall: dict[str, list[float]] = {k: [] for k in ("cosim", "cosim_python", "fast", "fast3", "fmu_call",
+                                                    "restarted", "one_call", "constant")}
     wall |= {f"stepped {a:g}": [] for a in cands}
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
@@ -261,6 +262,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"repetition {r + 1} of {args.repeats} ...", flush=True)
             q_cosim, w = fmu_cosim(path, pb, knee)
             wall["cosim"].append(w)
+            q_python, w = fmu_cosim(path, pb, knee, native=False)
+            if not np.array_equal(q_python, q_cosim):
+                raise SystemExit("the master's native loop and its Python loop disagree")
+            wall["cosim_python"].append(w)
             q_fast, w = fmu_fast_path(path, pb, knee)
             if not np.array_equal(q_fast, q_cosim):
                 raise SystemExit("the FMU's fast path alone and the master disagree")
@@ -298,9 +303,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"(a) co-simulation, the knee torque sequence held per {H * 1e3:g} ms. Errors: largest |dq| over the "
           f"run at the {H * 1e3:g} ms samples against OpenSim stepped at accuracy {REFERENCE_ACCURACY:g}")
     print(_line("walker.fmu in an Execution (source -> walker, recorder)", t["cosim"], err_fmu))
+    print(_line("  the same in the master's Python loop (before)", t["cosim_python"], err_fmu))
     print(_line("walker.fmu fast path alone (no Execution)", t["fast"], err_fmu))
     print(_line("  the same with three FMI calls per step", t["fast3"], err_fmu))
-    print(f"  per 1 ms step: Execution {t['cosim'] / n * 1e6:.2f} us, fast path {t['fast'] / n * 1e6:.2f} us "
+    print(f"  per 1 ms step: Execution {t['cosim'] / n * 1e6:.2f} us (Python loop "
+          f"{t['cosim_python'] / n * 1e6:.2f} us), fast path {t['fast'] / n * 1e6:.2f} us "
           f"(three calls {t['fast3'] / n * 1e6:.2f} us), the C of one long doStep {t['fmu_call'] / n * 1e6:.2f} us")
     for a in cands:
         os_t = t[f"stepped {a:g}"]
@@ -311,8 +318,10 @@ def main(argv: list[str] | None = None) -> int:
                 errors(pb, q_restarted, ref_q), f"   ratio {t['restarted'] / t['cosim']:5.1f}x"))
     ratio, ratio_fast = t[f"stepped {matched:g}"] / t["cosim"], t[f"stepped {matched:g}"] / t["fast"]
     verdict = "met" if ratio >= 50 else "NOT met"
+    ratio_python = t[f"stepped {matched:g}"] / t["cosim_python"]
     print(f"  => at the matched accuracy {matched:g} the co-simulation with walker.fmu is {ratio:.0f}x faster "
-          f"than OpenSim (target >= 50x: {verdict}); the FMU's fast path alone is {ratio_fast:.0f}x faster")
+          f"than OpenSim (target >= 50x: {verdict}; {ratio_python:.0f}x in the master's Python loop); the FMU's "
+          f"fast path alone is {ratio_fast:.0f}x faster")
 
     e_call, e_const = errors(pb, q_call, ref_const), errors(pb, q_const, ref_const)
     print(f"(b) one long call each, the knee torque held at {held:g} N.m. Errors at {args.duration:g} s against "

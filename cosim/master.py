@@ -423,9 +423,9 @@ class Execution:
         return plan
 
     def _multiple_of(self, name: str) -> int:
-        for m in self.system.members:
-            if m.name == name:
-                return m.multiple
+        for s in self._slots:
+            if s.component.name == name:
+                return s.multiple
         raise SystemConfigError(f"NativeStop.call_after {name!r} is not a component of the system "
                                 f"(components: {[m.name for m in self.system.members]})")
 

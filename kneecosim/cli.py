@@ -216,7 +216,8 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("build", help="build the FMUs (cached by a hash of their inputs) and print their paths")
+    p = sub.add_parser("build", help="build the FMUs and the master's native loop (cached by a hash of their "
+                                     "inputs) and print their paths")
     p.add_argument("--out", default=str(DEFAULT_FMU_DIR), help="folder for the FMUs (default: %(default)s)")
     p.add_argument("--model", action="append", help="build only this model (repeatable; default: all)")
     p.set_defaults(func=_cmd_build)
