@@ -1,8 +1,9 @@
 """The co-simulation master: a fixed-step, multi-rate execution of a :class:`kneecosim.cosim.system.System`
 (Gauss-Seidel or Jacobi), with observers, stop conditions and optional real-time pacing.
 
-What each component sees when (the time grid, the data flow, initialisation, observers):
-``docs/architecture.md``, "The master's stepping".
+What each component sees when (the time grid, the data flow, initialisation, observers), and the native
+loop that runs the FMU-to-FMU exchange between Python's turns in C (:mod:`kneecosim.cosim.native_loop`,
+bit-identical to this module's Python loop): ``docs/architecture.md``, "The master's stepping".
 """
 
 from __future__ import annotations

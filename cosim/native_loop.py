@@ -206,6 +206,7 @@ class NativeLoop:
             cr.index, cr.n_signals, cr.every = _address(idx) if idx.size else None, idx.size, every
         self._due = (_Due * max(len(due), 1))(*[_Due(p, r) for p, r in due])
         self._thresholds = (_Threshold * 1)()
+        self._stop_key: tuple[tuple, tuple] = ((), ())
         loop = _Loop(v=_address(v), t0=t0, h=h, jacobi=int(jacobi), n_slots=len(slots),
                      slots=ctypes.addressof(self._slots), n_records=len(recorders),
                      records=ctypes.addressof(self._records), n_thresholds=0,
@@ -219,6 +220,10 @@ class NativeLoop:
     def set_stop(self, thresholds: Sequence[tuple[int, float]], due: Sequence[tuple[int, int]] = ()) -> None:
         """The run's threshold stops (stop once ``v[index] > level``) and its extra Python-due pairs
         (a stop condition's Python check), replacing the previous run's."""
+        key = (tuple(thresholds), tuple(due))
+        if key == self._stop_key:  # the same as the last run's (e.g. Execution.step() after step())
+            return
+        self._stop_key = key
         self._thresholds = (_Threshold * max(len(thresholds), 1))(*[_Threshold(i, lv) for i, lv in thresholds])
         base = list(self._due)[: self._base_due]
         self._due = (_Due * max(len(base) + len(due), 1))(*base, *[_Due(p, r) for p, r in due])
