@@ -23,12 +23,12 @@ from kneecosim.cosim.native_loop import (
     PENDING,
     STOP,
     NativeLoop,
+    RecorderBuffers,
     SlotSpec,
     load_native_loop,
     native_loop_default,
 )
 from kneecosim.cosim.realtime import RealTimePacer
-from kneecosim.cosim.recorder import Recorder
 from kneecosim.cosim.system import System, SystemConfigError, split_signal
 
 Algorithm = Literal["gauss-seidel", "jacobi"]
@@ -176,7 +176,7 @@ class Execution:
         self._params = self._split_parameters(parameters or {})
         self._layout()
         self._observers: list[tuple[Callable[[int, float, np.ndarray], None], int]] = []
-        self._recorders: list[Recorder | None] = []  # per observer: the Recorder the native loop may fill
+        self._recorders: list[RecorderBuffers | None] = []  # per observer: the recorder the native loop fills
         if native_loop is None:
             native_loop = native_loop_default()
         if not isinstance(native_loop, bool):
@@ -325,7 +325,8 @@ class Execution:
         else:
             raise TypeError(f"observer {observer!r} has no observe() method and is not callable")
         self._observers.append((fn, n))
-        self._recorders.append(observer if type(observer) is Recorder and "observe" not in vars(observer) else None)
+        native = getattr(observer, "native_recorder", None)  # a Recorder whose rows the loop may append
+        self._recorders.append(observer if callable(native) and native() else None)
         self._native = None  # re-planned with this observer at the next run
         self._plan_observers()
         if self._initialized:

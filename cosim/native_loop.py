@@ -20,12 +20,9 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from kneecosim.cosim.recorder import Recorder
 
 SOURCE = Path(__file__).resolve().parent / "c" / "native_loop.c"
 LIBRARY_NAME = "kneecosim_native_loop"
@@ -145,6 +142,19 @@ def load_native_loop() -> ctypes._CFuncPtr | None:
     return fn
 
 
+class RecorderBuffers(Protocol):
+    """What the loop reads and writes of a :class:`kneecosim.cosim.recorder.Recorder`: its signals' indices,
+    its preallocated sample times [s] and rows, their capacity and the rows filled."""
+
+    _idx: np.ndarray
+    _time: np.ndarray
+    _data: np.ndarray
+    _capacity: int
+    _n: int
+
+    def _grow(self) -> None: ...
+
+
 def _address(a: np.ndarray) -> int:
     return a.ctypes.data
 
@@ -176,7 +186,7 @@ class NativeLoop:
     recorders before Python code looks at them, :meth:`push_rows` back after Python changed them."""
 
     def __init__(self, fn: ctypes._CFuncPtr, v: np.ndarray, t0: float, h: float, jacobi: bool,
-                 slots: Sequence[SlotSpec], recorders: Sequence[tuple[Recorder, int]],
+                 slots: Sequence[SlotSpec], recorders: Sequence[tuple[RecorderBuffers, int]],
                  due: Sequence[tuple[int, int]], record_pending: bool) -> None:
         if not (v.dtype == np.float64 and v.flags.c_contiguous):
             raise ValueError("NativeLoop: the value vector must be a contiguous float64 array")
@@ -253,7 +263,7 @@ class NativeLoop:
         for cr, (rec, _) in zip(self._records, self._recorders, strict=False):
             rec._n = cr.rows
 
-    def full_recorders(self) -> list[Recorder]:
+    def full_recorders(self) -> list[RecorderBuffers]:
         """The recorders due after the next base step that have no room left (after a ``FULL`` return)."""
         j = self._loop.step
         return [rec for rec, every in self._recorders if (j + 1) % every == 0 and rec._n >= rec._capacity]

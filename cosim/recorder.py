@@ -64,6 +64,11 @@ class Recorder:
         self._data = np.empty((self._capacity, len(self.signals)))
         self._n = 0
 
+    def native_recorder(self) -> bool:
+        """Whether the master's native loop may append this recorder's rows itself, as :meth:`observe`
+        would (not for a subclass or an instance whose ``observe`` is replaced: it would be bypassed)."""
+        return type(self) is Recorder and "observe" not in vars(self)
+
     def observe(self, step: int, t: float, values: np.ndarray) -> None:
         """Append one row (step 0 means the execution was (re)initialised: start a new recording)."""
         n = 0 if step == 0 else self._n
