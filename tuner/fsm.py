@@ -182,6 +182,9 @@ class ProsthesisController:
             log.warning("prosthesis impedance clipped to its bounds: %s", "; ".join(bad))
             table = table.clipped(self.bounds)
         self._table = table.values.copy()
+        # the rows as Python floats for the tick: float arithmetic is numpy's float64 arithmetic bit for bit
+        # (IEEE doubles, no fused operations), at a fraction of the cost of arithmetic on numpy scalars
+        self._rows = tuple(tuple(float(x) for x in row) for row in self._table)
         return table
 
     def reset(self) -> None:
@@ -205,15 +208,16 @@ class ProsthesisController:
         self._u[:] = values
 
     def step(self, t: float, h: float) -> None:
-        theta, omega, load = self._u
+        theta, omega, load = self._u.tolist()  # Python floats (see set_impedance)
         ph = self.phase
         if leaves(ph, omega, load, self.thresholds, self.t_phase >= self.thresholds.t_min_phase):
             self.phase, self.t_phase = NEXT_PHASE[ph], 0.0
         self.t_phase += h
-        k, b, theta_e = self._table[self.phase]
-        self._y[0] = -(k * (theta - theta_e) + b * omega)
+        k, b, theta_e = self._rows[self.phase]
+        torque = -(k * (theta - theta_e) + b * omega)
         if self.compensation is not None:
-            self._y[0] += self.compensation.torque(theta, omega, h)
+            torque += self.compensation.torque(theta, omega, h)
+        self._y[0] = torque
         self._y[1] = self.phase
 
     def get_outputs(self) -> np.ndarray:
