@@ -594,7 +594,6 @@ class Execution:
                         fn(j, t, view)
                     if native is not None:
                         if self._native is None:  # an observer was added: plan anew
-                            native.pull_rows()
                             native = self._native_for(stop)
                             cuts = self._native_cuts
                         if native is not None:

@@ -258,6 +258,44 @@ def test_a_tuning_trial_is_bit_identical_in_the_native_loop(fmu_dir: Path, monke
         assert np.array_equal(a["knee_l_deg"], b["knee_l_deg"])
 
 
+def test_an_observer_added_during_a_run_and_a_recorder_cleared_between_runs(fmus) -> None:
+    """From an observer, at base step 104, a recorder and a Python observer are added (the loop is planned
+    anew); between two runs the first recorder is cleared and the execution re-initialised."""
+    def run(native: bool) -> list[object]:
+        system = toy_system(fmus, "python-first")
+        with system:
+            ex = Execution(system, native_loop=native)
+            first, late = Recorder(capacity=2), Recorder(["osc1.position", "decay.level"], decimation=3)
+            seen: list[tuple[int, float]] = []
+
+            def adder(j: int, _t: float, _v: np.ndarray) -> None:
+                if j == 104:
+                    ex.add_observer(late)
+                    ex.add_observer(lambda j, t, v: seen.append((j, float(v[0]))), every=11)
+
+            ex.add_observer(first)
+            ex.add_observer(adder, every=8)
+            ex.initialize()
+            out: list[object] = [ex.run_until(0.3), first.to_dataframe(), late.to_dataframe(), ex.native_components]
+            first.clear()
+            out += [ex.run_until(0.35), first.to_dataframe()]
+            ex.initialize()
+            out += [ex.run_until(0.05), first.to_dataframe(), list(seen), ex.values.copy()]
+            return out
+
+    ref, got = run(False), run(True)
+    assert ref[3] == () and got[3]
+    for a, b in zip(ref, got, strict=True):
+        if isinstance(a, pd.DataFrame):
+            assert a.equals(b) and len(a) > 0
+        elif isinstance(a, np.ndarray):
+            assert np.array_equal(a, b)
+        elif a != ref[3]:
+            assert a == b
+    # the late recorder: at once when added (step 104), then after every base step that is a multiple of 3
+    assert len(got[2]) == 1 + len(range(105, 301, 3)) and len(got[5]) == 50 and len(got[7]) == 51
+
+
 # ------------------------------------------------------------------------------------------ the Python path
 
 
