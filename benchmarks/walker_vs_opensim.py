@@ -35,10 +35,12 @@ figure is the median over the repetitions.
 Where the time goes (measured on the team's loaded 2-core machine): OpenSim ~0.5 ms per 1 ms step at any
 accuracy up to 1e-4 (one ``realizeAcceleration`` of this model is ~60 µs, and each ``integrate`` call
 restarts the Runge-Kutta-Merson step); the FMU a few µs of C per 1 ms step (5 substeps) plus one foreign
-call through ctypes (``kneecosim_step``; the three standard FMI calls cost about 0.7 µs more); an
-Execution adds about 1.5–2.5 µs per step on top of the FMUs (``benchmarks/master_overhead.py``), so the
-rest of the gap to the fast path is the Python torque source and the recorder. Timings vary with the
-load of a shared machine: compare the ratios of one run.
+call through ctypes (``kneecosim_step``; the three standard FMI calls cost about 0.7 µs more). The
+Execution is timed in the master's native loop (the walker and the recorder stepped in C) and, for
+comparison, in its Python loop (checked equal); the torque source is a Python component that steps every
+millisecond (as OpenSim's controls are set from Python every step), so every base step still has a
+Python part: that source and the hand-over to C are most of the gap to the fast path. Timings vary with
+the load of a shared machine: compare the ratios of one run.
 """
 
 from __future__ import annotations
