@@ -22,6 +22,7 @@ from kneecosim.cosim.native_loop import (
     NATIVE_LOOP_ENV,
     PENDING,
     STOP,
+    NativeBinding,
     NativeLoop,
     RecorderBuffers,
     SlotSpec,
@@ -184,7 +185,8 @@ class Execution:
                             f"on unless ${NATIVE_LOOP_ENV} is 0)")
         self._native_wanted = native_loop
         self._native: NativeLoop | None | bool = None  # None: not planned yet; False: no native loop
-        self._native_slots: tuple[tuple[int, object, int, float], ...] = ()
+        self._native_slots: tuple[tuple[int, object, int, float], ...] = ()  # (slot, component, multiple, step)
+        self._native_clocks: tuple[tuple[int, object, int, float], ...] = ()  # those that keep a time
         self._native_cuts: tuple[tuple[int, int], ...] = ()
         self._observer_plan: tuple[int, tuple[tuple[Callable[[int, float, np.ndarray], None], ...], ...] | None] = \
             (1, ((),))  # (period, observers due after base step j: [j % period]); see _plan_observers
@@ -356,7 +358,7 @@ class Execution:
         plan = self._native
         if plan is None:
             plan = self._native = self._build_native() or False
-        elif plan and not all(comp.ready for _, comp, _, _ in self._native_slots):
+        elif plan and not all(getattr(comp, "ready", True) for _, comp, _, _ in self._native_slots):
             plan = self._native = False  # closed behind the master's back: Python reports it
         return plan or None
 
@@ -369,10 +371,14 @@ class Execution:
         specs, natives = [], []
         for k, s in enumerate(self._slots):
             comp = s.component
+            # the component says whether (and how) the loop may step it as it steps itself
             bind = getattr(comp, "native_binding", None)
-            binding = bind() if callable(bind) and _step_io_of(comp) is not None else None
+            binding = bind() if callable(bind) else None
+            if binding is not None and binding.n_out != s.out.size:
+                raise SystemConfigError(f"component {comp.name!r}: its native binding has {binding.n_out} "
+                                        f"outputs, the component {s.out.size}")
             # the loop gathers into the component's own input buffer: the one the Python loop uses
-            if binding is not None and s.inputs is not None and s.buffer.ctypes.data != binding.u:
+            if isinstance(binding, NativeBinding) and s.inputs is not None and s.buffer.ctypes.data != binding.u:
                 binding = None
             if binding is not None:
                 natives.append((k, comp, s.multiple, s.step))
@@ -383,6 +389,7 @@ class Execution:
         recorders = [(rec, n) for (_, n), rec in zip(self._observers, self._recorders, strict=True) if rec]
         due = [(n, 0) for (_, n), rec in zip(self._observers, self._recorders, strict=True) if rec is None]
         self._native_slots = tuple(natives)
+        self._native_clocks = tuple(n for n in natives if hasattr(n[1], "native_stepped"))  # FMUs keep a time
         native = {k for k, *_ in natives}
         cuts = []
         for r in range(self._period):
@@ -436,7 +443,7 @@ class Execution:
         ``t + step``, computed as the Python loop computes it); ``failed``: the slot that failed in base
         step ``j``, after the slots before it had stepped."""
         t0, h = self.start_time, self.base_step
-        for k, comp, m, step in self._native_slots:
+        for k, comp, m, step in self._native_clocks:
             if failed is not None and k < failed and j % m == 0:
                 comp.native_stepped(t0 + j * h + step)
             elif j > 0:

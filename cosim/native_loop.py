@@ -45,10 +45,12 @@ _f64 = ctypes.c_double
 
 
 class _Slot(ctypes.Structure):
-    _fields_ = [("native", _i64), ("multiple", _i64), ("step", _f64), ("instance", _p), ("set_real", _p),
+    _fields_ = [("native", _i64), ("kind", _i64), ("multiple", _i64), ("step", _f64), ("instance", _p),
+                ("set_real", _p),
                 ("do_step", _p), ("get_real", _p), ("fused", _p), ("vr_in", _p), ("n_in", _i64), ("u", _p),
                 ("vr_out", _p), ("n_out", _i64), ("y", _p), ("in_index", _p), ("gather", _i64),
-                ("out_offset", _i64), ("allow_warnings", _i64), ("failed_call", _p)]
+                ("out_offset", _i64), ("allow_warnings", _i64), ("failed_call", _p), ("samples", _p),
+                ("n_samples", _i64), ("count", _p)]
 
 
 class _Record(ctypes.Structure):
@@ -91,6 +93,19 @@ class NativeBinding:
     y: int
     failed_call: int
     allow_warnings: bool
+
+
+@dataclass(frozen=True)
+class SamplesBinding:
+    """A table of outputs the loop steps as :class:`kneecosim.cosim.python_component.SampledSource` does:
+    at its k-th step the outputs become row ``min(k, n_samples - 1)``; addresses of the table (row-major,
+    ``n_samples`` x ``n_out``), of the component's output vector and of its step counter (int64)."""
+
+    samples: int
+    n_samples: int
+    n_out: int
+    y: int
+    count: int
 
 
 def native_loop_default() -> bool:
@@ -170,7 +185,7 @@ class SlotSpec:
     gather: bool
     offset: int
     n_out: int
-    binding: NativeBinding | None
+    binding: NativeBinding | SamplesBinding | None
 
 
 class NativeLoop:
@@ -198,6 +213,10 @@ class NativeLoop:
             cs.gather, cs.out_offset, cs.n_out = int(s.gather), s.offset, s.n_out
             b = s.binding
             if b is None:
+                continue
+            if isinstance(b, SamplesBinding):
+                cs.native, cs.kind = 1, 1
+                cs.samples, cs.n_samples, cs.y, cs.count = b.samples, b.n_samples, b.y, b.count
                 continue
             idx = np.ascontiguousarray(s.inputs if s.inputs is not None else np.zeros(0), dtype=np.int64)
             self._keep.append(idx)

@@ -6,7 +6,8 @@ Two ways in:
   :meth:`PythonComponent.step`, reading ``self.u`` and writing ``self.y`` (numpy vectors in the order
   of ``inputs`` and ``outputs``); override :meth:`PythonComponent.setup` (calling ``super().setup``)
   to reset internal state for a new trial;
-- wrap a plain function ``fn(t, h, u) -> y`` with :class:`FunctionComponent`.
+- wrap a plain function ``fn(t, h, u) -> y`` with :class:`FunctionComponent`;
+- a prescribed sequence of outputs: :class:`SampledSource` (which the master's native loop steps in C).
 
 Timing contract (the same as an FMU's): ``step(t, h)`` is called with the inputs the master sampled
 for time ``t``; the outputs written then are what the master hands on until the next step. A
@@ -19,6 +20,8 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
+
+from kneecosim.cosim.native_loop import SamplesBinding
 
 
 def _names(what: str, owner: str, names: Sequence[str]) -> tuple[str, ...]:
@@ -163,3 +166,46 @@ class FunctionComponent(PythonComponent):
                 f"numbers for outputs {list(self.outputs)}"
             )
         self.y[:] = arr
+
+
+class SampledSource(PythonComponent):
+    """A source of tabulated outputs: at its k-th step (k = 0, 1, ... since :meth:`setup`) its outputs
+    become ``samples[k]`` (the last row once past the end), held until its next step; e.g. a prescribed
+    torque sequence, one row per step of the component (units as its outputs).
+
+    ``samples``: shape (steps, outputs), or (steps,) for one output. The master's native loop steps it in C
+    (:meth:`native_binding`), so a system of FMUs fed by it runs without Python between its steps."""
+
+    def __init__(self, name: str, samples: Sequence[Sequence[float]] | Sequence[float] | np.ndarray, *,
+                 outputs: Sequence[str], output_start: Sequence[float] | None = None) -> None:
+        super().__init__(name, inputs=(), outputs=outputs, parameters=(), output_start=output_start)
+        try:
+            table = np.array(samples, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"component {name!r}: samples are not numbers") from None
+        if table.ndim == 1 and len(self.outputs) == 1:
+            table = table[:, None]
+        if table.ndim != 2 or table.shape[1] != len(self.outputs) or table.shape[0] < 1:
+            raise ValueError(f"component {name!r}: samples have shape {table.shape}; expected (steps >= 1, "
+                             f"{len(self.outputs)}) for outputs {list(self.outputs)}")
+        self.samples = np.ascontiguousarray(table)
+        self.samples.flags.writeable = False
+        self._count = np.zeros(1, dtype=np.int64)  # steps taken: shared with the native loop
+
+    def setup(self, start_time: float, parameters: Mapping[str, float]) -> None:
+        super().setup(start_time, parameters)
+        self._count[0] = 0
+
+    def step(self, t: float, h: float) -> None:
+        k = int(self._count[0])
+        self.y[:] = self.samples[min(k, len(self.samples) - 1)]
+        self._count[0] = k + 1
+
+    def native_binding(self) -> SamplesBinding | None:
+        """The table for the master's native loop, which then takes the rows as :meth:`step` does; ``None``
+        when ``step`` or ``get_outputs`` is replaced (on the instance or by a subclass)."""
+        for name in ("step", "get_outputs", "set_inputs"):
+            if name in vars(self) or getattr(type(self), name) is not getattr(SampledSource, name):
+                return None
+        return SamplesBinding(samples=self.samples.ctypes.data, n_samples=len(self.samples),
+                              n_out=len(self.outputs), y=self.y.ctypes.data, count=self._count.ctypes.data)

@@ -28,7 +28,7 @@ from kneecosim.cosim.component import ComponentError, SystemConfigError
 from kneecosim.cosim.fmu_component import FMUComponent
 from kneecosim.cosim.master import Execution, NativeStop, signal_above
 from kneecosim.cosim.native_loop import NATIVE_LOOP_ENV, build_native_loop, load_native_loop
-from kneecosim.cosim.python_component import FunctionComponent
+from kneecosim.cosim.python_component import FunctionComponent, SampledSource
 from kneecosim.cosim.recorder import Recorder
 from kneecosim.cosim.system import System
 from kneecosim.prosthesis_system import build_prosthesis_system
@@ -294,6 +294,50 @@ def test_an_observer_added_during_a_run_and_a_recorder_cleared_between_runs(fmus
             assert a == b
     # the late recorder: at once when added (step 104), then after every base step that is a multiple of 3
     assert len(got[2]) == 1 + len(range(105, 301, 3)) and len(got[5]) == 50 and len(got[7]) == 51
+
+
+class Doubled(SampledSource):
+    def step(self, t: float, h: float) -> None:
+        super().step(t, h)
+        self.y *= 2.0
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+def test_a_sampled_source_is_stepped_in_c_as_in_python(fmus, algorithm) -> None:
+    """A table of forces (at 2 ms, shorter than the run: its last row is held) drives osc1 and osc2; a
+    subclass that changes the step is left to Python."""
+    forces = np.column_stack([np.sin(np.arange(120) * 0.1) * 5.0, np.arange(120) * 0.01])
+
+    def run(native: bool, source: type[SampledSource]) -> Run:
+        system = System(H)
+        system.add(source("table", forces, outputs=("f1", "f2")), step=2 * H)
+        system.add(FMUComponent(fmus["osc"], "osc1"))
+        system.add(FMUComponent(fmus["plain"], "osc2"), step=3 * H)
+        system.connect("table.f1 -> osc1.F", "table.f2 -> osc2.F")
+        with system:
+            ex = Execution(system, algorithm=algorithm, native_loop=native)
+            rec = Recorder(capacity=10)
+            ex.add_observer(rec)
+            ex.initialize()
+            results = [ex.run_until(0.3)]
+            return Run(ex, [rec], [], results, system)
+
+    ref, got = run(False, SampledSource), run(True, SampledSource)
+    assert set(got.native) == {"table", "osc1", "osc2"}
+    assert_identical(ref, got)
+    f1 = got.tables[0]["table.f1"].to_numpy()
+    assert f1[1] == forces[0, 0] and f1[3] == forces[1, 0] and np.all(f1[-60:] == forces[-1, 0])
+    ref2, got2 = run(False, Doubled), run(True, Doubled)
+    assert "table" not in got2.native
+    assert_identical(ref2, got2)
+    assert np.array_equal(got2.tables[0]["table.f1"].to_numpy()[1:], 2.0 * f1[1:])
+
+
+def test_a_sampled_source_refuses_a_table_of_the_wrong_shape() -> None:
+    with pytest.raises(ValueError, match=r"component 'src': samples have shape \(3, 2\); expected \(steps >= 1, 3\)"):
+        SampledSource("src", np.zeros((3, 2)), outputs=("a", "b", "c"))
+    with pytest.raises(ValueError, match=r"component 'src': samples are not numbers"):
+        SampledSource("src", ["x", "y"], outputs=("a",))
 
 
 # ------------------------------------------------------------------------------------------ the Python path

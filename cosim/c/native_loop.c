@@ -32,9 +32,12 @@ typedef int (*DoStepFn)(void *, double, double, int);
 typedef int (*FusedFn)(void *, const unsigned int *, size_t, const double *, double, double,
                        const unsigned int *, size_t, double *, int *);
 
+enum { KIND_FMU = 0, KIND_SAMPLES = 1 };
+
 /* Keep in the same order as the ctypes structures of cosim/native_loop.py (checked there by size). */
 typedef struct {
     int64_t native;          /* 1: driven here; 0: the loop returns before a base step in which it steps */
+    int64_t kind;            /* KIND_FMU, or KIND_SAMPLES: a table of outputs (cosim.python_component.SampledSource) */
     int64_t multiple;        /* steps every that many base steps */
     double step;             /* multiple * h [s], as the master computed it */
     void *instance;          /* fmi2Component */
@@ -53,6 +56,9 @@ typedef struct {
     int64_t out_offset;      /* the outputs are v[out_offset : out_offset + n_out] */
     int64_t allow_warnings;  /* fmi2Warning is accepted, as FMUComponent(allow_warnings=True) does */
     int *failed_call;        /* kneecosim_step's report (the component's own int) */
+    const double *samples;   /* KIND_SAMPLES: n_samples rows of n_out outputs, row-major */
+    int64_t n_samples;
+    int64_t *count;          /* KIND_SAMPLES: the component's own step counter */
 } Slot;
 
 typedef struct {
@@ -110,10 +116,18 @@ enum {
     KC_ERROR = 5        /* an FMI call failed in base step `step` (not finished) */
 };
 
-/* One component's set / doStep / get as FMUComponent.step_io makes them. Returns 0, or the call (1-3). */
+/* One component's step: an FMU's set / doStep / get as FMUComponent.step_io makes them, or a table's next
+ * row as SampledSource.step takes it. Returns 0, or the failed FMI call (1-3). */
 static int step_one(Slot *s, double t, int set_inputs, int *status) {
     int st;
     int from = 1;
+    if (s->kind == KIND_SAMPLES) {
+        int64_t k = *s->count;
+        if (k > s->n_samples - 1) k = s->n_samples - 1;
+        memcpy(s->y, s->samples + k * s->n_out, (size_t)s->n_out * sizeof(double));
+        *s->count += 1;
+        return 0;
+    }
     if (s->fused != NULL) {
         st = s->fused(s->instance, s->vr_in, set_inputs ? (size_t)s->n_in : 0, s->u, t, s->step, s->vr_out,
                       (size_t)s->n_out, s->y, s->failed_call);
