@@ -10,7 +10,7 @@ over each 1 ms communication step (:func:`torque_sequence`). Both sides use the 
 same start and the same torques.
 
 (a) **Co-simulation**, what this project does every millisecond. The FMU: ``walker.fmu`` in a
-:class:`kneecosim.cosim.master.Execution` (a Python torque source connected to it, a recorder of the coordinates),
+:class:`kneecosim.cosim.master.Execution` (a torque source connected to it, a recorder of the coordinates),
 and, to show the master's share, the FMU's fast path alone in a plain loop:
 :class:`kneecosim.cosim.fmu_component.FMUComponent`'s ``step_io`` (one foreign call per step, the wrapper's
 ``kneecosim_step``, as the master steps it) and, for comparison, its ``set_inputs``/``step``/``get_outputs``
@@ -36,11 +36,12 @@ Where the time goes (measured on the team's loaded 2-core machine): OpenSim ~0.5
 accuracy up to 1e-4 (one ``realizeAcceleration`` of this model is ~60 µs, and each ``integrate`` call
 restarts the Runge-Kutta-Merson step); the FMU a few µs of C per 1 ms step (5 substeps) plus one foreign
 call through ctypes (``kneecosim_step``; the three standard FMI calls cost about 0.7 µs more). The
-Execution is timed in the master's native loop (the walker and the recorder stepped in C) and, for
-comparison, in its Python loop (checked equal); the torque source is a Python component that steps every
-millisecond (as OpenSim's controls are set from Python every step), so every base step still has a
-Python part: that source and the hand-over to C are most of the gap to the fast path. Timings vary with
-the load of a shared machine: compare the ratios of one run.
+Execution's torque source is the sequence as a table (:class:`kneecosim.cosim.python_component.SampledSource`),
+so that the master's native loop runs the whole co-simulation (source, walker, recorder) in C, as it runs
+the prosthesis system's FMUs between the controller's ticks. For comparison (all checked equal): the same
+in the master's Python loop, and the source as a Python function stepped every millisecond (what this
+benchmark used before; a Python part in every base step), in both loops. Timings vary with the load of a
+shared machine: compare the ratios of one run.
 """
 
 from __future__ import annotations
@@ -58,7 +59,7 @@ import numpy as np
 
 from kneecosim.cosim.fmu_component import FMUComponent
 from kneecosim.cosim.master import Execution
-from kneecosim.cosim.python_component import FunctionComponent
+from kneecosim.cosim.python_component import FunctionComponent, SampledSource
 from kneecosim.cosim.recorder import Recorder
 from kneecosim.cosim.system import System
 
@@ -128,14 +129,20 @@ def problem() -> Problem:
 # ------------------------------------------------------------------------------------------- the FMU side
 
 
-def fmu_cosim(path: Path, pb: Problem, knee: np.ndarray, native: bool = True) -> tuple[np.ndarray, float]:
+def fmu_cosim(path: Path, pb: Problem, knee: np.ndarray, native: bool = True,
+              table: bool = True) -> tuple[np.ndarray, float]:
     """(a) walker.fmu through the master: q (N + 1, C) at every step, and the wall time [s] of the run.
-    ``native``: the master's native loop steps the walker (else its Python loop, as before it existed)."""
+    ``native``: the master's native loop steps the walker (else its Python loop, as before it existed);
+    ``table``: the torque source is a :class:`kneecosim.cosim.python_component.SampledSource` of the
+    sequence (which the native loop steps in C), else a Python function of time stepped every millisecond."""
     n = knee.size
     system = System(base_step=H)
     # The source steps first (Gauss-Seidel), so the walker's step from t_k gets knee[k].
-    system.add(FunctionComponent("prosthesis", lambda t, _h, _u: (knee[round(t / H)],), inputs=(),
-                                 outputs=("torque",)))
+    if table:
+        system.add(SampledSource("prosthesis", knee, outputs=("torque",)))
+    else:
+        system.add(FunctionComponent("prosthesis", lambda t, _h, _u: (knee[round(t / H)],), inputs=(),
+                                     outputs=("torque",)))
     system.add(FMUComponent(path, "walker"), parameters=pb.fmu_parameters)
     system.connect("prosthesis.torque -> walker.prosthesis_knee_torque")
     try:
@@ -255,8 +262,8 @@ def main(argv: list[str] | None = None) -> int:
     knee = torque_sequence(n)
     held = float(knee[0])  # (b)'s constant torque [N·m]
     cands = list(CANDIDATE_ACCURACIES)
-    wall: dict[str, list[float]] = {k: [] for k in ("cosim", "cosim_python", "fast", "fast3", "fmu_call",
-                                                    "restarted", "one_call", "constant")}
+    wall: dict[str, list[float]] = {k: [] for k in ("cosim", "cosim_python", "cosim_fn", "cosim_fn_python", "fast",
+                                                    "fast3", "fmu_call", "restarted", "one_call", "constant")}
     wall |= {f"stepped {a:g}": [] for a in cands}
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
@@ -264,10 +271,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"repetition {r + 1} of {args.repeats} ...", flush=True)
             q_cosim, w = fmu_cosim(path, pb, knee)
             wall["cosim"].append(w)
-            q_python, w = fmu_cosim(path, pb, knee, native=False)
-            if not np.array_equal(q_python, q_cosim):
-                raise SystemExit("the master's native loop and its Python loop disagree")
-            wall["cosim_python"].append(w)
+            for key, native, table in (("cosim_python", False, True), ("cosim_fn", True, False),
+                                       ("cosim_fn_python", False, False)):
+                q_other, w = fmu_cosim(path, pb, knee, native=native, table=table)
+                if not np.array_equal(q_other, q_cosim):
+                    raise SystemExit(f"the master's runs disagree ({key})")
+                wall[key].append(w)
             q_fast, w = fmu_fast_path(path, pb, knee)
             if not np.array_equal(q_fast, q_cosim):
                 raise SystemExit("the FMU's fast path alone and the master disagree")
@@ -304,12 +313,15 @@ def main(argv: list[str] | None = None) -> int:
           f"wall times: medians of {args.repeats} repetitions")
     print(f"(a) co-simulation, the knee torque sequence held per {H * 1e3:g} ms. Errors: largest |dq| over the "
           f"run at the {H * 1e3:g} ms samples against OpenSim stepped at accuracy {REFERENCE_ACCURACY:g}")
-    print(_line("walker.fmu in an Execution (source -> walker, recorder)", t["cosim"], err_fmu))
-    print(_line("  the same in the master's Python loop (before)", t["cosim_python"], err_fmu))
+    print(_line("walker.fmu in an Execution (table source -> walker, recorder)", t["cosim"], err_fmu))
+    print(_line("  the same in the master's Python loop", t["cosim_python"], err_fmu))
+    print(_line("  a Python function as the source (native loop)", t["cosim_fn"], err_fmu))
+    print(_line("  a Python function, Python loop (before)", t["cosim_fn_python"], err_fmu))
     print(_line("walker.fmu fast path alone (no Execution)", t["fast"], err_fmu))
     print(_line("  the same with three FMI calls per step", t["fast3"], err_fmu))
     print(f"  per 1 ms step: Execution {t['cosim'] / n * 1e6:.2f} us (Python loop "
-          f"{t['cosim_python'] / n * 1e6:.2f} us), fast path {t['fast'] / n * 1e6:.2f} us "
+          f"{t['cosim_python'] / n * 1e6:.2f} us; Python source {t['cosim_fn'] / n * 1e6:.2f} us, in the Python loop "
+          f"{t['cosim_fn_python'] / n * 1e6:.2f} us), fast path {t['fast'] / n * 1e6:.2f} us "
           f"(three calls {t['fast3'] / n * 1e6:.2f} us), the C of one long doStep {t['fmu_call'] / n * 1e6:.2f} us")
     for a in cands:
         os_t = t[f"stepped {a:g}"]
@@ -320,10 +332,12 @@ def main(argv: list[str] | None = None) -> int:
                 errors(pb, q_restarted, ref_q), f"   ratio {t['restarted'] / t['cosim']:5.1f}x"))
     ratio, ratio_fast = t[f"stepped {matched:g}"] / t["cosim"], t[f"stepped {matched:g}"] / t["fast"]
     verdict = "met" if ratio >= 50 else "NOT met"
-    ratio_python = t[f"stepped {matched:g}"] / t["cosim_python"]
+    others = ", ".join(f"{t[f'stepped {matched:g}'] / t[k]:.0f}x {what}" for k, what in (
+        ("cosim_python", "in the Python loop"), ("cosim_fn", "with a Python source"),
+        ("cosim_fn_python", "with a Python source in the Python loop, as before")))
     print(f"  => at the matched accuracy {matched:g} the co-simulation with walker.fmu is {ratio:.0f}x faster "
-          f"than OpenSim (target >= 50x: {verdict}; {ratio_python:.0f}x in the master's Python loop); the FMU's "
-          f"fast path alone is {ratio_fast:.0f}x faster")
+          f"than OpenSim (target >= 50x: {verdict}; {others}); the FMU's fast path alone is {ratio_fast:.0f}x "
+          "faster")
 
     e_call, e_const = errors(pb, q_call, ref_const), errors(pb, q_const, ref_const)
     print(f"(b) one long call each, the knee torque held at {held:g} N.m. Errors at {args.duration:g} s against "
