@@ -388,8 +388,6 @@ class Execution:
             return None
         recorders = [(rec, n) for (_, n), rec in zip(self._observers, self._recorders, strict=True) if rec]
         due = [(n, 0) for (_, n), rec in zip(self._observers, self._recorders, strict=True) if rec is None]
-        self._native_slots = tuple(natives)
-        self._native_clocks = tuple(n for n in natives if hasattr(n[1], "native_stepped"))  # FMUs keep a time
         native = {k for k, *_ in natives}
         cuts = []
         for r in range(self._period):
@@ -399,6 +397,12 @@ class Execution:
             # native loop the rest of the base step (from slot `first`) and what follows; (0, 0): no
             # Python part (under Jacobi a base step with one runs wholly in Python)
             cuts.append((python[-1] + 1, active[python[-1]] + 1) if python else (0, 0))
+        if all(cut for cut, _ in cuts):
+            # a Python part in every base step: the loop could only finish each step, which costs about
+            # what the Python loop's own calls cost (benchmarks/walker_vs_opensim.py, a Python source)
+            return None
+        self._native_slots = tuple(natives)
+        self._native_clocks = tuple(n for n in natives if hasattr(n[1], "native_stepped"))  # FMUs keep a time
         self._native_cuts = tuple(cuts)
         # without Python observers, what makes Python due is a stop condition: the loop records the row
         # of that base step itself (the observers come before the stop condition in either loop)

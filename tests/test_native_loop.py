@@ -63,7 +63,8 @@ def drive(name: str = "drive") -> FunctionComponent:
                              inputs=("position",), outputs=("force",))
 
 
-def toy_system(fmus: dict[str, Path], order: str, *, wrap: Callable[[FMUComponent], None] | None = None) -> System:
+def toy_system(fmus: dict[str, Path], order: str, *, wrap: Callable[[FMUComponent], None] | None = None,
+               wrapped: str = "osc1") -> System:
     """osc1 (1 kHz, driven by ``drive`` at 200 Hz), osc2 (500 Hz, driven by osc1's spring), decay (333 Hz, no
     inputs), osc3 (1 kHz, input held at a constant), plain (1 kHz, an FMU without kneecosim_step, input
     held at its start value). ``order``: ``"python-first"`` or ``"python-middle"``."""
@@ -85,7 +86,7 @@ def toy_system(fmus: dict[str, Path], order: str, *, wrap: Callable[[FMUComponen
     system.connect("osc1.position -> drive.position", "drive.force -> osc1.F", "osc1.spring_force -> osc2.F")
     system.set_input("osc3.F", 2.5)
     if wrap is not None:
-        wrap(comps["osc1"][0])
+        wrap(comps[wrapped][0])
     return system
 
 
@@ -343,10 +344,14 @@ def test_a_sampled_source_refuses_a_table_of_the_wrong_shape() -> None:
 # ------------------------------------------------------------------------------------------ the Python path
 
 
-def test_components_the_loop_cannot_drive_stay_in_python_with_the_same_results(fmus) -> None:
+@pytest.mark.parametrize("wrapped", ["osc2", "osc1"])
+def test_components_the_loop_cannot_drive_stay_in_python_with_the_same_results(fmus, wrapped) -> None:
+    """A logging wrapper on an FMU instance (step_io would bypass it) keeps that FMU in Python: osc2 steps
+    every 2 ms, so the loop runs the base steps between; osc1 steps in every base step, so the whole system
+    stays in the Python loop."""
     calls = []
 
-    def wrap(c: FMUComponent) -> None:  # a logging wrapper on the instance: step_io would bypass it
+    def wrap(c: FMUComponent) -> None:
         set_inputs = c.set_inputs
 
         def logged(values: np.ndarray) -> None:
@@ -356,9 +361,13 @@ def test_components_the_loop_cannot_drive_stay_in_python_with_the_same_results(f
         c.set_inputs = logged
 
     ref = run_toy(fmus, "python-middle", "gauss-seidel", native=False)
-    got = run_toy(fmus, "python-middle", "gauss-seidel", native=True, wrap=wrap)
-    assert "osc1" not in got.native and "drive" not in got.native and "osc2" in got.native
-    assert len(calls) == got.steps + 1  # every one of osc1's steps went through it, and initialize()
+    got = run_toy(fmus, "python-middle", "gauss-seidel", native=True, wrap=wrap, wrapped=wrapped)
+    if wrapped == "osc2":
+        assert set(got.native) == {"osc1", "decay", "osc3", "plain"}
+        assert len(calls) == (got.steps + 1) // 2 + 1  # each of osc2's steps went through it, and initialize()
+    else:
+        assert got.native == ()
+        assert len(calls) == got.steps + 1
     assert_identical(ref, got)
 
 
