@@ -254,42 +254,51 @@ def replay_in_c(fmu_dir: Path, tapes: dict[str, list[Step]]) -> tuple[float, dic
     return wall, final
 
 
-def realistic(fmu_dir: Path, duration: float, repeats: int) -> dict[str, float]:
+def realistic(fmu_dir: Path, duration: float, repeats: int) -> tuple[dict[str, float], dict[str, list[float]],
+                                                                      dict[str, list[Step]]]:
     """Part 2: best-of-``repeats`` per-base-step times [s] of the execution (Python loop and native loop),
     the FMUs alone (from Python and in C) and the Python components alone, on the same work (checked
-    bit-identical)."""
+    bit-identical); the ratios of each repetition's loops to its own C floor (the machine's load changes
+    from one repetition to the next, less within one); and the tapes."""
     _, steps, final, tapes = time_execution(fmu_dir, duration, native=False, taped=True)
     keys = ("python loop", "native loop", "fmus", "fmus in C", "python")
     best = dict.fromkeys(keys, math.inf)
+    ratios: dict[str, list[float]] = {"python loop": [], "native loop": []}
     for _ in range(repeats):
+        now: dict[str, float] = {}
         for key, native in (("python loop", False), ("native loop", True)):
             wall, n, final_again, _ = time_execution(fmu_dir, duration, native)
             if n != steps or any(not np.array_equal(final[k], final_again[k]) for k in final):
                 raise SystemExit(f"the execution ({key}) does not reproduce the taped run")
-            best[key] = min(best[key], wall / steps)
+            now[key] = wall / steps
         for key, names in (("fmus", FMU_NAMES), ("python", PYTHON_NAMES), ("fmus in C", FMU_NAMES)):
             wall, out = replay(fmu_dir, tapes, names) if key != "fmus in C" else replay_in_c(fmu_dir, tapes)
             bad = [k for k in names if not np.array_equal(out[k], final[k])]
             if bad:
                 raise SystemExit(f"replaying {bad} alone ({key}) does not reproduce the execution's outputs")
-            best[key] = min(best[key], wall / steps)
+            now[key] = wall / steps
+        for key in keys:
+            best[key] = min(best[key], now[key])
+        for key in ratios:
+            ratios[key].append(now[key] / now["fmus in C"])
     best["steps"] = steps
-    return best
+    return best, ratios, tapes
 
 
-def report_realistic(t: dict[str, float], repeats: int) -> None:
+def report_realistic(t: dict[str, float], ratios: dict[str, list[float]], repeats: int) -> None:
     us = {k: v * 1e6 for k, v in t.items() if k != "steps"}
     floor = us["fmus in C"]
     print(f"prosthesis system (controller and intact_phase at {1 / CONTROLLER_STEP:g} Hz, actuator and walker "
           f"FMUs, recorder of {len(RECORDED)} signals at every step, heel-strike stop), {t['steps']} base steps "
-          f"of {BASE_STEP * 1e3:g} ms, best of {repeats}")
+          f"of {BASE_STEP * 1e3:g} ms; times: best of {repeats}; ratios: median over the repetitions of each "
+          "one's own ratio")
     for key, what in (("python loop", "Execution, Python loop (before)"), ("native loop", "Execution, native loop")):
-        print(f"  {what:34s}: {us[key]:7.2f} us/step   = {us[key] / floor:.2f} x the FMUs' C")
-    verdict = "met" if us["native loop"] <= 1.5 * floor else "NOT met"
+        print(f"  {what:34s}: {us[key]:7.2f} us/step   = {statistics.median(ratios[key]):.2f} x the FMUs' C")
+    r = statistics.median(ratios["native loop"])
     print(f"  {'native / Python loop':34s}: {us['native loop'] / us['python loop']:.2f}   "
-          f"(target: native <= 1.5 x the FMUs' C: {verdict})")
-    print(f"  {'the two FMUs in C (replayed)':34s}: {floor:7.2f} us/step   (the floor: one kneecosim_step "
-          "each, from a C loop)")
+          f"(target: native <= 1.5 x the FMUs' C: {'met' if r <= 1.5 else 'NOT met'})")
+    print(f"  {'the two FMUs in C (replayed)':34s}: {floor:7.2f} us/step   (the floor: one kneecosim_step each, "
+          "from a C loop)")
     print(f"  {'the two FMUs from Python (step_io)':34s}: {us['fmus']:7.2f} us/step   = {us['fmus'] / floor:.2f} x "
           "(one ctypes call each)")
     print(f"  {'the Python controllers':34s}: {us['python']:7.2f} us/step   (their own steps, replayed)")
@@ -317,25 +326,31 @@ def env_cycles(fmu_dir: Path, native: bool, updates: int) -> tuple[float, int, i
         os.environ.pop(NATIVE_LOOP_ENV, None)
 
 
-def report_env(fmu_dir: Path, updates: int, repeats: int, floor_s: float) -> None:
-    """Part 3: the environment's gait cycles per second, Python loop against native loop, and the C floor
-    (the cycles per second if only the FMUs' C ran: ``floor_s`` per base step)."""
-    best = {False: 0.0, True: 0.0}
+def report_env(fmu_dir: Path, updates: int, repeats: int, tapes: dict[str, list[Step]], steps: int) -> None:
+    """Part 3: the environment's gait cycles per second, Python loop against native loop, and the C floor:
+    the cycles per second if only the FMUs' C ran, from part 2's tapes (``steps`` base steps) replayed in C
+    in each repetition, whose ratios are taken within it."""
+    best = {False: 0.0, True: 0.0, "floor": 0.0}
+    ratios: list[float] = []
     per_cycle = 0.0
     for _ in range(repeats):
+        now = {}
         for native in (False, True):
-            wall, cycles, steps = env_cycles(fmu_dir, native, updates)
-            best[native] = max(best[native], cycles / wall)
-            per_cycle = steps / cycles
-    floor = 1.0 / (floor_s * per_cycle)
+            wall, cycles, n = env_cycles(fmu_dir, native, updates)
+            now[native] = cycles / wall
+            per_cycle = n / cycles
+        now["floor"] = 1.0 / (replay_in_c(fmu_dir, tapes)[0] / steps * per_cycle)
+        for key, value in now.items():
+            best[key] = max(best[key], value)
+        ratios.append(now[True] / now["floor"])
+    r = statistics.median(ratios)
     print(f"Gymnasium environment (kneecosim/Tuning-v0), {updates} updates of one gait cycle "
-          f"(~{per_cycle:.0f} base steps each), best of {repeats}, one process")
+          f"(~{per_cycle:.0f} base steps each), one process; best of {repeats}, ratio: median of the repetitions'")
     print(f"  Python loop (before)   : {best[False]:7.1f} gait cycles/s")
-    ok = best[True] >= 150 and best[True] >= 0.7 * floor
+    ok = best[True] >= 150 and r >= 0.7
     print(f"  native loop            : {best[True]:7.1f} gait cycles/s   = {best[True] / best[False]:.2f} x the "
-          f"Python loop, {best[True] / floor:.2f} x the C floor (target >= 150/s and >= 0.7 x: "
-          f"{'met' if ok else 'NOT met'})")
-    print(f"  C floor (FMUs' C only) : {floor:7.1f} gait cycles/s")
+          f"Python loop, {r:.2f} x the C floor (target >= 150/s and >= 0.7 x: {'met' if ok else 'NOT met'})")
+    print(f"  C floor (FMUs' C only) : {best['floor']:7.1f} gait cycles/s")
 
 
 def main() -> None:
@@ -391,9 +406,9 @@ def main() -> None:
     fused.close()
     system.close()
 
-    t = realistic(fmu_dir, args.duration, args.repeats)
-    report_realistic(t, args.repeats)
-    report_env(fmu_dir, args.updates, args.repeats, t["fmus in C"])
+    t, ratios, tapes = realistic(fmu_dir, args.duration, args.repeats)
+    report_realistic(t, ratios, args.repeats)
+    report_env(fmu_dir, args.updates, args.repeats, tapes, int(t["steps"]))
 
 
 if __name__ == "__main__":
