@@ -33,8 +33,9 @@ def test_the_only_top_level_name_is_kneecosim(installed: Path) -> None:
     names = {p.name for p in installed.iterdir() if not p.name.endswith(".dist-info") and p.name != "bin"}
     assert names == {"kneecosim"}
     package = installed / "kneecosim"
-    for part in ("cosim/master.py", "fmus/build.py", "fmus/c/fmi2_wrapper.c", "models/walker.osim",
-                 "models/subjects/AB1.toml", "tuner/fsm.py", "cli.py", "files.py", "tools/gait_search.py"):
+    for part in ("cosim/master.py", "cosim/c/native_loop.c", "fmus/build.py", "fmus/c/fmi2_wrapper.c",
+                 "models/walker.osim", "models/subjects/AB1.toml", "tuner/fsm.py", "cli.py", "files.py",
+                 "tools/gait_search.py"):
         assert (package / part).is_file(), part
 
 
