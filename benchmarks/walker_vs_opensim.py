@@ -40,8 +40,8 @@ Execution's torque source is the sequence as a table (:class:`kneecosim.cosim.py
 so that the master's native loop runs the whole co-simulation (source, walker, recorder) in C, as it runs
 the prosthesis system's FMUs between the controller's ticks. For comparison (all checked equal): the same
 in the master's Python loop, and the source as a Python function stepped every millisecond (what this
-benchmark used before; a Python part in every base step), in both loops. Timings vary with the load of a
-shared machine: compare the ratios of one run.
+benchmark used before: a Python part in every base step, which keeps the system in the Python loop).
+Timings vary with the load of a shared machine: compare the ratios of one run.
 """
 
 from __future__ import annotations
@@ -262,8 +262,8 @@ def main(argv: list[str] | None = None) -> int:
     knee = torque_sequence(n)
     held = float(knee[0])  # (b)'s constant torque [N·m]
     cands = list(CANDIDATE_ACCURACIES)
-    wall: dict[str, list[float]] = {k: [] for k in ("cosim", "cosim_python", "cosim_fn", "cosim_fn_python", "fast",
-                                                    "fast3", "fmu_call", "restarted", "one_call", "constant")}
+    wall: dict[str, list[float]] = {k: [] for k in ("cosim", "cosim_python", "cosim_fn", "fast", "fast3",
+                                                    "fmu_call", "restarted", "one_call", "constant")}
     wall |= {f"stepped {a:g}": [] for a in cands}
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
@@ -271,8 +271,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"repetition {r + 1} of {args.repeats} ...", flush=True)
             q_cosim, w = fmu_cosim(path, pb, knee)
             wall["cosim"].append(w)
-            for key, native, table in (("cosim_python", False, True), ("cosim_fn", True, False),
-                                       ("cosim_fn_python", False, False)):
+            for key, native, table in (("cosim_python", False, True), ("cosim_fn", True, False)):
                 q_other, w = fmu_cosim(path, pb, knee, native=native, table=table)
                 if not np.array_equal(q_other, q_cosim):
                     raise SystemExit(f"the master's runs disagree ({key})")
@@ -315,13 +314,12 @@ def main(argv: list[str] | None = None) -> int:
           f"run at the {H * 1e3:g} ms samples against OpenSim stepped at accuracy {REFERENCE_ACCURACY:g}")
     print(_line("walker.fmu in an Execution (table source -> walker, recorder)", t["cosim"], err_fmu))
     print(_line("  the same in the master's Python loop", t["cosim_python"], err_fmu))
-    print(_line("  a Python function as the source (native loop)", t["cosim_fn"], err_fmu))
-    print(_line("  a Python function, Python loop (before)", t["cosim_fn_python"], err_fmu))
+    print(_line("  a Python function as the source (before)", t["cosim_fn"], err_fmu))
     print(_line("walker.fmu fast path alone (no Execution)", t["fast"], err_fmu))
     print(_line("  the same with three FMI calls per step", t["fast3"], err_fmu))
     print(f"  per 1 ms step: Execution {t['cosim'] / n * 1e6:.2f} us (Python loop "
-          f"{t['cosim_python'] / n * 1e6:.2f} us; Python source {t['cosim_fn'] / n * 1e6:.2f} us, in the Python loop "
-          f"{t['cosim_fn_python'] / n * 1e6:.2f} us), fast path {t['fast'] / n * 1e6:.2f} us "
+          f"{t['cosim_python'] / n * 1e6:.2f} us; Python source {t['cosim_fn'] / n * 1e6:.2f} us), "
+          f"fast path {t['fast'] / n * 1e6:.2f} us "
           f"(three calls {t['fast3'] / n * 1e6:.2f} us), the C of one long doStep {t['fmu_call'] / n * 1e6:.2f} us")
     for a in cands:
         os_t = t[f"stepped {a:g}"]
@@ -333,8 +331,7 @@ def main(argv: list[str] | None = None) -> int:
     ratio, ratio_fast = t[f"stepped {matched:g}"] / t["cosim"], t[f"stepped {matched:g}"] / t["fast"]
     verdict = "met" if ratio >= 50 else "NOT met"
     others = ", ".join(f"{t[f'stepped {matched:g}'] / t[k]:.0f}x {what}" for k, what in (
-        ("cosim_python", "in the Python loop"), ("cosim_fn", "with a Python source"),
-        ("cosim_fn_python", "with a Python source in the Python loop, as before")))
+        ("cosim_python", "in the Python loop"), ("cosim_fn", "with a Python source, as before")))
     print(f"  => at the matched accuracy {matched:g} the co-simulation with walker.fmu is {ratio:.0f}x faster "
           f"than OpenSim (target >= 50x: {verdict}; {others}); the FMU's fast path alone is {ratio_fast:.0f}x "
           "faster")
