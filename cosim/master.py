@@ -186,7 +186,7 @@ class Execution:
         self._native_wanted = native_loop
         self._native: NativeLoop | None | bool = None  # None: not planned yet; False: no native loop
         self._native_slots: tuple[tuple[int, object, int, float], ...] = ()  # (slot, component, multiple, step)
-        self._native_clocks: tuple[tuple[int, object, int, float], ...] = ()  # those that keep a time
+        self._native_clocks: tuple[tuple[int, Callable[[float], None], int, float], ...] = ()  # FMU clocks
         self._native_cuts: tuple[tuple[int, int], ...] = ()
         self._observer_plan: tuple[int, tuple[tuple[Callable[[int, float, np.ndarray], None], ...], ...] | None] = \
             (1, ((),))  # (period, observers due after base step j: [j % period]); see _plan_observers
@@ -402,7 +402,9 @@ class Execution:
             # what the Python loop's own calls cost (benchmarks/walker_vs_opensim.py, a Python source)
             return None
         self._native_slots = tuple(natives)
-        self._native_clocks = tuple(n for n in natives if hasattr(n[1], "native_stepped"))  # FMUs keep a time
+        # FMUs keep a time: (slot, their native_stepped, multiple, step)
+        self._native_clocks = tuple((k, c.native_stepped, m, st) for k, c, m, st in natives
+                                    if hasattr(c, "native_stepped"))
         self._native_cuts = tuple(cuts)
         # without Python observers, what makes Python due is a stop condition: the loop records the row
         # of that base step itself (the observers come before the stop condition in either loop)
@@ -447,11 +449,11 @@ class Execution:
         ``t + step``, computed as the Python loop computes it); ``failed``: the slot that failed in base
         step ``j``, after the slots before it had stepped."""
         t0, h = self.start_time, self.base_step
-        for k, comp, m, step in self._native_clocks:
+        for k, stepped, m, step in self._native_clocks:
             if failed is not None and k < failed and j % m == 0:
-                comp.native_stepped(t0 + j * h + step)
+                stepped(t0 + j * h + step)
             elif j > 0:
-                comp.native_stepped(t0 + ((j - 1) // m * m) * h + step)
+                stepped(t0 + ((j - 1) // m * m) * h + step)
 
     # -- running -----------------------------------------------------------------------------------
 

@@ -229,10 +229,14 @@ class NativeLoop:
         self._recorders = [(r, every) for r, every in recorders]
         self._records = (_Record * max(len(recorders), 1))()
         self._record_arrays: list[tuple[object, object]] = [(None, None)] * len(recorders)
-        for cr, (rec, every) in zip(self._records, self._recorders, strict=False):
+        # (recorder, its structure): element views made once (each indexing of the array makes a new one)
+        self._pairs = [(rec, self._records[k]) for k, (rec, _) in enumerate(self._recorders)]
+        for rec, cr in self._pairs:
             idx = np.ascontiguousarray(rec._idx, dtype=np.int64)
             self._keep.append(idx)
-            cr.index, cr.n_signals, cr.every = _address(idx) if idx.size else None, idx.size, every
+            cr.index, cr.n_signals = _address(idx) if idx.size else None, idx.size
+        for (_, every), (_, cr) in zip(self._recorders, self._pairs, strict=True):
+            cr.every = every
         self._due = (_Due * max(len(due), 1))(*[_Due(p, r) for p, r in due])
         self._thresholds = (_Threshold * 1)()
         self._stop_key: tuple[tuple, tuple] = ((), ())
@@ -270,7 +274,7 @@ class NativeLoop:
 
     def push_rows(self) -> None:
         """The recorders' buffers and row counts to the loop (after Python recorded, grew or cleared)."""
-        for cr, (rec, _), k in zip(self._records, self._recorders, range(len(self._recorders)), strict=False):
+        for k, (rec, cr) in enumerate(self._pairs):
             held = self._record_arrays[k]
             if held[0] is not rec._time or held[1] is not rec._data:  # a new recording or a grown buffer
                 self._record_arrays[k] = (rec._time, rec._data)
@@ -279,7 +283,7 @@ class NativeLoop:
 
     def pull_rows(self) -> None:
         """The loop's row counts to the recorders (before Python looks at them)."""
-        for cr, (rec, _) in zip(self._records, self._recorders, strict=False):
+        for rec, cr in self._pairs:
             rec._n = cr.rows
 
     def full_recorders(self) -> list[RecorderBuffers]:
