@@ -14,11 +14,14 @@ from kneecosim.tuner.gait_events import DEFAULT_THRESHOLD_N
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
+    from kneecosim.cosim.native_loop import build_native_loop
     from kneecosim.fmu_models import build_fmus
 
     paths = build_fmus(Path(args.out), args.model or None)
     for name, path in paths.items():
         print(f"{name}: {path}")
+    # the master's inner loop in C (cached by a hash of its inputs, like the FMUs)
+    print(f"native loop: {build_native_loop()}")
     return 0
 
 
@@ -213,7 +216,8 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("build", help="build the FMUs (cached by a hash of their inputs) and print their paths")
+    p = sub.add_parser("build", help="build the FMUs and the master's native loop (cached by a hash of their "
+                                     "inputs) and print their paths")
     p.add_argument("--out", default=str(DEFAULT_FMU_DIR), help="folder for the FMUs (default: %(default)s)")
     p.add_argument("--model", action="append", help="build only this model (repeatable; default: all)")
     p.set_defaults(func=_cmd_build)
