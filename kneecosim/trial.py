@@ -38,6 +38,18 @@ SIGNALS = ("walker.knee_r", "walker.knee_l", "walker.knee_r_u", "walker.knee_l_u
 FEATURE_DECIMATION = 1  # every base step, so the sample at a heel strike already shows the new phase
 WARMUP_STRIKES = 2  # prosthesis heel strikes before the first update (the start-up transient)
 PROFILE_POINTS = 101
+PAIR_START_S = 0.02
+"""A finished prosthesis cycle is the one whose (refined) start lies within this of the heel strike the
+co-simulation stopped at [s]."""
+PAIR_TOLERANCE = 0.25
+"""How far from half a cycle before it an intact partner may start, as a fraction of the prosthesis cycle
+(:func:`tuner.features.pair_cycles`)."""
+_FSM_MARGIN_S = PAIR_START_S + 3 * CONTROLLER_STEP
+"""Samples an FSM segmentation looks at before the earliest cycle start that can matter [s]. Segmenting a
+window that starts later than the whole record changes only the cycle whose heel strike lies within one
+controller tick of the window's start (:func:`tuner.fsm.refine_phase` cannot move it back past the window's
+first sample): with this margin (50 ms, more than ``PAIR_START_S`` and a tick) that cycle starts too early
+to be kept or paired, so the features are bit-identical to those of the whole record."""
 
 
 def perturbed_impedance(seed: int, spread: float = 0.2, base: ImpedanceTable | None = None) -> ImpedanceTable:
@@ -236,19 +248,25 @@ class GaitCycles:
             self._run_to_strike()
         t0 = self._strikes[-1]
         t1 = self._run_to_strike()
-        # the last 3.5 cycles (the intact partner lies half a cycle before this one), viewed in place:
-        # a cycle costs O(cycle), not O(everything recorded so far)
-        col = self.recorder.since(t0 - 2.5 * (t1 - t0) - 0.05)
-        t, knee_r, knee_l = col["time"], col["walker.knee_r"], col["walker.knee_l"]
-        if self.intact is None:
-            pros, intact = knee_cycles(col, self.controller.thresholds)
-        else:  # measured: the simulation's own segmentation of the intact knee is not used
-            pros = fsm_cycles(col, "controller", "r", self.controller.thresholds)
-            intact = self.intact.cycles(col)
-        pros = [c for c in pros if abs(c.start_s - t0) < 0.02]
+        th = self.controller.thresholds
+        # The record's last 3.5 cycles, viewed in place (a cycle costs O(cycle), not O(everything recorded
+        # so far)): the window that the gait events of the symmetry and a measured intact knee are taken in.
+        start = t0 - 2.5 * (t1 - t0) - 0.05
+        col = self.recorder.since(start)
+        # The FSM segmentations see only the samples that can change the result (see _FSM_MARGIN_S): the
+        # prosthesis the new cycle, the intact knee the span where its partner can start and what follows.
+        near = self.recorder.since(max(start, t0 - _FSM_MARGIN_S))
+        t, knee_r, knee_l = near["time"], near["walker.knee_r"], near["walker.knee_l"]
+        pros = [c for c in fsm_cycles(near, "controller", "r", th) if abs(c.start_s - t0) < PAIR_START_S]
         if not pros:
             return None
-        pairs = pair_cycles(pros, intact)
+        if self.intact is None:
+            # a partner starts within PAIR_TOLERANCE of the cycle's duration of half a cycle earlier
+            earliest = min(c.start_s - (0.5 + PAIR_TOLERANCE) * c.duration_s for c in pros)
+            intact = fsm_cycles(self.recorder.since(max(start, earliest - _FSM_MARGIN_S)), "intact_phase", "l", th)
+        else:  # measured: the simulation's own segmentation of the intact knee is not used
+            intact = self.intact.cycles(col)
+        pairs = pair_cycles(pros, intact, PAIR_TOLERANCE)
         if not pairs:
             return None
         p, i = pairs[0]

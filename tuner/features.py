@@ -79,6 +79,8 @@ def _smooth(t: np.ndarray, a: np.ndarray, smoothing_s: float) -> np.ndarray:
     smoothing_s = float(smoothing_s)
     if not (np.isfinite(smoothing_s) and smoothing_s >= 0):
         raise ValueError(f"smoothing_s = {smoothing_s} must be finite and >= 0")
+    if smoothing_s == 0:  # no window (half = 0 below): skip the median, a sort of the whole record
+        return a
     half = int(round(0.5 * smoothing_s / float(np.median(np.diff(t)))))
     if half < 1:
         return a
