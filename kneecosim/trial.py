@@ -115,38 +115,37 @@ class HeelStrikeStop:
     start-up swing; cycles count between strikes; ``cycles=0``: at the first heel strike), once the walker
     has fallen, or (``hardware``) once the actuator adapter has faulted.
 
-    Signal names are resolved once, here; each call reads two or three entries of the live value vector.
-    The phase changes only when the controller steps (100 Hz), so the master's native loop need call this
-    only then and test the fall and the fault itself at every base step (:meth:`native_stop`)."""
+    The strikes are the controller's own count (its ``heel_strikes`` output), so every part of the test is
+    a threshold on the value vector: the master's native loop tests them itself after every base step
+    (:meth:`native_stop`) and Python is not called at the controller's ticks. Signal names are resolved
+    once, here; a call reads three or four entries of the live value vector and changes nothing."""
 
     def __init__(self, execution: Execution, controller: ProsthesisController, cycles: int, *,
                  hardware: bool = False) -> None:
         self.controller = controller
         self.cycles = cycles
-        self.strikes = 0
-        """Prosthesis heel strikes seen so far."""
-        self._last_phase = int(controller.phase)
         self._values = execution.values
+        self._count = execution.index(f"{controller.name}.heel_strikes")
+        self._start = int(self._values[self._count])
+        self._level = self._start + cycles + 0.5  # strikes > cycles, as a threshold on the count
         self._fallen = execution.index("walker.fallen")
         self._faulted = execution.index("actuator.hil_faulted") if hardware else None
 
+    @property
+    def strikes(self) -> int:
+        """Prosthesis heel strikes since this stop condition was made."""
+        return int(self._values[self._count]) - self._start
+
     def __call__(self, _execution: Execution) -> bool:
-        ph = self.controller.phase
-        if ph == 0 and self._last_phase == 3:
-            self.strikes += 1
-        self._last_phase = ph
         v = self._values
         faulted = self._faulted is not None and v[self._faulted] > 0.5
-        return bool(self.strikes > self.cycles or v[self._fallen] > 0.5 or faulted)
+        return bool(v[self._count] > self._level or v[self._fallen] > 0.5 or faulted)
 
-    def native_stop(self, _execution: Execution) -> NativeStop | None:
-        """Between the controller's steps a call changes nothing and is true only through the fall (or
-        fault) signal; ``None`` (call after every base step) once the cycles are done, since then it is true
-        whatever the signals."""
-        if self.strikes > self.cycles:
-            return None
-        above = (("walker.fallen", 0.5),) + ((("actuator.hil_faulted", 0.5),) if self._faulted is not None else ())
-        return NativeStop(above=above, call_after=self.controller.name)
+    def native_stop(self, _execution: Execution) -> NativeStop:
+        """Each part of :meth:`__call__` is a threshold: the native loop tests them after every base step."""
+        above = ((f"{self.controller.name}.heel_strikes", self._level), ("walker.fallen", 0.5)) + \
+            ((("actuator.hil_faulted", 0.5),) if self._faulted is not None else ())
+        return NativeStop(above=above)
 
 
 class WalkerFell(RuntimeError):

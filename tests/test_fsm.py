@@ -46,6 +46,24 @@ def test_phase_sequence_is_always_the_papers_order():
     assert np.count_nonzero(changes == STF) >= 5
 
 
+def test_heel_strikes_output_counts_the_swe_to_stf_transitions_since_setup():
+    ctrl = ProsthesisController()
+    gait = _synthetic_gait(cycles=6)
+    for _ in range(2):  # a second set-up starts the count again
+        ctrl.setup(0.0, {})
+        assert ctrl.get_outputs()[2] == 0
+        counts, last = [], SWE  # the initial phase
+        expected = 0
+        for ti, a, w, f in zip(*gait, strict=True):
+            ctrl.set_inputs(np.array([a, w, f]))
+            ctrl.step(ti, 0.01)
+            y = ctrl.get_outputs()
+            expected += last == SWE and y[1] == STF
+            last = int(y[1])
+            counts.append(y[2])
+        assert counts == sorted(counts) and counts[-1] == expected >= 5 and ctrl.heel_strikes == expected
+
+
 def test_phases_match_the_gait_events():
     t, angle, vel, load = _synthetic_gait(cycles=4)
     phases, _ = _run(ProsthesisController(), t, angle, vel, load)

@@ -217,9 +217,10 @@ def test_recorder_rows_equal_fancy_indexing() -> None:
 
 
 class _Phases(PythonComponent):
-    """A stand-in for the prosthesis controller: its ``phase`` follows a script; ``walker.fallen`` too."""
+    """A stand-in for the prosthesis controller: its ``phase`` follows a script, and it counts its SWE → STF
+    transitions in ``heel_strikes`` as the controller does; ``walker.fallen`` too."""
 
-    outputs = ("phase",)
+    outputs = ("phase", "heel_strikes")
 
     def __init__(self, name: str, script: list[int]) -> None:
         super().__init__(name)
@@ -227,8 +228,9 @@ class _Phases(PythonComponent):
         self.phase = script[0]
 
     def step(self, t: float, h: float) -> None:
-        self.phase = self.script[round(t / h) % len(self.script)]
+        last, self.phase = self.phase, self.script[round(t / h) % len(self.script)]
         self.y[0] = self.phase
+        self.y[1] += last == 3 and self.phase == 0
 
 
 def test_heel_strike_stop_decides_as_the_plain_closure_did() -> None:

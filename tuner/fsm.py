@@ -138,14 +138,16 @@ class ActuatorCompensation:
 
 class ProsthesisController:
     """FSM-IC of the right knee. Inputs ``knee_angle`` [rad], ``knee_velocity`` [rad/s], ``grf_y`` [N];
-    outputs ``torque_command`` [N·m] and ``phase`` (0..3). By default (``compensation=True``) the
+    outputs ``torque_command`` [N·m], ``phase`` (0..3) and ``heel_strikes``, the SWE → STF transitions since
+    set-up (a count, so that a stop condition can test it as a threshold in the master's native loop instead
+    of watching the phase from Python at every tick). By default (``compensation=True``) the
     command also carries the actuator's inertia and friction feed-forward
     (:class:`ActuatorCompensation`), so that the knee receives the impedance law's torque rather than
     that torque less the motor's reflected inertia (up to 0.24 kg·m²) and friction; ``False`` turns it
     off (the paper's plain impedance law, or an ideal actuator)."""
 
     inputs = ("knee_angle", "knee_velocity", "grf_y")
-    outputs = ("torque_command", "phase")
+    outputs = ("torque_command", "phase", "heel_strikes")
 
     def __init__(
         self,
@@ -168,7 +170,7 @@ class ProsthesisController:
         self._table = np.empty((4, 3))
         self.set_impedance(impedance or nominal_impedance())
         self._u = np.zeros(3)
-        self._y = np.zeros(2)
+        self._y = np.zeros(3)
         self.reset()
 
     @property
@@ -190,6 +192,7 @@ class ProsthesisController:
     def reset(self) -> None:
         self.phase = self._initial_phase
         self.t_phase = 0.0
+        self.heel_strikes = 0
         if self.compensation is not None:
             self.compensation.reset()
         self._y[:] = 0.0
@@ -212,6 +215,9 @@ class ProsthesisController:
         ph = self.phase
         if leaves(ph, omega, load, self.thresholds, self.t_phase >= self.thresholds.t_min_phase):
             self.phase, self.t_phase = NEXT_PHASE[ph], 0.0
+            if ph == SWE:
+                self.heel_strikes += 1
+                self._y[2] = self.heel_strikes
         self.t_phase += h
         k, b, theta_e = self._rows[self.phase]
         torque = -(k * (theta - theta_e) + b * omega)
