@@ -1,6 +1,6 @@
 """Cost of one 1 ms step: the FMU fast path against fmpy's wrappers, and the master's overhead on a real system.
 
-Usage: ``python benchmarks/master_overhead.py [--steps N] [--repeats R] [--duration S]``
+Usage: ``python benchmarks/master_overhead.py [--steps N] [--repeats R] [--duration S] [--updates U] [--clock wall|cpu]``
 
 Part 1, the actuator FMU alone. Three loops over the same FMU with the same inputs, measured in the
 same run, each repeated and summarised by the median:
@@ -33,6 +33,14 @@ master, measured in the same run:
 
 Timings of part 2 are the best of ``--repeats`` (the machine is shared; the minimum is the least
 disturbed), the three loops alternating within each repetition.
+
+Part 3, the Gymnasium environment: its gait cycles per second (``--updates`` zero-action updates after a
+reset) in the Python loop and the native loop, against the C floor (part 2's tapes replayed in C, scaled to
+a gait cycle), with the ratio taken within each repetition, and the native loop's time per cycle split into
+the stepping (``run_until``) and the rest (features, symmetry, the tuner's bookkeeping).
+
+``--clock cpu`` times parts 2 and 3 by the process's CPU time instead of the wall clock: on a machine whose
+other jobs come and go it measures the same work with far less scatter.
 """
 
 from __future__ import annotations
@@ -61,6 +69,11 @@ from kneecosim.tuner.fsm import ProsthesisController
 from kneecosim.walk import RECORDED, HeelStrikeStop
 
 H = 0.001
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+clock = time.perf_counter
+"""What the timings of parts 2 and 3 read (``--clock``): wall time, or this process's CPU time, which a
+shared machine's other jobs disturb much less (each loop is one thread and never sleeps, so on an idle core
+the two agree)."""
 REPLAY_SOURCE = Path(__file__).resolve().parent / "c" / "fmu_replay.c"
 INPUTS = {"torque_command": 10.0, "knee_angle": 0.4, "knee_velocity": 0.5}
 
@@ -167,9 +180,9 @@ def time_execution(fmu_dir: Path, duration: float, native: bool,
         ex.add_observer(Recorder(RECORDED, capacity=round(duration / BASE_STEP) + 2))
         ex.initialize()
         stop = HeelStrikeStop(ex, controller, cycles=10**6)
-        t0 = time.perf_counter()
+        t0 = clock()
         r = ex.run_until(duration, stop=stop)
-        wall = time.perf_counter() - t0
+        wall = clock() - t0
         if native and not taped and ex.native_components != FMU_NAMES:
             raise SystemExit(f"the native loop steps {ex.native_components}, not {FMU_NAMES}")
         final = {m.name: np.array(m.component.get_outputs()) for m in system.members}
@@ -198,10 +211,10 @@ def replay(fmu_dir: Path, tapes: dict[str, list[Step]], names: tuple[str, ...]) 
             fns[name] = getattr(c, "step_io", None) or (lambda u, t, h, c=c: (c.set_inputs(u), c.step(t, h),
                                                                              c.get_outputs())[2])
         calls = [(t, fns[name], u, h) for t, name, u, h in _interleaved(members, tapes, names)]
-        t0 = time.perf_counter()
+        t0 = clock()
         for t, step_io, u, h in calls:
             step_io(u, t, h)
-        wall = time.perf_counter() - t0
+        wall = clock() - t0
         final = {name: np.array(members[name].component.get_outputs()) for name in names}
     return wall, final
 
@@ -244,10 +257,10 @@ def replay_in_c(fmu_dir: Path, tapes: dict[str, list[Step]]) -> tuple[float, dic
             u[k, :uk.size] = uk
         fn = _replay_function()
         ptr = ctypes.c_void_p
-        t0 = time.perf_counter()
+        t0 = clock()
         failed = fn(table, ctypes.c_int64(len(calls)), ptr(which.ctypes.data), ptr(t.ctypes.data),
                     ptr(h.ctypes.data), ptr(u.ctypes.data), ctypes.c_int64(stride))
-        wall = time.perf_counter() - t0
+        wall = clock() - t0
         if failed:
             raise SystemExit(f"the C replay failed at call {failed - 1}")
         final = {name: np.array(members[name].component.get_outputs()) for name in FMU_NAMES}
@@ -304,23 +317,36 @@ def report_realistic(t: dict[str, float], ratios: dict[str, list[float]], repeat
     print(f"  {'the Python controllers':34s}: {us['python']:7.2f} us/step   (their own steps, replayed)")
 
 
-def env_cycles(fmu_dir: Path, native: bool, updates: int) -> tuple[float, int, int]:
-    """The Gymnasium environment stepped ``updates`` times with a zero action after its reset: wall time
-    of the steps [s], the gait cycles and base steps they ran."""
+def env_cycles(fmu_dir: Path, native: bool, updates: int) -> tuple[float, float, int, int]:
+    """The Gymnasium environment stepped ``updates`` times with a zero action after its reset: the time
+    of the steps [s], the part of it in the co-simulation's ``run_until`` (the stepping; the rest is the
+    features, the symmetry and the tuner's bookkeeping) [s], the gait cycles and base steps they ran."""
     from kneecosim.env import TuningEnv
 
     os.environ[NATIVE_LOOP_ENV] = "1" if native else "0"  # the env's executions read it when made
     env = TuningEnv(fmu_dir)
     try:
         env.reset(seed=7)
-        c0, j0 = env._cycles.cycles, env._cycles.execution.step_count
-        t0 = time.perf_counter()
+        ex = env._cycles.execution
+        stepping = [0.0]
+        run_until = ex.run_until
+
+        def timed(*args, **kwargs):  # on the instance: the trial's own calls, nothing else
+            t = clock()
+            try:
+                return run_until(*args, **kwargs)
+            finally:
+                stepping[0] += clock() - t
+
+        ex.run_until = timed
+        c0, j0 = env._cycles.cycles, ex.step_count
+        t0 = clock()
         for _ in range(updates):
             _, _, terminated, truncated, _ = env.step(np.zeros((4, 3)))
             if terminated or truncated:
                 break
-        wall = time.perf_counter() - t0
-        return wall, env._cycles.cycles - c0, env._cycles.execution.step_count - j0
+        wall = clock() - t0
+        return wall, stepping[0], env._cycles.cycles - c0, ex.step_count - j0
     finally:
         env.close()
         os.environ.pop(NATIVE_LOOP_ENV, None)
@@ -332,13 +358,16 @@ def report_env(fmu_dir: Path, updates: int, repeats: int, tapes: dict[str, list[
     in each repetition, whose ratios are taken within it."""
     best = {False: 0.0, True: 0.0, "floor": 0.0}
     ratios: list[float] = []
+    split: list[tuple[float, float]] = []  # the native loop's (stepping, rest) per cycle [s], per repetition
     per_cycle = 0.0
     for _ in range(repeats):
         now = {}
         for native in (False, True):
-            wall, cycles, n = env_cycles(fmu_dir, native, updates)
+            wall, stepping, cycles, n = env_cycles(fmu_dir, native, updates)
             now[native] = cycles / wall
             per_cycle = n / cycles
+            if native:
+                split.append((stepping / cycles, (wall - stepping) / cycles))
         now["floor"] = 1.0 / (replay_in_c(fmu_dir, tapes)[0] / steps * per_cycle)
         for key, value in now.items():
             best[key] = max(best[key], value)
@@ -351,6 +380,9 @@ def report_env(fmu_dir: Path, updates: int, repeats: int, tapes: dict[str, list[
     print(f"  native loop            : {best[True]:7.1f} gait cycles/s   = {best[True] / best[False]:.2f} x the "
           f"Python loop, {r:.2f} x the C floor (target >= 150/s and >= 0.7 x: {'met' if ok else 'NOT met'})")
     print(f"  C floor (FMUs' C only) : {best['floor']:7.1f} gait cycles/s")
+    stepping, rest = min(split, key=sum)
+    print(f"  native loop, per cycle : {(stepping + rest) * 1e3:.2f} ms = {stepping * 1e3:.2f} ms stepping (run_until) "
+          f"+ {rest * 1e3:.2f} ms features, symmetry and tuner (the fastest repetition)")
 
 
 def main() -> None:
@@ -359,7 +391,11 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5, help="repetitions (default 5)")
     ap.add_argument("--duration", type=float, default=3.0, help="simulated time of part 2 [s] (default 3)")
     ap.add_argument("--updates", type=int, default=30, help="environment steps of part 3 (default 30)")
+    ap.add_argument("--clock", choices=tuple(CLOCKS), default="wall",
+                    help="what parts 2 and 3 time: wall time or the process's CPU time (default wall)")
     args = ap.parse_args()
+    global clock
+    clock = CLOCKS[args.clock]
 
     from kneecosim.fmu_models import build_fmus
     from kneecosim.fmus.locations import DEFAULT_FMU_DIR
