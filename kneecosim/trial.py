@@ -82,11 +82,14 @@ def fsm_cycles(signals: dict[str, np.ndarray], fsm: str, side: str, thresholds: 
     return prosthesis_features(signals["time"], signals[f"walker.knee_{side}"], phase)
 
 
-def record_strides(signals: dict[str, np.ndarray], grf_threshold: float = DEFAULT_THRESHOLD_N) -> list[BilateralStride]:
+def record_strides(signals: dict[str, np.ndarray], grf_threshold: float = DEFAULT_THRESHOLD_N,
+                   near_s: float | None = None) -> list[BilateralStride]:
     """Every complete bilateral stride of a record (keys as :data:`SIGNALS`, plus ``time``), the right leg
-    being the prosthesis: :func:`tuner.gait_events.bilateral_strides` on the feet's forces and positions."""
+    being the prosthesis: :func:`tuner.gait_events.bilateral_strides` on the feet's forces and positions
+    (``near_s`` [s]: only those :func:`tuner.gait_events.stride_near` may take for it)."""
     return bilateral_strides(signals["time"], signals["walker.grf_r_y"], signals["walker.grf_l_y"],
-                             signals["walker.foot_r_x"], signals["walker.foot_l_x"], threshold_n=grf_threshold)
+                             signals["walker.foot_r_x"], signals["walker.foot_l_x"], threshold_n=grf_threshold,
+                             near_s=near_s)
 
 
 class IntactMeasurement(Protocol):
@@ -272,7 +275,7 @@ class GaitCycles:
         grid = p.start_s + np.linspace(0.0, 1.0, PROFILE_POINTS) * p.duration_s
         intact_deg = (np.degrees(np.interp(grid, t, knee_l)) if self.intact is None
                       else self.intact.profile_deg(col, i, PROFILE_POINTS))
-        symmetry = symmetry_row(stride_near(record_strides(col), p.start_s))
+        symmetry = symmetry_row(stride_near(record_strides(col, near_s=p.start_s), p.start_s))
         return CyclePair(p, i, np.degrees(np.interp(grid, t, knee_r)), intact_deg, symmetry)
 
     def next_pair(self, cycles: int = 1, max_missing: int = 5) -> CyclePair:

@@ -93,6 +93,10 @@ def _check_phase(phase: ArrayLike, shape: tuple[int, ...]) -> np.ndarray:
     p = np.asarray(phase)
     if p.shape != shape:
         raise ValueError(f"phase has shape {p.shape}, expected the shape of time {shape}")
+    if p.dtype.kind in "iu":  # integers (the refined FSM phase) are finite and whole: only the range to check
+        bad = (p < 0) | (p > 3)
+        if not np.any(bad):
+            return p.astype(int, copy=False)
     pf = p.astype(float)
     bad = ~np.isfinite(pf) | (pf != np.round(pf)) | (pf < 0) | (pf > 3)
     if np.any(bad):

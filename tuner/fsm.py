@@ -207,8 +207,22 @@ class ProsthesisController:
             )
         self.reset()
 
+    @property
+    def input_buffer(self) -> np.ndarray:
+        """The input vector [rad, rad/s, N] itself: the master gathers the inputs straight into it."""
+        return self._u
+
     def set_inputs(self, values: np.ndarray) -> None:
-        self._u[:] = values
+        if values is not self._u:  # (the master hands back input_buffer: nothing to copy)
+            self._u[:] = values
+
+    def step_io(self, values: np.ndarray | None, t: float, h: float) -> np.ndarray:
+        """:meth:`set_inputs` (skipped for ``None``), :meth:`step` and :meth:`get_outputs` in one call: at the
+        controller's 100 Hz the master makes one call instead of three."""
+        if values is not None and values is not self._u:
+            self._u[:] = values
+        self.step(t, h)
+        return self._y
 
     def step(self, t: float, h: float) -> None:
         theta, omega, load = self._u.tolist()  # Python floats (see set_impedance)
@@ -245,7 +259,7 @@ def refine_phase(
     condition held without interruption (:func:`leaves`, the rule of :meth:`ProsthesisController.step`). Applied
     to both knees, it keeps their durations comparable. Arrays are index-aligned samples [rad/s, N].
     """
-    phase = np.asarray(phase).astype(int).copy()
+    phase = np.array(phase, dtype=int)  # a copy: the refined signal
     w = np.asarray(knee_velocity, dtype=float)
     f = np.asarray(load, dtype=float)
     holds = {NEXT_PHASE[ph]: leaves(ph, w, f, thresholds) for ph in (STF, STE, SWF, SWE)}

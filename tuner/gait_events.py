@@ -24,6 +24,8 @@ DEFAULT_MIN_SPELL_S = 0.05
 MEASURES = ("stance_time", "swing_time", "step_time", "step_length")
 """The per-leg measures, in the order used in every table."""
 UNITS = {"stance_time": "s", "swing_time": "s", "step_time": "s", "step_length": "m"}
+STRIDE_TOLERANCE_S = 0.1
+"""How far [s] a stride's heel strike may lie from the time it is looked up at (:func:`stride_near`)."""
 
 
 @dataclass(frozen=True)
@@ -108,12 +110,15 @@ def leg_events(time: ArrayLike, grf_y: ArrayLike, threshold_n: float = DEFAULT_T
 def bilateral_strides(time: ArrayLike, grf_prosthesis: ArrayLike, grf_intact: ArrayLike,
                       foot_prosthesis_x: ArrayLike, foot_intact_x: ArrayLike, *,
                       threshold_n: float = DEFAULT_THRESHOLD_N,
-                      min_spell_s: float = DEFAULT_MIN_SPELL_S) -> list[BilateralStride]:
+                      min_spell_s: float = DEFAULT_MIN_SPELL_S, near_s: float | None = None,
+                      tolerance_s: float = STRIDE_TOLERANCE_S) -> list[BilateralStride]:
     """Every complete prosthesis stride of a record with both legs' measures (see :class:`BilateralStride`).
 
     Forces [N], foot positions [m] (horizontal, forward positive), ``time`` [s]. A stride needs: its two
     prosthesis heel strikes and the toe-off between them, one intact heel strike between them, and the
-    intact leg's previous heel strike and toe-off before it; strides without them are left out."""
+    intact leg's previous heel strike and toe-off before it; strides without them are left out. With
+    ``near_s`` [s], only the strides that :func:`stride_near` may take for it (heel strike within
+    ``tolerance_s`` [s]): the same stride comes out of it, without the work of the others."""
     t = np.asarray(time, dtype=float)
     xp = np.asarray(foot_prosthesis_x, dtype=float)
     xi = np.asarray(foot_intact_x, dtype=float)
@@ -123,6 +128,8 @@ def bilateral_strides(time: ArrayLike, grf_prosthesis: ArrayLike, grf_intact: Ar
     i = leg_events(t, grf_intact, threshold_n, min_spell_s)
     out: list[BilateralStride] = []
     for s0, s1 in zip(p.heel_strike_s[:-1], p.heel_strike_s[1:], strict=True):
+        if near_s is not None and not _near(s0, near_s, tolerance_s):
+            continue
         off_p = _between(p.toe_off_s, s0, s1)
         hs_i = _between(i.heel_strike_s, s0, s1)
         prev_i = i.heel_strike_s[i.heel_strike_s < s0]
@@ -140,13 +147,19 @@ def bilateral_strides(time: ArrayLike, grf_prosthesis: ArrayLike, grf_intact: Ar
     return out
 
 
-def stride_near(strides: list[BilateralStride], start_s: float, tolerance_s: float = 0.1) -> BilateralStride | None:
-    """The stride whose heel strike is nearest ``start_s`` [s], if within ``tolerance_s`` (the FSM's heel
-    strike, at its own loading threshold, is a few milliseconds from the force threshold's)."""
+def stride_near(strides: list[BilateralStride], start_s: float,
+                tolerance_s: float = STRIDE_TOLERANCE_S) -> BilateralStride | None:
+    """The stride whose heel strike is nearest ``start_s`` [s], if within ``tolerance_s`` [s] (the FSM's
+    heel strike, at its own loading threshold, is a few milliseconds from the force threshold's)."""
     if not strides:
         return None
     best = min(strides, key=lambda s: abs(s.start_s - start_s))
-    return best if abs(best.start_s - start_s) <= tolerance_s else None
+    return best if _near(best.start_s, start_s, tolerance_s) else None
+
+
+def _near(t: float, start_s: float, tolerance_s: float) -> bool:
+    # one test for stride_near and bilateral_strides(near_s=...), so that both keep the same strides
+    return abs(t - start_s) <= tolerance_s
 
 
 def _between(events: np.ndarray, t0: float, t1: float) -> float | None:
