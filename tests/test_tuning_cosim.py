@@ -83,6 +83,65 @@ def test_cycle_window_is_bit_identical_to_masking_the_whole_history(fmu_dir, pol
         np.testing.assert_array_equal(p["knee_l_deg"], q["knee_l_deg"])
 
 
+def _whole_window_pair(gc, t0: float, t1: float):
+    """The oracle of GaitCycles.next_cycle's features: the cycle pair as it was computed before the FSM
+    segmentations were narrowed to the samples that can change them: both knees segmented over the record's
+    last 3.5 cycles, every bilateral stride in them, the features' phase as floats and a smoothing window too
+    short to smooth (the validation's and the smoothing's general paths)."""
+    from kneecosim.trial import PROFILE_POINTS, CyclePair
+    from kneecosim.tuner.features import pair_cycles, prosthesis_features
+    from kneecosim.tuner.fsm import refine_phase
+    from kneecosim.tuner.gait_events import bilateral_strides, stride_near
+    from kneecosim.tuner.symmetry import symmetry_row
+
+    col = gc.recorder.since(t0 - 2.5 * (t1 - t0) - 0.05)
+    t, th = col["time"], gc.controller.thresholds
+
+    def cycles(fsm: str, side: str):
+        phase = refine_phase(col[f"{fsm}.phase"], col[f"walker.knee_{side}_u"], col[f"walker.grf_{side}_y"], th, 10)
+        return prosthesis_features(t, col[f"walker.knee_{side}"], phase.astype(float), smoothing_s=1e-6)
+
+    pros = [c for c in cycles("controller", "r") if abs(c.start_s - t0) < 0.02]
+    pairs = pair_cycles(pros, cycles("intact_phase", "l"))
+    if not pairs:
+        return None
+    p, i = pairs[0]
+    grid = p.start_s + np.linspace(0.0, 1.0, PROFILE_POINTS) * p.duration_s
+    strides = bilateral_strides(t, col["walker.grf_r_y"], col["walker.grf_l_y"], col["walker.foot_r_x"],
+                                col["walker.foot_l_x"])
+    return CyclePair(p, i, np.degrees(np.interp(grid, t, col["walker.knee_r"])),
+                     np.degrees(np.interp(grid, t, col["walker.knee_l"])),
+                     symmetry_row(stride_near(strides, p.start_s)))
+
+
+def test_cycle_features_from_the_new_samples_are_those_of_the_whole_window(fmu_dir):
+    """next_cycle segments each knee only over the samples that can change its features; on walks whose
+    impedance changes every cycle (as in a trial) every pair is the whole window's, bit for bit."""
+    from kneecosim.trial import GaitCycles, perturbed_impedance
+
+    rng = np.random.default_rng(5)
+    gc = GaitCycles(fmu_dir, perturbed_impedance(5))
+    try:
+        gc.warm_up()
+        compared = 0
+        for k in range(25):
+            new = gc.next_cycle()
+            old = _whole_window_pair(gc, gc._strikes[-2], gc._strikes[-1])
+            assert (new is None) == (old is None), k
+            if new is not None:
+                assert new.prosthesis == old.prosthesis and new.intact == old.intact, k
+                np.testing.assert_array_equal(new.knee_r_deg, old.knee_r_deg)
+                np.testing.assert_array_equal(new.knee_l_deg, old.knee_l_deg)
+                assert new.symmetry.keys() == old.symmetry.keys()
+                assert all(a == b or (np.isnan(a) and np.isnan(b))
+                           for a, b in zip(new.symmetry.values(), old.symmetry.values(), strict=True)), k
+                compared += 1
+            gc.apply(perturbed_impedance(int(rng.integers(1 << 30)), 0.1))
+        assert compared >= 20 and np.isfinite(new.symmetry["sym_si_step_length"])
+    finally:
+        gc.close()
+
+
 def test_gymnasium_environment_passes_check_env(fmu_dir):
     env = TuningEnv(fmu_dir, config=TuningConfig(max_updates=12))
     try:
