@@ -353,6 +353,32 @@ def test_target_filter_average_is_over_last_ten_samples() -> None:
     assert f.update(np.zeros(4), dur)[0][0] == pytest.approx(0.0)
 
 
+def test_target_filter_averages_are_the_means_of_the_last_samples_bit_for_bit() -> None:
+    """The filter keeps its window as array rows; its averages are ``np.mean`` of the last ``window``
+    samples in their order, exactly, and the targets follow the rule from them (a plain oracle)."""
+    rng = np.random.default_rng(11)
+    f = TargetFilter(window=10)
+    kept: list[tuple[np.ndarray, np.ndarray]] = []
+    target = None
+    moved = 0
+    for _ in range(40):
+        peak = rng.normal(0.0, 2.0, 4) + np.array([18.0, 5.0, 60.0, 2.0])
+        duration = rng.uniform(0.2, 0.35, 4)
+        kept = (kept + [(peak, duration)])[-10:]
+        avg_p = np.mean([k[0] for k in kept], axis=0)
+        avg_d = np.mean([k[1] for k in kept], axis=0)
+        if target is None:
+            target = (avg_p, avg_d)
+        else:
+            tp = np.where(np.abs(avg_p - target[0]) > 1.5, avg_p, target[0])
+            td = np.where(np.abs(avg_d - target[1]) > 0.01 * avg_d.sum(), avg_d, target[1])
+            moved += int(not (np.array_equal(tp, target[0]) and np.array_equal(td, target[1])))
+            target = (tp, td)
+        got = f.update(peak, duration)
+        assert got[0].tobytes() == target[0].tobytes() and got[1].tobytes() == target[1].tobytes()
+    assert moved > 5  # the rule was exercised, not only the first sample
+
+
 def test_target_filter_duration_threshold_is_one_percent_of_cycle() -> None:
     dur0 = np.array([0.25, 0.375, 0.375, 0.25])  # cycle 1.25 s → 12.5 ms threshold (not 10 ms)
     f = TargetFilter()

@@ -8,7 +8,6 @@ and the target and error definitions: ``docs/features.md``.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -269,7 +268,7 @@ def _four(name: str, value: ArrayLike) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (4,):
         raise ValueError(f"{name} has shape {arr.shape}, expected (4,) (STF, STE, SWF, SWE)")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():  # (the method: np.all's dispatch costs more than the test on 4 values)
         raise ValueError(f"{name} contains non-finite values: {arr}")
     return arr
 
@@ -295,8 +294,11 @@ class TargetFilter:
         self.window = int(window)
         self.peak_threshold_deg = float(peak_threshold_deg)
         self.duration_threshold = float(duration_threshold)
-        self._peaks: deque[np.ndarray] = deque(maxlen=self.window)
-        self._durations: deque[np.ndarray] = deque(maxlen=self.window)
+        # the last ``window`` samples, oldest first, as the rows of one array each: the mean over axis 0
+        # of these rows is the mean of the samples in the same order, without stacking them every update
+        self._peaks = np.empty((self.window, 4))
+        self._durations = np.empty((self.window, 4))
+        self._n = 0
         self._target_peak: np.ndarray | None = None
         self._target_duration: np.ndarray | None = None
 
@@ -313,10 +315,16 @@ class TargetFilter:
         duration = _four("duration_s", duration_s)
         if np.any(duration <= 0):
             raise ValueError(f"duration_s = {duration} must be positive")
-        self._peaks.append(peak)
-        self._durations.append(duration)
-        avg_peak = np.mean(self._peaks, axis=0)
-        avg_duration = np.mean(self._durations, axis=0)
+        n = self._n
+        if n == self.window:  # drop the oldest sample (numpy copies overlapping rows correctly)
+            n -= 1
+            self._peaks[:n] = self._peaks[1:]
+            self._durations[:n] = self._durations[1:]
+        self._peaks[n] = peak
+        self._durations[n] = duration
+        self._n = n = n + 1
+        avg_peak = self._peaks[:n].mean(axis=0)
+        avg_duration = self._durations[:n].mean(axis=0)
         if self._target_peak is None or self._target_duration is None:
             self._target_peak, self._target_duration = avg_peak, avg_duration
         else:

@@ -59,7 +59,7 @@ class ImpedanceTable:
         a = np.array(self.values, dtype=float)
         if a.shape != (4, 3):
             raise ValueError(f"impedance table must have shape (4, 3) (phases × K, B, theta_e), got {a.shape}")
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             raise ValueError(f"impedance table has non-finite entries: {a.tolist()}")
         a.setflags(write=False)
         object.__setattr__(self, "values", a)

@@ -252,7 +252,8 @@ class TunerStatus:
 
 
 def _in_tolerance(dp: np.ndarray, dd: np.ndarray, cfg: TuningConfig) -> bool:
-    return bool(np.all(np.abs(dp) <= cfg.tol_peak_deg) and np.all(np.abs(dd) <= cfg.tol_duration_pct))
+    # the arrays' methods: np.all's dispatch costs more than the test on 4 values
+    return bool((np.abs(dp) <= cfg.tol_peak_deg).all() and (np.abs(dd) <= cfg.tol_duration_pct).all())
 
 
 @dataclass(frozen=True)
@@ -420,7 +421,7 @@ class OnlineTuner:
             raise RuntimeError(f"update {self.k} has not been observed (OnlineTuner.observe)")
         prosthesis, tp, td, dp, dd, x = self._observed
         proposal = np.asarray(proposal, dtype=float)
-        if proposal.shape != (4, N_ACTION) or not np.all(np.isfinite(proposal)):
+        if proposal.shape != (4, N_ACTION) or not np.isfinite(proposal).all():
             raise ValueError(f"decision rule {type(self.rule).__name__} returned an action of shape "
                              f"{proposal.shape} (finite: {bool(np.all(np.isfinite(proposal)))}); "
                              "it must be a finite (4, 3) array [dK, dB, dtheta_e_deg] per phase")
@@ -471,7 +472,7 @@ class OnlineTuner:
         if len(st.within) == cfg.window and sum(st.within) >= cfg.required:
             st.state, st.updates_to_converge = "converged", self.k + 1
             st.reason = f"{sum(st.within)} of the last {cfg.window} updates within tolerance"
-        elif np.any(np.abs(dp) > cfg.failure_peak_deg) or np.any(np.abs(dd) > cfg.failure_duration_pct):
+        elif (np.abs(dp) > cfg.failure_peak_deg).any() or (np.abs(dd) > cfg.failure_duration_pct).any():
             worst = int(np.argmax(np.maximum(np.abs(dp) / cfg.failure_peak_deg, np.abs(dd) / cfg.failure_duration_pct)))
             st.state = "failed"
             st.reason = (f"{PHASES[worst]} error out of the safety bounds: ΔP = {dp[worst]:.2f}°, "
