@@ -253,11 +253,10 @@ class GaitCycles:
         th = self.controller.thresholds
         # The record's last 3.5 cycles, viewed in place (a cycle costs O(cycle), not O(everything recorded
         # so far)): the window that the gait events of the symmetry and a measured intact knee are taken in.
-        start = t0 - 2.5 * (t1 - t0) - 0.05
-        col = self.recorder.since(start)
+        col = self.recorder.since(t0 - 2.5 * (t1 - t0) - 0.05)
         # The FSM segmentations see only the samples that can change the result (see _FSM_MARGIN_S): the
         # prosthesis the new cycle, the intact knee the span where its partner can start and what follows.
-        near = self.recorder.since(max(start, t0 - _FSM_MARGIN_S))
+        near = _samples_since(col, t0 - _FSM_MARGIN_S)
         t, knee_r, knee_l = near["time"], near["walker.knee_r"], near["walker.knee_l"]
         pros = [c for c in fsm_cycles(near, "controller", "r", th) if abs(c.start_s - t0) < PAIR_START_S]
         if not pros:
@@ -265,7 +264,7 @@ class GaitCycles:
         if self.intact is None:
             # a partner starts within PAIR_TOLERANCE of the cycle's duration of half a cycle earlier
             earliest = min(c.start_s - (0.5 + PAIR_TOLERANCE) * c.duration_s for c in pros)
-            intact = fsm_cycles(self.recorder.since(max(start, earliest - _FSM_MARGIN_S)), "intact_phase", "l", th)
+            intact = fsm_cycles(_samples_since(col, earliest - _FSM_MARGIN_S), "intact_phase", "l", th)
         else:  # measured: the simulation's own segmentation of the intact knee is not used
             intact = self.intact.cycles(col)
         pairs = pair_cycles(pros, intact, PAIR_TOLERANCE)
@@ -407,6 +406,13 @@ def with_symmetry(updates: pd.DataFrame, symmetry: dict[int, dict[str, float]]) 
     blank = symmetry_row(None)
     extra = pd.DataFrame([symmetry.get(int(k), blank) for k in updates["k"]], index=updates.index)
     return pd.concat([updates, extra], axis=1)
+
+
+def _samples_since(signals: dict[str, np.ndarray], t_start: float) -> dict[str, np.ndarray]:
+    """The samples of a window (as :meth:`kneecosim.cosim.recorder.Recorder.since` gives it) at or after
+    ``t_start`` [s]: views, as ``Recorder.since(t_start)`` would give them within the window."""
+    i = int(np.searchsorted(signals["time"], t_start, side="left"))
+    return {k: v[i:] for k, v in signals.items()}
 
 
 def _average(pairs: list[CyclePair]) -> CyclePair:

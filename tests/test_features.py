@@ -353,6 +353,26 @@ def test_target_filter_average_is_over_last_ten_samples() -> None:
     assert f.update(np.zeros(4), dur)[0][0] == pytest.approx(0.0)
 
 
+@pytest.mark.parametrize("ordered", [True, False])
+def test_cycle_features_are_those_of_a_mask_per_phase_bit_for_bit(ordered: bool) -> None:
+    """Phases in order (an FSM's cycles: each phase a slice) or in any order (a mask each): the features are
+    those of the first implementation, a mask per phase, exactly; uneven sample times make the sums real."""
+    from feature_oracles import masked_prosthesis_features
+
+    rng = np.random.default_rng(2 if ordered else 3)
+    n = 6000
+    t = np.cumsum(rng.uniform(0.5e-3, 1.5e-3, n))
+    angle = np.cumsum(rng.normal(0.0, 0.01, n))
+    if ordered:  # runs of 0, 1, 2, 3 of random lengths, some phase skipped now and then
+        runs = [(k, int(rng.integers(1, 200))) for _ in range(40) for k in range(4) if rng.random() > 0.05]
+        phase = np.concatenate([np.full(m, k) for k, m in runs])[:n]
+        phase = np.concatenate([phase, np.zeros(n - phase.size, dtype=int)])
+    else:  # runs in any order
+        phase = np.repeat(rng.integers(0, 4, n // 20), 20)
+    got = prosthesis_features(t, angle, phase)
+    assert len(got) > 10 and got == masked_prosthesis_features(t, angle, phase)
+
+
 def test_target_filter_averages_are_the_means_of_the_last_samples_bit_for_bit() -> None:
     """The filter keeps its window as array rows; its averages are ``np.mean`` of the last ``window``
     samples in their order, exactly, and the targets follow the rule from them (a plain oracle)."""

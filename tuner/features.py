@@ -14,7 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-_IS_PEAK = np.array([True, False, True, False])  # max for the flexion phases, min for the extension ones
+_IS_PEAK = (True, False, True, False)  # max for the flexion phases, min for the extension ones
+_PHASE_EDGES = np.arange(5)  # where phases 0..3 start in a sorted cycle, and its end
 _MIN_CYCLE_SAMPLES = 8
 
 
@@ -34,9 +35,9 @@ class CycleFeatures:
     def __post_init__(self) -> None:
         for name in ("peak_deg", "phase_duration_s"):
             val = getattr(self, name)
-            if len(val) != 4 or not all(np.isfinite(v) for v in val):
+            if len(val) != 4 or not all(math.isfinite(v) for v in val):
                 raise ValueError(f"CycleFeatures.{name} = {val} must be 4 finite values (STF, STE, SWF, SWE)")
-        if not (np.isfinite(self.start_s) and np.isfinite(self.duration_s) and self.duration_s > 0):
+        if not (math.isfinite(self.start_s) and math.isfinite(self.duration_s) and self.duration_s > 0):
             raise ValueError(
                 f"CycleFeatures start_s = {self.start_s}, duration_s = {self.duration_s}: "
                 "need finite values and duration_s > 0"
@@ -128,15 +129,24 @@ def prosthesis_features(
     cycles = []
     for s, e in zip(strikes[:-1], strikes[1:], strict=True):
         ph, ang, w = p[s:e], deg[s:e], dt[s:e]
-        peaks, durations = [], []
-        for k in range(4):
-            mask = ph == k
-            if not mask.any():
-                break
-            peaks.append(float(ang[mask].max() if _IS_PEAK[k] else ang[mask].min()))
-            durations.append(float(w[mask].sum()))
+        if (ph[1:] >= ph[:-1]).all():
+            # An FSM's cycle (the usual case) runs through the phases in order, each one run of samples:
+            # phase k is the slice from the first sample >= k to the first >= k + 1, the samples (in their
+            # order) that its mask would select, found by a binary search instead of four masks.
+            b = np.searchsorted(ph, _PHASE_EDGES).tolist()
+            parts = [slice(b[k], b[k + 1]) for k in range(4) if b[k] < b[k + 1]]
         else:
-            cycles.append(CycleFeatures(float(t[s]), float(t[e] - t[s]), tuple(peaks), tuple(durations)))
+            parts = []
+            for k in range(4):
+                mask = ph == k
+                if not mask.any():
+                    break
+                parts.append(mask)
+        if len(parts) < 4:
+            continue  # a phase is missing
+        peaks = tuple(float(ang[q].max() if _IS_PEAK[k] else ang[q].min()) for k, q in enumerate(parts))
+        durations = tuple(float(w[q].sum()) for q in parts)
+        cycles.append(CycleFeatures(float(t[s]), float(t[e] - t[s]), peaks, durations))
     return cycles
 
 
