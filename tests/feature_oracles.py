@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from kneecosim.tuner.features import CycleFeatures
+from kneecosim.tuner.fsm import NEXT_PHASE, FSMThresholds, leaves
 
 
 def masked_prosthesis_features(time: np.ndarray, knee_angle_rad: np.ndarray, phase: np.ndarray) -> list[CycleFeatures]:
@@ -29,3 +30,21 @@ def masked_prosthesis_features(time: np.ndarray, knee_angle_rad: np.ndarray, pha
         else:
             cycles.append(CycleFeatures(float(t[s]), float(t[e] - t[s]), tuple(peaks), tuple(durations)))
     return cycles
+
+
+def array_refine_phase(phase: np.ndarray, knee_velocity: np.ndarray, load: np.ndarray, thresholds: FSMThresholds,
+                       ticks: int) -> np.ndarray:
+    """:func:`kneecosim.tuner.fsm.refine_phase` as it was written first: each transition condition evaluated
+    over the whole record, each change moved back sample by sample on the arrays."""
+    phase = np.asarray(phase).astype(int).copy()
+    w = np.asarray(knee_velocity, dtype=float)
+    f = np.asarray(load, dtype=float)
+    holds = {NEXT_PHASE[ph]: leaves(ph, w, f, thresholds) for ph in range(4)}
+    changes = np.flatnonzero(phase[1:] != phase[:-1]) + 1
+    for j in changes:
+        cond = holds[phase[j]]
+        k = j
+        while k - 1 >= max(j - ticks, 1) and cond[k - 1] and phase[k - 1] == phase[j - 1]:
+            k -= 1
+        phase[k:j] = phase[j]
+    return phase

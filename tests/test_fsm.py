@@ -190,3 +190,26 @@ def test_actuator_compensation_makes_the_knee_receive_the_commanded_torque(actua
     assert rms[True] < 0.5 * rms[False], rms
     with pytest.raises(ValueError, match="filter_gain"):
         ActuatorCompensation(filter_gain=0.0)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_refine_phase_is_the_whole_array_refinement_bit_for_bit(seed: int) -> None:
+    """Each change's condition evaluated on its last ``ticks`` samples only is the first implementation's
+    whole-array refinement exactly, also for changes closer together than a tick and runs of any length."""
+    from feature_oracles import array_refine_phase
+
+    from kneecosim.tuner.fsm import refine_phase
+
+    rng = np.random.default_rng(seed)
+    n = 5000
+    phase = np.repeat(np.cumsum(rng.random(n // 5) < 0.3) % 4, 5)[:n]  # the FSM's order, runs of 5 to 100s
+    if seed == 2:
+        phase = rng.integers(0, 4, n)  # any order, changes at every sample
+    vel = rng.normal(0.0, 0.3, n)
+    load = rng.uniform(0.0, 120.0, n)
+    th = FSMThresholds()
+    for ticks in (0, 1, 10, 25):
+        expected = array_refine_phase(phase, vel, load, th, ticks)
+        got = refine_phase(phase, vel, load, th, ticks)
+        np.testing.assert_array_equal(got, expected)
+        assert ticks == 0 or not np.array_equal(got, phase)  # something moved

@@ -86,10 +86,11 @@ def test_cycle_window_is_bit_identical_to_masking_the_whole_history(fmu_dir, pol
 def _whole_window_pair(gc, t0: float, t1: float):
     """The oracle of GaitCycles.next_cycle's features: the cycle pair as it was computed before the FSM
     segmentations were narrowed to the samples that can change them: both knees segmented over the record's
-    last 3.5 cycles by the first feature code (a mask per phase; the current one agrees with it there, given
+    last 3.5 cycles by the first feature code (the phases refined over whole arrays, a mask per phase; the
+    current code agrees with it there, given
     the phase as floats and a smoothing window too short to smooth: the validation's and the smoothing's
     general paths), every bilateral stride in them."""
-    from feature_oracles import masked_prosthesis_features
+    from feature_oracles import array_refine_phase, masked_prosthesis_features
 
     from kneecosim.trial import PROFILE_POINTS, CyclePair
     from kneecosim.tuner.features import pair_cycles, prosthesis_features
@@ -101,7 +102,9 @@ def _whole_window_pair(gc, t0: float, t1: float):
     t, th = col["time"], gc.controller.thresholds
 
     def cycles(fsm: str, side: str):
-        phase = refine_phase(col[f"{fsm}.phase"], col[f"walker.knee_{side}_u"], col[f"walker.grf_{side}_y"], th, 10)
+        signals = col[f"{fsm}.phase"], col[f"walker.knee_{side}_u"], col[f"walker.grf_{side}_y"]
+        phase = array_refine_phase(*signals, th, 10)
+        np.testing.assert_array_equal(refine_phase(*signals, th, 10), phase)
         old = masked_prosthesis_features(t, col[f"walker.knee_{side}"], phase)
         assert prosthesis_features(t, col[f"walker.knee_{side}"], phase.astype(float), smoothing_s=1e-6) == old
         return old

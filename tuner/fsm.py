@@ -54,6 +54,7 @@ class FSMThresholds:
 
 NEXT_PHASE = (STE, SWF, SWE, STF)
 """The phase that follows each phase (by index)."""
+_PREVIOUS_PHASE = {nxt: ph for ph, nxt in enumerate(NEXT_PHASE)}
 Condition = TypeVar("Condition", bool, np.ndarray)
 
 
@@ -262,12 +263,19 @@ def refine_phase(
     phase = np.array(phase, dtype=int)  # a copy: the refined signal
     w = np.asarray(knee_velocity, dtype=float)
     f = np.asarray(load, dtype=float)
-    holds = {NEXT_PHASE[ph]: leaves(ph, w, f, thresholds) for ph in (STF, STE, SWF, SWE)}
     changes = np.flatnonzero(phase[1:] != phase[:-1]) + 1
-    for j in changes:
-        cond = holds[phase[j]]
+    for j in changes.tolist():
+        # Only the ``ticks`` samples before a change can move it: the condition is evaluated there alone,
+        # on Python floats (the scalar form of the same comparisons), walking back from the change.
+        lo = max(j - ticks, 1)
+        new = int(phase[j])
+        before = _PREVIOUS_PHASE[new]  # the phase whose ending the change is
+        was, vel, force = phase[lo:j].tolist(), w[lo:j].tolist(), f[lo:j].tolist()
         k = j
-        while k - 1 >= max(j - ticks, 1) and cond[k - 1] and phase[k - 1] == phase[j - 1]:
+        for i in range(j - lo - 1, -1, -1):
+            if was[i] != was[-1] or not leaves(before, vel[i], force[i], thresholds):
+                break
             k -= 1
-        phase[k:j] = phase[j]
+        if k < j:
+            phase[k:j] = new
     return phase
