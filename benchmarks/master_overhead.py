@@ -1,6 +1,7 @@
 """Cost of one 1 ms step: the FMU fast path against fmpy's wrappers, and the master's overhead on a real system.
 
-Usage: ``python benchmarks/master_overhead.py [--steps N] [--repeats R] [--duration S] [--updates U] [--clock wall|cpu]``
+Usage: ``python benchmarks/master_overhead.py [--steps N] [--repeats R] [--duration S] [--updates U]
+[--clock wall|cpu]``
 
 Part 1, the actuator FMU alone. Three loops over the same FMU with the same inputs, measured in the
 same run, each repeated and summarised by the median:

@@ -61,12 +61,13 @@ def _check_signals(
         raise ValueError(f"time has shape {t.shape}, expected a 1-D array of at least 2 samples")
     if a.shape != t.shape:
         raise ValueError(f"{name} has shape {a.shape}, expected the shape of time {t.shape}")
-    if not np.all(np.isfinite(t)):
+    # (the arrays' methods: np.all's and np.any's dispatch costs more than these tests on a gait cycle)
+    if not np.isfinite(t).all():
         raise ValueError("time contains non-finite values (NaN or inf)")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise ValueError(f"{name} contains non-finite values (NaN or inf)")
     steps = np.diff(t)
-    if np.any(steps <= 0):
+    if (steps <= 0).any():
         i = int(np.argmax(steps <= 0))
         raise ValueError(
             f"time must be strictly increasing; time[{i}] = {t[i]} >= time[{i + 1}] = {t[i + 1]}"

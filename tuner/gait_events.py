@@ -76,9 +76,9 @@ def leg_events(time: ArrayLike, grf_y: ArrayLike, threshold_n: float = DEFAULT_T
     f = np.asarray(grf_y, dtype=float)
     if t.ndim != 1 or f.shape != t.shape:
         raise ValueError(f"leg_events: time {t.shape} and grf_y {f.shape} must be 1-D arrays of one length")
-    if t.size >= 2 and not np.all(np.diff(t) > 0):
+    if t.size >= 2 and not (np.diff(t) > 0).all():
         raise ValueError("leg_events: time must be strictly increasing")
-    if not np.all(np.isfinite(f)):
+    if not np.isfinite(f).all():
         raise ValueError("leg_events: grf_y must be finite")
     if not (math.isfinite(threshold_n) and threshold_n >= 0):
         raise ValueError(f"gait event threshold_n = {threshold_n} must be a finite force >= 0 N")
