@@ -99,7 +99,8 @@ def test_fused_step_is_bit_identical_to_the_three_calls_on_the_walker(walker_fmu
 @pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
 def test_an_execution_through_step_io_equals_one_through_the_three_calls(fmu_dir: Path, algorithm: str,
                                                                           monkeypatch: pytest.MonkeyPatch) -> None:
-    """The prosthesis system (two FMUs, two Python controllers): the master's fused plan against its
+    """The prosthesis system (two FMUs, two Python controllers): the master's fused plan (every component
+    through its step_io: the FMUs' one foreign call, the controllers' one Python call) against its
     three-call plan, every recorded signal at every step."""
 
     def run() -> tuple[np.ndarray, list[bool], list[bool]]:
@@ -111,11 +112,11 @@ def test_an_execution_through_step_io_equals_one_through_the_three_calls(fmu_dir
             ex.initialize()
             ex.run_until(0.6)
             fused = [s.step_io is not None for s in ex._slots]
-            is_fmu = [isinstance(m.component, FMUComponent) for m in system.members]
-            return rec.to_dataframe().to_numpy(), fused, is_fmu
+            kinds = [isinstance(m.component, FMUComponent | ProsthesisController) for m in system.members]
+            return rec.to_dataframe().to_numpy(), fused, kinds
 
-    got, fused, is_fmu = run()
-    assert fused == is_fmu and any(fused) and not all(fused)  # the FMUs step through step_io, nothing else
+    got, fused, kinds = run()
+    assert fused == kinds and all(fused)  # the FMUs and the controllers step through step_io
     monkeypatch.setattr(master, "_step_io_of", lambda comp: None)
     ref, fused, _ = run()
     assert not any(fused)
