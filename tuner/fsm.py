@@ -117,16 +117,18 @@ class ActuatorCompensation:
         evaluation (bit-identical) without the ~25 µs of converting arguments and results to ``DM``."""
         if self._evaluate is None:
             buf, self._evaluate = self._f.buffer()
-            self._io = tuple(np.zeros(1) for _ in range(4))  # theta, omega -> inertia, friction
+            # theta, omega -> inertia, friction: views of one double each, which take and give Python floats
+            # without a numpy scalar on the way (a view keeps its array alive)
+            self._io = tuple(memoryview(np.zeros(1)) for _ in range(4))
             for i in range(2):
-                buf.set_arg(i, memoryview(self._io[i]))
-                buf.set_res(i, memoryview(self._io[2 + i]))
+                buf.set_arg(i, self._io[i])
+                buf.set_res(i, self._io[2 + i])
             self._buffer = buf  # keeps the evaluation's memory alive
         a_theta, a_omega, r_inertia, r_friction = self._io
         a_theta[0] = theta
         a_omega[0] = omega
         self._evaluate()
-        return float(r_inertia[0]), float(r_friction[0])
+        return r_inertia[0], r_friction[0]
 
     def torque(self, theta: float, omega: float, h: float) -> float:
         """The compensation torque [N·m] at this tick (angle [rad], velocity [rad/s], tick [s])."""
@@ -230,6 +232,7 @@ class ProsthesisController:
         ph = self.phase
         if leaves(ph, omega, load, self.thresholds, self.t_phase >= self.thresholds.t_min_phase):
             self.phase, self.t_phase = NEXT_PHASE[ph], 0.0
+            self._y[1] = self.phase  # (the outputs of the phase change only here)
             if ph == SWE:
                 self.heel_strikes += 1
                 self._y[2] = self.heel_strikes
@@ -239,7 +242,6 @@ class ProsthesisController:
         if self.compensation is not None:
             torque += self.compensation.torque(theta, omega, h)
         self._y[0] = torque
-        self._y[1] = self.phase
 
     def get_outputs(self) -> np.ndarray:
         return self._y
