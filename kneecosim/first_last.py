@@ -8,7 +8,6 @@ same for the gait-symmetry indices.
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
 import pandas as pd
@@ -51,16 +50,24 @@ def rms(x: np.ndarray) -> float:
 
 
 def anova_p(a: np.ndarray, b: np.ndarray) -> float:
-    """p-value of ``scipy.stats.f_oneway(a, b)``; NaN when a group has fewer than 2 samples or the
-    test is undefined (no variance at all)."""
-    # Imported here: scipy.stats costs about a second to import, and every batch worker and command loads this
-    # module through kneecosim.trial while only the reports test anything.
-    from scipy import stats
+    """p-value of the one-way ANOVA of the groups ``a`` and ``b`` (the F-test of ``scipy.stats.f_oneway``,
+    which ``tests/test_report.py`` checks it against); NaN when a group has fewer than 2 samples or the test is
+    undefined (no variance at all), 0 when only the groups' means differ.
 
+    Written out because importing ``scipy.stats`` takes about a second, a sixth of a whole report."""
+    from scipy.special import fdtrc
+
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     if len(a) < 2 or len(b) < 2:
         return math.nan
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # a constant input: scipy warns and returns NaN, which we show
-        return float(stats.f_oneway(a, b).pvalue)
+    n = len(a) + len(b)
+    grand = (a.sum() + b.sum()) / n
+    between = len(a) * (a.mean() - grand) ** 2 + len(b) * (b.mean() - grand) ** 2  # 1 degree of freedom
+    within = float(np.sum((a - a.mean()) ** 2) + np.sum((b - b.mean()) ** 2)) / (n - 2)
+    if not np.isfinite(between) or not np.isfinite(within):
+        return math.nan
+    if within == 0:
+        return 0.0 if between > 0 else math.nan
+    return float(fdtrc(1.0, n - 2.0, between / within))
 
 

@@ -157,3 +157,15 @@ def test_batch_where_nothing_converged(tmp_path: Path) -> None:
 def test_missing_summary_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match=r"summary.parquet does not exist: run .*kneecosim batch"):
         headline_table(tmp_path)
+
+
+def test_anova_is_scipys_one_way_f_test() -> None:
+    from kneecosim.first_last import anova_p
+
+    rng = np.random.default_rng(5)
+    for n_a, n_b, shift in ((10, 10, 0.0), (10, 10, 0.8), (3, 40, 2.0), (2, 2, 0.1), (300, 250, 0.05)):
+        a, b = rng.normal(0, 1, n_a), rng.normal(shift, 1.3, n_b)
+        assert anova_p(a, b) == pytest.approx(stats.f_oneway(a, b).pvalue, rel=1e-10, abs=1e-300)
+    assert anova_p(np.ones(5), np.full(4, 2.0)) == 0.0  # only the means differ: scipy's (inf, 0)
+    assert math.isnan(anova_p(np.ones(5), np.ones(4)))  # no variance at all: scipy's (nan, nan)
+    assert math.isnan(anova_p(np.ones(1), np.ones(4)))  # a group of one sample
