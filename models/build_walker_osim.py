@@ -1,4 +1,5 @@
-"""Write ``models/walker.osim``: the 5-segment planar biped of kneecosim, as plain XML.
+"""Write ``models/walker.osim`` (the 5-segment planar biped of kneecosim) and ``models/walker_feet.osim``
+(the 7-segment one, with feet, ankles and a free trunk pitch), as plain XML.
 
 The walker is generated (not hand-edited) so that its numbers trace back to the anthropometric
 table and to the reasoning behind the contact and limit parameters. Plain string writing, not the
@@ -26,6 +27,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 OSIM_PATH = Path(__file__).resolve().with_name("walker.osim")
+FEET_OSIM_PATH = Path(__file__).resolve().with_name("walker_feet.osim")
+"""The 7-segment walker (feet, ankles, free trunk pitch, the right shank and foot a prosthesis)."""
 
 
 @dataclass(frozen=True)
@@ -51,12 +54,17 @@ class WinterSegment:
 HAT = WinterSegment(0.678, 0.626, 0.496)
 THIGH = WinterSegment(0.100, 0.433, 0.323)
 FOOT_AND_LEG = WinterSegment(0.061, 0.606, 0.416)
+# The 7-segment walker's shank and foot (Winter's "leg": femoral condyles to medial malleolus; "foot":
+# lateral malleolus to head of metatarsal II, its centre of mass at mid-length).
+LEG = WinterSegment(0.0465, 0.433, 0.302)
+FOOT = WinterSegment(0.0145, 0.50, 0.475)
 
 # Winter (2009) Fig. 4.1: landmark heights as fractions of body height.
 HIP_HEIGHT = 0.530  # greater trochanter
 KNEE_HEIGHT = 0.285  # femoral condyles
 ANKLE_HEIGHT = 0.039  # lateral malleolus
 SHOULDER_HEIGHT = 0.818  # glenohumeral joint
+FOOT_LENGTH = 0.152  # heel to toe tip
 
 HIP_LATERAL = 0.09
 """Lateral (z) offset of each hip from the pelvis origin [m]. Planar dynamics ignores it; it only keeps
@@ -75,6 +83,41 @@ class FootSphere:
     x: float
     y: float
     radius: float
+
+
+@dataclass(frozen=True)
+class Prosthesis:
+    """The right shank and foot of the 7-segment walker: a powered knee with its pylon, and a passive
+    energy-storing foot (the numbers and their sources: ``models/README.md``).
+
+    The knee unit and pylon form one body (``tibia_r``): mass [kg], mass centre below the knee axis [m]
+    and radius of gyration about that centre [m]. The foot (``calcn_r``, shell and shoe) has the intact
+    foot's shape, so its mass centre and radius of gyration are the intact foot's; only its mass differs.
+    """
+
+    knee_pylon_mass: float = 2.8
+    knee_pylon_com: float = 0.080
+    knee_pylon_gyration: float = 0.087
+    foot_mass: float = 0.8
+
+
+@dataclass(frozen=True)
+class Feet:
+    """The 7-segment walker's feet: an ankle PinJoint and a foot with a heel and a ball sphere per leg.
+
+    Foot geometry as fractions of the foot length L = 0.152 H (Winter Fig. 4.1): the posterior heel
+    ``heel_back``·L behind the ankle, the metatarsal heads ``ball_ahead``·L ahead of it; the ankle
+    0.039 H above the floor. The foot segment of Winter's table runs from the ankle to the metatarsal
+    heads (at floor level), so its mass centre is half-way along that line and its radius of gyration
+    0.475 of that length. Each sphere's bottom is at the floor with the foot flat. ``prosthesis``: the
+    right shank and foot (None: both legs intact).
+    """
+
+    heel_back: float = 0.20
+    ball_ahead: float = 0.55
+    heel_radius: float = 0.03
+    ball_radius: float = 0.025
+    prosthesis: Prosthesis | None = field(default_factory=Prosthesis)
 
 
 @dataclass(frozen=True)
@@ -125,6 +168,13 @@ KNEE_LIMIT = Limit(
 HIP_LIMIT = Limit(
     lower=-30.0, upper=120.0, lower_stiffness=10.0, upper_stiffness=10.0, damping=0.2, transition=2.0
 )
+# Ankle (dorsiflexion positive): walking uses about −20° (push-off) to +12° (late stance); the passive
+# range is about −50° to +20° with the knee straight. The stops sit just outside walking's range so that
+# they only catch what the controller lets go (a dropped foot, a hard landing), as the passive
+# structures do.
+ANKLE_LIMIT = Limit(
+    lower=-30.0, upper=25.0, lower_stiffness=10.0, upper_stiffness=10.0, damping=0.2, transition=2.0
+)
 
 
 @dataclass(frozen=True)
@@ -138,7 +188,15 @@ class WalkerConfig:
     knee_limit: Limit = KNEE_LIMIT
     hip_limit: Limit = HIP_LIMIT
     pelvis_tilt_locked: bool = True
+    feet: Feet | None = None
+    """None: the 5-segment walker (tibia = shank + foot, ``foot_spheres`` on it); a :class:`Feet`: the
+    7-segment walker (ankles, feet with heel and ball spheres; ``foot_spheres`` must be None)."""
+    ankle_limit: Limit = ANKLE_LIMIT
     gravity: float = -9.81
+
+
+FEET_CONFIG = WalkerConfig(feet=Feet(), pelvis_tilt_locked=False)
+"""The committed 7-segment walker (``models/walker_feet.osim``)."""
 
 
 @dataclass(frozen=True)
@@ -180,6 +238,57 @@ def segments(subject: Subject) -> dict[str, Segment]:
     }
 
 
+@dataclass(frozen=True)
+class FootGeometry:
+    """The 7-segment foot in its body frame (origin at the ankle, x forward, y up with the foot flat) [m]."""
+
+    heel: tuple[float, float, float]
+    """(x, y, radius) of the heel sphere."""
+    ball: tuple[float, float, float]
+    """(x, y, radius) of the ball (metatarsal heads) sphere."""
+    com: tuple[float, float]
+    length: float
+    """ankle to metatarsal heads (Winter's foot segment)."""
+
+
+def foot_geometry(subject: Subject, feet: Feet) -> FootGeometry:
+    """Where the heel, the ball and the mass centre are for ``subject`` (see :class:`Feet`)."""
+    h = subject.height
+    foot_len, ankle_h = FOOT_LENGTH * h, ANKLE_HEIGHT * h
+    ball_x = feet.ball_ahead * foot_len
+    heel = (round(-feet.heel_back * foot_len + feet.heel_radius, 5), round(-ankle_h + feet.heel_radius, 5),
+            feet.heel_radius)
+    ball = (round(ball_x, 5), round(-ankle_h + feet.ball_radius, 5), feet.ball_radius)
+    com = (round(0.5 * ball_x, 5), round(-0.5 * ankle_h, 5))
+    return FootGeometry(heel, ball, com, math.hypot(ball_x, ankle_h))
+
+
+def segments_with_feet(subject: Subject, feet: Feet) -> dict[str, Segment]:
+    """The 7-segment walker's bodies: ``pelvis`` (HAT), ``femur``, ``tibia`` (Winter's leg row) and
+    ``calcn`` (foot row), and with a prosthesis ``tibia_r`` and ``calcn_r``. A foot's ``com_y`` is its
+    mass centre's y in the foot frame; its x is :func:`foot_geometry`'s."""
+    segs = segments(subject)
+    m, h = subject.mass, subject.height
+    shank_len = (KNEE_HEIGHT - ANKLE_HEIGHT) * h
+    geo = foot_geometry(subject, feet)
+
+    def seg(mass: float, com_y: float, k: float, length: float) -> Segment:
+        return Segment(round(mass, 4), round(com_y, 5), round(mass * k * k, 6), round(length, 5))
+
+    out = {
+        "pelvis": segs["pelvis"],
+        "femur": segs["femur"],
+        "tibia": seg(LEG.mass_fraction * m, -LEG.com_from_proximal * shank_len,
+                     LEG.gyration_about_com * shank_len, shank_len),
+        "calcn": seg(FOOT.mass_fraction * m, geo.com[1], FOOT.gyration_about_com * geo.length, geo.length),
+    }
+    pro = feet.prosthesis
+    if pro is not None:
+        out["tibia_r"] = seg(pro.knee_pylon_mass, -pro.knee_pylon_com, pro.knee_pylon_gyration, shank_len)
+        out["calcn_r"] = seg(pro.foot_mass, geo.com[1], FOOT.gyration_about_com * geo.length, geo.length)
+    return out
+
+
 def default_foot_spheres(subject: Subject, radius: float = 0.06) -> tuple[FootSphere, ...]:
     """One sphere per foot whose bottom is at the floor when the leg is straight and the hip is at 0.530 H."""
     centre = round(KNEE_HEIGHT * subject.height - radius, 5)
@@ -205,11 +314,11 @@ def _inertia(izz: float) -> str:
     return _vec(izz, round(izz / 5.0, 7), izz, 0.0, 0.0, 0.0)
 
 
-def _body(name: str, seg: Segment) -> str:
+def _body(name: str, seg: Segment, com_x: float = 0.0) -> str:
     return (
         f'\t\t\t\t<Body name="{name}">\n'
         f"\t\t\t\t\t<mass>{_num(seg.mass)}</mass>\n"
-        f"\t\t\t\t\t<mass_center>{_vec(0.0, seg.com_y, 0.0)}</mass_center>\n"
+        f"\t\t\t\t\t<mass_center>{_vec(com_x, seg.com_y, 0.0)}</mass_center>\n"
         f"\t\t\t\t\t<inertia>{_inertia(seg.izz)}</inertia>\n"
         f"\t\t\t\t</Body>\n"
     )
@@ -310,20 +419,36 @@ def _actuator(coord: str) -> str:
 def render(config: WalkerConfig | None = None) -> str:
     """The walker's ``.osim`` text for ``config`` (defaults: the committed walker)."""
     cfg = config or WalkerConfig()
-    segs = segments(cfg.subject)
-    spheres = cfg.foot_spheres if cfg.foot_spheres is not None else default_foot_spheres(cfg.subject)
-    if not spheres:
-        raise ValueError("foot_spheres is empty; the walker needs at least one contact sphere per foot")
-    for s in spheres:
-        if not (s.radius > 0):
-            raise ValueError(f"foot sphere {s.name!r}: radius {s.radius} m must be positive")
-    thigh = segs["femur"].length
-    # The legs are straight and the lowest sphere just touches the floor: a drop of 0 from rest.
-    lowest = max(-s.y + s.radius for s in spheres)
-    standing = thigh + lowest
+    feet = cfg.feet
+    if feet is not None and cfg.foot_spheres is not None:
+        raise ValueError("foot_spheres is for the 5-segment walker; the 7-segment feet have heel and ball spheres")
     deg = math.pi / 180.0
     flip = (math.pi, 0.0, 0.0)
     none = (0.0, 0.0, 0.0)
+    # (sphere name, body, x, y, radius) of every contact sphere, right leg first.
+    sphere_specs: list[tuple[str, str, float, float, float]] = []
+    if feet is None:
+        segs = segments(cfg.subject)
+        spheres = cfg.foot_spheres if cfg.foot_spheres is not None else default_foot_spheres(cfg.subject)
+        if not spheres:
+            raise ValueError("foot_spheres is empty; the walker needs at least one contact sphere per foot")
+        for s in spheres:
+            if not (s.radius > 0):
+                raise ValueError(f"foot sphere {s.name!r}: radius {s.radius} m must be positive")
+        thigh = segs["femur"].length
+        # The legs are straight and the lowest sphere just touches the floor: a drop of 0 from rest.
+        standing = thigh + max(-s.y + s.radius for s in spheres)
+        for side in ("r", "l"):
+            sphere_specs += [(f"{s.name}_{side}", f"tibia_{side}", s.x, s.y, s.radius) for s in spheres]
+    else:
+        segs = segments_with_feet(cfg.subject, feet)
+        geo = foot_geometry(cfg.subject, feet)
+        thigh, shank = segs["femur"].length, segs["tibia"].length
+        # Legs straight, feet flat: the ankle is 0.039 H above the floor and the hip at 0.530 H.
+        standing = round(thigh + shank + ANKLE_HEIGHT * cfg.subject.height, 5)
+        for side in ("r", "l"):
+            sphere_specs += [(f"heel_{side}", f"calcn_{side}", *geo.heel),
+                             (f"toe_{side}", f"calcn_{side}", *geo.ball)]
 
     pelvis_coords = (
         _coordinate("pelvis_tilt", 0.0, -math.pi / 2, math.pi / 2, locked=cfg.pelvis_tilt_locked)
@@ -351,12 +476,25 @@ def render(config: WalkerConfig | None = None) -> str:
             flip,
             knee,
         )
+    if feet is not None:
+        # Not flipped: a +z rotation of the foot lifts its toe, so the ankle coordinate is dorsiflexion.
+        for side in ("r", "l"):
+            ankle = _coordinate(
+                f"ankle_{side}", 0.0, (cfg.ankle_limit.lower - 10) * deg, (cfg.ankle_limit.upper + 10) * deg
+            )
+            joints += _joint(
+                "PinJoint", f"ankle_{side}", f"/bodyset/tibia_{side}", f"calcn_{side}", (0.0, -shank, 0.0),
+                none, ankle,
+            )
 
     bodies = _body("pelvis", segs["pelvis"])
     for side in ("r", "l"):
         bodies += _body(f"femur_{side}", segs["femur"])
     for side in ("r", "l"):
-        bodies += _body(f"tibia_{side}", segs["tibia"])
+        bodies += _body(f"tibia_{side}", segs.get(f"tibia_{side}", segs["tibia"]))
+    if feet is not None:
+        for side in ("r", "l"):
+            bodies += _body(f"calcn_{side}", segs.get(f"calcn_{side}", segs["calcn"]), geo.com[0])
 
     geometry = (
         '\t\t\t\t<ContactHalfSpace name="floor">\n'
@@ -365,36 +503,45 @@ def render(config: WalkerConfig | None = None) -> str:
         f"\t\t\t\t\t<orientation>{_vec(0.0, 0.0, -math.pi / 2)}</orientation>\n"
         "\t\t\t\t</ContactHalfSpace>\n"
     )
-    sphere_names = []
-    for side in ("r", "l"):
-        for s in spheres:
-            name = f"{s.name}_{side}"
-            sphere_names.append(name)
-            geometry += (
-                f'\t\t\t\t<ContactSphere name="{name}">\n'
-                f"\t\t\t\t\t<socket_frame>/bodyset/tibia_{side}</socket_frame>\n"
-                f"\t\t\t\t\t<location>{_vec(s.x, s.y, 0.0)}</location>\n"
-                f"\t\t\t\t\t<radius>{_num(s.radius)}</radius>\n"
-                "\t\t\t\t</ContactSphere>\n"
-            )
+    for name, body, x, y, radius in sphere_specs:
+        geometry += (
+            f'\t\t\t\t<ContactSphere name="{name}">\n'
+            f"\t\t\t\t\t<socket_frame>/bodyset/{body}</socket_frame>\n"
+            f"\t\t\t\t\t<location>{_vec(x, y, 0.0)}</location>\n"
+            f"\t\t\t\t\t<radius>{_num(radius)}</radius>\n"
+            "\t\t\t\t</ContactSphere>\n"
+        )
 
-    forces = "".join(_contact_force(n, cfg.contact) for n in sphere_names)
-    for side in ("r", "l"):
-        forces += _limit_force(f"hip_{side}", cfg.hip_limit)
-    for side in ("r", "l"):
-        forces += _limit_force(f"knee_{side}", cfg.knee_limit)
-    forces += "".join(_actuator(c) for c in ("hip_r", "hip_l", "knee_r", "knee_l"))
+    forces = "".join(_contact_force(spec[0], cfg.contact) for spec in sphere_specs)
+    limited = [("hip", cfg.hip_limit), ("knee", cfg.knee_limit)]
+    if feet is not None:
+        limited.append(("ankle", cfg.ankle_limit))
+    for joint, lim in limited:
+        for side in ("r", "l"):
+            forces += _limit_force(f"{joint}_{side}", lim)
+    forces += "".join(_actuator(f"{joint}_{side}") for joint, _ in limited for side in ("r", "l"))
 
     sub = cfg.subject
+    if feet is None:
+        header = ("<!-- Subject {m} kg, {h} m. Segment parameters: Winter,\n"
+                  "     Biomechanics and Motor Control of Human Movement, 4th ed. (2009), Table 4.1 and\n"
+                  "     Fig. 4.1 (see models/README.md). pelvis = head-arms-trunk; tibia = shank + foot\n"
+                  "     (lumped); x forward, y up, hip and knee flexion positive. -->\n")
+        name = "kneecosim_walker"
+    else:
+        header = ("<!-- Subject {m} kg, {h} m. Segment parameters: Winter,\n"
+                  "     Biomechanics and Motor Control of Human Movement, 4th ed. (2009), Table 4.1 and\n"
+                  "     Fig. 4.1 (see models/README.md). pelvis = head-arms-trunk; tibia = shank,\n"
+                  "     calcn = foot" + ("; right tibia and calcn = powered knee with pylon and passive foot"
+                                          if feet.prosthesis is not None else "") + ";\n"
+                  "     x forward, y up, hip and knee flexion and ankle dorsiflexion positive. -->\n")
+        name = "kneecosim_walker_feet"
     return (
         '<?xml version="1.0" encoding="UTF-8" ?>\n'
         "<!-- Generated by models/build_walker_osim.py; edit that script, not this file. -->\n"
-        f"<!-- Subject {_num(sub.mass)} kg, {_num(sub.height)} m. Segment parameters: Winter,\n"
-        "     Biomechanics and Motor Control of Human Movement, 4th ed. (2009), Table 4.1 and\n"
-        "     Fig. 4.1 (see models/README.md). pelvis = head-arms-trunk; tibia = shank + foot\n"
-        "     (lumped); x forward, y up, hip and knee flexion positive. -->\n"
-        '<OpenSimDocument Version="40600">\n'
-        '\t<Model name="kneecosim_walker">\n'
+        + header.format(m=_num(sub.mass), h=_num(sub.height))
+        + '<OpenSimDocument Version="40600">\n'
+        f'\t<Model name="{name}">\n'
         f"\t\t<gravity>{_vec(0.0, cfg.gravity, 0.0)}</gravity>\n"
         "\t\t<length_units>meters</length_units>\n"
         "\t\t<force_units>N</force_units>\n"
@@ -419,18 +566,23 @@ def render(config: WalkerConfig | None = None) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument(
-        "--out", type=Path, default=OSIM_PATH, help="where to write (default: models/walker.osim)"
+        "--out", type=Path, default=OSIM_PATH, help="where to write the 5-segment walker (default: models/walker.osim)"
     )
-    ap.add_argument("--check", action="store_true", help="only check that --out equals the generated text")
+    ap.add_argument("--feet-out", type=Path, default=FEET_OSIM_PATH,
+                    help="where to write the 7-segment walker (default: models/walker_feet.osim)")
+    ap.add_argument("--check", action="store_true", help="only check that the files equal the generated text")
     args = ap.parse_args(argv)
-    text = render()
-    if args.check:
-        same = args.out.exists() and args.out.read_text(encoding="utf-8") == text
-        print(f"{args.out}: {'up to date' if same else 'differs from the generator output'}")
-        return 0 if same else 1
-    args.out.write_text(text, encoding="utf-8")
-    print(f"wrote {args.out}")
-    return 0
+    status = 0
+    for path, cfg in ((args.out, WalkerConfig()), (args.feet_out, FEET_CONFIG)):
+        text = render(cfg)
+        if args.check:
+            same = path.exists() and path.read_text(encoding="utf-8") == text
+            print(f"{path}: {'up to date' if same else 'differs from the generator output'}")
+            status |= 0 if same else 1
+        else:
+            path.write_text(text, encoding="utf-8")
+            print(f"wrote {path}")
+    return status
 
 
 if __name__ == "__main__":

@@ -348,9 +348,10 @@ def build_equations(model: OsimModel, parametric: bool = False) -> BodyEquations
 
     ``parametric``: every Function takes a last input ``b``, the body's parameters
     (``BodyEquations.parameter_names``, defaults the file's values): each body's mass [kg], mass-centre
-    offset along the segment [m] and Izz [kg·m²], the non-zero joint offsets along the segments [m], each
-    contact sphere's centre offset and radius [m] (all a subject's anthropometry changes), and
-    ``treadmill_speed`` [m/s], the speed at which the floor moves backward under the contact spheres.
+    offset along the segment [m] (and across it where non-zero, ``_com_x``: a foot's) and Izz [kg·m²], the
+    non-zero joint offsets along the segments [m], each contact sphere's non-zero centre offsets and
+    radius [m] (all a subject's anthropometry changes), and ``treadmill_speed`` [m/s], the speed at which
+    the floor moves backward under the contact spheres.
     """
     wb = walker_body(model)
     const = _Constants(parametric)
@@ -401,7 +402,9 @@ def build_equations(model: OsimModel, parametric: bool = False) -> BodyEquations
         pose = poses[b.name]
         mass, izz = const(f"{b.name}_mass", b.mass), const(f"{b.name}_Izz", b.inertia[2])
         com_y = const(f"{b.name}_com_y", b.mass_center[1]) if b.mass_center[1] != 0.0 else 0.0
-        com = pose.pos + pose.rot @ ca.vertcat(b.mass_center[0], com_y)
+        # A foot's mass centre is ahead of its ankle as well as below it (only the 7-segment walker has one).
+        com_x = const(f"{b.name}_com_x", b.mass_center[0]) if b.mass_center[0] != 0.0 else 0.0
+        com = pose.pos + pose.rot @ ca.vertcat(com_x, com_y)
         j_c = jac(com)
         j_w = jac(pose.omega, qd)
         v_c = j_c @ qd
@@ -422,7 +425,8 @@ def build_equations(model: OsimModel, parametric: bool = False) -> BodyEquations
         sph, hs = model.sphere(f.sphere), model.half_space(f.half_space)
         pose = poses[sph.body]
         centre_y = const(f"{sph.name}_y", sph.center[1]) if sph.center[1] != 0.0 else 0.0
-        centre = pose.pos + pose.rot @ ca.vertcat(sph.center[0], centre_y)
+        centre_x = const(f"{sph.name}_x", sph.center[0]) if sph.center[0] != 0.0 else 0.0
+        centre = pose.pos + pose.rot @ ca.vertcat(centre_x, centre_y)
         v_origin = jac(pose.pos) @ qd
         force, point, _ = smooth_contact(
             centre,

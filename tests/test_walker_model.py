@@ -32,10 +32,12 @@ from kneecosim.tools.integration_study import (
 ROOT = Path(__file__).resolve().parents[1]
 ORACLE = ROOT / "tests" / "opensim_oracle.py"
 WALKER = ROOT / "models" / "walker.osim"
+FEET = ROOT / "models" / "walker_feet.osim"
 REL_TOL = 1e-6
 BODY_WEIGHT = 73.0 * 9.81
 
 TRAJ_TIMES = np.linspace(0.0, 0.5, 51)
+FEET_TIMES = np.linspace(0.0, 0.3, 31)
 STUDY_TIMES = np.linspace(0.0, 2.0, 5)
 
 
@@ -71,6 +73,8 @@ def sample_states(eq: BodyEquations, n: int, seed: int) -> tuple[np.ndarray, np.
                 q[i] = rng.uniform(-0.4, 0.4)
             elif name == "pelvis_tx":
                 q[i] = rng.uniform(-1.0, 1.0)
+            elif name.startswith("ankle"):
+                q[i] = rng.uniform(-0.7, 0.6)
         u = rng.normal(0.0, 1.5, b.n_q)
         if kind == 0:  # stance, slow: slip below the friction transition velocity
             u *= 0.03
@@ -78,8 +82,11 @@ def sample_states(eq: BodyEquations, n: int, seed: int) -> tuple[np.ndarray, np.
         elif kind == 1:  # flight
             gap = rng.uniform(0.02, 0.2)
         elif kind == 2:  # at or past a joint limit, in contact or not
-            joint = str(rng.choice(["hip_r", "hip_l", "knee_r", "knee_l"]))
-            lo, hi = (-30 * deg, 120 * deg) if joint.startswith("hip") else (0.0, 120 * deg)
+            joints = ["hip_r", "hip_l", "knee_r", "knee_l"]
+            joints += [n for n in b.coordinate_names if n.startswith("ankle")]
+            joint = str(rng.choice(joints))
+            lo, hi = {"hip": (-30 * deg, 120 * deg), "knee": (0.0, 120 * deg),
+                      "ankle": (-30 * deg, 25 * deg)}[joint.split("_")[0]]
             q[b.index(joint)] = rng.choice([lo - rng.uniform(-1, 6) * deg, hi + rng.uniform(-1, 6) * deg])
             gap = rng.uniform(-0.02, 0.05)
         else:  # double stance: mirrored straight-ish legs, both spheres overlapping the floor
@@ -89,6 +96,9 @@ def sample_states(eq: BodyEquations, n: int, seed: int) -> tuple[np.ndarray, np.
                 q[b.index(f"knee_{side}")] = knee
             if "pelvis_tilt" in b.coordinate_names:
                 q[b.index("pelvis_tilt")] = 0.0
+            for side, sign in (("r", 1.0), ("l", -1.0)):  # feet flat, so heel and ball both touch
+                if f"ankle_{side}" in b.coordinate_names:
+                    q[b.index(f"ankle_{side}")] = -(sign * spread - knee)
             u *= 0.1  # slow enough that neither foot is lifting off
             gap = -rng.uniform(0.002, 0.02)
         qs.append(_lift_to(eq, q, gap))
@@ -141,6 +151,23 @@ def trajectory_starts(eq: BodyEquations) -> list[tuple[np.ndarray, np.ndarray]]:
     return [first, second]
 
 
+def feet_drop_start(eq: BodyEquations) -> np.ndarray:
+    """The 7-segment body's bare-body run (τ = 0), used nowhere else: the pelvis 2 cm above standing
+    height, moving forward at 1.1 m/s and down at 0.25 m/s, the trunk leaning 5° forward; the right leg
+    ahead with its toe up (the heel strikes first), the left leg behind with its heel off."""
+    b = eq.body
+    q = np.array(b.default_values, dtype=float)
+    u = np.zeros(b.n_q)
+    for name, v in (("pelvis_tilt", -0.09), ("hip_r", 0.42), ("hip_l", -0.12), ("knee_r", 0.06),
+                    ("knee_l", 0.25), ("ankle_r", 0.05), ("ankle_l", -0.15)):
+        q[b.index(name)] = v
+    q = _lift_to(eq, q, 0.02)
+    for name, v in (("pelvis_tx", 1.1), ("pelvis_ty", -0.25), ("pelvis_tilt", 0.1), ("hip_r", -0.6),
+                    ("hip_l", 0.8), ("knee_l", 1.2), ("ankle_l", -0.5)):
+        u[b.index(name)] = v
+    return np.concatenate([q, u])
+
+
 # --------------------------------------------------------------------------- the session's oracle run
 
 
@@ -187,14 +214,16 @@ def oracle(tmp_path_factory) -> dict[str, Case]:
     # A virtual subject's body (kneecosim.models.subjects): the committed walker's parametric equations with the
     # body parameters of the subject's own .osim, checked against OpenSim on that file.
     variants["subject"] = gen.WalkerConfig(subject=gen.Subject(mass=66.0, height=1.84))
-    sizes = {"walker": 240, "unlocked": 60, "heel_toe": 60, "subject": 60}
+    # The 7-segment walker (feet, ankles, free trunk pitch, the right leg a prosthesis).
+    variants["feet"] = FEET
+    sizes = {"walker": 240, "unlocked": 60, "heel_toe": 60, "subject": 60, "feet": 240}
     args, cases = [], {}
     for name, spec in variants.items():
         path = spec if isinstance(spec, Path) else tmp / f"{name}.osim"
         if not isinstance(spec, Path):
             path.write_text(gen.render(spec), encoding="utf-8")
-        if name == "walker":
-            eq = load_walker(WALKER)
+        if name in ("walker", "feet"):
+            eq = load_walker(spec)
         elif name == "subject":
             eq = bind(load_walker(WALKER, parametric=True), body_parameters(path))
         else:
@@ -221,6 +250,15 @@ def oracle(tmp_path_factory) -> dict[str, Case]:
             )
             np.savez(tmp / "drop_job.npz", **drop)
             args += [str(WALKER), str(tmp / "drop_job.npz"), str(tmp / "drop_out.npz")]
+        if name == "feet":
+            x0 = feet_drop_start(eq)
+            job.update(
+                sim_q0=to_osim(eq, x0[: eq.body.n_q]),
+                sim_u0=to_osim(eq, x0[eq.body.n_q :]),
+                sim_tau=np.zeros((1, eq.body.n_tau)),
+                sim_times=FEET_TIMES,
+                sim_accuracy=1e-9,
+            )
         np.savez(tmp / f"{name}_job.npz", **job)
         args += [str(path), str(tmp / f"{name}_job.npz"), str(tmp / f"{name}_out.npz")]
         cases[name] = Case(eq, q, u, tau, {})
@@ -418,7 +456,7 @@ def _check_states(case: Case) -> dict[str, float]:
     return worst
 
 
-@pytest.mark.parametrize("variant", ["walker", "unlocked", "heel_toe", "subject"])
+@pytest.mark.parametrize("variant", ["walker", "unlocked", "heel_toe", "subject", "feet"])
 def test_accelerations_forces_and_kinematics_match_opensim(oracle, variant):
     case = oracle[variant]
     out = case.out
@@ -437,7 +475,7 @@ def test_accelerations_forces_and_kinematics_match_opensim(oracle, variant):
     at_limit = (np.abs(out["eval_limit"][:, :, 0]) > 1e-6).any(axis=1)
     # The sample really covers what it claims (a quarter each: slow stance, flight, limits, double stance).
     n = case.q.shape[0]
-    assert n >= (200 if variant == "walker" else 60)
+    assert n >= (200 if variant in ("walker", "feet") else 60)
     assert in_contact.sum() >= 0.4 * n and side_loaded.all(axis=1).sum() >= 0.2 * n
     assert (~in_contact).sum() >= 0.2 * n and at_limit.sum() >= 0.2 * n
     assert fy.max() > 2 * BODY_WEIGHT
@@ -570,3 +608,97 @@ def test_walking_heel_strike_stays_below_two_and_a_half_body_weights(speed):
     peak = float((grf[1] + grf[3]).max()) / BODY_WEIGHT
     print(f"\nvertical landing at {speed} m/s: peak {peak:.2f} body weights")
     assert 1.2 < peak < 2.5
+
+
+# --------------------------------------------------------------------------- the 7-segment walker (feet)
+
+
+def test_feet_walker_follows_winter_and_the_prosthesis_numbers():
+    assert gen.render(gen.FEET_CONFIG) == FEET.read_text(encoding="utf-8")
+    m = read_osim(FEET)
+    mass = {b.name: b.mass for b in m.bodies}
+    h = 1.75
+    # Winter (2009) Table 4.1 for the intact side: thigh 0.100, leg 0.0465, foot 0.0145 of 73 kg.
+    assert mass["femur_l"] == mass["femur_r"] == pytest.approx(0.100 * 73.0)
+    assert mass["tibia_l"] == pytest.approx(0.0465 * 73.0)
+    assert mass["calcn_l"] == pytest.approx(0.0145 * 73.0)
+    # The prosthesis: a powered knee with pylon (mass centre near the knee) and a lighter passive foot.
+    assert 2.5 <= mass["tibia_r"] <= 3.0 and 0.6 <= mass["calcn_r"] <= 1.0
+    assert 3.0 <= mass["tibia_r"] + mass["calcn_r"] <= 5.0
+    bodies = {b.name: b for b in m.bodies}
+    assert -bodies["tibia_r"].mass_center[1] < 0.5 * -bodies["tibia_l"].mass_center[1]
+    # HAT's mass centre 0.626 of the hip-shoulder length (0.288 H) above the hip; the trunk pitch is free.
+    assert bodies["pelvis"].mass_center[1] == pytest.approx(0.626 * 0.288 * h, abs=1e-5)
+    assert not m.coordinate("pelvis_tilt").locked
+    # Foot: mass centre half-way from the ankle to the metatarsal heads; ankle 0.039 H above the floor.
+    geo = gen.foot_geometry(gen.Subject(), gen.Feet())
+    ball_x, ankle_h = geo.ball[0], 0.039 * h
+    assert bodies["calcn_l"].mass_center[:2] == pytest.approx((ball_x / 2, -ankle_h / 2), abs=1e-5)
+    assert geo.ball[0] - (geo.heel[0] - geo.heel[2]) == pytest.approx(0.75 * 0.152 * h, abs=1e-5)
+    eq = load_walker(FEET)
+    b = eq.body
+    assert b.coordinate_names == ("pelvis_tx", "pelvis_ty", "pelvis_tilt", "hip_r", "hip_l", "knee_r", "knee_l",
+                                  "ankle_r", "ankle_l")
+    assert b.actuator_names == ("hip_r", "hip_l", "knee_r", "knee_l", "ankle_r", "ankle_l")
+    assert b.sphere_names == ("heel_r", "toe_r", "heel_l", "toe_l") and b.locked == ()
+    # Standing straight with the feet flat, every sphere's bottom is on the floor and the hip at 0.530 H.
+    q = np.array(b.default_values)
+    assert q[b.index("pelvis_ty")] == pytest.approx(0.530 * h, abs=1e-5)
+    centre, _ = eq.spheres(q, np.zeros(b.n_q))
+    np.testing.assert_allclose(np.asarray(centre)[:, 1] - np.array(b.sphere_radii), 0.0, atol=2e-5)
+
+
+def test_feet_parametric_build_equals_the_plain_one(oracle):
+    """The parametric equations at the file's values are the plain ones (the walker FMU uses them)."""
+    case = oracle["feet"]
+    par = bind(load_walker(FEET, parametric=True), {})
+    for k in range(0, case.q.shape[0], 7):
+        q, u, tau = case.q[k], case.u[k], case.tau[k]
+        a, p = np.asarray(case.eq.qdd(q, u, tau)).ravel(), np.asarray(par.qdd(q, u, tau)).ravel()
+        assert rel_err(p, a) < 1e-13
+        np.testing.assert_allclose(np.asarray(par.grf(q, u)), np.asarray(case.eq.grf(q, u)), rtol=1e-13, atol=1e-9)
+
+
+def test_feet_ankle_is_dorsiflexion_positive_in_opensim(oracle):
+    """OpenSim's foot spins with tibia speed + ankle speed, and dorsiflexing a flat foot lifts the toe."""
+    case = oracle["feet"]
+    b, out = case.eq.body, case.out
+    names = list(out["body_names"])
+    for side in ("r", "l"):
+        np.testing.assert_allclose(
+            out["eval_body_omega"][:, names.index(f"calcn_{side}"), 2],
+            out["eval_body_omega"][:, names.index(f"tibia_{side}"), 2] + case.u[:, b.index(f"ankle_{side}")],
+            atol=1e-12,
+        )
+    q = np.array(b.default_values)
+    q[b.index("ankle_r")] = 0.2
+    centre, _ = (np.asarray(v) for v in case.eq.spheres(q, np.zeros(b.n_q)))
+    assert centre[b.sphere_names.index("toe_r"), 1] > centre[b.sphere_names.index("heel_r"), 1] + 0.02
+
+
+def test_feet_bare_body_trajectory_matches_opensim(oracle):
+    """0.3 s of the bare 7-segment body (τ = 0) from a heel-strike drop: every coordinate within 2e-3 of
+    OpenSim's Manager (1e-9), for the tight reference and for the FMU's scheme and step."""
+    case = oracle["feet"]
+    eq, out = case.eq, case.out
+    b = eq.body
+    x0 = feet_drop_start(eq)
+    ref = from_osim(eq, out["sim_q"][0])
+    assert np.all(ref[0] == x0[: b.n_q])
+    grf = np.asarray(eq.grf(ref.T, from_osim(eq, out["sim_u"][0]).T))
+    assert grf[1].max() > 73.0 * 9.81  # the right heel strikes and takes the body
+    moved = np.abs(ref - ref[0]).max(axis=0)
+    assert moved[[b.index(n) for n in ("pelvis_tilt", "ankle_r", "ankle_l")]].min() > 0.05
+    tight = reference(eq, x0, np.zeros(b.n_tau), FEET_TIMES)[:, : b.n_q]
+    err = np.abs(tight - ref).max()
+    print(f"\nfeet bare body vs OpenSim over 0.3 s, DOP853 rtol 1e-10: max |dq| = {err:.1e}")
+    assert err < 1e-6
+    # The light foot needs a finer step than the 5-segment walker's 0.2 ms (models/README.md): semi-implicit
+    # Euler at 0.05 ms stays within 2e-3 through this 7-BW heel strike, at 0.2 ms it does not.
+    step = make_step(eq, "semi_implicit_euler")
+    errs = {}
+    for h in (2e-4, 5e-5):
+        xs = integrate_fixed(step, x0, np.zeros(b.n_tau), h, 1e-2, 0.3)
+        errs[h] = np.abs(xs[:, : b.n_q] - ref).max()
+        print(f"feet bare body vs OpenSim over 0.3 s, semi-implicit Euler {h * 1e3:g} ms: max |dq| = {errs[h]:.1e}")
+    assert errs[5e-5] < 2e-3 < errs[2e-4]
