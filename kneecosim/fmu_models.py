@@ -10,7 +10,8 @@ from kneecosim.fmus.build import SpecFactory, build_all
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models import actuator, walker
 
-MODELS: dict[str, SpecFactory] = {"actuator": actuator.fmu_spec, "walker": walker.fmu_spec}
+MODELS: dict[str, SpecFactory] = {"actuator": actuator.fmu_spec, "walker": walker.fmu_spec,
+                                   "walker_feet": walker.fmu_spec_feet}
 """The models built into FMUs, by FMU name."""
 
 

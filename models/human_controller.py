@@ -113,6 +113,9 @@ class LegSignals:
     knee_u: ca.SX
     grf_y: ca.SX
     foot_x: ca.SX
+    ankle: ca.SX | None = None
+    """Dorsiflexion-positive ankle angle [rad] (the 7-segment walker only)."""
+    ankle_u: ca.SX | None = None
 
 
 def _sat(v: ca.SX, limit: ca.SX) -> ca.SX:
@@ -205,15 +208,27 @@ def adaptation_step(offset, asymmetry, p) -> ca.SX:
     return offset + drive * (p["adapt_sign"] * p["adapt_max"] - offset)
 
 
-def controller_step(
-    cstate: ca.SX, right: LegSignals, left: LegSignals, pelvis_x: ca.SX, pelvis_u: ca.SX, p: dict[str, ca.SX], h
-) -> tuple[ca.SX, ca.SX]:
-    """Advance the controller's discrete state by ``h`` [s] and return ``(next_state, torques)``.
+@dataclass(frozen=True)
+class _Events:
+    """What both walkers' controllers share in one internal step: the new phases, timers, peaks, noise,
+    adaptation, the speed error and each leg's placement reference and trailing flag."""
 
-    ``torques`` is ``[hip_r, hip_l, knee_l]`` [N·m], flexion positive. The phases are updated first
-    and the torques use the new phases, so a transition acts within the same internal step.
-    ``pelvis_x``, ``pelvis_u`` are the pelvis's position and speed in the lab [m, m/s].
-    """
+    new_r: ca.SX
+    new_l: ca.SX
+    speed_err: ca.SX
+    foot_ref_r: ca.SX
+    foot_ref_l: ca.SX
+    trail_r: ca.SX
+    trail_l: ca.SX
+    ts_r: ca.SX
+    ts_l: ca.SX
+    noise_hip: ca.SX
+    knee_offsets: dict
+    state: tuple
+
+
+def _events(cstate: ca.SX, right: LegSignals, left: LegSignals, pelvis_x: ca.SX, pelvis_u: ca.SX,
+            p: dict[str, ca.SX], h) -> _Events:
     (phase_r, phase_l, t_r, t_l, ts_r, ts_l, rng, n_kstf, n_kswf, n_hip, n_v,
      peak_r, peak_l, last_r, last_l, adapt, strides) = (cstate[i] for i in range(N_CONTROLLER_STATES))
     new_r, same_r = _next_phase(phase_r, t_r, right, p)
@@ -256,10 +271,142 @@ def controller_step(
     both = ca.logic_and(new_r <= 1, new_l <= 1)
     trail_r = ca.logic_and(both, ts_r_next > ts_l_next)
     trail_l = ca.logic_and(both, ts_l_next > ts_r_next)
-    tau_hip_r = _hip_torque(new_r, trail_r, right, foot_ref_for_r, pelvis_x, speed_err, n_hip1, p)
-    tau_hip_l = _hip_torque(new_l, trail_l, left, foot_ref_for_l, pelvis_x, speed_err, n_hip1, p)
-    tau_knee_l = _knee_impedance(new_l, left.knee, left.knee_u, p,
-                                 {"STF": n_kstf1 + adapt_next, "SWF": n_kswf1})
-    nxt = ca.vertcat(new_r, new_l, t_r_next, t_l_next, ts_r_next, ts_l_next, rng_next, *noise_next,
-                     peak_r_next, peak_l_next, last_r_next, last_l_next, adapt_next, strides_next)
-    return nxt, ca.vertcat(tau_hip_r, tau_hip_l, tau_knee_l)
+    nxt = (new_r, new_l, t_r_next, t_l_next, ts_r_next, ts_l_next, rng_next, *noise_next,
+           peak_r_next, peak_l_next, last_r_next, last_l_next, adapt_next, strides_next)
+    return _Events(new_r, new_l, speed_err, foot_ref_for_r, foot_ref_for_l, trail_r, trail_l, ts_r_next,
+                   ts_l_next, n_hip1, {"STF": n_kstf1 + adapt_next, "SWF": n_kswf1}, nxt)
+
+
+def controller_step(
+    cstate: ca.SX, right: LegSignals, left: LegSignals, pelvis_x: ca.SX, pelvis_u: ca.SX, p: dict[str, ca.SX], h
+) -> tuple[ca.SX, ca.SX]:
+    """Advance the controller's discrete state by ``h`` [s] and return ``(next_state, torques)``.
+
+    ``torques`` is ``[hip_r, hip_l, knee_l]`` [N·m], flexion positive. The phases are updated first
+    and the torques use the new phases, so a transition acts within the same internal step.
+    ``pelvis_x``, ``pelvis_u`` are the pelvis's position and speed in the lab [m, m/s].
+    """
+    ev = _events(cstate, right, left, pelvis_x, pelvis_u, p, h)
+    tau_hip_r = _hip_torque(ev.new_r, ev.trail_r, right, ev.foot_ref_r, pelvis_x, ev.speed_err, ev.noise_hip, p)
+    tau_hip_l = _hip_torque(ev.new_l, ev.trail_l, left, ev.foot_ref_l, pelvis_x, ev.speed_err, ev.noise_hip, p)
+    tau_knee_l = _knee_impedance(ev.new_l, left.knee, left.knee_u, p, ev.knee_offsets)
+    return ca.vertcat(*ev.state), ca.vertcat(tau_hip_r, tau_hip_l, tau_knee_l)
+
+
+# --------------------------------------------------------------------------- the 7-segment walker's human
+
+_DEG = 3.141592653589793 / 180.0
+
+FEET_EXTRA_PARAMETERS: tuple[Param, ...] = (
+    # Trunk balance at the stance hip(s) (Geyer & Herr 2010; Song & Geyer 2015).
+    Param("trunk_K", 800.0, 0.0, 5000.0, "N.m/rad", "stance hip stiffness on the trunk's pitch error"),
+    Param("trunk_B", 80.0, 0.0, 1000.0, "N.m.s/rad", "stance hip damping on the trunk's pitch rate"),
+    Param("trunk_lean", -4.0 * _DEG, -0.5, 0.5, "rad",
+          "trunk pitch the stance hips hold (pelvis_tilt; negative = forward lean)"),
+    # The intact knee in late stance.
+    Param("knee_l_preswing_K_scale", 0.3, 0.0, 1.0, "1",
+          "factor on the intact knee's STE stiffness while its leg trails in double support (pre-swing)"),
+    # Intact ankle (left), dorsiflexion positive.
+    Param("ankle_stance_K0", 100.0, 0.0, 3000.0, "N.m/rad", "intact ankle stiffness at heel strike"),
+    Param("ankle_stance_K1", 400.0, 0.0, 3000.0, "N.m/rad", "intact ankle stiffness from mid-stance on"),
+    Param("ankle_stance_t_rise", 0.25, 0.01, 2.0, "s", "time after heel strike over which the stiffness rises"),
+    Param("ankle_stance_B", 5.0, 0.0, 100.0, "N.m.s/rad", "intact ankle damping in stance"),
+    Param("ankle_stance_theta_e", 0.0, -0.5, 0.5, "rad", "intact ankle equilibrium angle in stance"),
+    Param("ankle_pushoff_K", 300.0, 0.0, 3000.0, "N.m/rad",
+          "intact ankle push-off stiffness while its leg trails in double support"),
+    Param("ankle_pushoff_theta_e", -0.35, -1.0, 0.5, "rad", "intact ankle push-off equilibrium (plantarflexed)"),
+    Param("ankle_swing_K", 30.0, 0.0, 1000.0, "N.m/rad", "intact ankle stiffness in swing"),
+    Param("ankle_swing_B", 1.0, 0.0, 50.0, "N.m.s/rad", "intact ankle damping in swing"),
+    Param("ankle_swing_theta_e", 0.05, -0.5, 0.5, "rad", "intact ankle swing target (dorsiflexed: foot clearance)"),
+    Param("ankle_torque_max", 200.0, 1.0, 500.0, "N.m", "intact ankle torque magnitude limit"),
+    # The prosthetic foot (right ankle): a passive energy-storing foot.
+    Param("prosthesis_ankle_K", 6.0 / _DEG, 0.0, 3000.0, "N.m/rad",
+          "prosthetic foot quasi-stiffness about the ankle (6 N.m/deg)"),
+    Param("prosthesis_ankle_B", 3.0, 0.0, 100.0, "N.m.s/rad", "prosthetic foot damping about the ankle"),
+    Param("prosthesis_ankle_theta_e", 0.0, -0.5, 0.5, "rad", "prosthetic foot neutral angle"),
+)
+
+_FEET_DEFAULTS = {
+    # The swing and pre-swing hip servos act on the thigh's absolute angle in the 7-segment walker.
+    "hip_swing_K": 300.0, "hip_swing_B": 25.0, "hip_swing_theta_d0": 0.40, "hip_swf_offset": 0.15,
+    "hip_preswing_K": 60.0, "hip_preswing_B": 10.0, "hip_preswing_theta": 0.2,
+    "c_d": 0.5, "c_v": 0.2, "v_target": 1.2, "hip_torque_max": 250.0,
+}
+
+FEET_PARAMETERS: tuple[Param, ...] = tuple(
+    Param(p.name, _FEET_DEFAULTS.get(p.name, p.default), p.min, p.max, p.unit, p.description)
+    for p in PARAMETERS if p.name not in ("hip_stance_K", "hip_stance_B", "hip_stance_theta_e", "k_speed")
+) + FEET_EXTRA_PARAMETERS
+"""The 7-segment walker's human: the 5-segment one's parameters without its stance hip law (the trunk
+balance replaces it), with the swing hip's defaults for absolute thigh angles, and the trunk, ankle and
+prosthetic-foot parameters."""
+
+
+def _servo(angle, speed, target, k, b) -> ca.SX:
+    return -(k * (angle - target) + b * speed)
+
+
+def _intact_ankle(phase, trailing, t_stance, leg: LegSignals, p) -> ca.SX:
+    """Intact ankle torque [N·m], dorsiflexion positive: in stance a spring whose stiffness rises from
+    heel strike to mid-stance (the plantarflexors resist the shank's forward rotation ever harder); while
+    the leg trails in double support a push-off spring towards a plantarflexed angle; in swing a servo
+    that holds the foot dorsiflexed for clearance."""
+    rise = ca.fmin(1.0, t_stance / p["ankle_stance_t_rise"])
+    k_stance = p["ankle_stance_K0"] + (p["ankle_stance_K1"] - p["ankle_stance_K0"]) * rise
+    stance = _servo(leg.ankle, leg.ankle_u, p["ankle_stance_theta_e"], k_stance, p["ankle_stance_B"])
+    push = _servo(leg.ankle, leg.ankle_u, p["ankle_pushoff_theta_e"], p["ankle_pushoff_K"], p["ankle_stance_B"])
+    swing = _servo(leg.ankle, leg.ankle_u, p["ankle_swing_theta_e"], p["ankle_swing_K"], p["ankle_swing_B"])
+    tau = ca.if_else(phase <= 1, ca.if_else(trailing, push, stance), swing)
+    return _sat(tau, p["ankle_torque_max"])
+
+
+def controller_step_feet(
+    cstate: ca.SX, right: LegSignals, left: LegSignals, trunk: ca.SX, trunk_u: ca.SX, pelvis_x: ca.SX,
+    pelvis_u: ca.SX, p: dict[str, ca.SX], h
+) -> tuple[ca.SX, ca.SX]:
+    """The 7-segment walker's human: ``(next_state, [hip_r, hip_l, knee_l, ankle_l, ankle_r])`` [N·m].
+
+    The FSM, stride noise, adaptation, speed error and placement references are the 5-segment human's
+    (:func:`controller_step`). ``trunk``, ``trunk_u``: the trunk's absolute pitch (``pelvis_tilt``,
+    positive backward) [rad] and its rate [rad/s]; the legs' ``hip`` is relative to the trunk.
+
+    - Swing hip (SWF, SWE): a PD servo of the thigh's absolute angle (trunk + hip) to
+      ``θd = θd0 + noise + c_d·d + c_v·(v − v_target)`` (+ ``hip_swf_offset`` in SWF).
+    - Trailing leg in double support: a weak pre-swing servo of the thigh's absolute angle.
+    - The other stance leg(s) hold the trunk: ``τ = K_t(φ − φ_lean) + B_t φ̇`` minus the torques the
+      swing and pre-swing hips put on the trunk, shared by vertical load when both hold it.
+    - Intact knee: the 4-phase impedance, its STE stiffness scaled by ``knee_l_preswing_K_scale`` while
+      the leg trails (the knee gives way to push-off and flexes before toe-off).
+    - Intact ankle: :func:`_intact_ankle`. Prosthetic ankle: a passive spring-damper.
+    """
+    ev = _events(cstate, right, left, pelvis_x, pelvis_u, p, h)
+    torques, holds = [], []
+    for new, trail, leg, ref in ((ev.new_r, ev.trail_r, right, ev.foot_ref_r),
+                                 (ev.new_l, ev.trail_l, left, ev.foot_ref_l)):
+        thigh, thigh_u = trunk + leg.hip, trunk_u + leg.hip_u
+        theta_d = (p["hip_swing_theta_d0"] + ev.noise_hip + p["c_d"] * (pelvis_x - ref) + p["c_v"] * ev.speed_err
+                   + ca.if_else(new == 2, p["hip_swf_offset"], 0))
+        swing = _servo(thigh, thigh_u, theta_d, p["hip_swing_K"], p["hip_swing_B"])
+        pre = _servo(thigh, thigh_u, p["hip_preswing_theta"], p["hip_preswing_K"], p["hip_preswing_B"])
+        hold = ca.logic_and(new <= 1, ca.logic_not(trail))
+        torques.append(ca.if_else(new <= 1, pre, swing))
+        holds.append(hold)
+    # The torque on the trunk that the holding leg(s) must add: the balance law minus what the other hips
+    # apply (a hip torque τ on the thigh puts −τ on the trunk).
+    balance = p["trunk_K"] * (trunk - p["trunk_lean"]) + p["trunk_B"] * trunk_u
+    free_r, free_l = [_sat(t, p["hip_torque_max"]) for t in torques]
+    others = ca.if_else(holds[0], 0, free_r) + ca.if_else(holds[1], 0, free_l)
+    load_r, load_l = ca.fmax(right.grf_y, 0), ca.fmax(left.grf_y, 0)
+    both = ca.logic_and(holds[0], holds[1])
+    share_r = ca.if_else(both, load_r / ca.fmax(load_r + load_l, 1.0), 1)
+    share_l = ca.if_else(both, load_l / ca.fmax(load_r + load_l, 1.0), 1)
+    tau_hip_r = ca.if_else(holds[0], _sat(share_r * (balance - others), p["hip_torque_max"]), free_r)
+    tau_hip_l = ca.if_else(holds[1], _sat(share_l * (balance - others), p["hip_torque_max"]), free_l)
+
+    k_ste = p["knee_l_K_STE"] * ca.if_else(ev.trail_l, p["knee_l_preswing_K_scale"], 1)
+    p_knee = dict(p) | {"knee_l_K_STE": k_ste}
+    tau_knee_l = _knee_impedance(ev.new_l, left.knee, left.knee_u, p_knee, ev.knee_offsets)
+    tau_ankle_l = _intact_ankle(ev.new_l, ev.trail_l, ev.ts_l, left, p)
+    tau_ankle_r = _servo(right.ankle, right.ankle_u, p["prosthesis_ankle_theta_e"], p["prosthesis_ankle_K"],
+                         p["prosthesis_ankle_B"])
+    return ca.vertcat(*ev.state), ca.vertcat(tau_hip_r, tau_hip_l, tau_knee_l, tau_ankle_l, tau_ankle_r)

@@ -19,14 +19,28 @@ torques zero) and every human-controller parameter.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import casadi as ca
 
 from kneecosim.fmus.spec import ModelSpec, Variable
-from kneecosim.models.human_controller import CONTROLLER_STATE_NAMES, PARAMETERS, LegSignals, controller_step
+from kneecosim.models.human_controller import (
+    CONTROLLER_STATE_NAMES,
+    FEET_PARAMETERS,
+    PARAMETERS,
+    LegSignals,
+    Param,
+    controller_step,
+    controller_step_feet,
+)
 from kneecosim.models.multibody import GRF_NAMES, WALKER_OSIM, BodyEquations, load_walker
 
 INTERNAL_STEP = 2e-4
 """Internal integration step [s] (see models/README.md, integration study)."""
+
+FEET_OSIM = WALKER_OSIM.with_name("walker_feet.osim")
+FEET_INTERNAL_STEP = 5e-5
+"""Internal step of the 7-segment walker [s]: its light foot needs 0.05 ms (models/README.md)."""
 
 # A state on the nominal gait's limit cycle: the prosthesis (right) heel strike, taken after 40 cycles
 # of the nominal gait with the nominal prosthesis (``kneecosim.tools.gait_search.limit_cycle_start``); the left
@@ -51,38 +65,52 @@ _DEFAULT_START: dict[str, float] = {
 _UNIT = {"rotational": "rad", "translational": "m"}
 
 
-def _start_values(eq: BodyEquations) -> dict[str, float]:
+# The 7-segment walker's start: the nominal human's state at a prosthesis heel strike after settling
+# (``kneecosim.tools.gait_search limit-cycle --walker walker_feet``). Regenerate it when the human's
+# defaults or the body change.
+_FEET_DEFAULT_START: dict[str, float] = {
+    "human_phase_r_0": 0.0,
+    "human_phase_l_0": 1.0,
+}
+
+
+def _start_values(eq: BodyEquations, default_start: dict[str, float] = _DEFAULT_START) -> dict[str, float]:
     b = eq.body
     start = {f"{n}_0": v for n, v in zip(b.coordinate_names, b.default_values, strict=True)}
     start |= {f"{n}_u_0": v for n, v in zip(b.coordinate_names, b.default_speeds, strict=True)}
     start |= {"human_phase_r_0": 3.0, "human_phase_l_0": 1.0}
-    start |= _DEFAULT_START
+    start |= default_start
     return start
 
 
-def _body_parameter(name: str, default: float) -> Variable:
+def _body_parameter(name: str, default: float, osim_name: str = "walker.osim") -> Variable:
     """An anthropometric (or treadmill) parameter of the body, with its unit, meaning and a sane range."""
     if name == "treadmill_speed":
         return Variable(name, "parameter", "m/s", "treadmill belt speed: the floor under the contact spheres "
                         "moves backward at it (0: overground)", default, 0.0, 3.0)
     for suffix, unit, what in (("_mass", "kg", "mass of body"), ("_Izz", "kg.m2", "moment of inertia about "
                                "the mass centre of body"), ("_com_y", "m", "mass-centre offset along the segment "
-                               "of body"), ("_parent_y", "m", "offset along the parent segment of joint"),
+                               "of body"), ("_com_x", "m", "mass-centre offset across the segment of body"),
+                               ("_parent_y", "m", "offset along the parent segment of joint"),
                                ("_child_y", "m", "offset along the child segment of joint"),
                                ("_radius", "m", "radius of contact sphere"), ("_y", "m",
-                               "centre offset along the segment of contact sphere")):
+                               "centre offset along the segment of contact sphere"),
+                               ("_x", "m", "centre offset across the segment of contact sphere")):
         if name.endswith(suffix):
             owner = name[: -len(suffix)]
             lo, hi = sorted((0.5 * default, 1.5 * default))
-            return Variable(name, "parameter", unit, f"{what} {owner} (anthropometry; default: walker.osim)",
+            return Variable(name, "parameter", unit, f"{what} {owner} (anthropometry; default: {osim_name})",
                             default, lo, hi)
     raise ValueError(f"body parameter {name!r} has no known kind")
 
 
-def parameter_variables(eq: BodyEquations) -> tuple[Variable, ...]:
-    """The FMU parameters, in value-reference order after inputs and outputs."""
+def parameter_variables(eq: BodyEquations, human: tuple[Param, ...] = PARAMETERS,
+                        default_start: dict[str, float] = _DEFAULT_START,
+                        control_what: str = "the hips and the left knee") -> tuple[Variable, ...]:
+    """The FMU parameters, in value-reference order after inputs and outputs: start state, switches,
+    the human's parameters ``human`` and the body's."""
     b = eq.body
-    start = _start_values(eq)
+    start = _start_values(eq, default_start)
     out: list[Variable] = []
     for n, motion in zip(b.coordinate_names, b.coordinate_motion, strict=True):
         unit = _UNIT[motion]
@@ -94,13 +122,14 @@ def parameter_variables(eq: BodyEquations) -> tuple[Variable, ...]:
                             f"initial FSM phase of the human's {side} leg (0 STF, 1 STE, 2 SWF, 3 SWE)",
                             start[f"human_phase_{side}_0"], 0.0, 3.0))
     out.append(Variable("human_control", "parameter", "1",
-                        "1: the human drives the hips and the left knee; 0: bare body", 1.0, 0.0, 1.0))
+                        f"1: the human drives {control_what}; 0: bare body", 1.0, 0.0, 1.0))
     out.append(Variable("fallen_height", "parameter", "m",
                         "pelvis height below which the walker has fallen", 0.6, 0.0, 2.0))
-    for p in PARAMETERS:
+    for p in human:
         out.append(Variable(p.name, "parameter", p.unit, p.description, p.default, p.min, p.max))
+    osim_name = Path(eq.body.osim_path).name
     for name, default in zip(eq.parameter_names, eq.parameter_defaults, strict=True):
-        out.append(_body_parameter(name, default))
+        out.append(_body_parameter(name, default, osim_name))
     return tuple(out)
 
 
@@ -141,13 +170,31 @@ def _foot_x(eq: BodyEquations, q: ca.SX, qd: ca.SX, body: ca.SX) -> tuple[ca.SX,
 
 def fmu_spec() -> ModelSpec:
     """The walker as an FMU model (see the module docstring)."""
-    eq = load_walker(parametric=True)
+    return _walker_spec(feet=False)
+
+
+def fmu_spec_feet() -> ModelSpec:
+    """The 7-segment walker (``walker_feet.osim``) as an FMU model: the same contract, with the ankles'
+    coordinates among the outputs, the trunk-balancing human with ankles
+    (:func:`~kneecosim.models.human_controller.controller_step_feet`) and the internal step
+    :data:`FEET_INTERNAL_STEP`. The prosthetic foot's spring-damper is part of that human's expression (off
+    with ``human_control = 0``: the bare body has no joint torques at all)."""
+    return _walker_spec(feet=True)
+
+
+def _walker_spec(feet: bool) -> ModelSpec:
+    osim = FEET_OSIM if feet else WALKER_OSIM
+    eq = load_walker(osim, parametric=True)
     b = eq.body
     n = b.n_q
     inputs = (Variable("prosthesis_knee_torque", "input", "N.m",
                        "torque the prosthesis applies to knee_r, flexion positive", 0.0, -500.0, 500.0),)
     outputs = output_variables(eq)
-    params = parameter_variables(eq)
+    if feet:
+        params = parameter_variables(eq, FEET_PARAMETERS, _FEET_DEFAULT_START,
+                                     "the hips, the left knee, both ankles (the right one a passive foot)")
+    else:
+        params = parameter_variables(eq)
     pnames = [v.name for v in params]
 
     x = ca.SX.sym("x", 2 * n + len(CONTROLLER_STATE_NAMES) + 1)
@@ -165,14 +212,21 @@ def fmu_spec() -> ModelSpec:
     i = b.index
 
     def leg(side: str, grf_y: ca.SX, foot_x: ca.SX) -> LegSignals:
+        ankle = dict(ankle=q[i(f"ankle_{side}")], ankle_u=qd[i(f"ankle_{side}")]) if feet else {}
         return LegSignals(hip=q[i(f"hip_{side}")], hip_u=qd[i(f"hip_{side}")], knee=q[i(f"knee_{side}")],
-                          knee_u=qd[i(f"knee_{side}")], grf_y=grf_y, foot_x=foot_x)
+                          knee_u=qd[i(f"knee_{side}")], grf_y=grf_y, foot_x=foot_x, **ankle)
 
     right, left = leg("r", grf[1], foot_r_x), leg("l", grf[3], foot_l_x)
     pelvis_x, pelvis_u = q[i("pelvis_tx")], qd[i("pelvis_tx")]
-    c_next, tau_h = controller_step(cstate, right, left, pelvis_x, pelvis_u, pd, h)
     on = pd["human_control"]
-    by_act = {"hip_r": on * tau_h[0], "hip_l": on * tau_h[1], "knee_l": on * tau_h[2], "knee_r": u[0]}
+    if feet:
+        c_next, tau_h = controller_step_feet(cstate, right, left, q[i("pelvis_tilt")], qd[i("pelvis_tilt")],
+                                             pelvis_x, pelvis_u, pd, h)
+        by_act = {"hip_r": on * tau_h[0], "hip_l": on * tau_h[1], "knee_l": on * tau_h[2], "knee_r": u[0],
+                  "ankle_l": on * tau_h[3], "ankle_r": on * tau_h[4]}
+    else:
+        c_next, tau_h = controller_step(cstate, right, left, pelvis_x, pelvis_u, pd, h)
+        by_act = {"hip_r": on * tau_h[0], "hip_l": on * tau_h[1], "knee_l": on * tau_h[2], "knee_r": u[0]}
     tau = ca.vertcat(*[by_act[a] for a in b.actuator_names])
     qdd = eq.qdd(q, qd, tau, body)
     qd1 = qd + h * qdd
@@ -211,12 +265,19 @@ def fmu_spec() -> ModelSpec:
 
     state_names = tuple(b.coordinate_names) + tuple(f"{c}_u" for c in b.coordinate_names) + tuple(
         CONTROLLER_STATE_NAMES) + ("fallen",)
+    sources = (str(osim), __file__, str(WALKER_OSIM.with_name("human_controller.py")),
+               str(WALKER_OSIM.with_name("multibody.py")), str(WALKER_OSIM.with_name("osim.py")))
+    if feet:
+        return ModelSpec(
+            name="walker_feet",
+            description="7-segment planar biped with feet (models/walker_feet.osim), a powered-knee prosthesis "
+                        "with a passive foot on the right, and the human's trunk-balancing FSM controller",
+            inputs=inputs, outputs=outputs, parameters=params, state_names=state_names,
+            init=init, step=step, output=output, internal_step=FEET_INTERNAL_STEP, version="1", sources=sources)
     return ModelSpec(
         name="walker",
         description="5-segment planar biped (models/walker.osim) with the human's FSM impedance controller",
         inputs=inputs, outputs=outputs, parameters=params, state_names=state_names,
         init=init, step=step, output=output, internal_step=INTERNAL_STEP, version="1",
-        sources=(str(WALKER_OSIM), __file__, str(WALKER_OSIM.with_name("human_controller.py")),
-                 str(WALKER_OSIM.with_name("multibody.py")), str(WALKER_OSIM.with_name("osim.py"))),
+        sources=sources,
     )
-

@@ -80,9 +80,11 @@ class GaitRunner:
     goes straight to the walker's knee. The command is clipped to the walker's input range
     (:data:`~kneecosim.prosthesis_system.TORQUE_LIMIT`): beyond it the walker has fallen."""
 
-    def __init__(self, fmu_dir: Path = DEFAULT_FMU_DIR, actuator: bool = False, build: bool = True) -> None:
-        paths = build_fmus(fmu_dir) if build else {n: Path(fmu_dir) / f"{n}.fmu" for n in ("walker", "actuator")}
-        self.walker = FMUComponent(paths["walker"], "walker")
+    def __init__(self, fmu_dir: Path = DEFAULT_FMU_DIR, actuator: bool = False, build: bool = True,
+                 walker: str = "walker") -> None:
+        names = (walker, "actuator")
+        paths = build_fmus(fmu_dir, names) if build else {n: Path(fmu_dir) / f"{n}.fmu" for n in names}
+        self.walker = FMUComponent(paths[walker], "walker")
         self.actuator = FMUComponent(paths["actuator"], "actuator") if actuator else None
         self.out = {n: i for i, n in enumerate(self.walker.outputs)}
         self.defaults = {n: v.start for n, v in self.walker.variables.items() if v.causality == "parameter"}
@@ -247,36 +249,51 @@ def perturbed_impedance(seed: int, spread: float = 0.2, nominal: ImpedanceTable 
 
 def start_state(hip_r: float, knee_r: float, hip_l: float, knee_l: float, speed: float,
                 stance: str = "l", swing_hip_u: float = 0.0, swing_knee_u: float = 0.0,
-                penetration: float = 0.002) -> dict[str, float]:
+                penetration: float = 0.002, osim: Path | None = None, trunk: float = 0.0) -> dict[str, float]:
     """Walker start parameters from joint angles [rad], the forward speed [m/s] and the swing leg's joint
     speeds [rad/s]: the pelvis height puts the stance foot ``penetration`` [m] into the floor and the
     stance hip speed keeps that foot still (knee speeds of the stance leg zero). Phases: the stance leg
-    in STE, the swing leg in SWF."""
+    in STE, the swing leg in SWF. ``osim``: the body (default the 5-segment walker); with feet, the trunk
+    pitch is ``trunk`` [rad], the stance foot is flat and the swing ankle at 0."""
     from kneecosim.models.multibody import load_walker
 
-    eq = load_walker()
+    eq = load_walker() if osim is None else load_walker(osim)
     b = eq.body
     n = b.n_q
     q = np.zeros(n)
     q[b.index("pelvis_ty")] = 1.0
     for name, v in (("hip_r", hip_r), ("knee_r", knee_r), ("hip_l", hip_l), ("knee_l", knee_l)):
         q[b.index(name)] = v
+    feet = "pelvis_tilt" in b.coordinate_names and f"ankle_{stance}" in b.coordinate_names
+    if feet:
+        q[b.index("pelvis_tilt")] = trunk
+        q[b.index(f"ankle_{stance}")] = -(trunk + q[b.index(f"hip_{stance}")] - q[b.index(f"knee_{stance}")])
     sides = b.sphere_sides
     js = [i for i, sd in enumerate(sides) if sd == stance]
     centre = np.array(eq.spheres(q, np.zeros(n))[0])
-    q[b.index("pelvis_ty")] = 1.0 - (centre[js, 1].min() - 0.06) - penetration
+    radii = np.array(b.sphere_radii)
+    q[b.index("pelvis_ty")] = 1.0 - (centre[js, 1] - radii[js]).min() - penetration
     qd = np.zeros(n)
     qd[b.index("pelvis_tx")] = speed
     sw = "r" if stance == "l" else "l"
     qd[b.index(f"hip_{sw}")] = swing_hip_u
     qd[b.index(f"knee_{sw}")] = swing_knee_u
-    # stance hip speed that zeroes the stance foot's horizontal velocity (the velocity is linear in it)
+    # stance hip speed that zeroes the stance foot's horizontal velocity (the velocity is linear in it);
+    # with feet the stance ankle turns the other way so the flat foot stays flat
     ih = b.index(f"hip_{stance}")
-    v0 = float(np.array(eq.spheres(q, qd)[1])[js[0], 0])
-    qd1 = qd.copy()
-    qd1[ih] += 1.0
-    v1 = float(np.array(eq.spheres(q, qd1)[1])[js[0], 0])
+    ia = b.index(f"ankle_{stance}") if feet else None
+
+    def foot_vx(hip_u: float) -> float:
+        qd1 = qd.copy()
+        qd1[ih] = hip_u
+        if ia is not None:
+            qd1[ia] = -hip_u
+        return float(np.array(eq.spheres(q, qd1)[1])[js[0], 0])
+
+    v0, v1 = foot_vx(0.0), foot_vx(1.0)
     qd[ih] = -v0 / (v1 - v0)
+    if ia is not None:
+        qd[ia] = -qd[ih]
     out = {f"{c}_0": float(q[i]) for i, c in enumerate(b.coordinate_names)}
     out |= {f"{c}_u_0": float(qd[i]) for i, c in enumerate(b.coordinate_names)}
     out["human_phase_r_0"], out["human_phase_l_0"] = (2.0, 1.0) if stance == "l" else (1.0, 2.0)
