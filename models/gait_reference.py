@@ -16,7 +16,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 # (% of gait cycle, knee flexion in degrees); heel strike at 0 and 100 %.
-_KNEE_ANGLE_DEG = (
+KNEE_ANGLE_DEG = (
     (0, 5.0), (5, 12.0), (10, 17.0), (15, 19.0), (20, 17.5), (30, 10.0), (40, 5.0), (45, 6.0),
     (50, 10.0), (55, 20.0), (60, 36.0), (65, 50.0), (70, 60.0), (73, 62.0), (76, 61.0), (80, 55.0),
     (85, 41.0), (90, 23.0), (95, 9.0), (100, 5.0),
@@ -44,7 +44,7 @@ def _periodic_spline(points: tuple[tuple[float, float], ...]) -> CubicSpline:
     return CubicSpline(pct / 100.0, val, bc_type="periodic")
 
 
-_ANGLE = _periodic_spline(_KNEE_ANGLE_DEG)
+_ANGLE = _periodic_spline(KNEE_ANGLE_DEG)
 _MOMENT = _periodic_spline(_KNEE_MOMENT_NM_PER_KG)
 
 

@@ -42,6 +42,7 @@ class Trial:
     fall_time: float
     cycles: int  # complete prosthesis gait cycles before the end or the fall
     strike_outputs: list[np.ndarray] = field(default_factory=list)  # walker outputs at each prosthesis heel strike
+    body_weight: float = BODY_WEIGHT  # [N] of the walker that walked
 
 
 @dataclass
@@ -88,6 +89,9 @@ class GaitRunner:
         self.actuator = FMUComponent(paths["actuator"], "actuator") if actuator else None
         self.out = {n: i for i, n in enumerate(self.walker.outputs)}
         self.defaults = {n: v.start for n, v in self.walker.variables.items() if v.causality == "parameter"}
+        masses = [v for n, v in self.defaults.items() if n.endswith("_mass")]
+        self.body_weight = BODY_WEIGHT if walker == "walker" else 9.81 * sum(masses)
+        """[N] at the FMU's default body (parameters that change a mass are not accounted for)."""
 
     def run(
         self,
@@ -138,7 +142,8 @@ class GaitRunner:
         sig["intact_phase"] = rec.column("intact_phase.phase")[:m]
         columns = [rec.column(s) for s in walker_signals] if walk.strike_rows else []
         strike_y = [np.array([c[r] for c in columns]) for r in walk.strike_rows]
-        return Trial(np.arange(m) * BASE_STEP, sig, fallen, fall_time, max(walk.strikes - 1, 0), strike_y)
+        return Trial(np.arange(m) * BASE_STEP, sig, fallen, fall_time, max(walk.strikes - 1, 0), strike_y,
+                     self.body_weight)
 
     def start_from_outputs(self, y: np.ndarray) -> dict[str, float]:
         """Start parameters (``<coordinate>_0``, ``_u_0``, ``human_phase_*_0``) reproducing the walker's state
@@ -232,7 +237,7 @@ def metrics(trial: Trial, skip: int = 3, thresholds: FSMThresholds | None = None
         m.cadence = 120.0 / cycle_t
         m.stride_length = m.speed * cycle_t
         after = t >= t0
-        m.peak_grf_bw = float(max(s["grf_r_y"][after].max(), s["grf_l_y"][after].max()) / BODY_WEIGHT)
+        m.peak_grf_bw = float(max(s["grf_r_y"][after].max(), s["grf_l_y"][after].max()) / trial.body_weight)
         ok = len(cyc_r) >= 2 and len(cyc_l) >= 2
         for p in m.peaks_r + m.peaks_l:
             ok = ok and 5.0 <= p[0] <= 25.0 and 40.0 <= p[2] <= 70.0 and p[1] < p[0] and p[3] < p[2]
@@ -336,7 +341,8 @@ SEARCH_SPACE: dict[str, tuple[float, float]] = {
 
 
 def nominal_from_params(params: dict[str, float]) -> ImpedanceTable:
-    """The prosthesis's nominal table for a parameter set: the intact knee's impedances (it mirrors them)."""
+    """The prosthesis's nominal table for a parameter set: the intact knee's impedances (it mirrors them;
+    both walkers' humans share the knee rows' defaults)."""
     from kneecosim.models.human_controller import PARAMETERS
 
     by = {p.name: p.default for p in PARAMETERS} | params
@@ -412,19 +418,168 @@ class Evaluation:
 
 
 def evaluate(runner: GaitRunner, params: dict[str, float], seeds: tuple[int | None, ...] = (None, 0, 1, 2),
-             t_end: float = 15.0, spread: float = 0.2, targets: GaitTargets = GaitTargets()) -> Evaluation:
-    """Mean cost over walks with the nominal prosthesis (seed ``None``) and perturbed ones (±``spread``)."""
+             t_end: float = 15.0, spread: float = 0.2, targets: GaitTargets = GaitTargets(),
+             score: Callable[[Trial, float], tuple[float, object]] | None = None) -> Evaluation:
+    """Mean cost over walks with the nominal prosthesis (seed ``None``) and perturbed ones (±``spread``).
+    ``score(trial, t_end) -> (cost, measures)`` replaces the knee-feature cost (:func:`trial_cost` of
+    :func:`metrics`), e.g. :func:`normative_cost`."""
     nominal = nominal_from_params(params)
     ms, costs = [], []
     for sd in seeds:
         imp = nominal if sd is None else perturbed_impedance(sd, spread, nominal)
-        tr = runner.run(params, imp, cycles=10_000, t_max=t_end)
+        tr = runner.run(params, imp, cycles=10_000, t_max=t_end,
+                        record=FEET_RECORD if score is not None else METRIC_SIGNALS)
+        if score is not None:
+            c, m = score(tr, t_end)
+            ms.append(m)
+            costs.append(c)
+            continue
         m = metrics(tr)
         ms.append(m)
         costs.append(trial_cost(m, t_end, targets))
     c = np.array(costs)
     # mean plus the worst case: robustness is about the bad draws
     return Evaluation(float(c.mean() + 0.5 * c.max()), ms)
+
+
+# ------------------------------------------------------------------------ the 7-segment walker's normative gait
+
+FEET_RECORD = (*METRIC_SIGNALS, "hip_l", "hip_r", "ankle_l", "ankle_r", "pelvis_tilt", "pelvis_ty")
+"""Walker outputs the normative measures read (the 7-segment walker)."""
+
+
+@dataclass
+class NormativeMeasures:
+    """The intact (left) leg's gait against :data:`kneecosim.models.normative_gait.BANDS`, averaged over
+    ``cycles`` intact gait cycles (heel strike to heel strike) after the start-up ones: ``values`` by band
+    name (NaN when not measurable), and the mean curves [deg] at 0, 1, ..., 100 % of the cycle."""
+
+    cycles: int
+    fallen: bool
+    fall_time: float
+    values: dict[str, float]
+    curves: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def in_band(self) -> dict[str, bool]:
+        from kneecosim.models.normative_gait import BANDS
+
+        return {b.name: bool(np.isfinite(self.values.get(b.name, math.nan)) and b.contains(self.values[b.name]))
+                for b in BANDS}
+
+
+def normative_measures(trial: Trial, skip: int = 3, count: int = 20) -> NormativeMeasures:
+    """The measures of the bands (:data:`~kneecosim.models.normative_gait.BANDS`) for the intact leg of
+    ``trial`` (recorded with :data:`FEET_RECORD`), over intact cycles ``skip`` … ``skip + count − 1``
+    (fewer if the walk has fewer): the joint curves resampled to 101 points per cycle and averaged, then
+    RMS against the normative means, peaks and their timing; stance share (the FSM's STF+STE) and vertical
+    GRF of the left foot [BW]; speed of the pelvis [m/s] and cadence [steps/min] over those cycles."""
+    from kneecosim.models.normative_gait import ANKLE, BANDS, HIP, KNEE
+
+    s, t = trial.signals, trial.time
+    ph = s["human_phase_l"]
+    strikes = np.flatnonzero((ph[1:] == 0) & (ph[:-1] != 0)) + 1
+    use = strikes[skip:skip + count + 1]
+    values = {b.name: math.nan for b in BANDS}
+    out = NormativeMeasures(max(len(strikes) - 1, 0), trial.fallen, trial.fall_time, values)
+    if len(use) < 2:
+        return out
+    pct = np.arange(101.0)
+    deg = 180.0 / math.pi
+    curves: dict[str, list[np.ndarray]] = {k: [] for k in ("hip", "knee", "ankle", "grf")}
+    stance = []
+    for a, b in zip(use[:-1], use[1:], strict=True):
+        x = np.linspace(0.0, 100.0, b - a + 1)
+        for k, sig, scale in (("hip", "hip_l", deg), ("knee", "knee_l", deg), ("ankle", "ankle_l", deg),
+                              ("grf", "grf_l_y", 1.0 / trial.body_weight)):
+            curves[k].append(np.interp(pct, x, s[sig][a:b + 1] * scale))
+        stance.append(100.0 * float(np.mean(ph[a:b] <= 1)))
+    mean = {k: np.mean(np.array(v), axis=0) for k, v in curves.items()}
+    out.curves = mean
+    out.cycles = len(use) - 1
+
+    def rms(e: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(e ** 2)))
+
+    values["knee_rms"] = rms(mean["knee"] - KNEE.mean(pct))
+    values["ankle_rms"] = rms(mean["ankle"] - ANKLE.mean(pct))
+    hip_ref = HIP.mean(pct)
+    values["hip_shape_rms"] = rms((mean["hip"] - mean["hip"].mean()) - (hip_ref - hip_ref.mean()))
+    values["stance_share"] = float(np.mean(stance))
+    early, swing = slice(0, 31), slice(50, 91)
+    values["knee_stance_peak"] = float(mean["knee"][early].max())
+    values["knee_stance_peak_at"] = float(pct[early][mean["knee"][early].argmax()])
+    values["knee_swing_peak"] = float(mean["knee"][swing].max())
+    values["knee_swing_peak_at"] = float(pct[swing][mean["knee"][swing].argmax()])
+    values["ankle_pushoff"] = float(-mean["ankle"][45:81].min())
+    values["grf_first_peak"] = float(mean["grf"][0:31].max())
+    values["grf_valley"] = float(mean["grf"][20:46].min())
+    t0, t1 = t[use[0]], t[use[-1]]
+    values["speed"] = float((s["pelvis_tx"][use[-1]] - s["pelvis_tx"][use[0]]) / (t1 - t0))
+    values["cadence"] = float(120.0 / ((t1 - t0) / out.cycles))
+    return out
+
+
+NORMATIVE_SCALES = {"knee_rms": 5.0, "ankle_rms": 5.0, "hip_shape_rms": 6.0, "stance_share": 3.0,
+                    "knee_stance_peak": 5.0, "knee_stance_peak_at": 4.0, "knee_swing_peak": 5.0,
+                    "knee_swing_peak_at": 4.0, "ankle_pushoff": 5.0, "grf_first_peak": 0.15,
+                    "grf_valley": 0.15, "speed": 0.15, "cadence": 10.0}
+"""How far outside its band a measure must be to cost 1 (squared), in the band's unit."""
+
+
+def normative_cost(trial: Trial, t_end: float, skip: int = 3) -> tuple[float, NormativeMeasures]:
+    """Cost of one 7-segment walk against the normative bands: a fall costs 30 to 50 as in
+    :func:`trial_cost` (less the longer and further it walked), plus ``4·log(1 + Σ v²)`` with ``v`` each
+    measure's distance outside its band over :data:`NORMATIVE_SCALES` (an unmeasurable measure: v = 5)."""
+    nm = normative_measures(trial, skip=skip, count=10_000)
+    cost = 0.0
+    if trial.fallen:
+        alive = trial.fall_time / t_end
+        ph = trial.signals["human_phase_l"]
+        steps = 2 * int(np.sum((ph[1:] == 0) & (ph[:-1] != 0)))
+        progress = min(1.0, steps / (t_end / 0.6))
+        cost = 30.0 + 10.0 * (1.0 - alive) + 10.0 * (1.0 - progress)
+    from kneecosim.models.normative_gait import BANDS
+
+    dev = 0.0
+    for b in BANDS:
+        x = nm.values[b.name]
+        v = 5.0 if not math.isfinite(x) else max(b.low - x, 0.0, x - b.high) / NORMATIVE_SCALES[b.name]
+        dev += v * v
+    return cost + 4.0 * math.log1p(dev), nm
+
+
+FEET_SEARCH_SPACE: dict[str, tuple[float, float]] = {
+    "trunk_K": (200.0, 2000.0),
+    "trunk_B": (10.0, 300.0),
+    "trunk_lean": (-0.25, 0.05),
+    "hip_preswing_K": (0.0, 300.0),
+    "hip_preswing_B": (0.0, 40.0),
+    "hip_preswing_theta": (-0.3, 0.8),
+    "hip_swing_K": (100.0, 1200.0),
+    "hip_swing_B": (5.0, 80.0),
+    "hip_swing_theta_d0": (0.0, 0.8),
+    "hip_swf_offset": (-0.3, 0.7),
+    "c_d": (0.0, 1.5),
+    "c_v": (0.0, 1.0),
+    "v_target": (0.9, 1.5),
+    "knee_l_preswing_K_scale": (0.0, 1.0),
+    "ankle_stance_K0": (0.0, 600.0),
+    "ankle_stance_K1": (100.0, 1500.0),
+    "ankle_stance_t_rise": (0.05, 0.6),
+    "ankle_stance_B": (0.0, 20.0),
+    "ankle_stance_theta_e": (-0.2, 0.2),
+    "ankle_pushoff_K": (0.0, 1500.0),
+    "ankle_pushoff_theta_e": (-0.6, 0.0),
+    "ankle_swing_K": (5.0, 200.0),
+    "ankle_swing_theta_e": (-0.1, 0.25),
+    **{k: v for k, v in SEARCH_SPACE.items() if k.startswith("knee_l_")},
+}
+"""The 7-segment human's searched parameters (units of ``FEET_PARAMETERS``); the knee rows' ranges are
+the 5-segment search's (they are the prosthesis's nominal table)."""
+
+FEET_SEARCH_START = (-0.05, 0.6, 0.1, 0.05, 1.1, "l", 2.5, 0.0)
+"""Start of the 7-segment search walks (``start_state`` arguments before ``osim``): left stance, right leg
+in early swing; the trunk at ``trunk_lean``."""
 
 
 def cma_search(f, x0: np.ndarray, sigma0: float, iterations: int, popsize: int | None = None,
@@ -481,11 +636,12 @@ def to_params(x: np.ndarray, space: dict[str, tuple[float, float]] = SEARCH_SPAC
     return {k: float(lo + xi * (hi - lo)) for xi, (k, (lo, hi)) in zip(x, space.items(), strict=True)}
 
 
-def to_unit(params: dict[str, float], space: dict[str, tuple[float, float]] = SEARCH_SPACE) -> np.ndarray:
-    """Parameter dict (defaults for missing names) → unit-box vector."""
-    from kneecosim.models.human_controller import PARAMETERS
+def to_unit(params: dict[str, float], space: dict[str, tuple[float, float]] = SEARCH_SPACE,
+            feet: bool = False) -> np.ndarray:
+    """Parameter dict (defaults for missing names; ``feet``: the 7-segment human's) → unit-box vector."""
+    from kneecosim.models.human_controller import FEET_PARAMETERS, PARAMETERS
 
-    by = {p.name: p.default for p in PARAMETERS} | params
+    by = {p.name: p.default for p in (FEET_PARAMETERS if feet else PARAMETERS)} | params
     return np.array([np.clip((by[k] - lo) / (hi - lo), 0, 1) for k, (lo, hi) in space.items()])
 
 
@@ -516,11 +672,29 @@ SEARCH_START = (-0.1, 0.7, 0.0, 0.08, 1.0, "l", 2.0, 0.0)
 """Start of the search walks (``start_state`` arguments): left mid-stance, right leg in early swing."""
 
 
+def normative_report(nm: NormativeMeasures) -> str:
+    """The measured values against the bands, as a Markdown table."""
+    from kneecosim.models.normative_gait import BANDS
+
+    ok = nm.in_band()
+    rows = ["| measure | band | measured | in band |", "|---|---|---|---|"]
+    for b in BANDS:
+        rows.append(f"| {b.name} | {b.low:g}–{b.high:g} {b.unit} | {nm.values[b.name]:.2f} | "
+                    f"{'yes' if ok[b.name] else 'no'} |")
+    rows.append(f"\n{sum(ok.values())} of {len(BANDS)} measures in band, over {nm.cycles} intact cycles")
+    return "\n".join(rows)
+
+
 def main() -> None:  # noqa: D103
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("mode", choices=("walk", "robust", "limit-cycle", "search"),
+    ap.add_argument("mode", choices=("walk", "robust", "limit-cycle", "search", "normative"),
                     help="walk: one walk's metrics; robust: the ±20 %% robustness count over --n-seeds; "
-                         "limit-cycle: print a _DEFAULT_START for the parameters; search: CMA-ES")
+                         "limit-cycle: print a _DEFAULT_START for the parameters; search: CMA-ES; "
+                         "normative: the 7-segment walker's gait table against the normative bands "
+                         "(--cycles nominal cycles, measured over 20 after 3, then --n-seeds perturbed "
+                         "prostheses for 50 cycles)")
+    ap.add_argument("--walker", choices=("walker", "walker_feet"), default="walker",
+                    help="walker_feet: the 7-segment walker, searched against the normative gait")
     ap.add_argument("--n-seeds", type=int, default=30, help="perturbed prostheses for robust")
     ap.add_argument("--params", default="{}", help="JSON dict (or @file) of walker FMU parameters")
     ap.add_argument("--cycles", type=int, default=100)
@@ -540,8 +714,32 @@ def main() -> None:  # noqa: D103
     text = args.params
     params = json.loads(Path(text[1:]).read_text() if text.startswith("@") else text)
     params.pop("_cost", None)
-    r = GaitRunner(Path(args.fmu_dir), actuator=args.actuator)
-    start = start_state(*SEARCH_START) if args.from_start else {}
+    r = GaitRunner(Path(args.fmu_dir), actuator=args.actuator, walker=args.walker)
+    feet = args.walker == "walker_feet"
+    if feet:
+        from kneecosim.models.human_controller import FEET_PARAMETERS
+        from kneecosim.models.walker import FEET_OSIM
+
+        lean = params.get("trunk_lean", next(p.default for p in FEET_PARAMETERS if p.name == "trunk_lean"))
+        start = start_state(*FEET_SEARCH_START, osim=FEET_OSIM, trunk=lean) if args.from_start else {}
+    else:
+        start = start_state(*SEARCH_START) if args.from_start else {}
+    if args.mode == "normative":
+        nominal = nominal_from_params(params)
+        t0 = _time.perf_counter()
+        tr = r.run(start | params, nominal, cycles=args.cycles, record=FEET_RECORD)
+        nm = normative_measures(tr, skip=3, count=20)
+        fell = f"fell after {nm.cycles} intact cycles" if tr.fallen else f"walked {tr.cycles} cycles"
+        print(f"nominal prosthesis: {fell} ({_time.perf_counter() - t0:.1f} s)")
+        print(normative_report(nm))
+        ok = 0
+        for sd in range(args.n_seeds):
+            m = r.run(start | params, perturbed_impedance(sd, args.spread, nominal), cycles=50)
+            ok += int(not m.fallen and m.cycles >= 50)
+            how = f"fell at {m.fall_time:.1f} s" if m.fallen else "walked"
+            print(f"perturbed prosthesis seed {sd}: {how} ({m.cycles} cycles)")
+        print(f"{ok} of {args.n_seeds} perturbed (±{100 * args.spread:g} %) prostheses walked 50 cycles")
+        return
     if args.mode == "walk":
         nominal = nominal_from_params(params)
         imp = perturbed_impedance(args.seed, nominal=nominal) if args.seed is not None else nominal
@@ -559,18 +757,25 @@ def main() -> None:  # noqa: D103
         return
     seeds = (None, *range(args.seeds))
     targets = REFINED_TARGETS if args.refine else GaitTargets()
-    fixed = {k: v for k, v in params.items() if k not in SEARCH_SPACE}
+    space = FEET_SEARCH_SPACE if feet else SEARCH_SPACE
+    fixed = {k: v for k, v in params.items() if k not in space}
+    score = normative_cost if feet else None
 
     def f(x: np.ndarray) -> float:
-        return evaluate(r, start | fixed | to_params(x), seeds, args.t_end, args.spread, targets).cost
+        p = fixed | to_params(x, space)
+        st = start
+        if feet and args.from_start:  # the start's trunk pitch is the searched lean
+            st = start_state(*FEET_SEARCH_START, osim=FEET_OSIM, trunk=p["trunk_lean"])
+        return evaluate(r, st | p, seeds, args.t_end, args.spread, targets, score=score).cost
 
-    x0 = to_unit(params)
+    x0 = to_unit(params, space, feet=feet)
+
     def save(x: np.ndarray, fx: float) -> None:
-        Path(args.out).write_text(json.dumps(fixed | to_params(x) | {"_cost": fx}, indent=1))
+        Path(args.out).write_text(json.dumps(fixed | to_params(x, space) | {"_cost": fx}, indent=1))
 
     best_x, best_f = cma_search(f, x0, args.sigma, args.iterations, popsize=args.popsize,
                                 log=lambda s: print(_time.strftime("%H:%M:%S"), s, flush=True), on_best=save)
-    best = fixed | to_params(best_x)
+    best = fixed | to_params(best_x, space)
     Path(args.out).write_text(json.dumps(best, indent=1))
     print(best_f, json.dumps(best))
 
