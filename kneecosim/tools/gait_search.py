@@ -529,7 +529,8 @@ NORMATIVE_SCALES = {"knee_rms": 5.0, "ankle_rms": 5.0, "hip_shape_rms": 6.0, "st
 def normative_cost(trial: Trial, t_end: float, skip: int = 3) -> tuple[float, NormativeMeasures]:
     """Cost of one 7-segment walk against the normative bands: a fall costs 30 to 50 as in
     :func:`trial_cost` (less the longer and further it walked), plus ``4·log(1 + Σ v²)`` with ``v`` each
-    measure's distance outside its band over :data:`NORMATIVE_SCALES` (an unmeasurable measure: v = 5)."""
+    measure's distance outside its band over :data:`NORMATIVE_SCALES` (an unmeasurable measure: v = 5) and
+    the difference of the two legs' heel-strike counts over 5 % of the intact count."""
     nm = normative_measures(trial, skip=skip, count=10_000)
     cost = 0.0
     if trial.fallen:
@@ -545,6 +546,11 @@ def normative_cost(trial: Trial, t_end: float, skip: int = 3) -> tuple[float, No
         x = nm.values[b.name]
         v = 5.0 if not math.isfinite(x) else max(b.low - x, 0.0, x - b.high) / NORMATIVE_SCALES[b.name]
         dev += v * v
+    # The prosthesis leg must step once per intact step: extra heel strikes on one side (a foot bouncing
+    # through its FSM, a shuffling limp) are not a gait even if the intact leg's curves look right.
+    phases = [trial.signals[f"human_phase_{side}"] for side in ("r", "l")]
+    n_r, n_l = (int(np.sum((ph[1:] == 0) & (ph[:-1] != 0))) for ph in phases)
+    dev += (abs(n_r - n_l) / max(1.0, 0.05 * n_l)) ** 2
     return cost + 4.0 * math.log1p(dev), nm
 
 

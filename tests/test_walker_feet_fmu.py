@@ -1,0 +1,172 @@
+"""The 7-segment walker FMU (walker_feet.fmu): its contract, its bare body against the equations, and the
+human's control laws (models/human_controller.py, controller_step_feet) evaluated on chosen signals."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+from fmpy import read_model_description
+from test_walker_fmu import H, knee_torques, run_master
+from test_walker_model import feet_drop_start
+
+from kneecosim.models.human_controller import (
+    CONTROLLER_STATE_NAMES,
+    FEET_PARAMETERS,
+    PARAMETERS,
+    LegSignals,
+    controller_step_feet,
+)
+from kneecosim.models.multibody import load_walker
+from kneecosim.models.walker import FEET_INTERNAL_STEP, FEET_OSIM
+
+DURATION = 0.3
+N = round(DURATION / H)
+
+
+@pytest.fixture(scope="module")
+def feet_fmu(fmu_dir: Path) -> Path:
+    return fmu_dir / "walker_feet.fmu"
+
+
+def test_contract_has_every_coordinate_and_the_human_parameters(feet_fmu: Path):
+    md = read_model_description(str(feet_fmu))
+    var = {v.name: v for v in md.modelVariables}
+    assert [v.name for v in md.modelVariables if v.causality == "input"] == ["prosthesis_knee_torque"]
+    b = load_walker(FEET_OSIM).body
+    assert "pelvis_tilt" in b.coordinate_names and b.locked == ()
+    for c in b.coordinate_names:
+        unit = "m" if c in ("pelvis_tx", "pelvis_ty") else "rad"
+        assert (var[c].causality, var[c].unit) == ("output", unit)
+        assert (var[f"{c}_u"].causality, var[f"{c}_u"].unit) == ("output", f"{unit}/s")
+        assert var[f"{c}_0"].causality == var[f"{c}_u_0"].causality == "parameter"
+    for name in ("grf_r_x", "grf_r_y", "grf_l_x", "grf_l_y", "foot_r_x", "foot_l_x", "human_phase_r",
+                 "human_phase_l", "fallen", "stance_peak_r", "stance_peak_l", "adapt_theta_e", "intact_strides"):
+        assert var[name].causality == "output", name
+    for p in FEET_PARAMETERS:
+        assert var[p.name].causality == "parameter" and var[p.name].unit == p.unit, p.name
+        assert (float(var[p.name].min), float(var[p.name].max)) == (p.min, p.max), p.name
+    # The 5-segment human's stance hip law is replaced by the trunk balance; the rest is shared.
+    assert "hip_stance_K" not in var and "trunk_K" in var
+    assert {p.name for p in PARAMETERS} - {p.name for p in FEET_PARAMETERS} == {
+        "hip_stance_K", "hip_stance_B", "hip_stance_theta_e", "k_speed"}
+
+
+def test_bare_body_equals_semi_implicit_euler_at_the_fine_step(feet_fmu: Path):
+    """With the human off the FMU integrates the parametric equations by semi-implicit Euler at 0.05 ms
+    (20 substeps per 1 ms), the prosthesis torque on knee_r only."""
+    eq = load_walker(FEET_OSIM, parametric=True)
+    b = eq.body
+    x0 = feet_drop_start(load_walker(FEET_OSIM))
+    knee = knee_torques(N)
+    params = {"human_control": 0.0} | {f"{c}_0": float(x0[i]) for i, c in enumerate(b.coordinate_names)}
+    params |= {f"{c}_u_0": float(x0[b.n_q + i]) for i, c in enumerate(b.coordinate_names)}
+    out = run_master(feet_fmu, params, knee)
+    got = np.column_stack([out[c] for c in b.coordinate_names] + [out[f"{c}_u"] for c in b.coordinate_names])
+
+    n_sub = round(H / FEET_INTERNAL_STEP)
+    h = H / n_sub
+    x = ca.SX.sym("x", 2 * b.n_q)
+    torque = ca.SX.sym("torque")
+    body = ca.SX.sym("b", len(eq.parameter_names))
+    tau = ca.vertcat(*[torque if a == "knee_r" else 0 for a in b.actuator_names])
+    xk = x
+    for _ in range(n_sub):
+        q, qd = xk[: b.n_q], xk[b.n_q :]
+        qd1 = qd + h * eq.qdd(q, qd, tau, body)
+        xk = ca.vertcat(q + h * qd1, qd1)
+    run = ca.Function("comm", [x, torque, body], [xk]).mapaccum("run", N)
+    xs = run(x0, knee.reshape(1, -1), ca.repmat(ca.DM(eq.parameter_defaults), 1, N))
+    ref = np.vstack([x0, np.asarray(xs).T])
+    err = np.abs(got - ref).max()
+    print(f"\nbare walker_feet.fmu vs semi-implicit Euler at {h * 1e3:g} ms over {DURATION} s: max |dx| = {err:.1e}")
+    assert n_sub == 20 and err <= 1e-9
+    moved = np.abs(ref - ref[0]).max(axis=0)
+    assert moved[b.index("ankle_r")] > 0.05 and moved[b.index("pelvis_tilt")] > 0.01
+    assert out["grf_r_y"].max() > 700.0  # the right heel strikes
+
+
+# --------------------------------------------------------------------------- the human's laws
+
+
+DEFAULTS = {p.name: p.default for p in FEET_PARAMETERS} | {"treadmill_speed": 0.0}
+
+
+def _leg(hip=0.0, hip_u=0.0, knee=0.0, knee_u=0.0, grf=0.0, foot_x=0.0, ankle=0.0, ankle_u=0.0) -> LegSignals:
+    return LegSignals(hip=hip, hip_u=hip_u, knee=knee, knee_u=knee_u, grf_y=grf, foot_x=foot_x, ankle=ankle,
+                      ankle_u=ankle_u)
+
+
+def _torques(phase_r: float, phase_l: float, right: LegSignals, left: LegSignals, trunk: float = 0.0,
+             trunk_u: float = 0.0, since_strike: tuple[float, float] = (0.0, 0.5), **over: float) -> np.ndarray:
+    """[hip_r, hip_l, knee_l, ankle_l, ankle_r] [N·m] after one 0.2 ms step from the given phases (each
+    long enough in its phase that no knee-motion transition is blocked)."""
+    state = dict.fromkeys(CONTROLLER_STATE_NAMES, 0.0) | {
+        "phase_r": phase_r, "phase_l": phase_l, "t_phase_r": 0.2, "t_phase_l": 0.2,
+        "t_strike_r": since_strike[0], "t_strike_l": since_strike[1], "rng": 1.0}
+    p = DEFAULTS | over
+    _, tau = controller_step_feet(ca.DM([state[n] for n in CONTROLLER_STATE_NAMES]), right, left, trunk, trunk_u,
+                                  0.0, 1.0, p, 2e-4)
+    return np.asarray(ca.DM(tau)).ravel()
+
+
+def test_single_stance_hip_holds_the_trunk_and_cancels_the_swing_hip():
+    """Left in single stance (STE), right swinging (SWE): the stance hip applies the trunk PD minus the
+    swing hip's torque, so the net torque the hips put on the trunk is the balance law."""
+    p = DEFAULTS
+    trunk, trunk_u = -0.2, 0.3
+    right = _leg(hip=0.1, hip_u=1.0, knee=0.3)
+    left = _leg(hip=0.0, grf=700.0, foot_x=-0.1)
+    tau = _torques(3, 1, right, left, trunk, trunk_u, since_strike=(0.5, 0.3))
+    balance = p["trunk_K"] * (trunk - p["trunk_lean"]) + p["trunk_B"] * trunk_u
+    assert tau[1] == pytest.approx(balance - tau[0], rel=1e-12)  # −(τ_r + τ_l) on the trunk = −balance
+    # the swing hip servos the thigh's absolute angle (trunk + hip) towards its target
+    target = p["hip_swing_theta_d0"] + p["c_d"] * 0.1 + p["c_v"] * (1.0 - p["v_target"])
+    assert tau[0] == pytest.approx(-(p["hip_swing_K"] * (trunk + 0.1 - target) + p["hip_swing_B"] * (trunk_u + 1.0)))
+    # leaning too far forward makes the stance hip extend (negative), pitching the trunk back
+    assert _torques(3, 1, right, left, -0.4, 0.0, since_strike=(0.5, 0.3))[1] < tau[1]
+
+
+def test_double_support_shares_the_trunk_by_load_and_the_trailing_leg_pushes_off():
+    """Right just struck (STF), left trailing (STE, struck earlier): the right hip holds the trunk against
+    the left's pre-swing torque, the left ankle switches to its push-off spring, the left knee's STE
+    stiffness is scaled down."""
+    p = DEFAULTS
+    right = _leg(hip=0.3, grf=400.0, foot_x=0.3)
+    left = _leg(hip=-0.2, grf=400.0, foot_x=-0.3, ankle=0.1, knee=0.1)
+    tau = _torques(0, 1, right, left, since_strike=(0.01, 0.6))
+    pre = -(p["hip_preswing_K"] * (-0.2 - p["hip_preswing_theta"]))
+    assert tau[1] == pytest.approx(pre)
+    assert tau[0] == pytest.approx(p["trunk_K"] * (0.0 - p["trunk_lean"]) - pre)
+    assert tau[3] == pytest.approx(-p["ankle_pushoff_K"] * (0.1 - p["ankle_pushoff_theta_e"]))
+    ke = p["knee_l_K_STE"] * p["knee_l_preswing_K_scale"]
+    assert tau[2] == pytest.approx(-ke * (0.1 - p["knee_l_theta_e_STE"]))
+    # both legs in stance and neither trailing (a start): the balance is shared by vertical load
+    t2 = _torques(1, 1, _leg(grf=300.0), _leg(grf=100.0), since_strike=(0.2, 0.2))
+    balance = p["trunk_K"] * (0.0 - p["trunk_lean"])
+    assert (t2[0], t2[1]) == (pytest.approx(0.75 * balance), pytest.approx(0.25 * balance))
+
+
+def test_intact_ankle_stiffens_through_stance_and_dorsiflexes_in_swing():
+    p = DEFAULTS
+    right = _leg(grf=0.0)
+    early = _torques(3, 0, right, _leg(grf=700.0, ankle=0.1), since_strike=(0.5, 0.0))[3]
+    late = _torques(3, 1, right, _leg(grf=700.0, ankle=0.1), since_strike=(0.5, 1.0))[3]
+    assert early == pytest.approx(-p["ankle_stance_K0"] * (0.1 - p["ankle_stance_theta_e"]), rel=5e-3)
+    assert late == pytest.approx(-p["ankle_stance_K1"] * (0.1 - p["ankle_stance_theta_e"]))
+    assert late < early < 0  # plantarflexor torque resisting the dorsiflexion, growing through stance
+    swing = _torques(1, 3, _leg(grf=700.0), _leg(ankle=-0.2), since_strike=(0.1, 0.5))[3]
+    assert swing == pytest.approx(-p["ankle_swing_K"] * (-0.2 - p["ankle_swing_theta_e"])) and swing > 0
+
+
+def test_prosthetic_foot_is_a_passive_spring_damper_in_every_phase():
+    p = DEFAULTS
+    k, b = p["prosthesis_ankle_K"], p["prosthesis_ankle_B"]
+    assert k == pytest.approx(6.0 * 180.0 / math.pi)  # 6 N·m/deg
+    for phase in (0, 1, 2, 3):
+        tau = _torques(phase, 1, _leg(ankle=0.15, ankle_u=-0.5, grf=500.0 if phase <= 1 else 0.0),
+                       _leg(grf=500.0))[4]
+        assert tau == pytest.approx(-(k * (0.15 - p["prosthesis_ankle_theta_e"]) + b * -0.5))
