@@ -170,3 +170,21 @@ def test_prosthetic_foot_is_a_passive_spring_damper_in_every_phase():
         tau = _torques(phase, 1, _leg(ankle=0.15, ankle_u=-0.5, grf=500.0 if phase <= 1 else 0.0),
                        _leg(grf=500.0))[4]
         assert tau == pytest.approx(-(k * (0.15 - p["prosthesis_ankle_theta_e"]) + b * -0.5))
+
+
+def test_bare_body_on_a_treadmill_is_the_overground_walk_moved_back(feet_fmu: Path):
+    """The treadmill is ported: the belt moves the floor under all four spheres, the start speed is relative
+    to it, so the bare body on a 1.2 m/s belt is the overground run shifted back by 1.2 m/s · t."""
+    b = load_walker(FEET_OSIM).body
+    x0 = feet_drop_start(load_walker(FEET_OSIM))
+    knee = knee_torques(N)
+    params = {"human_control": 0.0} | {f"{c}_0": float(x0[i]) for i, c in enumerate(b.coordinate_names)}
+    params |= {f"{c}_u_0": float(x0[b.n_q + i]) for i, c in enumerate(b.coordinate_names)}
+    ground = run_master(feet_fmu, params, knee)
+    belt = run_master(feet_fmu, params | {"treadmill_speed": 1.2}, knee)
+    t = np.arange(N + 1) * H
+    np.testing.assert_allclose(belt["pelvis_tx"], ground["pelvis_tx"] - 1.2 * t, rtol=0, atol=1e-9)
+    for c in b.coordinate_names:
+        if c != "pelvis_tx":
+            np.testing.assert_allclose(belt[c], ground[c], rtol=0, atol=1e-9, err_msg=c)
+    np.testing.assert_allclose(belt["grf_r_y"], ground["grf_r_y"], rtol=0, atol=1e-6)
