@@ -113,9 +113,9 @@ class Feet:
     right shank and foot (None: both legs intact).
     """
 
-    heel_back: float = 0.20
+    heel_back: float = 0.25
     ball_ahead: float = 0.55
-    heel_radius: float = 0.03
+    heel_radius: float = 0.02
     ball_radius: float = 0.025
     prosthesis: Prosthesis | None = field(default_factory=Prosthesis)
 

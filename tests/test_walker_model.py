@@ -634,7 +634,9 @@ def test_feet_walker_follows_winter_and_the_prosthesis_numbers():
     geo = gen.foot_geometry(gen.Subject(), gen.Feet())
     ball_x, ankle_h = geo.ball[0], 0.039 * h
     assert bodies["calcn_l"].mass_center[:2] == pytest.approx((ball_x / 2, -ankle_h / 2), abs=1e-5)
-    assert geo.ball[0] - (geo.heel[0] - geo.heel[2]) == pytest.approx(0.75 * 0.152 * h, abs=1e-5)
+    feet = gen.Feet()
+    span = (feet.heel_back + feet.ball_ahead) * 0.152 * h  # posterior heel to metatarsal heads
+    assert geo.ball[0] - (geo.heel[0] - geo.heel[2]) == pytest.approx(span, abs=1e-5)
     eq = load_walker(FEET)
     b = eq.body
     assert b.coordinate_names == ("pelvis_tx", "pelvis_ty", "pelvis_tilt", "hip_r", "hip_l", "knee_r", "knee_l",
