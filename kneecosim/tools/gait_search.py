@@ -530,7 +530,7 @@ def normative_cost(trial: Trial, t_end: float, skip: int = 3) -> tuple[float, No
     """Cost of one 7-segment walk against the normative bands: a fall costs 30 to 50 as in
     :func:`trial_cost` (less the longer and further it walked), plus ``4·log(1 + Σ v²)`` with ``v`` each
     measure's distance outside its band over :data:`NORMATIVE_SCALES` (an unmeasurable measure: v = 5) and
-    the difference of the two legs' heel-strike counts over 5 % of the intact count."""
+    the difference of the two legs' heel-strike counts (beyond one) over 5 % of the intact count."""
     nm = normative_measures(trial, skip=skip, count=10_000)
     cost = 0.0
     if trial.fallen:
@@ -550,7 +550,8 @@ def normative_cost(trial: Trial, t_end: float, skip: int = 3) -> tuple[float, No
     # through its FSM, a shuffling limp) are not a gait even if the intact leg's curves look right.
     phases = [trial.signals[f"human_phase_{side}"] for side in ("r", "l")]
     n_r, n_l = (int(np.sum((ph[1:] == 0) & (ph[:-1] != 0))) for ph in phases)
-    dev += (abs(n_r - n_l) / max(1.0, 0.05 * n_l)) ** 2
+    # (one strike apart is any window of alternating steps)
+    dev += (max(abs(n_r - n_l) - 1, 0) / max(1.0, 0.05 * n_l)) ** 2
     return cost + 4.0 * math.log1p(dev), nm
 
 
