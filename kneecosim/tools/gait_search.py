@@ -86,6 +86,8 @@ class GaitRunner:
         names = (walker, "actuator")
         paths = build_fmus(fmu_dir, names) if build else {n: Path(fmu_dir) / f"{n}.fmu" for n in names}
         self.walker = FMUComponent(paths[walker], "walker")
+        self.feet = walker == "walker_feet"
+        """The 7-segment walker: its human's defaults are ``FEET_PARAMETERS``."""
         self.actuator = FMUComponent(paths["actuator"], "actuator") if actuator else None
         self.out = {n: i for i, n in enumerate(self.walker.outputs)}
         self.defaults = {n: v.start for n, v in self.walker.variables.items() if v.causality == "parameter"}
@@ -340,12 +342,12 @@ SEARCH_SPACE: dict[str, tuple[float, float]] = {
 """Human-controller parameters the search varies, with their search ranges (units of PARAMETERS)."""
 
 
-def nominal_from_params(params: dict[str, float]) -> ImpedanceTable:
-    """The prosthesis's nominal table for a parameter set: the intact knee's impedances (it mirrors them;
-    both walkers' humans share the knee rows' defaults)."""
-    from kneecosim.models.human_controller import PARAMETERS
+def nominal_from_params(params: dict[str, float], feet: bool = False) -> ImpedanceTable:
+    """The prosthesis's nominal table for a parameter set: the intact knee's impedances (it mirrors them);
+    ``feet``: over the 7-segment human's defaults."""
+    from kneecosim.models.human_controller import FEET_PARAMETERS, PARAMETERS
 
-    by = {p.name: p.default for p in PARAMETERS} | params
+    by = {p.name: p.default for p in (FEET_PARAMETERS if feet else PARAMETERS)} | params
     return ImpedanceTable(np.array([[by[f"knee_l_{c}_{ph}"] for c in ("K", "B", "theta_e")]
                                     for ph in PHASES]))
 
@@ -423,7 +425,7 @@ def evaluate(runner: GaitRunner, params: dict[str, float], seeds: tuple[int | No
     """Mean cost over walks with the nominal prosthesis (seed ``None``) and perturbed ones (±``spread``).
     ``score(trial, t_end) -> (cost, measures)`` replaces the knee-feature cost (:func:`trial_cost` of
     :func:`metrics`), e.g. :func:`normative_cost`."""
-    nominal = nominal_from_params(params)
+    nominal = nominal_from_params(params, feet=runner.feet)
     ms, costs = [], []
     for sd in seeds:
         imp = nominal if sd is None else perturbed_impedance(sd, spread, nominal)
@@ -656,7 +658,7 @@ def robustness(runner: GaitRunner, params: dict[str, float], seeds: range = rang
                spread: float = 0.2, log=None) -> tuple[int, list[Metrics]]:
     """How many perturbed prostheses (±``spread`` on each of the 12 values, one draw per seed) let the walker
     walk ``cycles`` gait cycles without falling; and each walk's metrics."""
-    nominal = nominal_from_params(params)
+    nominal = nominal_from_params(params, feet=runner.feet)
     ok, ms = 0, []
     for sd in seeds:
         m = metrics(runner.run(params, perturbed_impedance(sd, spread, nominal), cycles=cycles))
@@ -669,7 +671,7 @@ def robustness(runner: GaitRunner, params: dict[str, float], seeds: range = rang
 
 def limit_cycle_start(runner: GaitRunner, params: dict[str, float], settle: int = 30) -> dict[str, float]:
     """The state at the prosthesis heel strike after ``settle`` nominal cycles, as start parameters."""
-    tr = runner.run(params, nominal_from_params(params), cycles=settle + 1)
+    tr = runner.run(params, nominal_from_params(params, feet=runner.feet), cycles=settle + 1)
     if tr.fallen or len(tr.strike_outputs) < settle + 1:
         raise RuntimeError(f"the walk fell after {tr.cycles} cycles; no limit cycle to start from")
     return runner.start_from_outputs(tr.strike_outputs[settle])
@@ -732,7 +734,7 @@ def main() -> None:  # noqa: D103
     else:
         start = start_state(*SEARCH_START) if args.from_start else {}
     if args.mode == "normative":
-        nominal = nominal_from_params(params)
+        nominal = nominal_from_params(params, feet=feet)
         t0 = _time.perf_counter()
         tr = r.run(start | params, nominal, cycles=args.cycles, record=FEET_RECORD)
         nm = normative_measures(tr, skip=3, count=20)
@@ -748,7 +750,7 @@ def main() -> None:  # noqa: D103
         print(f"{ok} of {args.n_seeds} perturbed (±{100 * args.spread:g} %) prostheses walked 50 cycles")
         return
     if args.mode == "walk":
-        nominal = nominal_from_params(params)
+        nominal = nominal_from_params(params, feet=feet)
         imp = perturbed_impedance(args.seed, nominal=nominal) if args.seed is not None else nominal
         t0 = _time.perf_counter()
         tr = r.run(start | params, imp, cycles=args.cycles)
