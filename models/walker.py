@@ -1,4 +1,5 @@
-"""The walker FMU's model: the body of ``walker.osim`` plus the human controller, as a ModelSpec.
+"""The walker FMU's model: the body of ``walker.osim`` plus the human controller, as a ModelSpec; and
+``walker_feet.fmu``'s (:func:`fmu_spec_feet`), the 7-segment body of ``walker_feet.osim`` with its human.
 
 State ``x = [q; q̇; controller state; fallen]``: the free coordinates and speeds of the body (order of
 ``WalkerBody.coordinate_names``), each leg's FSM phase and time in phase (see
@@ -24,6 +25,7 @@ from pathlib import Path
 import casadi as ca
 
 from kneecosim.fmus.spec import ModelSpec, Variable
+from kneecosim.models.build_walker_osim import FEET_OSIM_PATH
 from kneecosim.models.human_controller import (
     CONTROLLER_STATE_NAMES,
     FEET_PARAMETERS,
@@ -38,7 +40,7 @@ from kneecosim.models.multibody import GRF_NAMES, WALKER_OSIM, BodyEquations, lo
 INTERNAL_STEP = 2e-4
 """Internal integration step [s] (see models/README.md, integration study)."""
 
-FEET_OSIM = WALKER_OSIM.with_name("walker_feet.osim")
+FEET_OSIM = FEET_OSIM_PATH
 FEET_INTERNAL_STEP = 5e-5
 """Internal step of the 7-segment walker [s]: its light foot needs 0.05 ms (models/README.md)."""
 
