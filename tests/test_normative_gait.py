@@ -36,6 +36,7 @@ def _walk(knee_offset_deg: float = 0.0, stance: float = 0.61, cycles: int = 26) 
         "grf_l_y": grf,
         "human_phase_l": phase,
         "human_phase_r": np.roll(phase, round(CYCLE / 2e-3)),  # half a cycle apart
+        "knee_r": np.roll(KNEE.mean(pct) * rad, round(CYCLE / 2e-3)),
         "pelvis_tx": 1.2 * t,
     }
     return Trial(t, signals, fallen=False, fall_time=math.nan, cycles=cycles, body_weight=BW)
@@ -71,6 +72,7 @@ def test_a_walk_on_the_normative_curves_meets_every_band():
     assert v["speed"] == pytest.approx(1.2, abs=1e-3)
     assert v["cadence"] == pytest.approx(120.0 / CYCLE, rel=1e-3)
     assert all(nm.in_band().values()), nm.values
+    assert v["prosthesis_knee_swing_peak"] == pytest.approx(v["knee_swing_peak"], abs=0.5)
     cost, _ = normative_cost(_walk(), t_end=30.0)
     assert cost == pytest.approx(0.0, abs=1e-9)
 
@@ -86,6 +88,10 @@ def test_a_walk_off_the_normative_curves_is_measured_and_costs():
     limp = _walk()
     limp.signals["human_phase_r"] = np.where(np.mod(limp.time / (CYCLE / 2), 1.0) < 0.6, 0.0, 2.0)
     assert normative_cost(limp, t_end=30.0)[0] > 4.0
+    # a prosthesis knee flinging far beyond the intact one's swing peak costs
+    fling = _walk()
+    fling.signals["knee_r"] = fling.signals["knee_r"] * 1.8
+    assert normative_cost(fling, t_end=30.0)[0] > 4.0
     # a walk too short to measure costs as if every measure were far outside its band
     short, nm = normative_cost(_walk(cycles=2), t_end=30.0)
     assert not np.isfinite(nm.values["knee_rms"]) and short > cost

@@ -188,3 +188,35 @@ def test_bare_body_on_a_treadmill_is_the_overground_walk_moved_back(feet_fmu: Pa
         if c != "pelvis_tx":
             np.testing.assert_allclose(belt[c], ground[c], rtol=0, atol=1e-9, err_msg=c)
     np.testing.assert_allclose(belt["grf_r_y"], ground["grf_r_y"], rtol=0, atol=1e-6)
+
+
+# --------------------------------------------------------------------------- walking
+
+
+def test_nominal_human_walks_and_its_noise_and_adaptation_are_ported(fmu_dir: Path):
+    """From the FMU's default start the nominal 7-segment human walks with the nominal prosthesis; the
+    stride noise changes the walk and a seed reproduces it bit for bit; the co-adaptation moves the intact
+    knee's STF equilibrium angle once per intact stride (the 5-segment human's code, shared)."""
+    from kneecosim.tools.gait_search import GaitRunner, nominal_from_params
+
+    runner = GaitRunner(fmu_dir, walker="walker_feet", build=False)
+    record = ("knee_l", "adapt_theta_e", "intact_strides")
+    try:
+        nominal = nominal_from_params({}, feet=True)
+        plain = runner.run({}, nominal, cycles=20, record=record)
+        noise = {"noise_seed": 7.0, "noise_knee_theta_e": 0.01, "noise_hip_swing": 0.005, "noise_v_target": 0.01}
+        noisy = runner.run(noise, nominal, cycles=20, record=record)
+        again = runner.run(noise, nominal, cycles=20, record=record)
+        adapt = {"adapt_rate": 0.3, "adapt_sign": 1.0, "adapt_max": 0.05}
+        adapted = runner.run(adapt, nominal, cycles=20, record=record)
+    finally:
+        runner.close()
+    for trial in (plain, noisy, adapted):
+        assert not trial.fallen and trial.cycles == 20
+    assert np.all(plain.signals["adapt_theta_e"] == 0.0)
+    n = min(len(plain.time), len(noisy.time))
+    assert np.abs(plain.signals["knee_l"][:n] - noisy.signals["knee_l"][:n]).max() > 0.01
+    np.testing.assert_array_equal(noisy.signals["knee_l"], again.signals["knee_l"])
+    strides = adapted.signals["intact_strides"][-1]
+    assert strides >= 18
+    assert 0.0 < adapted.signals["adapt_theta_e"][-1] <= 0.05

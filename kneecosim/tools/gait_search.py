@@ -515,6 +515,14 @@ def normative_measures(trial: Trial, skip: int = 3, count: int = 20) -> Normativ
     values["ankle_pushoff"] = float(-mean["ankle"][45:81].min())
     values["grf_first_peak"] = float(mean["grf"][0:31].max())
     values["grf_valley"] = float(mean["grf"][20:46].min())
+    # The prosthesis knee's swing peak over its own cycles (not a band: the cost keeps it near the intact one)
+    ph_r = s["human_phase_r"]
+    strikes_r = np.flatnonzero((ph_r[1:] == 0) & (ph_r[:-1] != 0)) + 1
+    use_r = strikes_r[(strikes_r >= use[0]) & (strikes_r <= use[-1])]
+    if len(use_r) >= 2:
+        knee_r = np.mean([np.interp(pct, np.linspace(0.0, 100.0, b - a + 1), s["knee_r"][a:b + 1] * deg)
+                          for a, b in zip(use_r[:-1], use_r[1:], strict=True)], axis=0)
+        values["prosthesis_knee_swing_peak"] = float(knee_r[swing].max())
     t0, t1 = t[use[0]], t[use[-1]]
     values["speed"] = float((s["pelvis_tx"][use[-1]] - s["pelvis_tx"][use[0]]) / (t1 - t0))
     values["cadence"] = float(120.0 / ((t1 - t0) / out.cycles))
@@ -532,7 +540,8 @@ def normative_cost(trial: Trial, t_end: float, skip: int = 3) -> tuple[float, No
     """Cost of one 7-segment walk against the normative bands: a fall costs 30 to 50 as in
     :func:`trial_cost` (less the longer and further it walked), plus ``4·log(1 + Σ v²)`` with ``v`` each
     measure's distance outside its band over :data:`NORMATIVE_SCALES` (an unmeasurable measure: v = 5) and
-    the difference of the two legs' heel-strike counts (beyond one) over 5 % of the intact count."""
+    the difference of the two legs' heel-strike counts (beyond one) over 5 % of the intact count, and the
+    prosthesis knee's swing peak's distance from the intact one's beyond 10° over 10°."""
     nm = normative_measures(trial, skip=skip, count=10_000)
     cost = 0.0
     if trial.fallen:
@@ -548,6 +557,10 @@ def normative_cost(trial: Trial, t_end: float, skip: int = 3) -> tuple[float, No
         x = nm.values[b.name]
         v = 5.0 if not math.isfinite(x) else max(b.low - x, 0.0, x - b.high) / NORMATIVE_SCALES[b.name]
         dev += v * v
+    # The prosthesis knee's swing peak within 10 deg of the intact one's (a light prosthetic shank on the
+    # intact knee's nominal table can fling to 110 deg; the tuner compares the two knees).
+    pk, ik = nm.values.get("prosthesis_knee_swing_peak", math.nan), nm.values["knee_swing_peak"]
+    dev += 25.0 if not (math.isfinite(pk) and math.isfinite(ik)) else (max(abs(pk - ik) - 10.0, 0.0) / 10.0) ** 2
     # The prosthesis leg must step once per intact step: extra heel strikes on one side (a foot bouncing
     # through its FSM, a shuffling limp) are not a gait even if the intact leg's curves look right.
     phases = [trial.signals[f"human_phase_{side}"] for side in ("r", "l")]
@@ -573,7 +586,8 @@ FEET_SEARCH_SPACE: dict[str, tuple[float, float]] = {
     "v_target": (0.9, 1.5),
     "knee_l_preswing_K_scale": (0.0, 1.0),
     "ankle_stance_K0": (0.0, 600.0),
-    "ankle_stance_K1": (100.0, 1500.0),
+    # quasi-stiffness of a human ankle in controlled dorsiflexion: a few N·m/deg (700 N·m/rad = 12 N·m/deg)
+    "ankle_stance_K1": (100.0, 700.0),
     "ankle_stance_t_rise": (0.05, 0.6),
     "ankle_stance_B": (0.0, 20.0),
     "ankle_stance_theta_e": (-0.2, 0.2),
