@@ -299,25 +299,25 @@ _DEG = 3.141592653589793 / 180.0
 
 FEET_EXTRA_PARAMETERS: tuple[Param, ...] = (
     # Trunk balance at the stance hip(s) (Geyer & Herr 2010; Song & Geyer 2015).
-    Param("trunk_K", 800.0, 0.0, 5000.0, "N.m/rad", "stance hip stiffness on the trunk's pitch error"),
-    Param("trunk_B", 80.0, 0.0, 1000.0, "N.m.s/rad", "stance hip damping on the trunk's pitch rate"),
-    Param("trunk_lean", -4.0 * _DEG, -0.5, 0.5, "rad",
+    Param("trunk_K", 1137.0, 0.0, 5000.0, "N.m/rad", "stance hip stiffness on the trunk's pitch error"),
+    Param("trunk_B", 141.4, 0.0, 1000.0, "N.m.s/rad", "stance hip damping on the trunk's pitch rate"),
+    Param("trunk_lean", -0.1826, -0.5, 0.5, "rad",
           "trunk pitch the stance hips hold (pelvis_tilt; negative = forward lean)"),
     # The intact knee in late stance.
-    Param("knee_l_preswing_K_scale", 0.3, 0.0, 1.0, "1",
+    Param("knee_l_preswing_K_scale", 0.5981, 0.0, 1.0, "1",
           "factor on the intact knee's STE stiffness while its leg trails in double support (pre-swing)"),
     # Intact ankle (left), dorsiflexion positive.
-    Param("ankle_stance_K0", 100.0, 0.0, 3000.0, "N.m/rad", "intact ankle stiffness at heel strike"),
-    Param("ankle_stance_K1", 400.0, 0.0, 3000.0, "N.m/rad", "intact ankle stiffness from mid-stance on"),
-    Param("ankle_stance_t_rise", 0.25, 0.01, 2.0, "s", "time after heel strike over which the stiffness rises"),
-    Param("ankle_stance_B", 5.0, 0.0, 100.0, "N.m.s/rad", "intact ankle damping in stance"),
-    Param("ankle_stance_theta_e", 0.0, -0.5, 0.5, "rad", "intact ankle equilibrium angle in stance"),
-    Param("ankle_pushoff_K", 300.0, 0.0, 3000.0, "N.m/rad",
+    Param("ankle_stance_K0", 509.9, 0.0, 3000.0, "N.m/rad", "intact ankle stiffness at heel strike"),
+    Param("ankle_stance_K1", 700.0, 0.0, 3000.0, "N.m/rad", "intact ankle stiffness from mid-stance on"),
+    Param("ankle_stance_t_rise", 0.1924, 0.01, 2.0, "s", "time after heel strike over which the stiffness rises"),
+    Param("ankle_stance_B", 20.0, 0.0, 100.0, "N.m.s/rad", "intact ankle damping in stance"),
+    Param("ankle_stance_theta_e", -0.1971, -0.5, 0.5, "rad", "intact ankle equilibrium angle in stance"),
+    Param("ankle_pushoff_K", 490.2, 0.0, 3000.0, "N.m/rad",
           "intact ankle push-off stiffness while its leg trails in double support"),
-    Param("ankle_pushoff_theta_e", -0.35, -1.0, 0.5, "rad", "intact ankle push-off equilibrium (plantarflexed)"),
-    Param("ankle_swing_K", 30.0, 0.0, 1000.0, "N.m/rad", "intact ankle stiffness in swing"),
+    Param("ankle_pushoff_theta_e", -0.2435, -1.0, 0.5, "rad", "intact ankle push-off equilibrium (plantarflexed)"),
+    Param("ankle_swing_K", 196.6, 0.0, 1000.0, "N.m/rad", "intact ankle stiffness in swing"),
     Param("ankle_swing_B", 1.0, 0.0, 50.0, "N.m.s/rad", "intact ankle damping in swing"),
-    Param("ankle_swing_theta_e", 0.05, -0.5, 0.5, "rad", "intact ankle swing target (dorsiflexed: foot clearance)"),
+    Param("ankle_swing_theta_e", 0.03517, -0.5, 0.5, "rad", "intact ankle swing target (dorsiflexed: foot clearance)"),
     Param("ankle_torque_max", 200.0, 1.0, 500.0, "N.m", "intact ankle torque magnitude limit"),
     # The prosthetic foot (right ankle): a passive energy-storing foot.
     Param("prosthesis_ankle_K", 6.0 / _DEG, 0.0, 3000.0, "N.m/rad",
@@ -327,10 +327,16 @@ FEET_EXTRA_PARAMETERS: tuple[Param, ...] = (
 )
 
 _FEET_DEFAULTS = {
-    # The swing and pre-swing hip servos act on the thigh's absolute angle in the 7-segment walker.
-    "hip_swing_K": 300.0, "hip_swing_B": 25.0, "hip_swing_theta_d0": 0.40, "hip_swf_offset": 0.15,
-    "hip_preswing_K": 60.0, "hip_preswing_B": 10.0, "hip_preswing_theta": 0.2,
-    "c_d": 0.5, "c_v": 0.2, "v_target": 1.2, "hip_torque_max": 250.0,
+    # The search's result (kneecosim.tools.gait_search --walker walker_feet, docs/gait-search.md), 4 significant
+    # digits; the swing and pre-swing hip servos act on the thigh's absolute angle in the 7-segment walker.
+    "hip_preswing_K": 55.1, "hip_preswing_B": 23.17, "hip_preswing_theta": 0.4859, "hip_swing_K": 540.3,
+    "hip_swing_B": 45.34, "hip_swing_theta_d0": 0.5328, "hip_swf_offset": 0.4986, "c_d": 0.0, "c_v": 0.3895,
+    "v_target": 1.5, "knee_l_K_STF": 750.3, "knee_l_B_STF": 20.0, "knee_l_theta_e_STF": 0.02856,
+    "knee_l_K_STE": 700.0, "knee_l_B_STE": 20.0, "knee_l_theta_e_STE": 0.218, "knee_l_K_SWF": 15.2,
+    "knee_l_B_SWF": 5.524, "knee_l_theta_e_SWF": 0.8374, "knee_l_K_SWE": 75.09, "knee_l_B_SWE": 15.0,
+    "knee_l_theta_e_SWE": 0.08532,
+    # not searched: the trunk balance adds to the stance hip's load
+    "hip_torque_max": 250.0,
 }
 
 FEET_PARAMETERS: tuple[Param, ...] = tuple(

@@ -153,10 +153,12 @@ def test_double_support_shares_the_trunk_by_load_and_the_trailing_leg_pushes_off
 def test_intact_ankle_stiffens_through_stance_and_dorsiflexes_in_swing():
     p = DEFAULTS
     right = _leg(grf=0.0)
-    early = _torques(3, 0, right, _leg(grf=700.0, ankle=0.1), since_strike=(0.5, 0.0))[3]
-    late = _torques(3, 1, right, _leg(grf=700.0, ankle=0.1), since_strike=(0.5, 1.0))[3]
-    assert early == pytest.approx(-p["ankle_stance_K0"] * (0.1 - p["ankle_stance_theta_e"]), rel=5e-3)
-    assert late == pytest.approx(-p["ankle_stance_K1"] * (0.1 - p["ankle_stance_theta_e"]))
+    a = p["ankle_stance_theta_e"] + 0.1  # 0.1 rad dorsiflexed from the stance equilibrium
+    early = _torques(3, 0, right, _leg(grf=700.0, ankle=a), since_strike=(0.5, 0.0))[3]
+    late = _torques(3, 1, right, _leg(grf=700.0, ankle=a), since_strike=(0.5, 1.0))[3]
+    assert early == pytest.approx(-p["ankle_stance_K0"] * 0.1, rel=5e-3)
+    assert late == pytest.approx(-p["ankle_stance_K1"] * 0.1)
+    assert p["ankle_stance_K1"] > p["ankle_stance_K0"]
     assert late < early < 0  # plantarflexor torque resisting the dorsiflexion, growing through stance
     swing = _torques(1, 3, _leg(grf=700.0), _leg(ankle=-0.2), since_strike=(0.1, 0.5))[3]
     assert swing == pytest.approx(-p["ankle_swing_K"] * (-0.2 - p["ankle_swing_theta_e"])) and swing > 0
