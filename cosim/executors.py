@@ -167,6 +167,27 @@ def _ignore_interrupts() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+STOP_GRACE_S = 2.0
+"""How long stopped worker processes get to end after SIGTERM before they are killed [s]."""
+
+
+def _stop_processes(processes: Sequence[multiprocessing.process.BaseProcess]) -> None:
+    """SIGTERM to each process, then wait (at most :data:`STOP_GRACE_S` in all) and SIGKILL the ones left:
+    a worker busy in a long FMU step would otherwise outlive the client, re-parented to PID 1."""
+    import time
+
+    for process in processes:
+        with contextlib.suppress(OSError, ValueError):
+            process.terminate()
+    deadline = time.monotonic() + STOP_GRACE_S
+    for process in processes:
+        with contextlib.suppress(OSError, ValueError, AssertionError):
+            process.join(max(0.0, deadline - time.monotonic()))
+            if process.is_alive():
+                process.kill()
+                process.join(1.0)
+
+
 class LocalExecutor:
     """Worker processes on this machine: ``workers`` of them (default: one per core)."""
 
@@ -219,11 +240,10 @@ class LocalExecutor:
                     continue
                 on_outcome(job, outcome)
         except BaseException:
-            # Ctrl-C or an error on the client: the workers (which ignore SIGINT, so that a terminal's
-            # Ctrl-C does not print a traceback from each) are stopped, not waited for.
-            for process in list((getattr(pool, "_processes", None) or {}).values()):
-                with contextlib.suppress(OSError):
-                    process.terminate()
+            # Ctrl-C, SIGTERM (kneecosim.stopping) or an error on the client: the workers (which ignore SIGINT,
+            # so that a terminal's Ctrl-C does not print a traceback from each) are stopped, and their jobs'
+            # results are not waited for.
+            _stop_processes(list((getattr(pool, "_processes", None) or {}).values()))
             pool.shutdown(wait=False, cancel_futures=True)
             raise
         pool.shutdown(wait=True)

@@ -66,6 +66,7 @@ from kneecosim.cosim.hil_protocol import (
     seq_age,
 )
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
+from kneecosim.stopping import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated
 
 DEVICE_INPUTS = ACTUATOR_INPUTS
 DEVICE_OUTPUTS = ACTUATOR_OUTPUTS
@@ -528,12 +529,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Serve as configured by :func:`add_arguments` until SIGINT/SIGTERM; returns the exit code (0)."""
+    """Serve as configured by :func:`add_arguments` until SIGINT/SIGTERM, then print the statistics and raise
+    ``KeyboardInterrupt`` (SIGINT) or :class:`kneecosim.stopping.Terminated` (SIGTERM), as every command stopped
+    by a signal does (its caller prints one line and exits 130 or 143)."""
     emulator = HILEmulator(args.fmu, args.port, host=args.host, loss=args.loss, delay_ms=args.delay_ms,
                            jitter_ms=args.jitter_ms, duplicate=args.duplicate, seed=args.seed,
                            watchdog_s=args.watchdog_ms / 1e3)
 
+    stopped_by: list[int] = []
+
     def on_signal(signum: int, frame: FrameType | None) -> None:
+        stopped_by.append(signum)  # raised after the socket is closed, not from the handler mid-reply
         emulator.request_stop()
 
     emulator.on_session = lambda session, addr: print(f"hil-emulator: session {session} from {addr[0]}:{addr[1]}",
@@ -552,6 +558,10 @@ def run(args: argparse.Namespace) -> int:
         emulator.stop()
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+    if stopped_by and stopped_by[0] == signal.SIGTERM:
+        raise Terminated("hil-emulator stopped by SIGTERM")
+    if stopped_by:
+        raise KeyboardInterrupt
     return 0
 
 
@@ -563,6 +573,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return run(args)
+    except Terminated:
+        print("hil-emulator: terminated (SIGTERM)", file=sys.stderr)
+        return EXIT_TERMINATED
+    except KeyboardInterrupt:
+        print("hil-emulator: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except (ValueError, OSError, ComponentError) as e:
         print(f"hil-emulator: error: {e}", file=sys.stderr)
         return 2

@@ -533,9 +533,9 @@ def write_trial(path: Path, result: TrialResult, *, identity: str | None = None)
 
 
 def _summary_row(row: Mapping[str, Any]) -> dict:
-    """A summary row read back from JSON: null RMSEs as NaN."""
+    """A summary row read back from JSON: null RMSEs and symmetry means (NaN when written) as NaN."""
     out = dict(row)
-    for c in RMSE_COLUMNS:
+    for c in RMSE_COLUMNS + SYMMETRY_SUMMARY_COLUMNS:
         out[c] = math.nan if out.get(c) is None else float(out[c])
     return out
 
@@ -720,9 +720,11 @@ def run_batch(
     extra = jobs[config.trials:]  # only read: the trials already there beyond the ones asked for
     kept, _ = scan(out_dir, extra, store, record_identity(resolved.record(), NOT_IDENTITY)) if extra else ({}, {})
     bar: _Progress | None = None
+    running: Mapping[int, TrialResult] | None = None  # run_resumable's results so far (it adds to this mapping)
 
     def on_start(done: Mapping[int, TrialResult]) -> None:
-        nonlocal bar
+        nonlocal bar, running
+        running = done
         bar = _Progress(len(specs), {**kept, **done}, progress)
 
     def on_result(job: Job, result: TrialResult, done: Mapping[int, TrialResult]) -> None:
@@ -734,6 +736,12 @@ def run_batch(
         done = run_resumable(out_dir, jobs[:config.trials], resolved.fmus, store,
                              record=resolved.record(), record_file=CONFIG_FILE, not_identity=NOT_IDENTITY,
                              workers=workers, scheduler=scheduler, on_start=on_start, on_result=on_result)
+    except BaseException:
+        # Stopped (Ctrl-C, SIGTERM, a lost scheduler) maybe between a trial file's write and the summary's: the
+        # summary is written again from what is on disk, so that it never misses a finished trial.
+        if running is not None:
+            _write_summary(out_dir, specs, {**kept, **running})
+        raise
     finally:
         if bar is not None:
             bar.close()

@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
+from kneecosim.stopping import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, sigterm_raises
 from kneecosim.tuner.gait_events import DEFAULT_THRESHOLD_N
 
 
@@ -293,14 +294,23 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``kneecosim`` console script; returns the exit code."""
-    parser = build_parser(argv)
+    with sigterm_raises():  # a scheduler's SIGTERM stops a command as Ctrl-C does (kneecosim.stopping)
+        return _run(build_parser(argv), argv)
+
+
+def _run(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> int:
+    """Parse ``argv`` and run its command; every expected ending is one line and an exit code."""
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
+    except Terminated:
+        # as for Ctrl-C below: the workers are stopped, what finished is on disk
+        print(f"kneecosim {args.command}: terminated (SIGTERM); finished work is kept", file=sys.stderr)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         # what finished is on disk (every file is written atomically); a batch resumes from it
         print(f"kneecosim {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except (ValueError, OSError, RuntimeError) as exc:  # RuntimeError: ComponentError too
         # the expected failures (bad settings and files, the file system, ports, lost devices): one line
         print(f"kneecosim {args.command}: error: {_one_line(exc)}", file=sys.stderr)

@@ -319,7 +319,7 @@ def test_emulator_process_stops_cleanly_on_sigterm(actuator_fmu: Path) -> None:
     try:
         assert "serving" in proc.stdout.readline()  # type: ignore[union-attr]
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(5) == 0
+        assert proc.wait(5) == 143  # 128 + SIGTERM, as every command stopped by it (kneecosim.stopping)
         assert "stopped after" in proc.stdout.read()  # type: ignore[union-attr]
     finally:
         if proc.poll() is None:

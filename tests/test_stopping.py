@@ -1,0 +1,171 @@
+"""Stopped, shared and degraded safely (issue 23): each case at the command line, in subprocesses, with real
+signals, real second processes and a real emulator; synthetic trials (``tests/synthetic_cli.py``) where a real
+trial's numbers are not the point."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pandas as pd
+import psutil
+import pytest
+from synthetic_cli import CALLS_ENV, PAUSE_ENV, SLOW_ENV
+
+TESTS = Path(__file__).resolve().parent
+STOP_S = 5.0
+"""Every command ends within this long of SIGTERM or SIGINT, its whole process tree with it (issue 23)."""
+SYNTHETIC = f"import sys; sys.path.insert(0, {str(TESTS)!r}); import synthetic_cli; sys.exit(synthetic_cli.main())"
+
+
+def synthetic(*args: str, cwd: Path, env: dict[str, str] | None = None, **popen: object) -> subprocess.Popen:
+    """``kneecosim ARGS`` with synthetic trials, started (not waited for)."""
+    return subprocess.Popen([sys.executable, "-c", SYNTHETIC, *args], cwd=cwd, env={**os.environ, **(env or {})},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
+
+
+def kneecosim(*args: str, cwd: Path, **popen: object) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "kneecosim.cli", *args], cwd=cwd, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **popen)
+
+
+def await_condition(what: str, condition: Callable[[], bool], proc: subprocess.Popen, timeout: float = 60) -> None:
+    """Poll ``condition`` until true (bounded); the command must still be running meanwhile."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if proc.poll() is not None:
+            out, err = proc.communicate()
+            raise AssertionError(f"the command ended (exit {proc.returncode}) before {what}: {err[-2000:]}")
+        assert time.monotonic() < deadline, f"no {what} within {timeout:g} s"
+        time.sleep(0.01)
+
+
+def stop_and_check_tree(proc: subprocess.Popen, signum: int = signal.SIGTERM) -> tuple[int, str, str]:
+    """Send ``signum`` to the command alone (as ``timeout`` or a scheduler does) and collect its exit: within
+    :data:`STOP_S`, and no process of its tree left (children seen just before the signal, re-parented or not)."""
+    tree = psutil.Process(proc.pid).children(recursive=True)
+    t0 = time.monotonic()
+    proc.send_signal(signum)
+    try:
+        stdout, stderr = proc.communicate(timeout=STOP_S)
+        took = time.monotonic() - t0
+        _, alive = psutil.wait_procs(tree, timeout=max(0.1, STOP_S - took))
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+        for child in tree:
+            if child.is_running():
+                child.kill()
+    assert not alive, f"processes of the command's tree outlived it: {[(p.pid, p.cmdline()) for p in alive]}"
+    return proc.returncode, stdout, stderr
+
+
+def last_line(stderr: str) -> str:
+    assert "Traceback" not in stderr, stderr
+    lines = stderr.strip().splitlines()
+    assert lines, "nothing on stderr"
+    return lines[-1]
+
+
+# ---------------------------------------------------------------------------------------- case 1: SIGTERM
+
+def trial_files(folder: Path) -> list[Path]:
+    return sorted(folder.rglob("trial_*.parquet"))
+
+
+BATCH_COMMANDS = {
+    "batch": (["batch", "--trials", "4", "--workers", "2", "--policy", "zero", "--quiet"], "b", 4),
+    "tune": (["tune", "--policy", "zero"], "t", 1),
+    "compare": (["compare", "--tuners", "policy-iteration", "--subjects", "AB1", "--seeds", "4", "--workers", "2",
+                 "--policy", "zero", "--quiet"], "c", 4),
+}
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("command", sorted(BATCH_COMMANDS))
+def test_1_sigterm_stops_workers_keeps_finished_trials_and_a_rerun_recomputes_none(command, fmu_dir, tmp_path):
+    args, out, trials = BATCH_COMMANDS[command]
+    calls = tmp_path / "calls"
+    argv = [*args, "--fmus", str(fmu_dir), "--out", out]
+    # tune's one trial is slow too: it is stopped while it runs (trial 0 is otherwise at once)
+    env = {CALLS_ENV: str(calls), SLOW_ENV: "60", **({PAUSE_ENV: "60"} if command == "tune" else {})}
+    proc = synthetic(*argv, cwd=tmp_path, env=env)
+    if command == "tune":  # stopped while its one trial runs: the trial has started in its worker
+        await_condition("trial start", lambda: calls.exists() and calls.read_text().strip() != "", proc)
+    else:  # stopped once trial 0 is on disk, the others running in the two workers
+        await_condition("finished trial", lambda: len(trial_files(tmp_path / out)) >= 1, proc)
+    await_condition("busy workers", lambda: len(calls.read_text().split()) >= min(trials, 3) if trials > 1
+                    else True, proc)
+    code, _, stderr = stop_and_check_tree(proc)
+    assert code == 143, stderr
+    assert last_line(stderr) == f"kneecosim {command}: terminated (SIGTERM); finished work is kept"
+    finished = trial_files(tmp_path / out)
+    assert len(finished) == (1 if trials > 1 else 0), finished
+    if trials > 1:
+        summary = pd.read_parquet(next((tmp_path / out).rglob("summary.parquet")))
+        assert summary["trial"].tolist() == [0]
+    # the rerun (fast now) runs exactly the trials that had not finished
+    calls.unlink()
+    again = synthetic(*argv, cwd=tmp_path, env={CALLS_ENV: str(calls)})
+    stdout, stderr = again.communicate(timeout=90)
+    assert again.returncode == 0, stderr
+    assert sorted(int(x) for x in calls.read_text().split()) == list(range(1 if trials > 1 else 0, trials))
+    assert len(trial_files(tmp_path / out)) == trials
+
+
+@pytest.mark.timeout(60)
+def test_1_sigint_to_the_command_alone_stops_its_workers_too(fmu_dir, tmp_path):
+    """Ctrl-C is sent to a terminal's whole process group; a ``kill -INT PID`` reaches the client alone, whose
+    workers ignore SIGINT: the client stops them."""
+    proc = synthetic("batch", "--trials", "4", "--workers", "2", "--policy", "zero", "--quiet", "--fmus",
+                     str(fmu_dir), "--out", "b", cwd=tmp_path, env={SLOW_ENV: "60"})
+    await_condition("finished trial", lambda: len(trial_files(tmp_path / "b")) >= 1, proc)
+    code, _, stderr = stop_and_check_tree(proc, signal.SIGINT)
+    assert code == 130 and last_line(stderr) == "kneecosim batch: interrupted", stderr
+
+
+def _maps_hold(pid: int, fragment: str) -> bool:
+    try:
+        return fragment in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+@pytest.mark.timeout(120)
+def test_1_sigterm_stops_a_walk_and_a_training_session(fmu_dir, tmp_path):
+    # a walk: stopped once the walker FMU's binary is loaded (it is walking), nothing half-written
+    proc = kneecosim("walk", "--cycles", "500", "--fmus", str(fmu_dir), "--out", "w", cwd=tmp_path)
+    await_condition("walker FMU loaded", lambda: _maps_hold(proc.pid, "walker.so"), proc)
+    code, _, stderr = stop_and_check_tree(proc)
+    assert code == 143 and last_line(stderr) == "kneecosim walk: terminated (SIGTERM); finished work is kept"
+    assert not [p for p in (tmp_path / "w").glob("*") if p.name.startswith(".")], "a temporary file was left"
+
+    # a training session on two workers: stopped once both workers run walks; no policy file written
+    proc = kneecosim("train-policy", "--workers", "2", "--fmus", str(fmu_dir), "--out", "p.json", cwd=tmp_path)
+
+    def two_walking_workers() -> bool:
+        kids = psutil.Process(proc.pid).children(recursive=True)
+        return sum(_maps_hold(k.pid, "walker.so") for k in kids) >= 2
+
+    await_condition("two walking workers", two_walking_workers, proc, timeout=90)
+    code, _, stderr = stop_and_check_tree(proc)
+    assert code == 143, stderr
+    assert last_line(stderr) == "kneecosim train-policy: terminated (SIGTERM); finished work is kept"
+    assert not (tmp_path / "p.json").exists()
+
+
+@pytest.mark.timeout(60)
+def test_1_sigterm_and_sigint_stop_the_emulator_with_one_line(fmu_dir, tmp_path):
+    for signum, code, word in ((signal.SIGTERM, 143, "terminated (SIGTERM); finished work is kept"),
+                               (signal.SIGINT, 130, "interrupted")):
+        proc = kneecosim("hil-emulator", "--port", "0", "--fmu", str(fmu_dir / "actuator.fmu"), cwd=tmp_path)
+        assert "serving" in proc.stdout.readline()
+        got, stdout, stderr = stop_and_check_tree(proc, signum)
+        assert got == code and last_line(stderr) == f"kneecosim hil-emulator: {word}", stderr
+        assert "stopped after" in stdout
