@@ -29,7 +29,7 @@ import pandas as pd
 
 from kneecosim.cosim.executors import FmuBundle, Job, Outcome
 from kneecosim.cosim.resumable import ResultFileError, read_record, record_identity, run_resumable, scan
-from kneecosim.files import write_atomic, write_parquet_atomic
+from kneecosim.files import EXIT_BUSY, locked_folder, write_atomic, write_parquet_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.trial import TrialResult, perturbed_impedance, run_trial, summarize
@@ -684,14 +684,15 @@ class _Progress:
 
 def run_batch(
     out_dir: Path | str, config: BatchConfig, *, workers: int | None = None, scheduler: str | None = None,
-    trial_fn: TrialFn | None = None, progress: bool = True,
+    trial_fn: TrialFn | None = None, progress: bool = True, wait: bool = False,
 ) -> pd.DataFrame:
     """Run (or resume) the batch ``config`` into ``out_dir``; the summary table (one row per trial).
 
     ``workers``: local worker processes (default one per core); ``scheduler``: a Dask scheduler
     address ``tcp://host:port`` instead (then ``workers`` must be unset). Everything that can be wrong
     — the configuration, a missing FMU or policy file, a folder holding another batch, an unreachable
-    scheduler — raises before anything is written."""
+    scheduler — raises before anything is written. One process writes a folder at a time: another one's
+    batch there is a :class:`kneecosim.files.FolderBusy` naming it, or (``wait``) waited for."""
     if not isinstance(config, BatchConfig):
         raise ValueError(f"config = {config!r} must be a BatchConfig (see load_batch_config)")
     trial_fn = tuning_trial if trial_fn is None else trial_fn
@@ -700,6 +701,20 @@ def run_batch(
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"batch folder {out_dir} exists and is not a folder")
+    resolved = resolve(config)  # the files it names read before the folder is touched
+
+    def waiting(pid: int | None) -> None:
+        log.warning("batch folder %s is in use by %s: waiting for it to end (--wait)", out_dir,
+                    f"process {pid}" if pid is not None else "another process")
+
+    # The lock is taken before the folder's config.json is read: what this run does depends on what is there.
+    with locked_folder(out_dir, "batch folder", wait=wait, on_wait=waiting):
+        return _run_locked(out_dir, config, resolved, trial_fn, workers, scheduler, progress)
+
+
+def _run_locked(out_dir: Path, config: BatchConfig, resolved: ResolvedBatch, trial_fn: TrialFn,
+                workers: int | None, scheduler: str | None, progress: bool) -> pd.DataFrame:
+    """:func:`run_batch` once it holds the folder's lock."""
     try:
         old = read_batch_config(out_dir)
     except ValueError:
@@ -711,9 +726,7 @@ def run_batch(
         log.warning("batch folder %s holds %d trials: running the first %d asked for; config.json and the "
                     "summary keep all %d (a batch folder is extended, never shrunk)", out_dir, held, config.trials,
                     held)
-        resolved = resolve(dataclasses.replace(config, trials=held))
-    else:
-        resolved = resolve(config)
+        resolved = dataclasses.replace(resolved, config=dataclasses.replace(config, trials=held))
     specs = resolved.specs()
     store = TrialFiles()
     jobs = [Job(s.trial, trial_fn, s) for s in specs]
@@ -781,7 +794,15 @@ def add_batch_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     parser.add_argument("--subject", help="virtual subject: a name of models/subjects or a subject file's path "
                                           "(.toml) (default: the config file's, else the nominal walker)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_wait_argument(parser)
     return parser
+
+
+def add_wait_argument(parser: argparse.ArgumentParser) -> None:
+    """``--wait``, of the commands that write a batch folder (batch, tune, compare)."""
+    parser.add_argument("--wait", action="store_true",
+                        help="if another process is writing the folder, wait for it to end (default: refuse, exit "
+                             f"{EXIT_BUSY})")
 
 
 def cause_line(reason: str) -> str:
@@ -833,7 +854,7 @@ def cli_batch(args: argparse.Namespace, *, trial_fn: TrialFn | None = None, poli
         config = dataclasses.replace(config, policy=None)
     summary = run_batch(Path(args.out), config, workers=getattr(args, "workers", None),
                         scheduler=getattr(args, "scheduler", None), trial_fn=trial_fn,
-                        progress=not getattr(args, "quiet", False))
+                        progress=not getattr(args, "quiet", False), wait=getattr(args, "wait", False))
     counts = summary["status"].value_counts()
     print(f"{len(summary)} trials: " + ", ".join(f"{counts.get(s, 0)} {s}" for s in STATUSES)
           + f" -> {Path(args.out) / SUMMARY_FILE}")

@@ -9,6 +9,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from kneecosim.files import EXIT_BUSY, FolderBusy
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.stopping import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, sigterm_raises
 from kneecosim.tuner.gait_events import DEFAULT_THRESHOLD_N
@@ -143,7 +144,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     config = load_batch_config(None, trials=1, seed=args.seed, policy=policy, fmu_dir=args.fmus,
                                actuator=args.actuator, initial_impedance=args.initial_impedance,
                                subject=args.subject)
-    summary = run_batch(Path(args.out), config, workers=1, trial_fn=verbose_tuning_trial, progress=False)
+    summary = run_batch(Path(args.out), config, workers=1, trial_fn=verbose_tuning_trial, progress=False,
+                        wait=args.wait)
     row = summary.iloc[0]
     print(f"trial {int(row['trial'])} (seed {int(row['seed'])}): {row['status']} - {row['reason']}")
     cli_report(argparse.Namespace(dir=args.out))
@@ -258,6 +260,8 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--max-updates", type=int, help="human mode: end the trial after this many updates (default: 80)")
     _add_actuator_arguments(p)
     p.add_argument("--out", required=True, help="output folder (a one-trial batch folder)")
+    p.add_argument("--wait", action="store_true", help="if another process is writing the folder, wait for it to "
+                                                        f"end (default: refuse, exit {EXIT_BUSY})")
     p.set_defaults(func=_cmd_tune)
 
     p = sub.add_parser("train-policy", help="the training session on the training subject: the initial policy")
@@ -311,6 +315,9 @@ def _run(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> int:
         # what finished is on disk (every file is written atomically); a batch resumes from it
         print(f"kneecosim {args.command}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except FolderBusy as exc:  # another process writes the folder: a temporary condition, its own exit code
+        print(f"kneecosim {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BUSY
     except (ValueError, OSError, RuntimeError) as exc:  # RuntimeError: ComponentError too
         # the expected failures (bad settings and files, the file system, ports, lost devices): one line
         print(f"kneecosim {args.command}: error: {_one_line(exc)}", file=sys.stderr)

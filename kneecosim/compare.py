@@ -22,12 +22,13 @@ import pandas as pd
 from kneecosim.batch import (
     BatchConfig,
     TrialSpec,
+    add_wait_argument,
     read_trial,
     run_batch,
     trial_path,
     tuning_trial,
 )
-from kneecosim.files import save_figure, write_parquet_atomic, write_text_atomic
+from kneecosim.files import locked_folder, save_figure, write_parquet_atomic, write_text_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.models.subjects import (
@@ -232,9 +233,17 @@ def comparison_frame(rows: list[dict]) -> pd.DataFrame:
 
 
 def run_comparison(out_dir: Path | str, config: ComparisonConfig, *, workers: int | None = None,
-                   scheduler: str | None = None, progress: bool = True) -> pd.DataFrame:
-    """Run (or resume) the comparison into ``out_dir``; writes the three outputs and returns the rows."""
+                   scheduler: str | None = None, progress: bool = True, wait: bool = False) -> pd.DataFrame:
+    """Run (or resume) the comparison into ``out_dir``; writes the three outputs and returns the rows. One process
+    writes a comparison folder at a time (:func:`kneecosim.files.locked_folder`; ``wait``: wait for the other)."""
     out_dir = Path(out_dir)
+    with locked_folder(out_dir, "comparison folder", wait=wait):
+        return _run_comparison_locked(out_dir, config, workers, scheduler, progress, wait)
+
+
+def _run_comparison_locked(out_dir: Path, config: ComparisonConfig, workers: int | None, scheduler: str | None,
+                           progress: bool, wait: bool) -> pd.DataFrame:
+    """:func:`run_comparison` once it holds the folder's lock."""
     rows = []
     networks = config.networks() if any(t in NEEDS_NETWORKS for t in config.tuners) else None
     for tuner in config.tuners:
@@ -248,7 +257,8 @@ def run_comparison(out_dir: Path | str, config: ComparisonConfig, *, workers: in
             batch = config.batch(subject)
             trial_fn = partial(comparison_trial, tuner, dhdp_networks=tuner_networks,
                                protocol=config.protocol(subject))
-            run_batch(folder, batch, workers=workers, scheduler=scheduler, trial_fn=trial_fn, progress=progress)
+            run_batch(folder, batch, workers=workers, scheduler=scheduler, trial_fn=trial_fn, progress=progress,
+                      wait=wait)
             for i in range(config.seeds):
                 rows.append(trial_row(tuner, subject, read_trial(trial_path(folder, i))))
     df = comparison_frame(rows)
@@ -408,6 +418,7 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
                         help="sim: the paper's simulation protocol; human: its human-experiment protocol (4 cycles "
                              "per update, 2° and 3 %%, goniometer, treadmill) (default: %(default)s)")
     parser.add_argument("--quiet", action="store_true", help="no progress")
+    add_wait_argument(parser)
     return parser
 
 
@@ -451,7 +462,7 @@ def cli_compare(args: argparse.Namespace, *, policy: Path | None,
     for name in config.tuners:
         rule_factory(name, transferred, networks)  # an agent that cannot be loaded fails here, before any trial
     df = run_comparison(Path(args.out), config, workers=args.workers, scheduler=args.scheduler,
-                        progress=not args.quiet)
+                        progress=not args.quiet, wait=getattr(args, "wait", False))
     print(comparison_table(df, config.tuning.max_updates, config))
     print(f"-> {Path(args.out) / RESULT_FILE}, {TABLE_FILE}, {PLOT_FILE}")
     return 0

@@ -9,10 +9,11 @@ half of one. The foundation layer: nothing of the project is imported here (``do
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
@@ -149,3 +150,84 @@ def remove_stale_folders(parent: Path | str, prefix: str) -> list[Path]:
             shutil.rmtree(folder, ignore_errors=True)
             removed.append(folder)
     return removed
+
+
+LOCK_FILE = ".kneecosim.lock"
+"""In a folder one process writes at a time (a batch folder): the lock file (:func:`locked_folder`)."""
+EXIT_BUSY = 75
+"""Exit code of a command refused because another process holds its folder's lock (sysexits' EX_TEMPFAIL:
+try again later, or pass ``--wait``)."""
+
+
+class FolderBusy(RuntimeError):
+    """Another process holds the folder's lock (:func:`locked_folder`); ``pid`` is its process id if known."""
+
+    def __init__(self, message: str, pid: int | None) -> None:
+        super().__init__(message)
+        self.pid = pid
+
+
+def _lock_holder(path: Path) -> int | None:
+    try:
+        return int(path.read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+@contextlib.contextmanager
+def locked_folder(folder: Path | str, what: str = "folder", *, wait: bool = False,
+                  on_wait: Callable[[int | None], None] | None = None) -> Iterator[Path]:
+    """Hold ``folder``'s lock (an exclusive ``flock`` on :data:`LOCK_FILE` in it, created with the folder if
+    needed) within the block: one writer at a time. The kernel releases it when the holder ends however it
+    ends, so a lock left by a killed process is no lock. Held by another process: a :class:`FolderBusy`
+    naming the folder and that process, or (``wait``) block until it is released (``on_wait(pid)`` first).
+
+    A folder this call created is removed again if the block raises before anything but the lock file is in
+    it (a refused start leaves nothing behind)."""
+    import fcntl
+
+    folder = Path(folder)
+    created = not folder.exists()
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / LOCK_FILE
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, FILE_MODE)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                pid = _lock_holder(path)
+                if not wait:
+                    holder = f"process {pid}" if pid is not None else "another process"
+                    raise FolderBusy(f"{what} {folder} is in use by {holder} (one writer at a time): wait for it "
+                                     "to end, pass --wait, or use another folder", pid) from None
+                if on_wait is not None:
+                    on_wait(pid)
+                    on_wait = None
+                fcntl.flock(fd, fcntl.LOCK_EX)
+            # The holder before may have removed the file (below) after this process opened it: a lock on a
+            # removed file locks nothing, so take the one now at the path.
+            try:
+                same = os.stat(path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+        except BaseException:
+            os.close(fd)
+            raise
+        if same:
+            break
+        os.close(fd)
+        folder.mkdir(parents=True, exist_ok=True)
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        try:
+            yield folder
+        except BaseException:
+            if created and [p.name for p in folder.iterdir()] == [LOCK_FILE]:
+                path.unlink(missing_ok=True)  # under the lock: see the inode check above
+                with contextlib.suppress(OSError):
+                    folder.rmdir()
+            raise
+    finally:
+        os.close(fd)

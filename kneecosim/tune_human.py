@@ -54,7 +54,7 @@ def cli_tune_human(args: argparse.Namespace, policy: Callable[[], Path]) -> int:
     record = _json_record(record)
     _check_protocol_file(out, record)
     trial_fn = functools.partial(human_trial, protocol=protocol, verbose=True)
-    summary = run_batch(out, config, workers=1, trial_fn=trial_fn, progress=False)
+    summary = run_batch(out, config, workers=1, trial_fn=trial_fn, progress=False, wait=args.wait)
     write_json_atomic(out / PROTOCOL_FILE, record)
     row = summary.iloc[0]
     print(f"human mode, subject {args.subject}, treadmill {speed:g} m/s: trial {int(row['trial'])} "

@@ -34,6 +34,7 @@ from kneecosim.batch import (
     trial_path,
 )
 from kneecosim.cosim.executors import SchedulerUnreachable
+from kneecosim.files import LOCK_FILE
 from kneecosim.models.phases import PHASES
 from kneecosim.trial import TrialResult, summarize
 
@@ -141,8 +142,9 @@ def count_calls(path: Path) -> list[int]:
 
 
 def snapshot(folder: Path) -> dict[str, tuple[bytes, int]]:
-    """Every file under ``folder`` with its bytes and modification time (to prove nothing was written)."""
-    files = (p for p in folder.rglob("*") if p.is_file())
+    """Every file under ``folder`` with its bytes and modification time (to prove nothing was written), but the
+    lock file, which names the last process that took the folder (``kneecosim.files.locked_folder``)."""
+    files = (p for p in folder.rglob("*") if p.is_file() and p.name != LOCK_FILE)
     return {str(p.relative_to(folder)): (p.read_bytes(), p.stat().st_mtime_ns) for p in files}
 
 
@@ -258,7 +260,8 @@ def test_batch_interrupted_halfway_leaves_the_summary_of_the_finished_trials(
     partial = pd.read_parquet(out / "summary.parquet")
     assert list(partial.columns) == list(SUMMARY_COLUMNS)
     assert partial["trial"].tolist() == [0, 1] and count_calls(calls)[:2] == [0, 1]
-    assert sorted(p.name for p in out.iterdir()) == ["config.json", "summary.parquet", "trials"]  # no temp file
+    assert sorted(p.name for p in out.iterdir()) == [".kneecosim.lock", "config.json", "summary.parquet",
+                                                     "trials"]  # no temp file (the lock file is the folder's)
     for i in (0, 1):
         assert partial.loc[i, "rmse_peak_final_STE"] == pytest.approx(
             direct(fake_fmus, config, i).summary["rmse_peak_final_STE"], rel=1e-12)
