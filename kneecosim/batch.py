@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from kneecosim.bounds import MAX_TRIALS, check_int, check_seed
 from kneecosim.cosim.executors import FmuBundle, Job, Outcome
 from kneecosim.cosim.resumable import ResultFileError, read_record, record_identity, run_resumable, scan
 from kneecosim.files import EXIT_BUSY, locked_folder, write_atomic, write_parquet_atomic
@@ -119,10 +120,8 @@ def check_tuning_values(values: Mapping[str, Any], source: str) -> None:
             raise ValueError(f"{source}: tuning {key} = {value!r} must be in [{lo:g}, {hi:g}]")
 
 
-def _positive_int(name: str, value: Any, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
-        raise ValueError(f"batch config {name} = {value!r} must be an integer >= {minimum}")
-    return int(value)
+def _positive_int(name: str, value: Any, minimum: int = 1, maximum: int | float = math.inf) -> int:
+    return check_int(f"batch config {name} =", value, minimum, maximum)
 
 
 def _parameter_pairs(key: str, params: Any) -> tuple[tuple[str, float], ...]:
@@ -167,8 +166,8 @@ class BatchConfig:
     """Whether the prosthesis controller feeds forward its actuator's inertia and friction."""
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "trials", _positive_int("trials", self.trials))
-        object.__setattr__(self, "seed", _positive_int("seed", self.seed, minimum=0))
+        object.__setattr__(self, "trials", _positive_int("trials", self.trials, maximum=MAX_TRIALS))
+        object.__setattr__(self, "seed", check_seed("batch config seed =", self.seed, self.trials, "trials ="))
         spread = self.spread
         if isinstance(spread, bool) or not isinstance(spread, int | float) or not (0.0 <= spread < 1.0):
             raise ValueError(f"batch config spread = {spread!r} must be a number in [0, 1)")
@@ -242,7 +241,12 @@ class BatchConfig:
                 continue  # a subject's name, not a file
             if isinstance(value, str) and value and base is not None and not Path(value).is_absolute():
                 kwargs[key] = base / value if key != "subject" else str(base / value)
-        return cls(**kwargs)
+        try:
+            return cls(**kwargs)
+        except ValueError as exc:  # the settings' own checks: named by the file they came from
+            text = str(exc)
+            raise ValueError(text.replace("batch config", source, 1) if text.startswith("batch config ")
+                             else f"{source}: {text}") from exc
 
     def with_overrides(self, **overrides: Any) -> BatchConfig:
         """A copy with the given fields replaced; ``None`` values are ignored (an unset CLI option)."""

@@ -9,6 +9,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from kneecosim import bounds
 from kneecosim.files import EXIT_BUSY, FolderBusy
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.stopping import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, sigterm_raises
@@ -296,6 +297,31 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+# The bounds of the counts and seeds of every command, by option (kneecosim.bounds): checked before any work.
+OPTION_BOUNDS = {"trials": (1, bounds.MAX_TRIALS), "seeds": (1, bounds.MAX_TRIALS), "workers": (1, bounds.MAX_WORKERS),
+                 "cycles": (1, bounds.MAX_CYCLES), "rounds": (1, bounds.MAX_ROUNDS),
+                 "max_updates": (1, bounds.MAX_UPDATES), "port": (0, 65535)}
+
+
+def check_options(args: argparse.Namespace) -> None:
+    """Each count and seed given on the command line within its range (:data:`OPTION_BOUNDS`; a seed and the
+    seeds of the trials after it within numpy's): a :class:`ValueError` naming the option, its value and the
+    range. Unset options (None) are the defaults', which are in range."""
+    values = vars(args)
+    for dest, (low, high) in OPTION_BOUNDS.items():
+        if values.get(dest) is not None:
+            bounds.check_int(_option(dest), values[dest], low, high)
+    if values.get("seed") is not None:
+        count = next(((values[d], d) for d in ("trials", "seeds") if values.get(d) is not None), (1, "trials"))
+        if args.command == "hil-emulator":  # the seed of the injected faults, one stream
+            count = (1, "trials")
+        bounds.check_seed("--seed", values["seed"], count[0], _option(count[1]))
+
+
+def _option(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``kneecosim`` console script; returns the exit code."""
     with sigterm_raises():  # a scheduler's SIGTERM stops a command as Ctrl-C does (kneecosim.stopping)
@@ -306,6 +332,7 @@ def _run(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> int:
     """Parse ``argv`` and run its command; every expected ending is one line and an exit code."""
     args = parser.parse_args(argv)
     try:
+        check_options(args)
         return int(args.func(args))
     except Terminated:
         # as for Ctrl-C below: the workers are stopped, what finished is on disk

@@ -28,6 +28,7 @@ from kneecosim.batch import (
     trial_path,
     tuning_trial,
 )
+from kneecosim.bounds import MAX_TRIALS, check_int, check_seed
 from kneecosim.files import locked_folder, save_figure, write_parquet_atomic, write_text_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
@@ -108,8 +109,8 @@ class ComparisonConfig:
                              f"{list(subject_names())}")
         for s in self.subjects:
             load_subject(s)  # a clear error naming the subjects there are
-        if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
-            raise ValueError(f"comparison seeds = {self.seeds!r} must be an integer >= 1 (trials per subject)")
+        check_int("comparison seeds (trials per subject) =", self.seeds, 1, MAX_TRIALS)
+        check_seed("comparison seed =", self.seed, self.seeds, "seeds =")
         if not isinstance(self.base, BatchConfig):
             raise ValueError(f"comparison base = {self.base!r} must be a BatchConfig")
         if self.policy is not None and not Path(self.policy).is_file():

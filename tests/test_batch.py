@@ -357,7 +357,7 @@ def test_config_file_with_unknown_keys_is_refused(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("trials", [0, -3, 2.5, True])
 def test_non_positive_trial_count_is_refused(trials) -> None:
-    with pytest.raises(ValueError, match=rf"trials = {trials!r} must be an integer >= 1"):
+    with pytest.raises(ValueError, match=rf"trials = {trials!r} must be an integer in \[1, 10000\]"):
         BatchConfig(trials=trials)
     with pytest.raises(ValueError, match="trials"):
         load_batch_config(None, trials=trials)

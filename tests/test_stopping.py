@@ -236,3 +236,44 @@ def test_2_the_lock_of_a_killed_process_is_no_lock(fmu_dir, tmp_path):
     _, stderr = again.communicate(timeout=60)
     assert again.returncode == 0, stderr
     assert len(trial_files(tmp_path / "b")) == 3
+
+
+# ---------------------------------------------------------------------------------------- case 3: bounded inputs
+
+BOUNDED = [
+    (["batch", "--trials", "999999999999"], "--trials 999999999999 must be an integer in [1, 10000]"),
+    (["batch", "--seed", "99999999999999999999"], "--seed 99999999999999999999 must be an integer in [0, 4294967295]"),
+    (["batch", "--seed", "4294967290", "--trials", "10"],
+     "--seed 4294967290 with --trials 10: the last trial's seed 4294967299 is above numpy's seed range "
+     "[0, 4294967295]: the first seed must be at most 4294967286"),
+    (["batch", "--workers", "0"], "--workers 0 must be an integer in [1, 256]"),
+    (["tune", "--seed", "-1"], "--seed -1 must be an integer in [0, 4294967295]"),
+    (["tune", "--mode", "human", "--max-updates", "0"], "--max-updates 0 must be an integer in [1, 10000]"),
+    (["compare", "--seeds", "100000"], "--seeds 100000 must be an integer in [1, 10000]"),
+    (["walk", "--cycles", "1000000"], "--cycles 1000000 must be an integer in [1, 1000]"),
+    (["train-policy", "--rounds", "0"], "--rounds 0 must be an integer in [1, 100]"),
+    (["train-policy", "--workers", "100000"], "--workers 100000 must be an integer in [1, 256]"),
+    (["hil-emulator", "--port", "70000"], "--port 70000 must be an integer in [0, 65535]"),
+]
+
+
+@pytest.mark.timeout(120)
+def test_3_every_count_and_seed_is_bounded_at_the_command_line_before_any_work(tmp_path):
+    for argv, message in BOUNDED:
+        out = [] if argv[0] == "hil-emulator" else ["--out", "o.json" if argv[0] == "train-policy" else "o"]
+        t0 = time.monotonic()
+        proc = kneecosim(*argv, *out, cwd=tmp_path)
+        _, stderr = proc.communicate(timeout=60)
+        assert proc.returncode == 2, (argv, stderr)
+        assert last_line(stderr) == f"kneecosim {argv[0]}: error: {message}"
+        assert len(stderr.strip().splitlines()) == 1, stderr
+        assert time.monotonic() - t0 < 30  # refused, not worked on
+        assert not [p.name for p in tmp_path.iterdir()], argv  # no folder, no policy, no build/
+    # a configuration file's seed, named by the file and the key
+    (tmp_path / "big.json").write_text(json.dumps({"seed": 2**32 - 3, "trials": 5}))
+    proc = kneecosim("batch", "--config", "big.json", "--policy", "zero", "--out", "o", cwd=tmp_path)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and last_line(stderr) == (
+        "kneecosim batch: error: batch config file big.json seed = 4294967293 with trials = 5: the last trial's seed "
+        "4294967297 is above numpy's seed range [0, 4294967295]: the first seed must be at most 4294967291"), stderr
+    assert not (tmp_path / "o").exists()
