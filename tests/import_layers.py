@@ -20,7 +20,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("foundation", ("kneecosim", "kneecosim.files", "kneecosim.stopping", "kneecosim.gym_registration")),
+    ("foundation", ("kneecosim", "kneecosim.files", "kneecosim.stopping", "kneecosim.bounds",
+                    "kneecosim.gym_registration")),
     ("fmus", ("kneecosim.fmus.*",)),
     ("models", ("kneecosim.models.*",)),
     ("cosim", ("kneecosim.cosim.*",)),
