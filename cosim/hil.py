@@ -553,11 +553,53 @@ def udp_source(name: str, value: str, base_dir: Path, options: Mapping[str, Any]
         raise SystemConfigError(f"component {name!r}: {e}") from e
 
 
-def hardware_record(adapter: HILAdapter, pacer: Any) -> dict[str, Any]:
-    """What a run with hardware keeps beside its signals: the adapter's packet counters and fault, and
-    the real-time pacer's statistics (``pacer`` with ``steps``, ``overruns``, ``overrun_rate``,
-    ``max_lateness_s``; None when the run was not paced)."""
+@dataclass(frozen=True)
+class LinkThresholds:
+    """Below these a run on hardware is told degraded (:func:`link_warnings`): its numbers came from a bench
+    that did not keep up, though it did not fault."""
+
+    max_held_fraction: float = 0.02
+    """Largest fraction of actuator steps whose outputs were held values (a reply late or lost)."""
+    max_overrun_fraction: float = 0.10
+    """Largest fraction of steps on which the real-time pacer overran its deadline."""
+
+    def __post_init__(self) -> None:
+        for name in ("max_held_fraction", "max_overrun_fraction"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} = {value!r} must be a fraction in [0, 1]")
+
+
+def link_warnings(record: Mapping[str, Any], thresholds: LinkThresholds = LinkThresholds()) -> list[str]:
+    """What of a hardware record (:func:`hardware_record`) is beyond ``thresholds``, one sentence each (none: the
+    bench kept up)."""
+    out = []
+    counters = record.get("counters") or {}
+    sent = counters.get("sent") or 0
+    if sent:
+        held = (counters.get("held_steps") or 0) / sent
+        if held > thresholds.max_held_fraction:
+            out.append(f"{held:.1%} of {sent} actuator steps were held replies (late or lost; threshold "
+                       f"{thresholds.max_held_fraction:.1%})")
+    pacer = record.get("pacer") or {}
+    if pacer.get("steps"):
+        rate = pacer.get("overruns", 0) / pacer["steps"]
+        if rate > thresholds.max_overrun_fraction:
+            out.append(f"the real-time pacer overran on {rate:.1%} of {pacer['steps']} steps (threshold "
+                       f"{thresholds.max_overrun_fraction:.1%})")
+    return out
+
+
+def hardware_record(adapter: HILAdapter, pacer: Any, thresholds: LinkThresholds = LinkThresholds()) -> dict[str, Any]:
+    """What a run with hardware keeps beside its signals: the adapter's packet counters and fault, the
+    real-time pacer's statistics (``pacer`` with ``steps``, ``overruns``, ``overrun_rate``,
+    ``max_lateness_s``; None when the run was not paced), and whether the link was degraded (``degraded``:
+    :func:`link_warnings` against ``thresholds``, which are kept too). Taken after the adapter's close, its
+    counters include the SAFE_STOP sent then."""
     paced = None if pacer is None else {"steps": pacer.steps, "overruns": pacer.overruns,
                                         "overrun_rate": pacer.overrun_rate, "max_lateness_s": pacer.max_lateness_s}
-    return {"counters": adapter.counters.as_dict(), "faulted": bool(adapter.faulted),
-            "fault_reason": adapter.fault_reason, "fault_time": adapter.fault_time, "pacer": paced}
+    record = {"counters": adapter.counters.as_dict(), "faulted": bool(adapter.faulted),
+              "fault_reason": adapter.fault_reason, "fault_time": adapter.fault_time, "pacer": paced}
+    record["thresholds"] = asdict(thresholds)
+    record["degraded"] = link_warnings(record, thresholds)
+    return record

@@ -8,12 +8,16 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from kneecosim import bounds
 from kneecosim.files import EXIT_BUSY, FolderBusy
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.stopping import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, sigterm_raises
 from kneecosim.tuner.gait_events import DEFAULT_THRESHOLD_N
+
+if TYPE_CHECKING:
+    from kneecosim.cosim.hil import LinkThresholds
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
@@ -39,23 +43,29 @@ def _cmd_walk(args: argparse.Namespace) -> int:
     from kneecosim.tuner.impedance import ImpedanceTable
     from kneecosim.walk import walk, write_walk
 
-    if args.cycles < 1:
-        raise ValueError(f"--cycles {args.cycles} must be at least 1")
     if not (math.isfinite(args.grf_threshold) and args.grf_threshold >= 0):
         raise ValueError(f"--grf-threshold {args.grf_threshold} must be a finite force >= 0 N")
     from kneecosim.files import ensure_folder
     from kneecosim.models.subjects import load_subject
+    from kneecosim.prosthesis_system import check_fmus, fmu_files
 
-    ensure_folder(Path(args.out))  # before the walk, not after it
+    thresholds = _link_thresholds(args)
+    # every input read and checked before the output folder is made
     impedance = ImpedanceTable.load(Path(args.impedance)) if args.impedance else None
     walker = load_subject(args.subject)
+    check_fmus(fmu_files(Path(args.fmus), args.actuator))
     if args.treadmill_speed is not None:
         from kneecosim.human_mode import treadmill_parameters, walker_parameter_names
 
         walker |= treadmill_parameters(args.treadmill_speed, walker_parameter_names(Path(args.fmus) / "walker.fmu"))
+    ensure_folder(Path(args.out))  # before the walk, not after it
     result = walk(Path(args.fmus), args.cycles, impedance, actuator=args.actuator, walker_parameters=walker or None,
-                  grf_threshold=args.grf_threshold)
+                  grf_threshold=args.grf_threshold, link_thresholds=thresholds)
     paths = write_walk(result, Path(args.out))
+    if result.interrupted is not None:  # what was walked is on disk: now stop as interrupted
+        for name, path in paths.items():
+            print(f"{name}: {path} (partial)")
+        raise result.interrupted
     gait = result.gait
     if len(gait):
         from kneecosim.tuner.symmetry import SYMMETRY_COLUMNS
@@ -69,6 +79,8 @@ def _cmd_walk(args: argparse.Namespace) -> int:
     for name, path in paths.items():
         print(f"{name}: {path}")
     hw = result.hardware
+    for warning in (hw or {}).get("degraded", []):
+        print(f"kneecosim walk: warning: degraded bench: {warning}", file=sys.stderr)
     if hw is not None and hw.get("faulted"):
         print(f"kneecosim walk: error: the hardware actuator faulted at t = {hw['fault_time']:.3f} s after "
               f"{len(gait)} complete cycles: {hw['fault_reason']}", file=sys.stderr)
@@ -77,6 +89,29 @@ def _cmd_walk(args: argparse.Namespace) -> int:
         print(f"the walker fell at t = {result.fallen_at:.3f} s after {len(gait)} complete cycles", file=sys.stderr)
         return 1
     return 0
+
+
+def _link_thresholds(args: argparse.Namespace) -> LinkThresholds:
+    """The degraded-bench thresholds of ``--max-held-fraction`` and ``--max-overrun-fraction`` (checked)."""
+    from kneecosim.cosim.hil import LinkThresholds
+
+    try:
+        return LinkThresholds(max_held_fraction=args.max_held_fraction, max_overrun_fraction=args.max_overrun_fraction)
+    except ValueError as exc:  # "max_held_fraction = 2 must be ...": named as the option
+        raise ValueError(f"--{str(exc).replace('_', '-', 2).replace(' = ', ' ', 1)}") from exc
+
+
+def _add_link_arguments(p: argparse.ArgumentParser) -> None:
+    """The degraded-bench thresholds (:class:`kneecosim.cosim.hil.LinkThresholds`, its defaults) of the commands
+    that may run on hardware."""
+    from kneecosim.cosim.hil import LinkThresholds
+
+    p.add_argument("--max-held-fraction", type=float, default=LinkThresholds.max_held_fraction,
+                   help="with udp://: warn when more than this fraction of actuator steps were held replies (late "
+                        "or lost) (default: %(default)s)")
+    p.add_argument("--max-overrun-fraction", type=float, default=LinkThresholds.max_overrun_fraction,
+                   help="with udp://: warn when the real-time pacer overran on more than this fraction of steps "
+                        "(default: %(default)s)")
 
 
 DEFAULT_POLICY = Path("build/policy.json")
@@ -244,6 +279,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
                    help="vertical foot force [N] above which a foot is on the ground, for the gait events of the "
                         "symmetry columns (default: %(default)s)")
     _add_actuator_arguments(p)
+    _add_link_arguments(p)
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=_cmd_walk)
 

@@ -130,3 +130,25 @@ def build_prosthesis_system(
                 pass
         raise
     return system
+
+
+def fmu_files(fmu_dir: Path, actuator: str | None = "actuator.fmu") -> dict[str, Path]:
+    """The FMU files the standard system loads: the walker, and the actuator when it is an FMU (relative paths
+    taken in ``fmu_dir``, as :func:`build_prosthesis_system` takes them), by file name."""
+    files = {"walker.fmu": Path(fmu_dir) / "walker.fmu"}
+    if actuator is not None and not actuator.startswith("udp://"):
+        path = Path(actuator)
+        files[path.name] = path if path.is_absolute() else Path(fmu_dir) / path
+    return files
+
+
+def check_fmus(paths: Mapping[str, Path]) -> None:
+    """Each FMU of ``paths`` (name → file) there and whole (its archive, model description and binary, as loading
+    it checks them), before any work is done with it: a ``FileNotFoundError`` or ``ValueError`` naming the file
+    as given, not a worker's copy of it."""
+    from kneecosim.cosim.fmu_component import acquire_fmu, release_fmu
+
+    for name, path in paths.items():
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"FMU {name} not found at {path} (build it with `kneecosim build`)")
+        release_fmu(acquire_fmu(path))

@@ -335,9 +335,10 @@ def run_trial(
     except (ComponentError, RuntimeError, ValueError, FloatingPointError) as exc:
         status, reason = "errored", "".join(traceback.format_exception_only(exc)).strip()
     finally:
-        hardware = cycles.hardware_record() if cycles is not None else None
         if cycles is not None:
             cycles.close()
+        # after the close: the adapter's counters include its closing SAFE_STOP
+        hardware = cycles.hardware_record() if cycles is not None else None
     updates = with_symmetry(pd.DataFrame([r.__dict__ for r in tuner.records]), symmetry)
     gait_cycles = cycles.cycles if cycles is not None else 0
     summary = summarize(updates, trial, seed, status, reason,

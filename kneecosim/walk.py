@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from kneecosim.cosim.hil import LinkThresholds, hardware_record
 from kneecosim.cosim.master import Execution
 from kneecosim.cosim.recorder import Recorder
 from kneecosim.files import save_figure, write_json_atomic, write_parquet_atomic
@@ -46,8 +47,11 @@ class WalkResult:
     gait: pd.DataFrame
     fallen_at: float | None
     hardware: dict | None = None
-    """With a hardware actuator: the adapter's packet counters, its fault (if any) and the real-time
-    pacer's overrun statistics."""
+    """With a hardware actuator: the adapter's packet counters, its fault (if any), the real-time
+    pacer's overrun statistics, whether the link was degraded and whether the walk was interrupted."""
+    interrupted: KeyboardInterrupt | None = None
+    """The Ctrl-C or SIGTERM (:class:`kneecosim.stopping.Terminated`) that ended the walk early: the result holds
+    what was walked until then, for the caller to keep and then re-raise."""
 
 
 def gait_table(ts: pd.DataFrame, body_mass: float, thresholds: FSMThresholds | None = None,
@@ -94,7 +98,7 @@ def walk(
     actuator: str | None = "actuator.fmu", walker_parameters: dict[str, float] | None = None,
     actuator_options: dict[str, object] | None = None, torque_limit: float | None = None,
     compensation: bool = True, controller_step: float = CONTROLLER_STEP,
-    grf_threshold: float = DEFAULT_THRESHOLD_N,
+    grf_threshold: float = DEFAULT_THRESHOLD_N, link_thresholds: LinkThresholds | None = None,
 ) -> WalkResult:
     """Run until ``cycles`` prosthesis gait cycles are complete, the walker falls, or ``max_time`` [s].
 
@@ -102,7 +106,10 @@ def walk(
     command straight on the knee, clipped to ± ``torque_limit`` [N·m] when given); ``compensation``: the
     controller's feed-forward of the actuator's friction and inertia (pointless without an actuator);
     ``controller_step``: the controller's sampling period [s] (a multiple of the 1 ms base step);
-    ``grf_threshold``: the vertical foot force [N] that dates the gait events of the symmetry columns."""
+    ``grf_threshold``: the vertical foot force [N] that dates the gait events of the symmetry columns;
+    ``link_thresholds``: below them a hardware walk is told degraded (``hardware["degraded"]``).
+
+    Ctrl-C or SIGTERM ends the walk where it is: the result keeps what was walked, with ``interrupted`` set."""
     if cycles < 1:
         raise ValueError(f"cycles = {cycles} must be at least 1")
     if not (math.isfinite(grf_threshold) and grf_threshold >= 0):
@@ -116,26 +123,31 @@ def walk(
     recorded = RECORDED if actuator is not None else tuple(r for r in RECORDED if not r.startswith("actuator."))
     recorder = Recorder(recorded, capacity=int(max_time / BASE_STEP) + 2)
     hardware = actuator is not None and actuator.startswith("udp://")
+    interrupted = None
     with system:
         # Hardware keeps its own clock: the master paces its steps to the wall clock.
         execution = Execution(system, real_time_factor=1.0 if hardware else None)
         execution.add_observer(recorder)
-        execution.initialize()
-        execution.run_until(max_time, stop=HeelStrikeStop(execution, controller, cycles, hardware=hardware))
+        try:
+            execution.initialize()  # opens the hardware session
+            execution.run_until(max_time, stop=HeelStrikeStop(execution, controller, cycles, hardware=hardware))
+        except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: what was walked is kept, as after a lost device
+            interrupted = exc
         fallen = execution.value("walker.fallen") > 0.5
         t_end = execution.time
-        hw = None
-        if hardware:
-            from kneecosim.cosim.hil import hardware_record
-
-            hw = hardware_record(system.component("actuator"), execution.pacer)
+    hw = None
+    if hardware:  # after the close: the adapter's counters include its closing SAFE_STOP
+        hw = hardware_record(system.component("actuator"), execution.pacer, link_thresholds or LinkThresholds())
+        hw["interrupted"] = interrupted is not None
     ts = recorder.to_dataframe()
     params = walker_parameters or {}
+    # a walk interrupted at its start has no gait to segment
     gait = gait_table(ts, walker_mass(params), controller.thresholds, params.get("treadmill_speed", 0.0),
-                      ticks=round(controller_step / BASE_STEP), grf_threshold=grf_threshold)
+                      ticks=round(controller_step / BASE_STEP), grf_threshold=grf_threshold) if len(ts) >= 2 \
+        else pd.DataFrame()
     return WalkResult(timeseries=ts, gait=gait,
                       fallen_at=t_end if fallen else None,
-                      hardware=hw)
+                      hardware=hw, interrupted=interrupted)
 
 
 def symmetry_lines(gait: pd.DataFrame) -> list[str]:
@@ -237,4 +249,6 @@ def write_walk(result: WalkResult, out_dir: Path) -> dict[str, Path]:
     }
     if result.hardware is not None:
         paths["hardware"] = write_json_atomic(out_dir / "hardware.json", result.hardware)
+    else:  # an earlier hardware walk's record in this folder is not this walk's
+        (out_dir / "hardware.json").unlink(missing_ok=True)
     return paths

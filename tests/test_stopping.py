@@ -277,3 +277,89 @@ def test_3_every_count_and_seed_is_bounded_at_the_command_line_before_any_work(t
         "kneecosim batch: error: batch config file big.json seed = 4294967293 with trials = 5: the last trial's seed "
         "4294967297 is above numpy's seed range [0, 4294967295]: the first seed must be at most 4294967291"), stderr
     assert not (tmp_path / "o").exists()
+
+
+# ---------------------------------------------------------------------------------------- cases 4 and 5: the bench
+
+class Emulator:
+    """``kneecosim hil-emulator`` in its own process on a free loopback port; it announces each session."""
+
+    def __init__(self, fmu: Path, *extra: str) -> None:
+        self.proc = kneecosim("hil-emulator", "--fmu", str(fmu), "--port", "0", *extra, cwd=fmu.parent)
+        line = self.proc.stdout.readline()
+        assert "serving" in line, line
+        self.address = line.split(" on ")[1].split()[0]
+
+    def await_session(self) -> None:
+        line = self.proc.stdout.readline()
+        assert "session" in line, line
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.communicate(timeout=10)
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.realtime  # a real-time walk over UDP against an emulator process
+def test_4_a_degraded_bench_is_told_on_stderr_and_in_hardware_json(fmu_dir, tmp_path):
+    emu = Emulator(fmu_dir / "actuator.fmu", "--loss", "0.5", "--seed", "1")
+    try:
+        proc = kneecosim("walk", "--cycles", "2", "--actuator", emu.address, "--fmus", str(fmu_dir), "--out", "w",
+                         cwd=tmp_path)
+        _, stderr = proc.communicate(timeout=90)
+    finally:
+        emu.stop()
+    assert proc.returncode == 0, stderr
+    warnings = [line for line in stderr.splitlines() if line.startswith("kneecosim walk: warning: degraded bench: ")]
+    assert any("actuator steps were held replies (late or lost; threshold 2.0%)" in w for w in warnings), stderr
+    hw = json.loads((tmp_path / "w" / "hardware.json").read_text())
+    assert hw["thresholds"] == {"max_held_fraction": 0.02, "max_overrun_fraction": 0.1}
+    held = hw["counters"]["held_steps"] / hw["counters"]["sent"]
+    assert 0.4 < held < 0.6 and any(f"{held:.1%} of" in d for d in hw["degraded"]), hw
+    assert not hw["faulted"] and hw["counters"]["safe_stops"] == 1  # written after the close's SAFE_STOP
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.realtime  # a real-time walk over UDP against an emulator process
+@pytest.mark.parametrize("signum, code, line", [(signal.SIGINT, 130, "kneecosim walk: interrupted"),
+                                                (signal.SIGTERM, 143, "kneecosim walk: terminated (SIGTERM); "
+                                                                      "finished work is kept")])
+def test_5_an_interrupted_hardware_walk_keeps_its_record_and_data(fmu_dir, tmp_path, signum, code, line):
+    from kneecosim.cosim.hil_emulator import HILEmulator
+
+    # the emulator in this process (a real one on a real socket), so that the test can see the walk's commands
+    with HILEmulator(fmu_dir / "actuator.fmu", 0) as emu:
+        proc = kneecosim("walk", "--cycles", "20", "--actuator", emu.address, "--fmus", str(fmu_dir), "--out", "w",
+                         cwd=tmp_path)
+        await_condition("2 s of walking on the bench", lambda: emu.stats.commands >= 2000, proc)
+        got, stdout, stderr = stop_and_check_tree(proc, signum)
+    assert got == code and last_line(stderr) == line, stderr
+    hw = json.loads((tmp_path / "w" / "hardware.json").read_text())
+    assert hw["interrupted"] and not hw["faulted"] and hw["counters"]["sent"] >= 2000
+    assert hw["counters"]["safe_stops"] == 1  # the close's one SAFE_STOP (docs/hil-protocol.md, section 2)
+    ts = pd.read_parquet(tmp_path / "w" / "timeseries.parquet")
+    assert len(ts) >= hw["counters"]["sent"] - 1 and (tmp_path / "w" / "gait.parquet").is_file()
+    assert "(partial)" in stdout
+
+
+@pytest.mark.timeout(60)
+def test_walk_checks_its_inputs_before_making_its_folder_and_leaves_no_stale_record(fmu_dir, tmp_path):
+    (tmp_path / "bad.json").write_text("{")
+    broken = tmp_path / "fmus"
+    broken.mkdir()
+    (broken / "walker.fmu").write_bytes((fmu_dir / "walker.fmu").read_bytes()[:5000])
+    for argv, fragment in ((["--impedance", "bad.json"], "bad.json"),
+                           (["--subject", "nobody"], "nobody"),
+                           (["--fmus", "fmus"], "walker.fmu")):
+        proc = kneecosim("walk", "--cycles", "1", *argv, "--out", "w", cwd=tmp_path)
+        _, stderr = proc.communicate(timeout=60)
+        assert proc.returncode == 2 and fragment in last_line(stderr), stderr
+        assert not (tmp_path / "w").exists(), argv
+    # a plain walk into an earlier hardware walk's folder: its hardware.json is not this walk's
+    (tmp_path / "w").mkdir()
+    (tmp_path / "w" / "hardware.json").write_text('{"faulted": true}')
+    proc = kneecosim("walk", "--cycles", "1", "--fmus", str(fmu_dir), "--out", "w", cwd=tmp_path)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 0, stderr
+    assert not (tmp_path / "w" / "hardware.json").exists()
