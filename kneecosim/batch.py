@@ -837,6 +837,22 @@ def batch_verdict(summary: pd.DataFrame) -> tuple[int, str | None]:
     return 0, None
 
 
+def degraded_note(summary: pd.DataFrame) -> str | None:
+    """One sentence naming the trials that ran on a degraded bench (their hardware record's ``degraded``:
+    :func:`kneecosim.cosim.hil.link_warnings`), with the first one's reasons; None when none did."""
+    found = []
+    for _, row in summary.iterrows():
+        text = row.get(HARDWARE_COLUMN)
+        record = json.loads(text) if isinstance(text, str) else None
+        if isinstance(record, dict) and record.get("degraded"):
+            found.append((int(row["trial"]), record["degraded"]))
+    if not found:
+        return None
+    trial, why = found[0]
+    return (f"degraded bench in {len(found)} of {len(summary)} trials (trial {trial}: {'; '.join(why)}); their "
+            "numbers come from a link below its thresholds")
+
+
 _FROM_ARGS = object()
 
 
@@ -862,6 +878,9 @@ def cli_batch(args: argparse.Namespace, *, trial_fn: TrialFn | None = None, poli
     counts = summary["status"].value_counts()
     print(f"{len(summary)} trials: " + ", ".join(f"{counts.get(s, 0)} {s}" for s in STATUSES)
           + f" -> {Path(args.out) / SUMMARY_FILE}")
+    degraded = degraded_note(summary)
+    if degraded:
+        print(f"kneecosim batch: warning: {degraded}", file=sys.stderr)
     code, why = batch_verdict(summary)
     if why:
         print(f"kneecosim batch: {'error: ' if code else ''}{why}", file=sys.stderr)

@@ -33,7 +33,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from kneecosim.batch import RETRIED, STATUSES, TrialFileError, read_batch_config, read_summary, read_trial, trial_path
+from kneecosim.batch import (
+    RETRIED,
+    STATUSES,
+    TrialFileError,
+    degraded_note,
+    read_batch_config,
+    read_summary,
+    read_trial,
+    trial_path,
+)
 from kneecosim.files import save_figure, write_text_atomic
 from kneecosim.first_last import WINDOW, anova_p, first_last, rms
 from kneecosim.models.phases import PHASES
@@ -421,6 +430,7 @@ def _write_report(batch: Batch) -> tuple[Path, Headline]:
     text = "\n".join([
         f"# Batch report: {path.name}", "", _config_line(batch), "",
         *((f"**{unfinished_note(batch)}**", "") if unfinished_note(batch) else ()),
+        *((f"**Warning: {degraded_note(batch.summary)}.**", "") if degraded_note(batch.summary) else ()),
         "## Headline numbers (the paper's Section IV-A)", "", format_table(h), "", _definitions(), "",
         "## Trials", "", *_trial_lines(batch.summary), "",
         "## Figures (as the paper's Fig. 3)", "",
@@ -465,4 +475,6 @@ def cli_report(args: argparse.Namespace) -> int:
     print(f"report: {path}")
     if unfinished_note(batch):
         print(f"kneecosim report: warning: {unfinished_note(batch)}", file=sys.stderr)
+    if degraded_note(batch.summary):
+        print(f"kneecosim report: warning: {degraded_note(batch.summary)}", file=sys.stderr)
     return 0

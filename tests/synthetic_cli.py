@@ -7,7 +7,8 @@ a real trial's.
 The trial functions are module-level (worker processes import them by reference from this module, which they
 find on the ``sys.path`` a spawned worker inherits). Their side channels are environment variables:
 ``$KNEECOSIM_SYNTH_CALLS`` (a file: one line per trial started, its number), ``$KNEECOSIM_SYNTH_SLOW`` (seconds a
-trial other than trial 0 sleeps; unset: none), ``$KNEECOSIM_SYNTH_PAUSE`` (seconds every trial sleeps).
+trial other than trial 0 sleeps; unset: none), ``$KNEECOSIM_SYNTH_PAUSE`` (seconds every trial sleeps),
+``$KNEECOSIM_SYNTH_HELD`` (:data:`HELD_ENV`).
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from kneecosim.batch import TrialSpec
 from kneecosim.trial import TrialResult, summarize
 
 CALLS_ENV, SLOW_ENV, PAUSE_ENV = "KNEECOSIM_SYNTH_CALLS", "KNEECOSIM_SYNTH_SLOW", "KNEECOSIM_SYNTH_PAUSE"
+HELD_ENV = "KNEECOSIM_SYNTH_HELD"
+"""Set: the trials ran on a bench (a hardware record) on which this fraction of the steps were held replies."""
 
 
 def _result(spec: TrialSpec) -> TrialResult:
@@ -31,7 +34,17 @@ def _result(spec: TrialSpec) -> TrialResult:
                  dtheta_e=0.0, K=100.0, B=2.0, theta_e=5.0, cost=1.0)
             for k in range(12) for ph in ("STF", "STE", "SWF", "SWE")]
     df = pd.DataFrame(rows)
-    return TrialResult(df, summarize(df, spec.trial, spec.seed, "converged", "synthetic", 12, 14), [])
+    hardware = None
+    if os.environ.get(HELD_ENV):
+        from kneecosim.cosim.hil import link_warnings
+
+        sent = 10_000
+        hardware = {"counters": {"sent": sent, "held_steps": round(float(os.environ[HELD_ENV]) * sent)},
+                    "faulted": False, "fault_reason": None, "fault_time": None,
+                    "pacer": {"steps": sent, "overruns": 0, "overrun_rate": 0.0, "max_lateness_s": 0.0}}
+        hardware["degraded"] = link_warnings(hardware)
+    return TrialResult(df, summarize(df, spec.trial, spec.seed, "converged", "synthetic", 12, 14), [],
+                       hardware=hardware)
 
 
 def synthetic_trial(fmu_dir: Path, spec: TrialSpec) -> TrialResult:

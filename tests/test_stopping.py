@@ -16,7 +16,7 @@ from pathlib import Path
 import pandas as pd
 import psutil
 import pytest
-from synthetic_cli import CALLS_ENV, PAUSE_ENV, SLOW_ENV
+from synthetic_cli import CALLS_ENV, HELD_ENV, PAUSE_ENV, SLOW_ENV
 
 TESTS = Path(__file__).resolve().parent
 STOP_S = 5.0
@@ -363,3 +363,18 @@ def test_walk_checks_its_inputs_before_making_its_folder_and_leaves_no_stale_rec
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 0, stderr
     assert not (tmp_path / "w" / "hardware.json").exists()
+
+
+@pytest.mark.timeout(60)
+def test_4_trials_on_a_degraded_bench_are_told_by_batch_and_in_the_report(fmu_dir, tmp_path):
+    proc = synthetic("batch", "--trials", "2", "--workers", "1", "--policy", "zero", "--quiet", "--fmus",
+                     str(fmu_dir), "--out", "b", cwd=tmp_path, env={HELD_ENV: "0.25"})
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 0, stderr
+    message = ("degraded bench in 2 of 2 trials (trial 0: 25.0% of 10000 actuator steps were held replies (late or "
+               "lost; threshold 2.0%)); their numbers come from a link below its thresholds")
+    assert f"kneecosim batch: warning: {message}" in stderr.splitlines(), stderr
+    report = kneecosim("report", "b", cwd=tmp_path)
+    _, stderr = report.communicate(timeout=60)
+    assert report.returncode == 0 and last_line(stderr) == f"kneecosim report: warning: {message}", stderr
+    assert f"**Warning: {message}.**" in (tmp_path / "b" / "report.md").read_text()
