@@ -30,7 +30,7 @@ import pandas as pd
 from kneecosim.bounds import MAX_TRIALS, check_int, check_seed
 from kneecosim.cosim.executors import FmuBundle, Job, Outcome
 from kneecosim.cosim.resumable import ResultFileError, read_record, record_identity, run_resumable, scan
-from kneecosim.files import EXIT_BUSY, locked_folder, write_atomic, write_parquet_atomic
+from kneecosim.files import EXIT_BUSY, locked_folder, write_atomic, write_json_atomic, write_parquet_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.trial import TrialResult, perturbed_impedance, run_trial, summarize
@@ -400,6 +400,14 @@ def resolve(config: BatchConfig) -> ResolvedBatch:
     return ResolvedBatch(config, gains, FmuBundle.from_paths(paths), actuator, initial)
 
 
+def check_batch_fmus(config: BatchConfig) -> None:
+    """The FMUs ``config``'s trials load, each there and whole (:func:`kneecosim.prosthesis_system.check_fmus`):
+    an error naming the user's file before the first trial (the command line's batch, tune and compare)."""
+    from kneecosim.prosthesis_system import check_fmus, fmu_files
+
+    check_fmus(fmu_files(config.fmu_dir, config.actuator))
+
+
 def check_parameters(key: str, params: tuple[tuple[str, float], ...], fmu: Path) -> None:
     """Each of ``params`` must be a parameter of the FMU ``fmu`` within its declared range: a
     :class:`ValueError` naming the setting ``key`` and the parameter (checked here, before any trial, as
@@ -723,6 +731,8 @@ def _run_locked(out_dir: Path, config: BatchConfig, resolved: ResolvedBatch, tri
         old = read_batch_config(out_dir)
     except ValueError:
         old = None  # run_resumable decides whether the folder can be taken without its record
+    if old is not None and _fmus_replace_no_result(out_dir, old, resolved.record()):
+        write_json_atomic(out_dir / CONFIG_FILE, {**old, "fmu_sha256": resolved.fmus.hashes()})
     held = old.get("trials") if old else None
     if isinstance(held, int) and not isinstance(held, bool) and held > config.trials:
         # A batch folder is extended, never shrunk: the trials beyond the ones asked for stay in it and in
@@ -763,6 +773,24 @@ def _run_locked(out_dir: Path, config: BatchConfig, resolved: ResolvedBatch, tri
         if bar is not None:
             bar.close()
     return _write_summary(out_dir, specs, {**kept, **done})
+
+
+def _fmus_replace_no_result(out_dir: Path, old: Mapping[str, Any], record: Mapping[str, Any]) -> bool:
+    """Whether a folder whose configuration differs from ``record`` only by its FMUs' hashes may be taken with
+    these FMUs: when none of its trials has a result (every trial file errored, as with broken FMUs), nothing
+    would be mixed. Said on the logger when so; the trials are then run again."""
+    keys = (set(old) | set(record)) - set(NOT_IDENTITY)
+    if [k for k in keys if old.get(k) != record.get(k)] != ["fmu_sha256"]:
+        return False
+    files = TrialFiles().files(out_dir)
+    try:
+        if any(read_trial(path).summary["status"] != "errored" for path in files):
+            return False
+    except TrialFileError:
+        return False
+    log.warning("batch folder %s was made with other FMUs, and none of its %d trials has a result (every one "
+                "errored): taking it with these FMUs, its trials are run again", out_dir, len(files))
+    return True
 
 
 def _write_summary(out_dir: Path, specs: list[TrialSpec], done: Mapping[int, TrialResult]) -> pd.DataFrame:
@@ -872,6 +900,8 @@ def cli_batch(args: argparse.Namespace, *, trial_fn: TrialFn | None = None, poli
         config = dataclasses.replace(config, policy=policy)
     elif arg_policy == ZERO_POLICY:
         config = dataclasses.replace(config, policy=None)
+    if trial_fn is None:  # the real trials load the FMUs: a broken one is found now, by its name, not in each trial
+        check_batch_fmus(config)
     summary = run_batch(Path(args.out), config, workers=getattr(args, "workers", None),
                         scheduler=getattr(args, "scheduler", None), trial_fn=trial_fn,
                         progress=not getattr(args, "quiet", False), wait=getattr(args, "wait", False))

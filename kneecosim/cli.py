@@ -138,7 +138,10 @@ def _default_policy(fmu_dir: Path) -> Path:
     """The trained policy at :data:`DEFAULT_POLICY`, made by a training session first if missing."""
     if not DEFAULT_POLICY.is_file():
         from kneecosim.models.subjects import training_subject
+        from kneecosim.prosthesis_system import check_fmus, fmu_files
         from kneecosim.training import train_policy
+
+        check_fmus(fmu_files(fmu_dir))  # a broken FMU named now, not after a failed training session
 
         print(f"no policy at {DEFAULT_POLICY}: running the training session on the training subject first")
         train_policy(fmu_dir, DEFAULT_POLICY, walker_parameters=training_subject())
@@ -165,7 +168,14 @@ def _default_dhdp_networks(fmu_dir: Path, policy: Path | None) -> Path:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from kneecosim.batch import batch_verdict, cause_line, load_batch_config, run_batch, verbose_tuning_trial
+    from kneecosim.batch import (
+        batch_verdict,
+        cause_line,
+        check_batch_fmus,
+        load_batch_config,
+        run_batch,
+        verbose_tuning_trial,
+    )
     from kneecosim.models.subjects import load_subject
     from kneecosim.report import cli_report
 
@@ -180,6 +190,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     config = load_batch_config(None, trials=1, seed=args.seed, policy=policy, fmu_dir=args.fmus,
                                actuator=args.actuator, initial_impedance=args.initial_impedance,
                                subject=args.subject)
+    check_batch_fmus(config)
     summary = run_batch(Path(args.out), config, workers=1, trial_fn=verbose_tuning_trial, progress=False,
                         wait=args.wait)
     row = summary.iloc[0]
@@ -192,10 +203,17 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 
 def _cmd_train_policy(args: argparse.Namespace) -> int:
+    from kneecosim.files import ensure_folder
     from kneecosim.models.phases import PHASES
     from kneecosim.models.subjects import training_subject
+    from kneecosim.prosthesis_system import check_fmus, fmu_files
     from kneecosim.training import train_policy
 
+    check_fmus(fmu_files(Path(args.fmus)))
+    out = Path(args.out)
+    if out.is_dir():
+        raise ValueError(f"policy file {out} is a folder (--out names the policy file to write)")
+    ensure_folder(out.parent, "folder of the policy file")  # a read-only target refused before the training
     policy = train_policy(Path(args.fmus), Path(args.out), walker_parameters=training_subject(), cycles=args.cycles,
                           rounds=args.rounds, trials=args.trials, workers=args.workers)
     for i, ph in enumerate(PHASES):

@@ -23,6 +23,7 @@ from kneecosim.batch import (
     BatchConfig,
     TrialSpec,
     add_wait_argument,
+    check_batch_fmus,
     read_trial,
     run_batch,
     trial_path,
@@ -458,6 +459,7 @@ def cli_compare(args: argparse.Namespace, *, policy: Path | None,
         spread=args.spread if args.spread is not None else base.spread,
         fmu_dir=Path(args.fmus) if args.fmus else base.fmu_dir, dhdp_networks=networks_file, mode=args.mode,
         base=dataclasses.replace(base, subject=None, policy=None), **kwargs)
+    check_batch_fmus(config.batch(config.subjects[0]))  # the FMUs are the same for every tuner and subject
     transferred = Policy.load(Path(policy)) if policy is not None else Policy(np.zeros((4, 3, 2)))
     networks = config.networks()
     for name in config.tuners:

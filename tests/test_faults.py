@@ -300,8 +300,10 @@ def test_5_broken_fmus_at_the_command_line(fmu_dir, tmp_path):
     (broken / "walker.fmu").write_bytes((fmu_dir / "walker.fmu").read_bytes()[:5000])  # truncated
     out = kneecosim("batch", "--policy", "zero", "--fmus", str(broken), "--trials", "2", "--workers", "1",
                     "--quiet", "--out", "b", cwd=tmp_path)
-    assert out.returncode == 1, out.stderr
-    one_line_error(out, "kneecosim batch: error: every trial errored (trial 0:", "walker.fmu")
+    # checked before the first trial (issue 23, case 6), naming the user's file, not a worker's copy
+    assert out.returncode == 2, out.stderr
+    one_line_error(out, f"kneecosim batch: error: FMU {str(broken / 'walker.fmu')!r} is not a zip archive")
+    assert not (tmp_path / "b").exists()
 
 
 # ---------------------------------------------------------------------------------------- case 6: clipped impedance

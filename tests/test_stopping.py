@@ -378,3 +378,46 @@ def test_4_trials_on_a_degraded_bench_are_told_by_batch_and_in_the_report(fmu_di
     _, stderr = report.communicate(timeout=60)
     assert report.returncode == 0 and last_line(stderr) == f"kneecosim report: warning: {message}", stderr
     assert f"**Warning: {message}.**" in (tmp_path / "b" / "report.md").read_text()
+
+
+# ---------------------------------------------------------------------------------------- case 6: broken FMUs
+
+def erroring_trial(fmu_dir: Path, spec) -> None:
+    raise RuntimeError("the walker FMU is broken")
+
+
+@pytest.mark.timeout(120)
+def test_6_broken_fmus_are_named_before_any_work_and_a_folder_they_made_is_resumed(fmu_dir, tmp_path):
+    import shutil
+
+    from kneecosim.batch import BatchConfig, run_batch
+
+    broken = tmp_path / "fmus"
+    broken.mkdir()
+    shutil.copy(fmu_dir / "actuator.fmu", broken)
+    (broken / "walker.fmu").write_bytes((fmu_dir / "walker.fmu").read_bytes()[:5000])  # truncated
+    message = f"FMU {str(broken / 'walker.fmu')!r} is not a zip archive (an FMU is a zip file)"
+    for argv in (["tune", "--policy", "zero", "--out", "o"],
+                 ["compare", "--tuners", "policy-iteration", "--subjects", "AB1", "--policy", "zero", "--out", "o"],
+                 ["train-policy", "--out", "o.json"],
+                 ["batch", "--out", "o"]):  # the default policy: its training session is not started either
+        proc = kneecosim(*argv, "--fmus", str(broken), cwd=tmp_path)
+        _, stderr = proc.communicate(timeout=60)
+        assert proc.returncode == 2 and last_line(stderr) == f"kneecosim {argv[0]}: error: {message}", stderr
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["fmus"], argv
+
+    # a folder made with the broken FMUs before they were checked (every trial errored) is taken with the fixed
+    # ones: none of its trials is a result, so nothing is mixed
+    made = run_batch(tmp_path / "b", BatchConfig(trials=2, fmu_dir=broken), workers=1, trial_fn=erroring_trial,
+                     progress=False)
+    assert made["status"].tolist() == ["errored", "errored"]
+    proc = synthetic("batch", "--trials", "2", "--workers", "1", "--policy", "zero", "--quiet", "--fmus",
+                     str(fmu_dir), "--out", "b", cwd=tmp_path)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 0, stderr
+    assert "was made with other FMUs, and none of its 2 trials has a result" in stderr
+    assert pd.read_parquet(tmp_path / "b" / "summary.parquet")["status"].tolist() == ["converged", "converged"]
+    # once it holds results, other FMUs are another configuration again
+    with pytest.raises(ValueError, match=r"holds a batch with a different configuration \(fmu_sha256"):
+        run_batch(tmp_path / "b", BatchConfig(trials=2, fmu_dir=broken), workers=1, trial_fn=erroring_trial,
+                  progress=False)
