@@ -66,6 +66,11 @@ _EFFORT = tuple(ACTUATOR_OUTPUTS.index(n) for n in ("knee_torque", "motor_curren
                                                      "saturated"))
 
 
+class DeviceUnavailable(ComponentError):
+    """No device answered the session's HELLO: the bench is away (not a wrong setting), as a device lost later
+    is; a run cannot be done now, and may be once it is back."""
+
+
 @dataclass(frozen=True)
 class HILCounters:
     """Packet counts of one trial (since :meth:`HILAdapter.setup`).
@@ -272,7 +277,7 @@ class HILAdapter:
             welcome = self._await_welcome(session, min(deadline, time.perf_counter() + retry))
         if welcome is None:
             self._session = None
-            raise ComponentError(
+            raise DeviceUnavailable(
                 f"HILAdapter {self.name!r}: no WELCOME from {self.address} within {self.handshake_timeout_s} s; "
                 f"is the device (or 'kneecosim hil-emulator --port {self.address.port}') running?"
             )

@@ -120,6 +120,8 @@ def _check_nonneg(what: str, value: float, positive: bool = False) -> float:
 
 
 def _check_host(host: str) -> str:
+    if host == "localhost":  # as the adapter takes it (docs/hil-protocol.md, section 1): loopback, not resolved
+        return "127.0.0.1"
     try:
         ip = ipaddress.ip_address(host)
     except ValueError:
@@ -516,7 +518,8 @@ class HILEmulator:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``kneecosim hil-emulator`` (for the project's CLI to reuse)."""
     parser.add_argument("--fmu", default=str(DEFAULT_FMU), help="the actuator FMU to serve (default: %(default)s)")
-    parser.add_argument("--host", default="127.0.0.1", help="IPv4 address to listen on (default: %(default)s)")
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="IPv4 address (or localhost) to listen on (default: %(default)s)")
     parser.add_argument("--port", type=int, required=True, help="UDP port to listen on (0: any free port)")
     parser.add_argument("--loss", type=float, default=0.0, help="probability of dropping a reply (default: 0)")
     parser.add_argument("--delay-ms", type=float, default=0.0, help="delay of every reply in ms (default: 0)")

@@ -59,8 +59,14 @@ def _cmd_walk(args: argparse.Namespace) -> int:
 
         walker |= treadmill_parameters(args.treadmill_speed, walker_parameter_names(Path(args.fmus) / "walker.fmu"))
     ensure_folder(Path(args.out))  # before the walk, not after it
-    result = walk(Path(args.fmus), args.cycles, impedance, actuator=args.actuator, walker_parameters=walker or None,
-                  grf_threshold=args.grf_threshold, link_thresholds=thresholds)
+    from kneecosim.cosim.hil import DeviceUnavailable
+
+    try:
+        result = walk(Path(args.fmus), args.cycles, impedance, actuator=args.actuator,
+                      walker_parameters=walker or None, grf_threshold=args.grf_threshold, link_thresholds=thresholds)
+    except DeviceUnavailable as exc:  # the bench is away: the walk could not be done (1), as when it is lost (1)
+        print(f"kneecosim walk: error: {_one_line(exc)}", file=sys.stderr)
+        return 1
     paths = write_walk(result, Path(args.out))
     if result.interrupted is not None:  # what was walked is on disk: now stop as interrupted
         for name, path in paths.items():
@@ -365,6 +371,11 @@ def check_options(args: argparse.Namespace) -> None:
     for dest, (low, high) in OPTION_BOUNDS.items():
         if values.get(dest) is not None:
             bounds.check_int(_option(dest), values[dest], low, high)
+    for dest in ("subject", "subjects"):  # a folder is neither a subject's name nor its file
+        for name in str(values.get(dest) or "").split(","):
+            if name and Path(name).expanduser().is_dir():
+                raise ValueError(f"{_option(dest)} {name} is a folder; a subject is a name of models/subjects or a "
+                                 "subject file (.toml)")
     if values.get("seed") is not None:
         count = next(((values[d], d) for d in ("trials", "seeds") if values.get(d) is not None), (1, "trials"))
         if args.command == "hil-emulator":  # the seed of the injected faults, one stream

@@ -72,6 +72,8 @@ def save_figure(fig: Figure, path: Path | str) -> Path:
 def read_json(path: Path | str, what: str) -> Any:
     """The JSON content of ``path``; ``what`` names the file's role in the errors (e.g. "policy file")."""
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{what} {path} is a folder, not a file")
     if not path.is_file():
         raise FileNotFoundError(f"{what} {path} does not exist")
     try:

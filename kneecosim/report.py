@@ -357,8 +357,9 @@ def figure_gains(batch: Batch, reference: np.ndarray | None, path: Path) -> Path
         bottom.set_xlabel("impedance update k")
     axes[0, 0].set_ylabel("‖G − G*‖ / ‖G*‖")
     axes[1, 0].set_ylabel("Δθe per ΔP [deg/deg]")
-    axes[0, 0].legend(fontsize="small")
-    axes[1, 0].legend(fontsize="small")
+    for ax in (axes[0, 0], axes[1, 0]):
+        if ax.get_legend_handles_labels()[0]:  # nothing drawn (no trial has updates): no legend to make
+            ax.legend(fontsize="small")
     return save_figure(fig, path)
 
 

@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 
 from kneecosim.cosim.component import ComponentError
+from kneecosim.cosim.hil import DeviceUnavailable
 from kneecosim.cosim.master import Execution
 from kneecosim.cosim.recorder import Recorder
 from kneecosim.first_last import per_update_means
@@ -332,6 +333,8 @@ def run_trial(
         status, reason = "failed", str(exc)
     except HardwareFault as exc:
         status, reason = "faulted", str(exc)
+    except DeviceUnavailable as exc:  # no device at all: faulted as a device lost later is (a rerun retries it)
+        status, reason = "faulted", f"hardware fault at set-up: {exc}"
     except (ComponentError, RuntimeError, ValueError, FloatingPointError) as exc:
         status, reason = "errored", "".join(traceback.format_exception_only(exc)).strip()
     finally:

@@ -421,3 +421,90 @@ def test_6_broken_fmus_are_named_before_any_work_and_a_folder_they_made_is_resum
     with pytest.raises(ValueError, match=r"holds a batch with a different configuration \(fmu_sha256"):
         run_batch(tmp_path / "b", BatchConfig(trials=2, fmu_dir=broken), workers=1, trial_fn=erroring_trial,
                   progress=False)
+
+
+# ---------------------------------------------------------------------------------------- case 7: smaller
+
+def run(*argv: str, cwd: Path, timeout: float = 60) -> tuple[int, str, str]:
+    proc = kneecosim(*argv, cwd=cwd)
+    stdout, stderr = proc.communicate(timeout=timeout)
+    return proc.returncode, stdout, stderr
+
+
+def test_7_policy_files_are_checked_for_their_version_and_labels(tmp_path):
+    from kneecosim.tuner.tuning import Policy
+
+    gains = {ph: [[0.0, 0.0], [0.0, 0.0], [0.0, 0.0]] for ph in ("STF", "STE", "SWF", "SWE")}
+    for extra, message in (({"version": 0}, r"version 0 is not one this kneecosim reads \(it reads version 1\)"),
+                           ({"version": 2}, "version 2 is not one this kneecosim reads"),
+                           ({}, "version None is not one"),
+                           ({"version": 1, "state": ["dD_pct", "dP_deg"]},
+                            r"state = \['dD_pct', 'dP_deg'\] must be \['dP_deg', 'dD_pct'\] \(the gains' columns\)"),
+                           ({"version": 1, "action": ["dB", "dK", "dtheta_e_deg"]},
+                            r"action = .* \(the gains' rows\)")):
+        path = tmp_path / "p.json"
+        path.write_text(json.dumps({"format": "kneecosim-policy", "gains": gains, **extra}))
+        with pytest.raises(ValueError, match=f"policy file {path}: {message}"):
+            Policy.load(path)
+    Policy.zero().save(path)
+    assert Policy.load(path).gains.shape == (4, 3, 2)  # what save writes, load reads
+
+
+@pytest.mark.timeout(120)
+def test_7_errors_name_the_file_and_the_thing_as_it_is(fmu_dir, tmp_path):
+    for key, value, message in (("trials", 0, "trials = 0 must be an integer in [1, 10000]"),
+                                ("spread", 2, "spread = 2 must be a number in [0, 1)"),
+                                ("compensation", "yes", "compensation = 'yes' must be true or false"),
+                                ("walker_parameters", 5, "walker_parameters = 5 must map names to numbers")):
+        (tmp_path / "c.json").write_text(json.dumps({key: value}))
+        code, _, stderr = run("batch", "--config", "c.json", "--policy", "zero", "--out", "b", cwd=tmp_path)
+        assert code == 2 and last_line(stderr) == f"kneecosim batch: error: batch config file c.json {message}", stderr
+    (tmp_path / "d").mkdir()
+    code, _, stderr = run("batch", "--policy", "d", "--fmus", str(fmu_dir), "--out", "b", cwd=tmp_path)
+    assert code == 2 and last_line(stderr) == "kneecosim batch: error: policy file d is a folder, not a file"
+    code, _, stderr = run("walk", "--subject", "d", "--out", "w", cwd=tmp_path)
+    assert code == 2 and last_line(stderr) == ("kneecosim walk: error: --subject d is a folder; a subject is a name "
+                                               "of models/subjects or a subject file (.toml)")
+    # a read-only target is refused before the training session, not after it
+    code, _, stderr = run("train-policy", "--fmus", str(fmu_dir), "--out", "/proc/p.json", cwd=tmp_path)
+    assert code == 2 and "cannot write into folder of the policy file /proc" in last_line(stderr), stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.json", "d"]
+
+
+@pytest.mark.timeout(60)
+def test_7_the_emulator_takes_localhost_as_the_adapter_does(fmu_dir, tmp_path):
+    proc = kneecosim("hil-emulator", "--host", "localhost", "--port", "0", "--fmu", str(fmu_dir / "actuator.fmu"),
+                     cwd=tmp_path)
+    line = proc.stdout.readline()
+    code, _, stderr = stop_and_check_tree(proc)
+    assert "udp://127.0.0.1:" in line and code == 143, (line, stderr)
+
+
+@pytest.mark.timeout(120)
+def test_7_no_device_at_all_is_exit_1_for_walk_and_tune(fmu_dir, tmp_path):
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:  # a port where nothing answers
+        silent.bind(("127.0.0.1", 0))
+        address = f"udp://127.0.0.1:{silent.getsockname()[1]}"
+        walked = run("walk", "--cycles", "1", "--actuator", address, "--fmus", str(fmu_dir), "--out", "w",
+                     cwd=tmp_path)
+        tuned = run("tune", "--actuator", address, "--policy", "zero", "--fmus", str(fmu_dir), "--out", "t",
+                    cwd=tmp_path)
+    assert walked[0] == 1 and "kneecosim walk: error: HILAdapter 'actuator': no WELCOME from" in last_line(walked[2])
+    assert tuned[0] == 1, tuned[2]
+    assert "kneecosim tune: error: trial faulted: hardware fault at set-up: HILAdapter 'actuator': no WELCOME" in \
+        last_line(tuned[2])
+
+
+@pytest.mark.timeout(60)
+def test_7_a_report_of_an_all_errored_batch_prints_no_library_warnings(fmu_dir, tmp_path):
+    from kneecosim.batch import BatchConfig, run_batch
+
+    run_batch(tmp_path / "b", BatchConfig(trials=2, fmu_dir=fmu_dir), workers=1, trial_fn=erroring_trial,
+              progress=False)
+    code, _, stderr = run("report", "b", cwd=tmp_path)
+    assert code == 0 and stderr.strip().splitlines() == [
+        "kneecosim report: warning: Unfinished batch: 0 of its 2 trials have a result (2 faulted or errored); the "
+        "numbers below cover only the trials in the summary. Run `kneecosim batch` on this folder again to finish "
+        "it."], stderr

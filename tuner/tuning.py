@@ -125,6 +125,11 @@ def _check_number(name: str, v: object, *, positive: bool = False, what: str = "
 
 
 POLICY_FORMAT = "kneecosim-policy"
+POLICY_VERSION = 1
+POLICY_STATE = ("dP_deg", "dD_pct")
+"""The labels of a policy file's gain columns (its ``state``)."""
+POLICY_ACTION = ("dK", "dB", "dtheta_e_deg")
+"""The labels of a policy file's gain rows (its ``action``)."""
 
 
 @dataclass(frozen=True)
@@ -152,8 +157,8 @@ class Policy:
     def save(self, path: Path, **extra: object) -> None:
         """Write the policy file (JSON, atomically); ``extra`` keys (e.g. the training session's learning
         curve and its reference gains) are stored beside the gains and ignored by :meth:`load`."""
-        data = {"format": POLICY_FORMAT, "version": 1, "state": ["dP_deg", "dD_pct"],
-                "action": ["dK", "dB", "dtheta_e_deg"],
+        data = {"format": POLICY_FORMAT, "version": POLICY_VERSION, "state": list(POLICY_STATE),
+                "action": list(POLICY_ACTION),
                 "gains": {ph: self.gains[i].tolist() for i, ph in enumerate(PHASES)}, **extra}
         write_json_atomic(path, data)
 
@@ -163,6 +168,15 @@ class Policy:
         data = read_json(path, "policy file")
         if not isinstance(data, dict) or data.get("format") != POLICY_FORMAT:
             raise ValueError(f"policy file {path} is not a kneecosim policy (format must be {POLICY_FORMAT!r})")
+        version = data.get("version")
+        if isinstance(version, bool) or version != POLICY_VERSION:
+            raise ValueError(f"policy file {path}: version {version!r} is not one this kneecosim reads (it reads "
+                             f"version {POLICY_VERSION})")
+        for key, labels in (("state", POLICY_STATE), ("action", POLICY_ACTION)):
+            # the order of the gains' rows and columns: a file labelled otherwise would be read transposed
+            if key in data and data[key] != list(labels):
+                raise ValueError(f"policy file {path}: {key} = {data[key]!r} must be {list(labels)} (the gains' "
+                                 f"{'columns' if key == 'state' else 'rows'})")
         gains = data.get("gains")
         if not isinstance(gains, dict) or set(gains) != set(PHASES):
             found = sorted(gains) if isinstance(gains, dict) else type(gains).__name__
