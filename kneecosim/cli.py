@@ -141,7 +141,13 @@ def _policy_choice(arg: str | None, fmu_dir: Path, config_file: str | None = Non
 
 
 def _default_policy(fmu_dir: Path) -> Path:
-    """The trained policy at :data:`DEFAULT_POLICY`, made by a training session first if missing."""
+    """The trained policy at :data:`DEFAULT_POLICY`, made by a training session first if missing: only from the
+    default FMU folder, i.e. in the project's folder; elsewhere (``--fmus`` from another folder) a policy trained
+    into this folder's ``build/`` would be a stray file, so the user is asked to choose instead."""
+    if not DEFAULT_POLICY.is_file() and Path(fmu_dir).resolve() != DEFAULT_FMU_DIR.resolve():
+        raise ValueError(f"no policy at {DEFAULT_POLICY} (relative to this folder) for the FMUs in {fmu_dir}: pass "
+                         f"--policy FILE or --policy zero, or train one with `kneecosim train-policy --fmus {fmu_dir} "
+                         "--out FILE`")
     if not DEFAULT_POLICY.is_file():
         from kneecosim.models.subjects import training_subject
         from kneecosim.prosthesis_system import check_fmus, fmu_files

@@ -392,19 +392,20 @@ def test_6_broken_fmus_are_named_before_any_work_and_a_folder_they_made_is_resum
 
     from kneecosim.batch import BatchConfig, run_batch
 
-    broken = tmp_path / "fmus"
-    broken.mkdir()
+    broken = tmp_path / "build" / "fmus"  # the default --fmus of a command run in tmp_path
+    broken.mkdir(parents=True)
     shutil.copy(fmu_dir / "actuator.fmu", broken)
     (broken / "walker.fmu").write_bytes((fmu_dir / "walker.fmu").read_bytes()[:5000])  # truncated
-    message = f"FMU {str(broken / 'walker.fmu')!r} is not a zip archive (an FMU is a zip file)"
+    message = f"FMU {str(broken / 'walker.fmu')!r} is not a zip archive (an FMU is a zip file)"  # the user's file
     for argv in (["tune", "--policy", "zero", "--out", "o"],
                  ["compare", "--tuners", "policy-iteration", "--subjects", "AB1", "--policy", "zero", "--out", "o"],
                  ["train-policy", "--out", "o.json"],
                  ["batch", "--out", "o"]):  # the default policy: its training session is not started either
-        proc = kneecosim(*argv, "--fmus", str(broken), cwd=tmp_path)
+        proc = kneecosim(*argv, cwd=tmp_path)
         _, stderr = proc.communicate(timeout=60)
         assert proc.returncode == 2 and last_line(stderr) == f"kneecosim {argv[0]}: error: {message}", stderr
-        assert sorted(p.name for p in tmp_path.iterdir()) == ["fmus"], argv
+        assert sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*")) == [
+            "build", "build/fmus", "build/fmus/actuator.fmu", "build/fmus/walker.fmu"], argv
 
     # a folder made with the broken FMUs before they were checked (every trial errored) is taken with the fixed
     # ones: none of its trials is a result, so nothing is mixed
@@ -508,3 +509,13 @@ def test_7_a_report_of_an_all_errored_batch_prints_no_library_warnings(fmu_dir, 
         "kneecosim report: warning: Unfinished batch: 0 of its 2 trials have a result (2 faulted or errored); the "
         "numbers below cover only the trials in the summary. Run `kneecosim batch` on this folder again to finish "
         "it."], stderr
+
+
+@pytest.mark.timeout(60)
+def test_7_no_policy_is_trained_into_another_folder(fmu_dir, tmp_path):
+    code, _, stderr = run("batch", "--trials", "1", "--fmus", str(fmu_dir), "--out", "b", cwd=tmp_path)
+    assert code == 2 and last_line(stderr) == (
+        f"kneecosim batch: error: no policy at build/policy.json (relative to this folder) for the FMUs in {fmu_dir}: "
+        f"pass --policy FILE or --policy zero, or train one with `kneecosim train-policy --fmus {fmu_dir} --out "
+        "FILE`"), stderr
+    assert not [p.name for p in tmp_path.iterdir()]  # no build/, no batch folder
