@@ -731,6 +731,8 @@ def _run_locked(out_dir: Path, config: BatchConfig, resolved: ResolvedBatch, tri
         old = read_batch_config(out_dir)
     except ValueError:
         old = None  # run_resumable decides whether the folder can be taken without its record
+    if old is not None and old.get("subject") != config.subject:
+        config, resolved = _same_walker_as_folder(old, config, resolved)
     if old is not None and _fmus_replace_no_result(out_dir, old, resolved.record()):
         write_json_atomic(out_dir / CONFIG_FILE, {**old, "fmu_sha256": resolved.fmus.hashes()})
     held = old.get("trials") if old else None
@@ -773,6 +775,20 @@ def _run_locked(out_dir: Path, config: BatchConfig, resolved: ResolvedBatch, tri
         if bar is not None:
             bar.close()
     return _write_summary(out_dir, specs, {**kept, **done})
+
+
+def _same_walker_as_folder(old: Mapping[str, Any], config: BatchConfig, resolved: ResolvedBatch,
+                           ) -> tuple[BatchConfig, ResolvedBatch]:
+    """``config`` and ``resolved`` with the folder's subject name when both name the same walker parameters
+    (``tune``'s default subject ``nominal`` is ``batch``'s default, no subject: one configuration, whose folder
+    keeps its own name for it); unchanged otherwise."""
+    if old.get("walker_parameters") != resolved.record()["walker_parameters"]:
+        return config, resolved
+    try:
+        named = dataclasses.replace(config, subject=old.get("subject"))
+    except ValueError:  # the folder's subject file is gone: not provably the same walker
+        return config, resolved
+    return named, dataclasses.replace(resolved, config=named)
 
 
 def _fmus_replace_no_result(out_dir: Path, old: Mapping[str, Any], record: Mapping[str, Any]) -> bool:

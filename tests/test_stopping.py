@@ -519,3 +519,17 @@ def test_7_no_policy_is_trained_into_another_folder(fmu_dir, tmp_path):
         f"pass --policy FILE or --policy zero, or train one with `kneecosim train-policy --fmus {fmu_dir} --out "
         "FILE`"), stderr
     assert not [p.name for p in tmp_path.iterdir()]  # no build/, no batch folder
+
+
+@pytest.mark.timeout(90)
+def test_7_tune_and_batch_defaults_are_one_configuration(fmu_dir, tmp_path):
+    """``tune``'s default subject ``nominal`` and ``batch``'s default (no subject) are the same walker: either
+    command resumes the other's folder, and nothing finished is recomputed."""
+    calls = tmp_path / "calls"
+    common = ["--policy", "zero", "--fmus", str(fmu_dir), "--out", "d"]
+    for argv in (["batch", "--trials", "1", "--workers", "1", "--quiet", *common], ["tune", *common],
+                 ["batch", "--trials", "2", "--workers", "1", "--quiet", *common]):
+        proc = synthetic(*argv, cwd=tmp_path, env={CALLS_ENV: str(calls)})
+        _, stderr = proc.communicate(timeout=60)
+        assert proc.returncode == 0, (argv, stderr)
+    assert calls.read_text().split() == ["0", "1"]  # trial 0 once, then only trial 1
