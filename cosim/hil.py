@@ -20,6 +20,7 @@ from the device's address, of this session, answering the command being waited f
 
 from __future__ import annotations
 
+import argparse
 import ipaddress
 import math
 import secrets
@@ -573,6 +574,25 @@ class LinkThresholds:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name} = {value!r} must be a fraction in [0, 1]")
+
+
+def add_link_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--max-held-fraction`` and ``--max-overrun-fraction``: the :class:`LinkThresholds` of a command that may
+    run on hardware (its defaults); :func:`link_thresholds` reads them back."""
+    parser.add_argument("--max-held-fraction", type=float, default=LinkThresholds.max_held_fraction,
+                        help="with udp://: warn when more than this fraction of actuator steps were held replies "
+                             "(late or lost) (default: %(default)s)")
+    parser.add_argument("--max-overrun-fraction", type=float, default=LinkThresholds.max_overrun_fraction,
+                        help="with udp://: warn when the real-time pacer overran on more than this fraction of steps "
+                             "(default: %(default)s)")
+
+
+def link_thresholds(args: argparse.Namespace) -> LinkThresholds:
+    """The thresholds of :func:`add_link_arguments`' options, checked: an error names the option."""
+    try:
+        return LinkThresholds(max_held_fraction=args.max_held_fraction, max_overrun_fraction=args.max_overrun_fraction)
+    except ValueError as exc:  # "max_held_fraction = 2 must be ...": named as the option
+        raise ValueError(f"--{str(exc).replace('_', '-', 2).replace(' = ', ' ', 1)}") from exc
 
 
 def link_warnings(record: Mapping[str, Any], thresholds: LinkThresholds = LinkThresholds()) -> list[str]:

@@ -29,6 +29,7 @@ import pandas as pd
 
 from kneecosim.bounds import MAX_TRIALS, check_int, check_seed
 from kneecosim.cosim.executors import FmuBundle, Job, Outcome
+from kneecosim.cosim.hil import LinkThresholds, add_link_arguments, link_thresholds
 from kneecosim.cosim.resumable import ResultFileError, read_record, record_identity, run_resumable, scan
 from kneecosim.files import EXIT_BUSY, locked_folder, write_atomic, write_json_atomic, write_parquet_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
@@ -843,6 +844,7 @@ def add_batch_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
                                           "(.toml) (default: the config file's, else the nominal walker)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_wait_argument(parser)
+    add_link_arguments(parser)
     return parser
 
 
@@ -881,15 +883,21 @@ def batch_verdict(summary: pd.DataFrame) -> tuple[int, str | None]:
     return 0, None
 
 
-def degraded_note(summary: pd.DataFrame) -> str | None:
-    """One sentence naming the trials that ran on a degraded bench (their hardware record's ``degraded``:
-    :func:`kneecosim.cosim.hil.link_warnings`), with the first one's reasons; None when none did."""
+def degraded_note(summary: pd.DataFrame, thresholds: LinkThresholds | None = None) -> str | None:
+    """One sentence naming the trials that ran on a degraded bench, with the first one's reasons; None when
+    none did. Degraded: by ``thresholds`` (:func:`kneecosim.cosim.hil.link_warnings` of the trial's counters),
+    or, None, as the trial's hardware record says (``degraded``, by the default thresholds)."""
+    from kneecosim.cosim.hil import link_warnings
+
     found = []
     for _, row in summary.iterrows():
         text = row.get(HARDWARE_COLUMN)
         record = json.loads(text) if isinstance(text, str) else None
-        if isinstance(record, dict) and record.get("degraded"):
-            found.append((int(row["trial"]), record["degraded"]))
+        if not isinstance(record, dict):
+            continue
+        why = link_warnings(record, thresholds) if thresholds is not None else record.get("degraded")
+        if why:
+            found.append((int(row["trial"]), why))
     if not found:
         return None
     trial, why = found[0]
@@ -924,7 +932,7 @@ def cli_batch(args: argparse.Namespace, *, trial_fn: TrialFn | None = None, poli
     counts = summary["status"].value_counts()
     print(f"{len(summary)} trials: " + ", ".join(f"{counts.get(s, 0)} {s}" for s in STATUSES)
           + f" -> {Path(args.out) / SUMMARY_FILE}")
-    degraded = degraded_note(summary)
+    degraded = degraded_note(summary, link_thresholds(args) if hasattr(args, "max_held_fraction") else None)
     if degraded:
         print(f"kneecosim batch: warning: {degraded}", file=sys.stderr)
     code, why = batch_verdict(summary)

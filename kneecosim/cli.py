@@ -8,16 +8,12 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from kneecosim import bounds
 from kneecosim.files import EXIT_BUSY, FolderBusy
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.stopping import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, sigterm_raises
 from kneecosim.tuner.gait_events import DEFAULT_THRESHOLD_N
-
-if TYPE_CHECKING:
-    from kneecosim.cosim.hil import LinkThresholds
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
@@ -45,11 +41,12 @@ def _cmd_walk(args: argparse.Namespace) -> int:
 
     if not (math.isfinite(args.grf_threshold) and args.grf_threshold >= 0):
         raise ValueError(f"--grf-threshold {args.grf_threshold} must be a finite force >= 0 N")
+    from kneecosim.cosim.hil import link_thresholds
     from kneecosim.files import ensure_folder
     from kneecosim.models.subjects import load_subject
     from kneecosim.prosthesis_system import check_fmus, fmu_files
 
-    thresholds = _link_thresholds(args)
+    thresholds = link_thresholds(args)
     # every input read and checked before the output folder is made
     impedance = ImpedanceTable.load(Path(args.impedance)) if args.impedance else None
     walker = load_subject(args.subject)
@@ -95,29 +92,6 @@ def _cmd_walk(args: argparse.Namespace) -> int:
         print(f"the walker fell at t = {result.fallen_at:.3f} s after {len(gait)} complete cycles", file=sys.stderr)
         return 1
     return 0
-
-
-def _link_thresholds(args: argparse.Namespace) -> LinkThresholds:
-    """The degraded-bench thresholds of ``--max-held-fraction`` and ``--max-overrun-fraction`` (checked)."""
-    from kneecosim.cosim.hil import LinkThresholds
-
-    try:
-        return LinkThresholds(max_held_fraction=args.max_held_fraction, max_overrun_fraction=args.max_overrun_fraction)
-    except ValueError as exc:  # "max_held_fraction = 2 must be ...": named as the option
-        raise ValueError(f"--{str(exc).replace('_', '-', 2).replace(' = ', ' ', 1)}") from exc
-
-
-def _add_link_arguments(p: argparse.ArgumentParser) -> None:
-    """The degraded-bench thresholds (:class:`kneecosim.cosim.hil.LinkThresholds`, its defaults) of the commands
-    that may run on hardware."""
-    from kneecosim.cosim.hil import LinkThresholds
-
-    p.add_argument("--max-held-fraction", type=float, default=LinkThresholds.max_held_fraction,
-                   help="with udp://: warn when more than this fraction of actuator steps were held replies (late "
-                        "or lost) (default: %(default)s)")
-    p.add_argument("--max-overrun-fraction", type=float, default=LinkThresholds.max_overrun_fraction,
-                   help="with udp://: warn when the real-time pacer overran on more than this fraction of steps "
-                        "(default: %(default)s)")
 
 
 DEFAULT_POLICY = Path("build/policy.json")
@@ -207,7 +181,9 @@ def _cmd_tune(args: argparse.Namespace) -> int:
                         wait=args.wait)
     row = summary.iloc[0]
     print(f"trial {int(row['trial'])} (seed {int(row['seed'])}): {row['status']} - {row['reason']}")
-    cli_report(argparse.Namespace(dir=args.out))
+    from kneecosim.cosim.hil import link_thresholds
+
+    cli_report(argparse.Namespace(dir=args.out, link_thresholds=link_thresholds(args)))
     code, why = batch_verdict(summary)
     if code:
         print(f"kneecosim tune: error: trial {row['status']}: {cause_line(row['reason'])}", file=sys.stderr)
@@ -276,6 +252,8 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
 
     The options of ``batch``, ``report`` and ``compare`` are added only when ``argv`` names that command, so that
     the other commands (and ``--help``) start without importing the whole simulation stack."""
+    from kneecosim.cosim.hil import add_link_arguments
+
     parser = argparse.ArgumentParser(
         prog="kneecosim",
         description="Co-simulation and RL tuning of a powered knee prosthesis that mirrors the intact knee.",
@@ -309,7 +287,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
                    help="vertical foot force [N] above which a foot is on the ground, for the gait events of the "
                         "symmetry columns (default: %(default)s)")
     _add_actuator_arguments(p)
-    _add_link_arguments(p)
+    add_link_arguments(p)
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=_cmd_walk)
 
@@ -329,6 +307,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder (a one-trial batch folder)")
     p.add_argument("--wait", action="store_true", help="if another process is writing the folder, wait for it to "
                                                         f"end (default: refuse, exit {EXIT_BUSY})")
+    add_link_arguments(p)
     p.set_defaults(func=_cmd_tune)
 
     p = sub.add_parser("train-policy", help="the training session on the training subject: the initial policy")
@@ -377,6 +356,10 @@ def check_options(args: argparse.Namespace) -> None:
     for dest, (low, high) in OPTION_BOUNDS.items():
         if values.get(dest) is not None:
             bounds.check_int(_option(dest), values[dest], low, high)
+    if "max_held_fraction" in values:  # the degraded-bench thresholds of the commands that take them
+        from kneecosim.cosim.hil import link_thresholds
+
+        link_thresholds(args)
     for dest in ("subject", "subjects"):  # a folder is neither a subject's name nor its file
         for name in str(values.get(dest) or "").split(","):
             if name and Path(name).expanduser().is_dir():

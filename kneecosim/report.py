@@ -43,6 +43,7 @@ from kneecosim.batch import (
     read_trial,
     trial_path,
 )
+from kneecosim.cosim.hil import LinkThresholds
 from kneecosim.files import save_figure, write_text_atomic
 from kneecosim.first_last import WINDOW, anova_p, first_last, rms
 from kneecosim.models.phases import PHASES
@@ -415,8 +416,10 @@ def write_report(batch_dir: Path | str) -> Path:
     return _write_report(load_batch(batch_dir))[0]
 
 
-def _write_report(batch: Batch) -> tuple[Path, Headline]:
+def _write_report(batch: Batch, link_thresholds: LinkThresholds | None = None) -> tuple[Path, Headline]:
+    """The report of ``batch``; a degraded bench judged by ``link_thresholds`` (None: as each trial recorded)."""
     path = batch.path
+    degraded = degraded_note(batch.summary, link_thresholds)
     h = compute_headline(batch.summary, batch.trials)
     ex = example_trial(batch)
     example = batch.trials.get(ex) if ex is not None else None
@@ -431,7 +434,7 @@ def _write_report(batch: Batch) -> tuple[Path, Headline]:
     text = "\n".join([
         f"# Batch report: {path.name}", "", _config_line(batch), "",
         *((f"**{unfinished_note(batch)}**", "") if unfinished_note(batch) else ()),
-        *((f"**Warning: {degraded_note(batch.summary)}.**", "") if degraded_note(batch.summary) else ()),
+        *((f"**Warning: {degraded}.**", "") if degraded else ()),
         "## Headline numbers (the paper's Section IV-A)", "", format_table(h), "", _definitions(), "",
         "## Trials", "", *_trial_lines(batch.summary), "",
         "## Figures (as the paper's Fig. 3)", "",
@@ -471,11 +474,12 @@ def add_report_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
 def cli_report(args: argparse.Namespace) -> int:
     """``kneecosim report DIR``: write the report, print the headline table and the report's path."""
     batch = load_batch(Path(args.dir))
-    path, headline = _write_report(batch)
+    path, headline = _write_report(batch, getattr(args, "link_thresholds", None))
     print(format_table(headline))
     print(f"report: {path}")
     if unfinished_note(batch):
         print(f"kneecosim report: warning: {unfinished_note(batch)}", file=sys.stderr)
-    if degraded_note(batch.summary):
-        print(f"kneecosim report: warning: {degraded_note(batch.summary)}", file=sys.stderr)
+    degraded = degraded_note(batch.summary, getattr(args, "link_thresholds", None))
+    if degraded:
+        print(f"kneecosim report: warning: {degraded}", file=sys.stderr)
     return 0

@@ -533,3 +533,22 @@ def test_7_tune_and_batch_defaults_are_one_configuration(fmu_dir, tmp_path):
         _, stderr = proc.communicate(timeout=60)
         assert proc.returncode == 0, (argv, stderr)
     assert calls.read_text().split() == ["0", "1"]  # trial 0 once, then only trial 1
+
+
+@pytest.mark.timeout(60)
+def test_4_the_thresholds_are_settings_of_batch_and_tune_too(fmu_dir, tmp_path):
+    argv = ["--workers", "1", "--policy", "zero", "--quiet", "--fmus", str(fmu_dir), "--out", "b"]
+    proc = synthetic("batch", "--trials", "1", *argv, "--max-held-fraction", "0.5", cwd=tmp_path,
+                     env={HELD_ENV: "0.25"})
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 0 and "degraded" not in stderr, stderr  # 25 % held is within 50 %
+    proc = synthetic("tune", "--policy", "zero", "--fmus", str(fmu_dir), "--out", "t", "--max-held-fraction", "0.1",
+                     cwd=tmp_path, env={HELD_ENV: "0.25"})
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 0, stderr
+    assert "kneecosim report: warning: degraded bench in 1 of 1 trials (trial 0: 25.0% of 10000 actuator steps " \
+           "were held replies (late or lost; threshold 10.0%))" in stderr, stderr
+    assert "threshold 10.0%" in (tmp_path / "t" / "report.md").read_text()
+    code, _, stderr = run("batch", "--max-overrun-fraction", "-1", "--out", "b", cwd=tmp_path)
+    assert code == 2 and last_line(stderr) == ("kneecosim batch: error: --max-overrun-fraction -1.0 must be a fraction "
+                                               "in [0, 1]"), stderr
