@@ -29,7 +29,7 @@ import pandas as pd
 
 from kneecosim.bounds import MAX_TRIALS, check_int, check_seed
 from kneecosim.cosim.executors import FmuBundle, Job, Outcome
-from kneecosim.cosim.hil import LinkThresholds, add_link_arguments, link_thresholds
+from kneecosim.cosim.hil import LinkThresholds, add_link_arguments, link_thresholds, link_warnings
 from kneecosim.cosim.resumable import ResultFileError, read_record, record_identity, run_resumable, scan
 from kneecosim.files import EXIT_BUSY, locked_folder, write_atomic, write_json_atomic, write_parquet_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
@@ -768,7 +768,7 @@ def _run_locked(out_dir: Path, config: BatchConfig, resolved: ResolvedBatch, tri
                              workers=workers, scheduler=scheduler, on_start=on_start, on_result=on_result)
     except BaseException:
         # Stopped (Ctrl-C, SIGTERM, a lost scheduler) maybe between a trial file's write and the summary's: the
-        # summary is written again from what is on disk, so that it never misses a finished trial.
+        # summary is written again from every trial whose file was written, so that it never misses one.
         if running is not None:
             _write_summary(out_dir, specs, {**kept, **running})
         raise
@@ -887,8 +887,6 @@ def degraded_note(summary: pd.DataFrame, thresholds: LinkThresholds | None = Non
     """One sentence naming the trials that ran on a degraded bench, with the first one's reasons; None when
     none did. Degraded: by ``thresholds`` (:func:`kneecosim.cosim.hil.link_warnings` of the trial's counters),
     or, None, as the trial's hardware record says (``degraded``, by the default thresholds)."""
-    from kneecosim.cosim.hil import link_warnings
-
     found = []
     for _, row in summary.iterrows():
         text = row.get(HARDWARE_COLUMN)

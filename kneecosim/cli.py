@@ -41,7 +41,7 @@ def _cmd_walk(args: argparse.Namespace) -> int:
 
     if not (math.isfinite(args.grf_threshold) and args.grf_threshold >= 0):
         raise ValueError(f"--grf-threshold {args.grf_threshold} must be a finite force >= 0 N")
-    from kneecosim.cosim.hil import link_thresholds
+    from kneecosim.cosim.hil import DeviceUnavailable, link_thresholds
     from kneecosim.files import ensure_folder
     from kneecosim.models.subjects import load_subject
     from kneecosim.prosthesis_system import check_fmus, fmu_files
@@ -56,12 +56,10 @@ def _cmd_walk(args: argparse.Namespace) -> int:
 
         walker |= treadmill_parameters(args.treadmill_speed, walker_parameter_names(Path(args.fmus) / "walker.fmu"))
     ensure_folder(Path(args.out))  # before the walk, not after it
-    from kneecosim.cosim.hil import DeviceUnavailable
-
     try:
         result = walk(Path(args.fmus), args.cycles, impedance, actuator=args.actuator,
                       walker_parameters=walker or None, grf_threshold=args.grf_threshold, link_thresholds=thresholds)
-    except DeviceUnavailable as exc:  # the bench is away: the walk could not be done (1), as when it is lost (1)
+    except DeviceUnavailable as exc:  # no bench: the walk could not be done, exit 1 as when the bench is lost
         print(f"kneecosim walk: error: {_one_line(exc)}", file=sys.stderr)
         return 1
     paths = write_walk(result, Path(args.out))
@@ -118,11 +116,11 @@ def _default_policy(fmu_dir: Path) -> Path:
     """The trained policy at :data:`DEFAULT_POLICY`, made by a training session first if missing: only from the
     default FMU folder, i.e. in the project's folder; elsewhere (``--fmus`` from another folder) a policy trained
     into this folder's ``build/`` would be a stray file, so the user is asked to choose instead."""
-    if not DEFAULT_POLICY.is_file() and Path(fmu_dir).resolve() != DEFAULT_FMU_DIR.resolve():
-        raise ValueError(f"no policy at {DEFAULT_POLICY} (relative to this folder) for the FMUs in {fmu_dir}: pass "
-                         f"--policy FILE or --policy zero, or train one with `kneecosim train-policy --fmus {fmu_dir} "
-                         "--out FILE`")
     if not DEFAULT_POLICY.is_file():
+        if Path(fmu_dir).resolve() != DEFAULT_FMU_DIR.resolve():
+            raise ValueError(f"no policy at {DEFAULT_POLICY} (relative to this folder) for the FMUs in {fmu_dir}: "
+                             f"pass --policy FILE or --policy zero, or train one with `kneecosim train-policy --fmus "
+                             f"{fmu_dir} --out FILE`")
         from kneecosim.models.subjects import training_subject
         from kneecosim.prosthesis_system import check_fmus, fmu_files
         from kneecosim.training import train_policy
@@ -202,7 +200,7 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
     if out.is_dir():
         raise ValueError(f"policy file {out} is a folder (--out names the policy file to write)")
     ensure_folder(out.parent, "folder of the policy file")  # a read-only target refused before the training
-    policy = train_policy(Path(args.fmus), Path(args.out), walker_parameters=training_subject(), cycles=args.cycles,
+    policy = train_policy(Path(args.fmus), out, walker_parameters=training_subject(), cycles=args.cycles,
                           rounds=args.rounds, trials=args.trials, workers=args.workers)
     for i, ph in enumerate(PHASES):
         print(f"{ph}: gain {policy.gains[i].round(4).tolist()}")
