@@ -1,0 +1,84 @@
+"""The command line in subprocesses, for the tests of issue 23 (stopped, shared and degraded safely): start a
+command (with synthetic trials, ``tests/synthetic_cli.py``, or the real ones), await a state of it, signal it and
+check that its whole process tree ends."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import psutil
+
+TESTS = Path(__file__).resolve().parent
+STOP_S = 5.0
+"""Every command ends within this long of SIGTERM or SIGINT, its whole process tree with it (issue 23)."""
+SYNTHETIC = f"import sys; sys.path.insert(0, {str(TESTS)!r}); import synthetic_cli; sys.exit(synthetic_cli.main())"
+
+
+def synthetic(*args: str, cwd: Path, env: dict[str, str] | None = None, **popen: object) -> subprocess.Popen:
+    """``kneecosim ARGS`` with synthetic trials, started (not waited for)."""
+    return subprocess.Popen([sys.executable, "-c", SYNTHETIC, *args], cwd=cwd, env={**os.environ, **(env or {})},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
+
+
+def kneecosim(*args: str, cwd: Path, **popen: object) -> subprocess.Popen:
+    """``kneecosim ARGS`` (the real command line), started (not waited for)."""
+    return subprocess.Popen([sys.executable, "-m", "kneecosim.cli", *args], cwd=cwd, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **popen)
+
+
+def await_condition(what: str, condition: Callable[[], bool], proc: subprocess.Popen, timeout: float = 60) -> None:
+    """Poll ``condition`` until true (bounded); the command must still be running meanwhile."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if proc.poll() is not None:
+            out, err = proc.communicate()
+            raise AssertionError(f"the command ended (exit {proc.returncode}) before {what}: {err[-2000:]}")
+        assert time.monotonic() < deadline, f"no {what} within {timeout:g} s"
+        time.sleep(0.01)
+
+
+def stop_and_check_tree(proc: subprocess.Popen, signum: int = signal.SIGTERM) -> tuple[int, str, str]:
+    """Send ``signum`` to the command alone (as ``timeout`` or a scheduler does) and collect its exit: within
+    :data:`STOP_S`, and no process of its tree left (children seen just before the signal, re-parented or not)."""
+    tree = psutil.Process(proc.pid).children(recursive=True)
+    t0 = time.monotonic()
+    proc.send_signal(signum)
+    try:
+        stdout, stderr = proc.communicate(timeout=STOP_S)
+        took = time.monotonic() - t0
+        _, alive = psutil.wait_procs(tree, timeout=max(0.1, STOP_S - took))
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+        for child in tree:
+            if child.is_running():
+                child.kill()
+    assert not alive, f"processes of the command's tree outlived it: {[(p.pid, p.cmdline()) for p in alive]}"
+    return proc.returncode, stdout, stderr
+
+
+def last_line(stderr: str) -> str:
+    """The last line of a command's stderr, checked: there is one, and no traceback."""
+    assert "Traceback" not in stderr, stderr
+    lines = stderr.strip().splitlines()
+    assert lines, "nothing on stderr"
+    return lines[-1]
+
+
+def trial_files(folder: Path) -> list[Path]:
+    """Every trial file under ``folder`` (a batch folder, or a comparison's nested ones)."""
+    return sorted(folder.rglob("trial_*.parquet"))
+
+
+def run(*argv: str, cwd: Path, timeout: float = 60) -> tuple[int, str, str]:
+    """``kneecosim ARGV`` run to its end (bounded): exit code, stdout, stderr."""
+    proc = kneecosim(*argv, cwd=cwd)
+    stdout, stderr = proc.communicate(timeout=timeout)
+    return proc.returncode, stdout, stderr
