@@ -240,13 +240,17 @@ def plot_knee_profiles(ts: pd.DataFrame, gait: pd.DataFrame, path: Path) -> Path
 
 
 def write_walk(result: WalkResult, out_dir: Path) -> dict[str, Path]:
-    """Write the three files of a walk into ``out_dir``; returns their paths."""
+    """Write the three files of a walk into ``out_dir``; returns their paths. An interrupted walk gets its data
+    but not the figure: it is stopping, and drawing (matplotlib's import first) could take seconds."""
     out_dir = Path(out_dir)
     paths = {
         "timeseries": write_parquet_atomic(out_dir / "timeseries.parquet", result.timeseries),
         "gait": write_parquet_atomic(out_dir / "gait.parquet", result.gait),
-        "knee_profiles": plot_knee_profiles(result.timeseries, result.gait, out_dir / "knee_profiles.png"),
     }
+    if result.interrupted is None:
+        paths["knee_profiles"] = plot_knee_profiles(result.timeseries, result.gait, out_dir / "knee_profiles.png")
+    else:  # an earlier walk's figure in this folder is not this walk's
+        (out_dir / "knee_profiles.png").unlink(missing_ok=True)
     if result.hardware is not None:
         paths["hardware"] = write_json_atomic(out_dir / "hardware.json", result.hardware)
     else:  # an earlier hardware walk's record in this folder is not this walk's
