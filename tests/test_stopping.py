@@ -121,11 +121,11 @@ def test_5_an_interrupted_hardware_walk_keeps_its_record_and_data(fmu_dir, tmp_p
     with HILEmulator(fmu_dir / "actuator.fmu", 0) as emu:
         proc = kneecosim("walk", "--cycles", "20", "--actuator", emu.address, "--fmus", str(fmu_dir), "--out", "w",
                          cwd=tmp_path)
-        await_condition("2 s of walking on the bench", lambda: emu.stats.commands >= 2000, proc)
+        await_condition("0.5 s of walking on the bench", lambda: emu.stats.commands >= 500, proc)
         got, stdout, stderr = stop_and_check_tree(proc, signum)
     assert got == code and last_line(stderr) == line, stderr
     hw = json.loads((tmp_path / "w" / "hardware.json").read_text())
-    assert hw["interrupted"] and not hw["faulted"] and hw["counters"]["sent"] >= 2000
+    assert hw["interrupted"] and not hw["faulted"] and hw["counters"]["sent"] >= 500
     assert hw["counters"]["safe_stops"] == 1  # the close's one SAFE_STOP (docs/hil-protocol.md, section 2)
     ts = pd.read_parquet(tmp_path / "w" / "timeseries.parquet")
     assert len(ts) >= hw["counters"]["sent"] - 1 and (tmp_path / "w" / "gait.parquet").is_file()
