@@ -27,9 +27,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from kneecosim.bounds import MAX_TRIALS, check_int, check_seed
 from kneecosim.cosim.executors import FmuBundle, Job, Outcome
+from kneecosim.cosim.hil import LinkThresholds, add_link_arguments, link_thresholds, link_warnings
 from kneecosim.cosim.resumable import ResultFileError, read_record, record_identity, run_resumable, scan
-from kneecosim.files import write_atomic, write_parquet_atomic
+from kneecosim.files import EXIT_BUSY, locked_folder, write_atomic, write_json_atomic, write_parquet_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.trial import TrialResult, perturbed_impedance, run_trial, summarize
@@ -119,10 +121,8 @@ def check_tuning_values(values: Mapping[str, Any], source: str) -> None:
             raise ValueError(f"{source}: tuning {key} = {value!r} must be in [{lo:g}, {hi:g}]")
 
 
-def _positive_int(name: str, value: Any, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
-        raise ValueError(f"batch config {name} = {value!r} must be an integer >= {minimum}")
-    return int(value)
+def _positive_int(name: str, value: Any, minimum: int = 1, maximum: int | float = math.inf) -> int:
+    return check_int(f"batch config {name} =", value, minimum, maximum)
 
 
 def _parameter_pairs(key: str, params: Any) -> tuple[tuple[str, float], ...]:
@@ -167,8 +167,8 @@ class BatchConfig:
     """Whether the prosthesis controller feeds forward its actuator's inertia and friction."""
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "trials", _positive_int("trials", self.trials))
-        object.__setattr__(self, "seed", _positive_int("seed", self.seed, minimum=0))
+        object.__setattr__(self, "trials", _positive_int("trials", self.trials, maximum=MAX_TRIALS))
+        object.__setattr__(self, "seed", check_seed("batch config seed =", self.seed, self.trials, "trials ="))
         spread = self.spread
         if isinstance(spread, bool) or not isinstance(spread, int | float) or not (0.0 <= spread < 1.0):
             raise ValueError(f"batch config spread = {spread!r} must be a number in [0, 1)")
@@ -242,7 +242,12 @@ class BatchConfig:
                 continue  # a subject's name, not a file
             if isinstance(value, str) and value and base is not None and not Path(value).is_absolute():
                 kwargs[key] = base / value if key != "subject" else str(base / value)
-        return cls(**kwargs)
+        try:
+            return cls(**kwargs)
+        except ValueError as exc:  # the settings' own checks: named by the file they came from
+            text = str(exc)
+            raise ValueError(text.replace("batch config", source, 1) if text.startswith("batch config ")
+                             else f"{source}: {text}") from exc
 
     def with_overrides(self, **overrides: Any) -> BatchConfig:
         """A copy with the given fields replaced; ``None`` values are ignored (an unset CLI option)."""
@@ -396,6 +401,14 @@ def resolve(config: BatchConfig) -> ResolvedBatch:
     return ResolvedBatch(config, gains, FmuBundle.from_paths(paths), actuator, initial)
 
 
+def check_batch_fmus(config: BatchConfig) -> None:
+    """The FMUs ``config``'s trials load, each there and whole (:func:`kneecosim.prosthesis_system.check_fmus`):
+    an error naming the user's file before the first trial (the command line's batch, tune and compare)."""
+    from kneecosim.prosthesis_system import check_fmus, fmu_files
+
+    check_fmus(fmu_files(config.fmu_dir, config.actuator))
+
+
 def check_parameters(key: str, params: tuple[tuple[str, float], ...], fmu: Path) -> None:
     """Each of ``params`` must be a parameter of the FMU ``fmu`` within its declared range: a
     :class:`ValueError` naming the setting ``key`` and the parameter (checked here, before any trial, as
@@ -533,9 +546,9 @@ def write_trial(path: Path, result: TrialResult, *, identity: str | None = None)
 
 
 def _summary_row(row: Mapping[str, Any]) -> dict:
-    """A summary row read back from JSON: null RMSEs as NaN."""
+    """A summary row read back from JSON: null RMSEs and symmetry means (NaN when written) as NaN."""
     out = dict(row)
-    for c in RMSE_COLUMNS:
+    for c in RMSE_COLUMNS + SYMMETRY_SUMMARY_COLUMNS:
         out[c] = math.nan if out.get(c) is None else float(out[c])
     return out
 
@@ -684,14 +697,15 @@ class _Progress:
 
 def run_batch(
     out_dir: Path | str, config: BatchConfig, *, workers: int | None = None, scheduler: str | None = None,
-    trial_fn: TrialFn | None = None, progress: bool = True,
+    trial_fn: TrialFn | None = None, progress: bool = True, wait: bool = False,
 ) -> pd.DataFrame:
     """Run (or resume) the batch ``config`` into ``out_dir``; the summary table (one row per trial).
 
     ``workers``: local worker processes (default one per core); ``scheduler``: a Dask scheduler
     address ``tcp://host:port`` instead (then ``workers`` must be unset). Everything that can be wrong
     — the configuration, a missing FMU or policy file, a folder holding another batch, an unreachable
-    scheduler — raises before anything is written."""
+    scheduler — raises before anything is written. One process writes a folder at a time: another one's
+    batch there is a :class:`kneecosim.files.FolderBusy` naming it, or (``wait``) waited for."""
     if not isinstance(config, BatchConfig):
         raise ValueError(f"config = {config!r} must be a BatchConfig (see load_batch_config)")
     trial_fn = tuning_trial if trial_fn is None else trial_fn
@@ -700,10 +714,28 @@ def run_batch(
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"batch folder {out_dir} exists and is not a folder")
+    resolved = resolve(config)  # the files it names read before the folder is touched
+
+    def waiting(pid: int | None) -> None:
+        log.warning("batch folder %s is in use by %s: waiting for it to end (--wait)", out_dir,
+                    f"process {pid}" if pid is not None else "another process")
+
+    # The lock is taken before the folder's config.json is read: what this run does depends on what is there.
+    with locked_folder(out_dir, "batch folder", wait=wait, on_wait=waiting):
+        return _run_locked(out_dir, config, resolved, trial_fn, workers, scheduler, progress)
+
+
+def _run_locked(out_dir: Path, config: BatchConfig, resolved: ResolvedBatch, trial_fn: TrialFn,
+                workers: int | None, scheduler: str | None, progress: bool) -> pd.DataFrame:
+    """:func:`run_batch` once it holds the folder's lock."""
     try:
         old = read_batch_config(out_dir)
     except ValueError:
         old = None  # run_resumable decides whether the folder can be taken without its record
+    if old is not None and old.get("subject") != config.subject:
+        config, resolved = _same_walker_as_folder(old, config, resolved)
+    if old is not None and _fmus_replace_no_result(out_dir, old, resolved.record()):
+        write_json_atomic(out_dir / CONFIG_FILE, {**old, "fmu_sha256": resolved.fmus.hashes()})
     held = old.get("trials") if old else None
     if isinstance(held, int) and not isinstance(held, bool) and held > config.trials:
         # A batch folder is extended, never shrunk: the trials beyond the ones asked for stay in it and in
@@ -711,18 +743,18 @@ def run_batch(
         log.warning("batch folder %s holds %d trials: running the first %d asked for; config.json and the "
                     "summary keep all %d (a batch folder is extended, never shrunk)", out_dir, held, config.trials,
                     held)
-        resolved = resolve(dataclasses.replace(config, trials=held))
-    else:
-        resolved = resolve(config)
+        resolved = dataclasses.replace(resolved, config=dataclasses.replace(config, trials=held))
     specs = resolved.specs()
     store = TrialFiles()
     jobs = [Job(s.trial, trial_fn, s) for s in specs]
     extra = jobs[config.trials:]  # only read: the trials already there beyond the ones asked for
     kept, _ = scan(out_dir, extra, store, record_identity(resolved.record(), NOT_IDENTITY)) if extra else ({}, {})
     bar: _Progress | None = None
+    running: Mapping[int, TrialResult] | None = None  # run_resumable's results so far (it adds to this mapping)
 
     def on_start(done: Mapping[int, TrialResult]) -> None:
-        nonlocal bar
+        nonlocal bar, running
+        running = done
         bar = _Progress(len(specs), {**kept, **done}, progress)
 
     def on_result(job: Job, result: TrialResult, done: Mapping[int, TrialResult]) -> None:
@@ -734,10 +766,48 @@ def run_batch(
         done = run_resumable(out_dir, jobs[:config.trials], resolved.fmus, store,
                              record=resolved.record(), record_file=CONFIG_FILE, not_identity=NOT_IDENTITY,
                              workers=workers, scheduler=scheduler, on_start=on_start, on_result=on_result)
+    except BaseException:
+        # Stopped (Ctrl-C, SIGTERM, a lost scheduler) maybe between a trial file's write and the summary's: the
+        # summary is written again from every trial whose file was written, so that it never misses one.
+        if running is not None:
+            _write_summary(out_dir, specs, {**kept, **running})
+        raise
     finally:
         if bar is not None:
             bar.close()
     return _write_summary(out_dir, specs, {**kept, **done})
+
+
+def _same_walker_as_folder(old: Mapping[str, Any], config: BatchConfig, resolved: ResolvedBatch,
+                           ) -> tuple[BatchConfig, ResolvedBatch]:
+    """``config`` and ``resolved`` with the folder's subject name when both name the same walker parameters
+    (``tune``'s default subject ``nominal`` is ``batch``'s default, no subject: one configuration, whose folder
+    keeps its own name for it); unchanged otherwise."""
+    if old.get("walker_parameters") != resolved.record()["walker_parameters"]:
+        return config, resolved
+    try:
+        named = dataclasses.replace(config, subject=old.get("subject"))
+    except ValueError:  # the folder's subject file is gone: not provably the same walker
+        return config, resolved
+    return named, dataclasses.replace(resolved, config=named)
+
+
+def _fmus_replace_no_result(out_dir: Path, old: Mapping[str, Any], record: Mapping[str, Any]) -> bool:
+    """Whether a folder whose configuration differs from ``record`` only by its FMUs' hashes may be taken with
+    these FMUs: when none of its trials has a result (every trial file errored, as with broken FMUs), nothing
+    would be mixed. Said on the logger when so; the trials are then run again."""
+    keys = (set(old) | set(record)) - set(NOT_IDENTITY)
+    if [k for k in keys if old.get(k) != record.get(k)] != ["fmu_sha256"]:
+        return False
+    files = TrialFiles().files(out_dir)
+    try:
+        if any(read_trial(path).summary["status"] != "errored" for path in files):
+            return False
+    except TrialFileError:
+        return False
+    log.warning("batch folder %s was made with other FMUs, and none of its %d trials has a result (every one "
+                "errored): taking it with these FMUs, its trials are run again", out_dir, len(files))
+    return True
 
 
 def _write_summary(out_dir: Path, specs: list[TrialSpec], done: Mapping[int, TrialResult]) -> pd.DataFrame:
@@ -773,7 +843,16 @@ def add_batch_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     parser.add_argument("--subject", help="virtual subject: a name of models/subjects or a subject file's path "
                                           "(.toml) (default: the config file's, else the nominal walker)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_wait_argument(parser)
+    add_link_arguments(parser)
     return parser
+
+
+def add_wait_argument(parser: argparse.ArgumentParser) -> None:
+    """``--wait``, of the commands that write a batch folder (batch, tune, compare)."""
+    parser.add_argument("--wait", action="store_true",
+                        help="if another process is writing the folder, wait for it to end (default: refuse, exit "
+                             f"{EXIT_BUSY})")
 
 
 def cause_line(reason: str) -> str:
@@ -804,6 +883,26 @@ def batch_verdict(summary: pd.DataFrame) -> tuple[int, str | None]:
     return 0, None
 
 
+def degraded_note(summary: pd.DataFrame, thresholds: LinkThresholds | None = None) -> str | None:
+    """One sentence naming the trials that ran on a degraded bench, with the first one's reasons; None when
+    none did. Degraded: by ``thresholds`` (:func:`kneecosim.cosim.hil.link_warnings` of the trial's counters),
+    or, None, as the trial's hardware record says (``degraded``, by the default thresholds)."""
+    found = []
+    for _, row in summary.iterrows():
+        text = row.get(HARDWARE_COLUMN)
+        record = json.loads(text) if isinstance(text, str) else None
+        if not isinstance(record, dict):
+            continue
+        why = link_warnings(record, thresholds) if thresholds is not None else record.get("degraded")
+        if why:
+            found.append((int(row["trial"]), why))
+    if not found:
+        return None
+    trial, why = found[0]
+    return (f"degraded bench in {len(found)} of {len(summary)} trials (trial {trial}: {'; '.join(why)}); their "
+            "numbers come from a link below its thresholds")
+
+
 _FROM_ARGS = object()
 
 
@@ -823,12 +922,17 @@ def cli_batch(args: argparse.Namespace, *, trial_fn: TrialFn | None = None, poli
         config = dataclasses.replace(config, policy=policy)
     elif arg_policy == ZERO_POLICY:
         config = dataclasses.replace(config, policy=None)
+    if trial_fn is None:  # the real trials load the FMUs: a broken one is found now, by its name, not in each trial
+        check_batch_fmus(config)
     summary = run_batch(Path(args.out), config, workers=getattr(args, "workers", None),
                         scheduler=getattr(args, "scheduler", None), trial_fn=trial_fn,
-                        progress=not getattr(args, "quiet", False))
+                        progress=not getattr(args, "quiet", False), wait=getattr(args, "wait", False))
     counts = summary["status"].value_counts()
     print(f"{len(summary)} trials: " + ", ".join(f"{counts.get(s, 0)} {s}" for s in STATUSES)
           + f" -> {Path(args.out) / SUMMARY_FILE}")
+    degraded = degraded_note(summary, link_thresholds(args) if hasattr(args, "max_held_fraction") else None)
+    if degraded:
+        print(f"kneecosim batch: warning: {degraded}", file=sys.stderr)
     code, why = batch_verdict(summary)
     if why:
         print(f"kneecosim batch: {'error: ' if code else ''}{why}", file=sys.stderr)

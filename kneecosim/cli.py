@@ -9,7 +9,10 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from kneecosim import bounds
+from kneecosim.files import EXIT_BUSY, FolderBusy
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
+from kneecosim.stopping import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, sigterm_raises
 from kneecosim.tuner.gait_events import DEFAULT_THRESHOLD_N
 
 
@@ -39,23 +42,34 @@ def _cmd_walk(args: argparse.Namespace) -> int:
     from kneecosim.tuner.impedance import ImpedanceTable
     from kneecosim.walk import walk, write_walk
 
-    if args.cycles < 1:
-        raise ValueError(f"--cycles {args.cycles} must be at least 1")
     if not (math.isfinite(args.grf_threshold) and args.grf_threshold >= 0):
         raise ValueError(f"--grf-threshold {args.grf_threshold} must be a finite force >= 0 N")
+    from kneecosim.cosim.hil import DeviceUnavailable, link_thresholds
     from kneecosim.files import ensure_folder
     from kneecosim.models.subjects import load_subject
+    from kneecosim.prosthesis_system import check_fmus, fmu_files
 
-    ensure_folder(Path(args.out))  # before the walk, not after it
+    thresholds = link_thresholds(args)
+    # every input read and checked before the output folder is made
     impedance = ImpedanceTable.load(Path(args.impedance)) if args.impedance else None
     walker = load_subject(args.subject)
+    check_fmus(fmu_files(Path(args.fmus), args.actuator))
     if args.treadmill_speed is not None:
         from kneecosim.human_mode import treadmill_parameters, walker_parameter_names
 
         walker |= treadmill_parameters(args.treadmill_speed, walker_parameter_names(Path(args.fmus) / "walker.fmu"))
-    result = walk(Path(args.fmus), args.cycles, impedance, actuator=args.actuator, walker_parameters=walker or None,
-                  grf_threshold=args.grf_threshold)
+    ensure_folder(Path(args.out))  # before the walk, not after it
+    try:
+        result = walk(Path(args.fmus), args.cycles, impedance, actuator=args.actuator,
+                      walker_parameters=walker or None, grf_threshold=args.grf_threshold, link_thresholds=thresholds)
+    except DeviceUnavailable as exc:  # no bench: the walk could not be done, exit 1 as when the bench is lost
+        print(f"kneecosim walk: error: {_one_line(exc)}", file=sys.stderr)
+        return 1
     paths = write_walk(result, Path(args.out))
+    if result.interrupted is not None:  # what was walked is on disk: now stop as interrupted
+        for name, path in paths.items():
+            print(f"{name}: {path} (partial)")
+        raise result.interrupted
     gait = result.gait
     if len(gait):
         from kneecosim.tuner.symmetry import SYMMETRY_COLUMNS
@@ -69,6 +83,8 @@ def _cmd_walk(args: argparse.Namespace) -> int:
     for name, path in paths.items():
         print(f"{name}: {path}")
     hw = result.hardware
+    for warning in (hw or {}).get("degraded", []):
+        print(f"kneecosim walk: warning: degraded bench: {warning}", file=sys.stderr)
     if hw is not None and hw.get("faulted"):
         print(f"kneecosim walk: error: the hardware actuator faulted at t = {hw['fault_time']:.3f} s after "
               f"{len(gait)} complete cycles: {hw['fault_reason']}", file=sys.stderr)
@@ -100,10 +116,19 @@ def _policy_choice(arg: str | None, fmu_dir: Path, config_file: str | None = Non
 
 
 def _default_policy(fmu_dir: Path) -> Path:
-    """The trained policy at :data:`DEFAULT_POLICY`, made by a training session first if missing."""
+    """The trained policy at :data:`DEFAULT_POLICY`, made by a training session first if missing: only from the
+    default FMU folder, i.e. in the project's folder; elsewhere (``--fmus`` from another folder) a policy trained
+    into this folder's ``build/`` would be a stray file, so the user is asked to choose instead."""
     if not DEFAULT_POLICY.is_file():
+        if Path(fmu_dir).resolve() != DEFAULT_FMU_DIR.resolve():
+            raise ValueError(f"no policy at {DEFAULT_POLICY} (relative to this folder) for the FMUs in {fmu_dir}: "
+                             f"pass --policy FILE or --policy zero, or train one with `kneecosim train-policy --fmus "
+                             f"{fmu_dir} --out FILE`")
         from kneecosim.models.subjects import training_subject
+        from kneecosim.prosthesis_system import check_fmus, fmu_files
         from kneecosim.training import train_policy
+
+        check_fmus(fmu_files(fmu_dir))  # a broken FMU named now, not after a failed training session
 
         print(f"no policy at {DEFAULT_POLICY}: running the training session on the training subject first")
         train_policy(fmu_dir, DEFAULT_POLICY, walker_parameters=training_subject())
@@ -130,7 +155,14 @@ def _default_dhdp_networks(fmu_dir: Path, policy: Path | None) -> Path:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from kneecosim.batch import batch_verdict, cause_line, load_batch_config, run_batch, verbose_tuning_trial
+    from kneecosim.batch import (
+        batch_verdict,
+        cause_line,
+        check_batch_fmus,
+        load_batch_config,
+        run_batch,
+        verbose_tuning_trial,
+    )
     from kneecosim.models.subjects import load_subject
     from kneecosim.report import cli_report
 
@@ -145,10 +177,14 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     config = load_batch_config(None, trials=1, seed=args.seed, policy=policy, fmu_dir=args.fmus,
                                actuator=args.actuator, initial_impedance=args.initial_impedance,
                                subject=args.subject)
-    summary = run_batch(Path(args.out), config, workers=1, trial_fn=verbose_tuning_trial, progress=False)
+    check_batch_fmus(config)
+    summary = run_batch(Path(args.out), config, workers=1, trial_fn=verbose_tuning_trial, progress=False,
+                        wait=args.wait)
     row = summary.iloc[0]
     print(f"trial {int(row['trial'])} (seed {int(row['seed'])}): {row['status']} - {row['reason']}")
-    cli_report(argparse.Namespace(dir=args.out))
+    from kneecosim.cosim.hil import link_thresholds
+
+    cli_report(argparse.Namespace(dir=args.out, link_thresholds=link_thresholds(args)))
     code, why = batch_verdict(summary)
     if code:
         print(f"kneecosim tune: error: trial {row['status']}: {cause_line(row['reason'])}", file=sys.stderr)
@@ -156,11 +192,18 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 
 def _cmd_train_policy(args: argparse.Namespace) -> int:
+    from kneecosim.files import ensure_folder
     from kneecosim.models.phases import PHASES
     from kneecosim.models.subjects import training_subject
+    from kneecosim.prosthesis_system import check_fmus, fmu_files
     from kneecosim.training import train_policy
 
-    policy = train_policy(Path(args.fmus), Path(args.out), walker_parameters=training_subject(), cycles=args.cycles,
+    check_fmus(fmu_files(Path(args.fmus)))
+    out = Path(args.out)
+    if out.is_dir():
+        raise ValueError(f"policy file {out} is a folder (--out names the policy file to write)")
+    ensure_folder(out.parent, "folder of the policy file")  # a read-only target refused before the training
+    policy = train_policy(Path(args.fmus), out, walker_parameters=training_subject(), cycles=args.cycles,
                           rounds=args.rounds, trials=args.trials, workers=args.workers)
     for i, ph in enumerate(PHASES):
         print(f"{ph}: gain {policy.gains[i].round(4).tolist()}")
@@ -210,6 +253,8 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
 
     The options of ``batch``, ``report`` and ``compare`` are added only when ``argv`` names that command, so that
     the other commands (and ``--help``) start without importing the whole simulation stack."""
+    from kneecosim.cosim.hil import add_link_arguments
+
     parser = argparse.ArgumentParser(
         prog="kneecosim",
         description="Co-simulation and RL tuning of a powered knee prosthesis that mirrors the intact knee.",
@@ -244,6 +289,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
                    help="vertical foot force [N] above which a foot is on the ground, for the gait events of the "
                         "symmetry columns (default: %(default)s)")
     _add_actuator_arguments(p)
+    add_link_arguments(p)
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=_cmd_walk)
 
@@ -261,6 +307,9 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--max-updates", type=int, help="human mode: end the trial after this many updates (default: 80)")
     _add_actuator_arguments(p)
     p.add_argument("--out", required=True, help="output folder (a one-trial batch folder)")
+    p.add_argument("--wait", action="store_true", help="if another process is writing the folder, wait for it to "
+                                                        f"end (default: refuse, exit {EXIT_BUSY})")
+    add_link_arguments(p)
     p.set_defaults(func=_cmd_tune)
 
     p = sub.add_parser("train-policy", help="the training session on the training subject: the initial policy")
@@ -295,16 +344,63 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+# The bounds of the counts and seeds of every command, by option (kneecosim.bounds): checked before any work.
+OPTION_BOUNDS = {"trials": (1, bounds.MAX_TRIALS), "seeds": (1, bounds.MAX_TRIALS), "workers": (1, bounds.MAX_WORKERS),
+                 "cycles": (1, bounds.MAX_CYCLES), "rounds": (1, bounds.MAX_ROUNDS),
+                 "max_updates": (1, bounds.MAX_UPDATES), "port": (0, 65535)}
+
+
+def check_options(args: argparse.Namespace) -> None:
+    """Each count and seed given on the command line within its range (:data:`OPTION_BOUNDS`; a seed and the
+    seeds of the trials after it within numpy's): a :class:`ValueError` naming the option, its value and the
+    range. Unset options (None) are the defaults', which are in range."""
+    values = vars(args)
+    for dest, (low, high) in OPTION_BOUNDS.items():
+        if values.get(dest) is not None:
+            bounds.check_int(_option(dest), values[dest], low, high)
+    if "max_held_fraction" in values:  # the degraded-bench thresholds of the commands that take them
+        from kneecosim.cosim.hil import link_thresholds
+
+        link_thresholds(args)
+    for dest in ("subject", "subjects"):  # a folder is neither a subject's name nor its file
+        for name in str(values.get(dest) or "").split(","):
+            if name and Path(name).expanduser().is_dir():
+                raise ValueError(f"{_option(dest)} {name} is a folder; a subject is a name of models/subjects or a "
+                                 "subject file (.toml)")
+    if values.get("seed") is not None:
+        count = next(((values[d], d) for d in ("trials", "seeds") if values.get(d) is not None), (1, "trials"))
+        if args.command == "hil-emulator":  # the seed of the injected faults, one stream
+            count = (1, "trials")
+        bounds.check_seed("--seed", values["seed"], count[0], _option(count[1]))
+
+
+def _option(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``kneecosim`` console script; returns the exit code."""
-    parser = build_parser(argv)
+    with sigterm_raises():  # a scheduler's SIGTERM stops a command as Ctrl-C does (kneecosim.stopping)
+        return _run(build_parser(argv), argv)
+
+
+def _run(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> int:
+    """Parse ``argv`` and run its command; every expected ending is one line and an exit code."""
     args = parser.parse_args(argv)
     try:
+        check_options(args)
         return int(args.func(args))
+    except Terminated:
+        # as for Ctrl-C below: the workers are stopped, what finished is on disk
+        print(f"kneecosim {args.command}: terminated (SIGTERM); finished work is kept", file=sys.stderr)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         # what finished is on disk (every file is written atomically); a batch resumes from it
         print(f"kneecosim {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
+    except FolderBusy as exc:  # another process writes the folder: a temporary condition, its own exit code
+        print(f"kneecosim {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BUSY
     except (ValueError, OSError, RuntimeError) as exc:  # RuntimeError: ComponentError too
         # the expected failures (bad settings and files, the file system, ports, lost devices): one line
         print(f"kneecosim {args.command}: error: {_one_line(exc)}", file=sys.stderr)
