@@ -30,9 +30,17 @@ BOUNDED = [
 ]
 
 
+# ``make test`` refuses a count, a seed and a seed with its trials (one per kind of bound); ``make check`` all.
+FIRST_OF_EACH_KIND = 3
+
+
+@pytest.mark.parametrize("cases", [
+    pytest.param(BOUNDED[:FIRST_OF_EACH_KIND], id="one-of-each-kind"),
+    pytest.param(BOUNDED[FIRST_OF_EACH_KIND:], marks=pytest.mark.acceptance, id="every-command"),
+])
 @pytest.mark.timeout(120)
-def test_3_every_count_and_seed_is_bounded_at_the_command_line_before_any_work(tmp_path):
-    for argv, message in BOUNDED:
+def test_3_every_count_and_seed_is_bounded_at_the_command_line_before_any_work(tmp_path, cases):
+    for argv, message in cases:
         out = [] if argv[0] == "hil-emulator" else ["--out", "o.json" if argv[0] == "train-policy" else "o"]
         t0 = time.monotonic()
         proc = kneecosim(*argv, *out, cwd=tmp_path)
@@ -42,7 +50,9 @@ def test_3_every_count_and_seed_is_bounded_at_the_command_line_before_any_work(t
         assert len(stderr.strip().splitlines()) == 1, stderr
         assert time.monotonic() - t0 < 30  # refused, not worked on
         assert not [p.name for p in tmp_path.iterdir()], argv  # no folder, no policy, no build/
-    # a configuration file's seed, named by the file and the key
+
+
+def test_3_a_configuration_files_seed_is_bounded_naming_the_file_and_the_key(tmp_path):
     (tmp_path / "big.json").write_text(json.dumps({"seed": 2**32 - 3, "trials": 5}))
     proc = kneecosim("batch", "--config", "big.json", "--policy", "zero", "--out", "o", cwd=tmp_path)
     _, stderr = proc.communicate(timeout=60)

@@ -34,6 +34,7 @@ def test_2_a_second_batch_on_a_folder_is_refused_naming_the_other_process_or_wai
     assert json.loads((tmp_path / "b" / "config.json").read_text())["trials"] == 4
 
 
+@pytest.mark.acceptance
 @pytest.mark.timeout(180)
 def test_2_twenty_concurrent_starts_on_one_folder_leave_it_consistent(fmu_dir, tmp_path):
     """20 batches started at once on one folder, of 1 to 5 trials, half of them waiting for the folder: each

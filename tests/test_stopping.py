@@ -25,7 +25,9 @@ BATCH_COMMANDS = {
 
 
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("command", sorted(BATCH_COMMANDS))
+@pytest.mark.parametrize("command", [
+    # make test stops a batch; make check also tune and compare, which stop through the same handler
+    pytest.param(c, marks=() if c == "batch" else pytest.mark.acceptance) for c in sorted(BATCH_COMMANDS)])
 def test_1_sigterm_stops_workers_keeps_finished_trials_and_a_rerun_recomputes_none(command, fmu_dir, tmp_path):
     args, out, trials = BATCH_COMMANDS[command]
     calls = tmp_path / "calls"
