@@ -306,12 +306,22 @@ FEET_EXTRA_PARAMETERS: tuple[Param, ...] = (
     # The intact knee in late stance.
     Param("knee_l_preswing_K_scale", 0.5981, 0.0, 1.0, "1",
           "factor on the intact knee's STE stiffness while its leg trails in double support (pre-swing)"),
+    Param("knee_l_preswing_theta_shift", 0.0, -0.5, 1.0, "rad",
+          "added to the intact knee's STE equilibrium angle while the ankle pushes off (pre-swing flexion)"),
     # Intact ankle (left), dorsiflexion positive.
     Param("ankle_stance_K0", 509.9, 0.0, 3000.0, "N.m/rad", "intact ankle stiffness at heel strike"),
     Param("ankle_stance_K1", 700.0, 0.0, 3000.0, "N.m/rad", "intact ankle stiffness from mid-stance on"),
     Param("ankle_stance_t_rise", 0.1924, 0.01, 2.0, "s", "time after heel strike over which the stiffness rises"),
     Param("ankle_stance_B", 20.0, 0.0, 100.0, "N.m.s/rad", "intact ankle damping in stance"),
     Param("ankle_stance_theta_e", -0.1971, -0.5, 0.5, "rad", "intact ankle equilibrium angle in stance"),
+    # The ankle rocker: a quasi-stiffness that rises with dorsiflexion (piecewise linear in the angle).
+    Param("ankle_df_K", 0.0, 0.0, 3000.0, "N.m/rad",
+          "intact ankle stiffness added in stance beyond the dorsiflexion break angle ankle_df_theta"),
+    Param("ankle_df_theta", 0.1, -0.5, 0.5, "rad", "dorsiflexion beyond which ankle_df_K adds (ankle rocker)"),
+    # Push-off triggered in single stance (a heel-off proxy), not only by the other foot's heel strike.
+    Param("ankle_pushoff_t_on", 5.0, 0.0, 5.0, "s",
+          "time after heel strike at which the push-off starts even before double support (5 s: never)"),
+    Param("ankle_pushoff_t_ramp", 0.05, 0.001, 1.0, "s", "time over which that push-off ramps in"),
     Param("ankle_pushoff_K", 490.2, 0.0, 3000.0, "N.m/rad",
           "intact ankle push-off stiffness while its leg trails in double support"),
     Param("ankle_pushoff_theta_e", -0.2435, -1.0, 0.5, "rad", "intact ankle push-off equilibrium (plantarflexed)"),
@@ -352,17 +362,28 @@ def _servo(angle, speed, target, k, b) -> ca.SX:
     return -(k * (angle - target) + b * speed)
 
 
-def _intact_ankle(phase, trailing, t_stance, leg: LegSignals, p) -> ca.SX:
-    """Intact ankle torque [N·m], dorsiflexion positive: in stance a spring whose stiffness rises from
-    heel strike to mid-stance (the plantarflexors resist the shank's forward rotation ever harder); while
-    the leg trails in double support a push-off spring towards a plantarflexed angle; in swing a servo
-    that holds the foot dorsiflexed for clearance."""
+def pushoff_activation(trailing, t_stance, p) -> ca.SX:
+    """The intact leg's push-off activation in stance, 0..1: full while the leg trails in double support
+    (the other foot has struck), and ramping in from ``ankle_pushoff_t_on`` after its own heel strike over
+    ``ankle_pushoff_t_ramp`` (the heel-off of single stance, by its timing)."""
+    ramp = ca.fmin(1.0, ca.fmax(0.0, (t_stance - p["ankle_pushoff_t_on"]) / p["ankle_pushoff_t_ramp"]))
+    return ca.if_else(trailing, 1.0, ramp)
+
+
+def _intact_ankle(phase, push_on, t_stance, leg: LegSignals, p) -> ca.SX:
+    """Intact ankle torque [N·m], dorsiflexion positive. In stance a spring whose stiffness rises from
+    heel strike to mid-stance (heel rocker: a soft spring the foot plantarflexes against to foot-flat;
+    then the plantarflexors resist the shank's forward rotation ever harder), plus ``ankle_df_K`` beyond
+    the dorsiflexion ``ankle_df_theta`` (ankle rocker: a quasi-stiffness rising with dorsiflexion); blended
+    by the push-off activation ``push_on`` (:func:`pushoff_activation`) into a push-off spring towards a
+    plantarflexed angle; in swing a servo that holds the foot dorsiflexed for clearance."""
     rise = ca.fmin(1.0, t_stance / p["ankle_stance_t_rise"])
     k_stance = p["ankle_stance_K0"] + (p["ankle_stance_K1"] - p["ankle_stance_K0"]) * rise
-    stance = _servo(leg.ankle, leg.ankle_u, p["ankle_stance_theta_e"], k_stance, p["ankle_stance_B"])
+    stance = (_servo(leg.ankle, leg.ankle_u, p["ankle_stance_theta_e"], k_stance, p["ankle_stance_B"])
+              - p["ankle_df_K"] * ca.fmax(0.0, leg.ankle - p["ankle_df_theta"]))
     push = _servo(leg.ankle, leg.ankle_u, p["ankle_pushoff_theta_e"], p["ankle_pushoff_K"], p["ankle_stance_B"])
     swing = _servo(leg.ankle, leg.ankle_u, p["ankle_swing_theta_e"], p["ankle_swing_K"], p["ankle_swing_B"])
-    tau = ca.if_else(phase <= 1, ca.if_else(trailing, push, stance), swing)
+    tau = ca.if_else(phase <= 1, (1 - push_on) * stance + push_on * push, swing)
     return _sat(tau, p["ankle_torque_max"])
 
 
@@ -381,8 +402,10 @@ def controller_step_feet(
     - Trailing leg in double support: a weak pre-swing servo of the thigh's absolute angle.
     - The other stance leg(s) hold the trunk: ``τ = K_t(φ − φ_lean) + B_t φ̇`` minus the torques the
       swing and pre-swing hips put on the trunk, shared by vertical load when both hold it.
-    - Intact knee: the 4-phase impedance, its STE stiffness scaled by ``knee_l_preswing_K_scale`` while
-      the leg trails (the knee gives way to push-off and flexes before toe-off).
+    - Intact knee: the 4-phase impedance; while the ankle pushes off (activation ``a``,
+      :func:`pushoff_activation`) its STE stiffness is scaled by ``1 + a·(knee_l_preswing_K_scale − 1)`` and
+      its STE equilibrium moved by ``a·knee_l_preswing_theta_shift`` (the knee gives way to push-off and
+      flexes before toe-off).
     - Intact ankle: :func:`_intact_ankle`. Prosthetic ankle: a passive spring-damper.
     """
     ev = _events(cstate, right, left, pelvis_x, pelvis_u, p, h)
@@ -409,10 +432,13 @@ def controller_step_feet(
     tau_hip_r = ca.if_else(holds[0], _sat(share_r * (balance - others), p["hip_torque_max"]), free_r)
     tau_hip_l = ca.if_else(holds[1], _sat(share_l * (balance - others), p["hip_torque_max"]), free_l)
 
-    k_ste = p["knee_l_K_STE"] * ca.if_else(ev.trail_l, p["knee_l_preswing_K_scale"], 1)
+    # Pre-swing: while the ankle pushes off the intact knee's STE spring softens and its equilibrium flexes.
+    push_l = pushoff_activation(ev.trail_l, ev.ts_l, p)
+    k_ste = p["knee_l_K_STE"] * (1 + push_l * (p["knee_l_preswing_K_scale"] - 1))
     p_knee = dict(p) | {"knee_l_K_STE": k_ste}
-    tau_knee_l = _knee_impedance(ev.new_l, left.knee, left.knee_u, p_knee, ev.knee_offsets)
-    tau_ankle_l = _intact_ankle(ev.new_l, ev.trail_l, ev.ts_l, left, p)
+    offsets = ev.knee_offsets | {"STE": push_l * p["knee_l_preswing_theta_shift"]}
+    tau_knee_l = _knee_impedance(ev.new_l, left.knee, left.knee_u, p_knee, offsets)
+    tau_ankle_l = _intact_ankle(ev.new_l, push_l, ev.ts_l, left, p)
     tau_ankle_r = _servo(right.ankle, right.ankle_u, p["prosthesis_ankle_theta_e"], p["prosthesis_ankle_K"],
                          p["prosthesis_ankle_B"])
     return ca.vertcat(*ev.state), ca.vertcat(tau_hip_r, tau_hip_l, tau_knee_l, tau_ankle_l, tau_ankle_r)

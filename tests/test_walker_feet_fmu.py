@@ -164,6 +164,42 @@ def test_intact_ankle_stiffens_through_stance_and_dorsiflexes_in_swing():
     assert swing == pytest.approx(-p["ankle_swing_K"] * (-0.2 - p["ankle_swing_theta_e"])) and swing > 0
 
 
+def test_intact_ankle_rocker_stiffens_with_dorsiflexion():
+    """Late stance (stiffness risen): beyond ankle_df_theta the quasi-stiffness grows by ankle_df_K."""
+    p = DEFAULTS | {"ankle_df_K": 800.0, "ankle_df_theta": 0.05, "ankle_pushoff_t_on": 5.0, "ankle_torque_max": 500.0}
+    right = _leg(grf=0.0)
+
+    def tau(a: float) -> float:
+        return _torques(3, 1, right, _leg(grf=700.0, ankle=a), since_strike=(0.5, 1.0), **p)[3]
+
+    below, above = 0.04, 0.15
+    assert tau(below) == pytest.approx(-p["ankle_stance_K1"] * (below - p["ankle_stance_theta_e"]))
+    assert tau(above) == pytest.approx(-p["ankle_stance_K1"] * (above - p["ankle_stance_theta_e"])
+                                       - 800.0 * (above - 0.05))
+    # the slope (quasi-stiffness) beyond the break is K1 + ankle_df_K
+    assert (tau(0.2) - tau(0.15)) / 0.05 == pytest.approx(-(p["ankle_stance_K1"] + 800.0))
+
+
+def test_single_stance_push_off_ramps_in_after_its_trigger_time_and_flexes_the_knee():
+    """Left in single stance (STE), right swinging: the push-off activation is 0 before ankle_pushoff_t_on,
+    ramps over ankle_pushoff_t_ramp and blends the ankle's stance law into the push-off spring; the knee's
+    STE spring softens and its equilibrium moves by knee_l_preswing_theta_shift with it."""
+    over = {"ankle_pushoff_t_on": 0.4, "ankle_pushoff_t_ramp": 0.1, "knee_l_preswing_theta_shift": 0.5,
+            "ankle_df_K": 0.0, "ankle_torque_max": 500.0, "knee_torque_max": 500.0}
+    p = DEFAULTS | over
+    right = _leg(grf=0.0)
+    a, k = 0.1, 0.2
+    stance = -p["ankle_stance_K1"] * (a - p["ankle_stance_theta_e"])
+    push = -p["ankle_pushoff_K"] * (a - p["ankle_pushoff_theta_e"])
+    for t in (0.3, 0.45, 0.6):
+        act = min(1.0, max(0.0, (t + 2e-4 - 0.4) / 0.1))  # the step moves the stance timer on by h first
+        tau = _torques(3, 1, right, _leg(grf=700.0, ankle=a, knee=k), since_strike=(0.5, t), **over)
+        assert tau[3] == pytest.approx((1 - act) * stance + act * push, rel=1e-9), t
+        ke = p["knee_l_K_STE"] * (1 + act * (p["knee_l_preswing_K_scale"] - 1))
+        assert tau[2] == pytest.approx(-ke * (k - p["knee_l_theta_e_STE"] - act * 0.5), rel=1e-9), t
+    assert 0 < min(1.0, (0.45 + 2e-4 - 0.4) / 0.1) < 1  # the middle one is on the ramp
+
+
 def test_prosthetic_foot_is_a_passive_spring_damper_in_every_phase():
     p = DEFAULTS
     k, b = p["prosthesis_ankle_K"], p["prosthesis_ankle_B"]

@@ -593,6 +593,13 @@ FEET_SEARCH_SPACE: dict[str, tuple[float, float]] = {
     "ankle_stance_theta_e": (-0.2, 0.2),
     "ankle_pushoff_K": (0.0, 1500.0),
     "ankle_pushoff_theta_e": (-0.6, 0.0),
+    # the ankle rocker's added stiffness beyond a dorsiflexion break, the single-stance push-off trigger and
+    # the knee's pre-swing flexion (docs/human-controller.md)
+    "ankle_df_K": (0.0, 1500.0),
+    "ankle_df_theta": (0.0, 0.3),
+    "ankle_pushoff_t_on": (0.2, 0.8),
+    "ankle_pushoff_t_ramp": (0.01, 0.2),
+    "knee_l_preswing_theta_shift": (0.0, 0.7),
     "ankle_swing_K": (5.0, 200.0),
     "ankle_swing_theta_e": (-0.1, 0.25),
     **{k: v for k, v in SEARCH_SPACE.items() if k.startswith("knee_l_")},
