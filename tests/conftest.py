@@ -3,11 +3,18 @@
 from __future__ import annotations
 
 import fcntl
+import signal
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
+
+# A suite started in the background by a non-interactive shell (`make check &`) inherits SIGINT ignored, as POSIX
+# shells start such jobs, and so would every command the tests start; the Ctrl-C tests need it delivered (with it
+# ignored, a batch sent Ctrl-C ran to its end and exited 0). Each xdist worker loads this file too.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 ROOT = Path(__file__).resolve().parents[1]
 FMU_DIR = ROOT / "build" / "fmus"

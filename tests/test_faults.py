@@ -358,9 +358,6 @@ def test_7_a_read_only_output_folder_is_refused_before_any_work(tmp_path, monkey
         ensure_folder(tmp_path / "out")
 
 
-# Alone, after the parallel pass: once, with both cores busy with other test files, the Ctrl-C did not stop the
-# batch (it ran to its end and exited 0); not reproduced alone in this session (docs/faults.md).
-@pytest.mark.realtime
 @pytest.mark.timeout(120)
 def test_7_ctrl_c_on_a_batch_prints_one_line_and_keeps_what_finished(fmu_dir, tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "kneecosim.cli", "batch", "--policy", "zero", "--fmus",

@@ -58,9 +58,6 @@ def test_1_sigterm_stops_workers_keeps_finished_trials_and_a_rerun_recomputes_no
     assert len(trial_files(tmp_path / out)) == trials
 
 
-# Alone, after the parallel pass: its 5 s deadline to stop is wall-clock, and under a loaded machine (both cores
-# busy with other test files) it was missed once.
-@pytest.mark.realtime
 @pytest.mark.timeout(60)
 def test_1_sigint_to_the_command_alone_stops_its_workers_too(fmu_dir, tmp_path):
     """Ctrl-C is sent to a terminal's whole process group; a ``kill -INT PID`` reaches the client alone, whose
