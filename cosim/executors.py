@@ -323,13 +323,19 @@ def make_executor(workers: int | None = None, scheduler: str | None = None) -> L
     return LocalExecutor(workers)
 
 
+def check_workers(workers: Any) -> int:
+    """``workers`` if it is a positive integer (not a bool); else a :class:`ValueError` naming it."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers = {workers!r} must be a positive integer")
+    return workers
+
+
 def map_jobs(fn: Callable[[Path, Any], Any], args: Sequence[Any], fmu_dir: Path, fmu_names: Sequence[str],
              workers: int = 1) -> list[Any]:
     """``[fn(fmu_dir, a) for a in args]`` on ``workers`` local processes (1: in this process), in the order of
     ``args``; ``fmu_names`` are the files of ``fmu_dir`` the workers need (a snapshot, as a batch's). Every job
     must succeed: the first that failed is raised as a ``RuntimeError`` with its index and traceback."""
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers = {workers!r} must be a positive integer")
+    check_workers(workers)
     if workers == 1 or len(args) <= 1:
         return [fn(Path(fmu_dir), a) for a in args]
     values: dict[int, Any] = {}

@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 import scipy.linalg
 
-from kneecosim.cosim.executors import map_jobs
+from kneecosim.cosim.executors import check_workers, map_jobs
 from kneecosim.models.phases import PHASES
 from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
 from kneecosim.tuner.reference import cost_to_go, improvement_step, optimal_gains, relative_distance
@@ -241,9 +241,8 @@ def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] |
     the numbers are the same for any ``workers``.
     """
     fmu_dir = Path(fmu_dir)
-    workers = workers if workers is not None else (os.cpu_count() or 1)
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers = {workers!r} must be a positive integer")
+    # checked before the walks, which run in this process when there is one worker
+    workers = check_workers(workers if workers is not None else (os.cpu_count() or 1))
     cfg = config or TuningConfig(max_updates=60)
     frozen = dataclasses.replace(cfg, learn=False)
     J = estimate_sensitivity(walk_features(fmu_dir, cycles, walker_parameters), workers=workers)
