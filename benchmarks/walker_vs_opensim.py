@@ -97,7 +97,7 @@ class Problem:
 
 def osim_of(walker: str) -> Path:
     """The ``.osim`` file of a walker FMU name (``walker`` or ``walker_feet``)."""
-    from kneecosim.walk import walker_model
+    from kneecosim.prosthesis_system import walker_model
 
     return walker_model(walker).osim
 

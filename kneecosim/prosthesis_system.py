@@ -8,11 +8,17 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from kneecosim.cosim.component import Component
 from kneecosim.cosim.python_component import FunctionComponent
 from kneecosim.cosim.system import System, make_component
+from kneecosim.models.phases import STF, SWE
 from kneecosim.tuner.fsm import ProsthesisController
+from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
+
+if TYPE_CHECKING:
+    from kneecosim.models.human_controller import Param
 
 BASE_STEP = 1e-3
 """Communication step of the walker and the actuator [s] (1 kHz)."""
@@ -142,6 +148,43 @@ def check_walker(walker: str) -> str:
     if walker not in WALKERS:
         raise ValueError(f"walker = {walker!r} is not a walker FMU; allowed: {', '.join(WALKERS)}")
     return walker
+
+
+@dataclass(frozen=True)
+class WalkerModel:
+    """What a walk takes of a walker besides its FMU: its body, its human and where its controller starts."""
+
+    osim: Path
+    """The body's ``.osim`` (its masses are the body weight the forces are measured in)."""
+    human: tuple[Param, ...]
+    """Its human controller's parameters, whose intact knee's rows are the prosthesis's nominal table."""
+    initial_phase: int
+    """The prosthesis controller's phase at the start. The 7-segment walker's FMU starts at the prosthesis heel
+    strike (its default state is a limit cycle's, ``human_phase_r_0`` = STF), so its controller starts there, as
+    the gait search's walks start it: without an actuator the walk is the gait search's, to the last bit of its
+    measures. The 5-segment walker's walks have always started the controller in SWE, and their results are
+    kept."""
+
+    @property
+    def fmu(self) -> str:
+        """Its FMU's file name in the FMU folder."""
+        return f"{self.osim.stem}.fmu"
+
+    @property
+    def nominal(self) -> ImpedanceTable:
+        """The prosthesis's nominal impedance table on this walker (its human's intact knee's rows)."""
+        return nominal_impedance(self.human)
+
+
+def walker_model(walker: str = DEFAULT_WALKER) -> WalkerModel:
+    """The :class:`WalkerModel` of ``walker`` (a name of :data:`~kneecosim.prosthesis_system.WALKERS`)."""
+    from kneecosim.models.human_controller import FEET_PARAMETERS, PARAMETERS
+    from kneecosim.models.multibody import WALKER_OSIM
+    from kneecosim.models.walker import FEET_OSIM
+
+    models = {"walker": WalkerModel(WALKER_OSIM, PARAMETERS, SWE),
+              "walker_feet": WalkerModel(FEET_OSIM, FEET_PARAMETERS, STF)}
+    return models[check_walker(walker)]
 
 
 def fmu_files(fmu_dir: Path, actuator: str | None = "actuator.fmu", walker: str = DEFAULT_WALKER) -> dict[str, Path]:

@@ -9,6 +9,7 @@ so every tuner sees the same task.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import traceback
 from collections.abc import Sequence
@@ -25,11 +26,18 @@ from kneecosim.cosim.master import Execution, NativeStop
 from kneecosim.cosim.recorder import Recorder
 from kneecosim.first_last import per_update_means
 from kneecosim.models.phases import PHASES
-from kneecosim.prosthesis_system import BASE_STEP, CONTROLLER_STEP, Sensor, build_prosthesis_system
+from kneecosim.prosthesis_system import (
+    BASE_STEP,
+    CONTROLLER_STEP,
+    DEFAULT_WALKER,
+    Sensor,
+    build_prosthesis_system,
+    walker_model,
+)
 from kneecosim.tuner.features import CycleFeatures, pair_cycles, prosthesis_features
 from kneecosim.tuner.fsm import ActuatorCompensation, FSMThresholds, ProsthesisController, refine_phase
 from kneecosim.tuner.gait_events import DEFAULT_THRESHOLD_N, BilateralStride, bilateral_strides, stride_near
-from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
+from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.symmetry import INDEX_COLUMNS, mean_symmetry, symmetry_row
 from kneecosim.tuner.tuning import OnlineTuner, Policy, RuleFactory, TuningConfig
 
@@ -54,10 +62,11 @@ to be kept or paired, so the features are bit-identical to those of the whole re
 
 
 def perturbed_impedance(seed: int, spread: float = 0.2, base: ImpedanceTable | None = None) -> ImpedanceTable:
-    """Each of the 12 values drawn uniformly within ±``spread`` of ``base`` (default: nominal)."""
+    """Each of the 12 values drawn uniformly within ±``spread`` of ``base`` (default: the default walker's
+    nominal, :attr:`~kneecosim.prosthesis_system.WalkerModel.nominal`)."""
     if not (0.0 <= spread < 1.0):
         raise ValueError(f"impedance spread {spread} must be in [0, 1)")
-    base = base or nominal_impedance()
+    base = base or walker_model(DEFAULT_WALKER).nominal
     rng = np.random.default_rng(seed)
     return ImpedanceTable(base.values * rng.uniform(1.0 - spread, 1.0 + spread, base.values.shape))
 
@@ -185,15 +194,18 @@ class GaitCycles:
         self, fmu_dir: Path, impedance: ImpedanceTable, *, actuator: str = "actuator.fmu",
         walker_parameters: dict[str, float] | None = None, max_cycle_s: float = 3.0,
         actuator_parameters: dict[str, float] | None = None, compensation: bool = True,
-        intact: IntactMeasurement | None = None,
+        intact: IntactMeasurement | None = None, walker: str = DEFAULT_WALKER,
     ) -> None:
+        model = walker_model(walker)
+        self.walker = walker
         self.intact = intact
         self.signals = SIGNALS + (intact.signals if intact is not None else ())
         self.controller = ProsthesisController(
             "controller", impedance=impedance,
-            compensation=ActuatorCompensation(actuator_parameters) if compensation else False)
+            compensation=ActuatorCompensation(actuator_parameters) if compensation else False,
+            initial_phase=model.initial_phase)
         self.system = build_prosthesis_system(
-            fmu_dir, self.controller, actuator=actuator, walker_parameters=walker_parameters,
+            fmu_dir, self.controller, actuator=actuator, walker=model.fmu, walker_parameters=walker_parameters,
             actuator_parameters=actuator_parameters, sensors=intact.sensors() if intact is not None else ())
         self.recorder = Recorder(self.signals, decimation=FEATURE_DECIMATION, capacity=20_000)
         self.hardware = actuator.startswith("udp://")
@@ -340,9 +352,10 @@ def run_trial(
     initial: ImpedanceTable | None = None, walker_parameters: dict[str, float] | None = None,
     actuator_parameters: dict[str, float] | None = None, compensation: bool = True,
     actuator: str = "actuator.fmu", progress=None, rule: RuleFactory | None = None,
-    intact: IntactMeasurement | None = None, profile_every: int = 5,
+    intact: IntactMeasurement | None = None, profile_every: int = 5, walker: str = DEFAULT_WALKER,
 ) -> TrialResult:
-    """One tuning trial from ``initial`` (default: nominal ±20 % drawn from ``seed``). Never raises for
+    """One tuning trial on ``walker`` (:data:`~kneecosim.prosthesis_system.WALKERS`) from ``initial`` (default:
+    the walker's nominal ±20 % drawn from ``seed``). Never raises for
     a failing trial: a fall ends it ``failed``, a hardware fault ``faulted`` (with the adapter's reason)
     and a co-simulation error ``errored``, each with its reason.
 
@@ -354,7 +367,10 @@ def run_trial(
     if isinstance(profile_every, bool) or not isinstance(profile_every, int) or profile_every < 1:
         raise ValueError(f"profile_every = {profile_every!r} must be a positive integer (updates)")
     cfg = config or TuningConfig()
-    table = initial or perturbed_impedance(seed)
+    nominal = walker_model(walker).nominal
+    if cfg.scale_table is None:  # the trust region and exploration are fractions of this walker's nominal
+        cfg = dataclasses.replace(cfg, scale_table=tuple(map(tuple, nominal.values)))
+    table = initial or perturbed_impedance(seed, base=nominal)
     rng = np.random.default_rng(seed + 1_000_003)
     if rule is None:
         tuner = OnlineTuner(table, policy, cfg, rng=rng)
@@ -366,7 +382,8 @@ def run_trial(
     cycles: GaitCycles | None = None
     try:
         cycles = GaitCycles(fmu_dir, tuner.impedance, actuator=actuator, walker_parameters=walker_parameters,
-                            actuator_parameters=actuator_parameters, compensation=compensation, intact=intact)
+                            actuator_parameters=actuator_parameters, compensation=compensation, intact=intact,
+                            walker=walker)
         cycles.warm_up()
         while tuner.status.state == "running":
             try:

@@ -22,7 +22,7 @@ from kneecosim.cosim.master import Execution
 from kneecosim.cosim.recorder import Recorder
 from kneecosim.files import save_figure, write_json_atomic, write_parquet_atomic
 from kneecosim.models.normative_gait import KNEE
-from kneecosim.models.phases import PHASES, STF, SWE
+from kneecosim.models.phases import PHASES
 from kneecosim.normative import NORMATIVE_SIGNALS, NormativeMeasures, Recording, normative_measures
 from kneecosim.normative_figure import FIGURE_FILE as JOINT_FIGURE
 from kneecosim.normative_figure import draw_joint_band, plot_joint_profiles
@@ -31,19 +31,18 @@ from kneecosim.prosthesis_system import (
     CONTROLLER_STEP,
     DEFAULT_WALKER,
     build_prosthesis_system,
-    check_walker,
+    walker_model,
 )
 from kneecosim.trial import HeelStrikeStop, knee_cycles, record_strides
 from kneecosim.tuner.features import pair_cycles
 from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
 from kneecosim.tuner.gait_events import DEFAULT_THRESHOLD_N, MEASURES, UNITS, stride_near
-from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
+from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.symmetry import index_column, measure_column, symmetry_row
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-    from kneecosim.models.human_controller import Param
 
 GRAVITY = 9.81
 RECORDED = (
@@ -59,33 +58,6 @@ RECORDED = (
 
 NORMATIVE_SKIP = 3
 """Intact gait cycles of start-up left out of the normative measures, as the gait search leaves them out."""
-
-
-@dataclass(frozen=True)
-class WalkerModel:
-    """What a walk takes of a walker besides its FMU: its body, its human and where its controller starts."""
-
-    osim: Path
-    """The body's ``.osim`` (its masses are the body weight the forces are measured in)."""
-    human: tuple[Param, ...]
-    """Its human controller's parameters, whose intact knee's rows are the prosthesis's nominal table."""
-    initial_phase: int
-    """The prosthesis controller's phase at the start. The 7-segment walker's FMU starts at the prosthesis heel
-    strike (its default state is a limit cycle's, ``human_phase_r_0`` = STF), so its controller starts there, as
-    the gait search's walks start it: without an actuator the walk is the gait search's, to the last bit of its
-    measures. The 5-segment walker's walks have always started the controller in SWE, and their results are
-    kept."""
-
-
-def walker_model(walker: str = DEFAULT_WALKER) -> WalkerModel:
-    """The :class:`WalkerModel` of ``walker`` (a name of :data:`~kneecosim.prosthesis_system.WALKERS`)."""
-    from kneecosim.models.human_controller import FEET_PARAMETERS, PARAMETERS
-    from kneecosim.models.multibody import WALKER_OSIM
-    from kneecosim.models.walker import FEET_OSIM
-
-    models = {"walker": WalkerModel(WALKER_OSIM, PARAMETERS, SWE),
-              "walker_feet": WalkerModel(FEET_OSIM, FEET_PARAMETERS, STF)}
-    return models[check_walker(walker)]
 
 
 @dataclass(frozen=True)
@@ -171,7 +143,7 @@ def walk(
     if not (math.isfinite(grf_threshold) and grf_threshold >= 0):
         raise ValueError(f"grf_threshold = {grf_threshold} must be a finite force >= 0 N")
     model = walker_model(walker)
-    controller = ProsthesisController("controller", impedance=impedance or nominal_impedance(model.human),
+    controller = ProsthesisController("controller", impedance=impedance or model.nominal,
                                       compensation=compensation, initial_phase=model.initial_phase)
     max_time = max_time if max_time is not None else 2.0 * cycles + 5.0
     system = build_prosthesis_system(fmu_dir, controller, actuator=actuator, walker=f"{walker}.fmu",

@@ -211,7 +211,7 @@ class DHDPRule:
         """From scratch (random weights from ``rng``, settings ``dhdp``) or from pretrained ``networks``
         (their weights and settings; ``dhdp`` may then override the settings, e.g. to freeze the actor)."""
         self.config = config
-        m = nominal_scale(config.max_step)
+        m = nominal_scale(config.max_step, config.scale_table)
         if networks is not None:
             networks.check_trust_region(config)
             self.dhdp = dhdp or networks.config
@@ -335,7 +335,7 @@ def behaviour_clone(policy: Policy, tuning: TuningConfig, dhdp: DHDPConfig, rng:
     if points < 2 or iterations < 1 or not (lr > 0) or not all(v > 0 for v in span):
         raise ValueError(f"behaviour cloning needs points >= 2, iterations >= 1, lr > 0 and a positive span; "
                          f"got points = {points}, iterations = {iterations}, lr = {lr}, span = {span}")
-    m = nominal_scale(tuning.max_step)
+    m = nominal_scale(tuning.max_step, tuning.scale_table)
     grid = np.stack(np.meshgrid(np.linspace(-span[0], span[0], points), np.linspace(-span[1], span[1], points)),
                     axis=-1).reshape(-1, N_STATE)
     s = grid / np.array(dhdp.state_scale)

@@ -77,6 +77,10 @@ class TuningConfig:
     learn: bool = True
     """Whether the policies improve online (False: the initial policy is applied as it is, without
     exploration)."""
+    scale_table: tuple[tuple[float, float, float], ...] | None = None
+    """The nominal impedance table (4 × 3: K [N·m/rad], B [N·m·s/rad], θe [rad] per phase) whose |K| and |B|
+    ``exploration`` and ``max_step`` are fractions of; None: :func:`~kneecosim.tuner.impedance.nominal_impedance`
+    (the 5-segment walker's). A trial on another walker sets its walker's (:func:`kneecosim.trial.run_trial`)."""
 
     def __post_init__(self) -> None:
         for name in ("tol_peak_deg", "tol_duration_pct", "failure_peak_deg", "failure_duration_pct"):
@@ -110,8 +114,22 @@ class TuningConfig:
                 if x < 0:
                     raise ValueError(f"tuning config {name} = {v!r} must be {n} finite numbers >= 0")
             object.__setattr__(self, name, tuple(float(x) for x in v))
+        if self.scale_table is not None:
+            object.__setattr__(self, "scale_table", _scale_table(self.scale_table))
         if not all(x > 0 for x in self.Rx + self.Ru):
             raise ValueError("tuning config Rx and Ru must be positive definite (all diagonal entries > 0)")
+
+
+def _scale_table(table: object) -> tuple[tuple[float, float, float], ...]:
+    """``table`` as 4 rows of 3 floats whose K and B are non-zero, else a ValueError naming ``scale_table``."""
+    try:
+        a = np.array(table, dtype=float)
+    except (TypeError, ValueError):
+        a = np.array([])
+    if a.shape != (4, N_ACTION) or not np.isfinite(a).all() or not (np.abs(a[:, :2]) > 0).all():
+        raise ValueError(f"tuning config scale_table = {table!r} must be 4 rows (STF, STE, SWF, SWE) of K, B, "
+                         "theta_e: finite numbers, K and B non-zero")
+    return tuple(tuple(float(x) for x in row) for row in a)
 
 
 def _check_number(name: str, v: object, *, positive: bool = False, what: str = "", value: object = None) -> None:
@@ -298,10 +316,12 @@ RuleFactory = Callable[[TuningConfig, np.random.Generator], DecisionRule]
 (``rng`` is the trial's generator, shared with nothing else)."""
 
 
-def nominal_scale(fractions: tuple[float, float, float]) -> np.ndarray:
+def nominal_scale(fractions: tuple[float, float, float],
+                  table: tuple[tuple[float, float, float], ...] | None = None) -> np.ndarray:
     """Per phase and action (4, 3): ``fractions[0]`` × |nominal K|, ``fractions[1]`` × |nominal B| and
-    ``fractions[2]`` degrees of θe (action units)."""
-    nominal = nominal_impedance().values
+    ``fractions[2]`` degrees of θe (action units); the nominal is ``table``
+    (:attr:`TuningConfig.scale_table`), None: :func:`~kneecosim.tuner.impedance.nominal_impedance`'s."""
+    nominal = nominal_impedance().values if table is None else np.array(table, dtype=float)
     return np.column_stack([fractions[0] * np.abs(nominal[:, 0]), fractions[1] * np.abs(nominal[:, 1]),
                             np.full(4, fractions[2])])
 
@@ -325,7 +345,7 @@ class PolicyIterationRule:
     def __init__(self, policy: Policy, config: TuningConfig, rng: np.random.Generator) -> None:
         self.config = cfg = config
         self.rng = rng
-        self._noise_scale = nominal_scale(cfg.exploration)
+        self._noise_scale = nominal_scale(cfg.exploration, cfg.scale_table)
         self._offset = np.zeros((4, N_ACTION))  # the exploration offset now in the impedance
         self.policies = [
             PolicyIteration(N_STATE, N_ACTION, gamma=cfg.gamma, forgetting=cfg.forgetting, gain0=policy.gains[i],
@@ -384,7 +404,7 @@ class OnlineTuner:
                              f"got policy = {policy!r} and rule = {rule!r}")
         self.rule: DecisionRule = rule if rule is not None else PolicyIterationRule(policy, cfg, self.rng)
         self.targets = TargetFilter(window=10, peak_threshold_deg=1.5)
-        self._step_limit = nominal_scale(cfg.max_step)
+        self._step_limit = nominal_scale(cfg.max_step, cfg.scale_table)
         self.Rx, self.Ru = np.diag(cfg.Rx), np.diag(cfg.Ru)
         self.k = 0
         self.status = TunerStatus(within=deque(maxlen=cfg.window))
