@@ -75,20 +75,29 @@ def read_record(path: Path) -> dict | None:
     return data
 
 
-def record_identity(record: Mapping[str, Any], not_identity: Collection[str] = ()) -> str:
-    """The identity of a record: the SHA-256 of its settings but ``not_identity``, as canonical JSON."""
+def record_identity(record: Mapping[str, Any], not_identity: Collection[str] = (),
+                    defaults: Mapping[str, Any] | None = None) -> str:
+    """The identity of a record: the SHA-256 of its settings but ``not_identity``, as canonical JSON.
+    ``defaults``: settings added to the record after folders were written without them, each with the value
+    those folders had; a setting at its default is left out, so that a record without it has the same identity
+    (their result files are still this record's)."""
     import hashlib
     import json
 
-    settings = {k: v for k, v in record.items() if k not in set(not_identity)}
+    defaults = defaults or {}
+    settings = {k: v for k, v in record.items()
+                if k not in set(not_identity) and not (k in defaults and v == defaults[k])}
     return hashlib.sha256(json.dumps(settings, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
 def check_folder(out_dir: Path, record_file: str, record: Mapping[str, Any],
-                 not_identity: Collection[str] = (), store: ResultStore | None = None) -> None:
+                 not_identity: Collection[str] = (), store: ResultStore | None = None,
+                 defaults: Mapping[str, Any] | None = None) -> None:
     """Raise if ``out_dir`` holds results made with another record (naming the settings that differ);
-    the keys ``not_identity`` may differ. Without a readable record, the folder's result files (``store``)
-    must all carry this record's identity."""
+    the keys ``not_identity`` may differ, a key of ``defaults`` missing from either record is its default
+    (:func:`record_identity`). Without a readable record, the folder's result files (``store``) must all carry
+    this record's identity."""
+    defaults = defaults or {}
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"batch folder {out_dir} exists and is not a folder")
     try:
@@ -96,17 +105,18 @@ def check_folder(out_dir: Path, record_file: str, record: Mapping[str, Any],
     except ValueError as exc:
         if store is None:
             raise
-        _check_orphans(out_dir, store, record_identity(record, not_identity), f"{exc}")
+        _check_orphans(out_dir, store, record_identity(record, not_identity, defaults), f"{exc}")
         return
     if old is None:
         if store is not None:
-            _check_orphans(out_dir, store, record_identity(record, not_identity),
+            _check_orphans(out_dir, store, record_identity(record, not_identity, defaults),
                            f"{out_dir / record_file} does not exist")
         return
     keys = sorted((set(old) | set(record)) - set(not_identity))
-    differ = [k for k in keys if old.get(k) != record.get(k)]
+    differ = [k for k in keys if old.get(k, defaults.get(k)) != record.get(k, defaults.get(k))]
     if differ:
-        detail = "; ".join(f"{k}: {old.get(k)!r} on disk, {record.get(k)!r} now" for k in differ)
+        detail = "; ".join(f"{k}: {old.get(k, defaults.get(k))!r} on disk, {record.get(k, defaults.get(k))!r} now"
+                           for k in differ)
         raise ValueError(f"batch folder {out_dir} holds a batch with a different configuration ({detail}); "
                          "use another folder, or the same configuration to resume it")
 
@@ -172,7 +182,7 @@ def check_picklable(fn: Callable[..., Any]) -> None:
 def run_resumable(
     out_dir: Path, jobs: Sequence[Job], fmus: FmuBundle, store: ResultStore[R], *,
     record: Mapping[str, Any], record_file: str = "config.json", not_identity: Collection[str] = (),
-    workers: int | None = None, scheduler: str | None = None,
+    defaults: Mapping[str, Any] | None = None, workers: int | None = None, scheduler: str | None = None,
     on_start: Callable[[Mapping[int, R]], None] | None = None,
     on_result: Callable[[Job, R, Mapping[int, R]], None] | None = None,
 ) -> dict[int, R]:
@@ -181,15 +191,16 @@ def run_resumable(
     ``workers``: local worker processes (default one per core); ``scheduler``: a Dask scheduler address
     instead. A folder of another record, an unpicklable job function or an unreachable scheduler raise
     before anything is written. ``on_start(done)`` is called with the results found on disk before the
-    first job runs; ``on_result(job, result, done)`` after each job's file is written."""
+    first job runs; ``on_result(job, result, done)`` after each job's file is written. ``defaults``: settings
+    newer than some folders, with the value a record without them means (:func:`record_identity`)."""
     out_dir = Path(out_dir)
     if scheduler is not None:
         check_scheduler_address(scheduler)
     else:
         for fn in {job.fn for job in jobs}:
             check_picklable(fn)
-    check_folder(out_dir, record_file, record, not_identity, store)
-    identity = record_identity(record, not_identity)
+    check_folder(out_dir, record_file, record, not_identity, store, defaults)
+    identity = record_identity(record, not_identity, defaults)
     done, corrupt = scan(out_dir, jobs, store, identity)
     executor = make_executor(workers, scheduler)  # connects to Dask: fails here, before any write
     try:

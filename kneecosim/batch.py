@@ -34,6 +34,7 @@ from kneecosim.cosim.resumable import ResultFileError, read_record, record_ident
 from kneecosim.files import EXIT_BUSY, locked_folder, write_atomic, write_json_atomic, write_parquet_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
+from kneecosim.prosthesis_system import DEFAULT_WALKER, WALKERS, walker_model
 from kneecosim.trial import TrialResult, perturbed_impedance, run_trial, summarize
 from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.symmetry import INDEX_COLUMNS, SYMMETRY_COLUMNS
@@ -71,7 +72,7 @@ SUMMARY_FILE = "summary.parquet"
 TRIALS_DIR = "trials"
 TRIAL_META_KEY = b"kneecosim.trial"
 CONFIG_FORMAT, TRIAL_FORMAT, FORMAT_VERSION = "kneecosim-batch", "kneecosim-trial", 1
-CONFIG_KEYS = ("trials", "seed", "spread", "tuning", "policy", "subject", "walker_parameters", "actuator",
+CONFIG_KEYS = ("trials", "seed", "spread", "tuning", "policy", "subject", "walker", "walker_parameters", "actuator",
                "fmu_dir", "initial_impedance", "actuator_parameters", "compensation")
 TUNING_KEYS = tuple(f.name for f in dataclasses.fields(TuningConfig))
 ZERO_POLICY = "zero"
@@ -79,6 +80,10 @@ ZERO_POLICY = "zero"
 and in a configuration file (``policy = "zero"``)."""
 # Settings that may differ between runs on one folder (they do not change any trial's numbers).
 NOT_IDENTITY = ("trials", "fmu_dir", "policy_file")
+IDENTITY_DEFAULTS = {"walker": "walker"}
+"""The settings of ``config.json`` newer than some batch folders, with the value those folders ran with: every
+folder written before ``walker`` was recorded ran on the 5-segment walker (literally ``"walker"``, not
+:data:`DEFAULT_WALKER`, which may change), so it resumes as that walker's batch, its trial files still its own."""
 
 
 class TrialFileError(ResultFileError):
@@ -147,7 +152,9 @@ class BatchConfig:
     file (None: zero gains, policy iteration starts from exploration alone); the virtual subject
     (``subject``, a name of :mod:`kneecosim.models.subjects`, whose walker parameters ``walker_parameters`` (FMU
     parameter name → value, SI) extend or override); the actuator (an FMU file name relative to
-    ``fmu_dir``, an absolute path, or ``udp://host:port``)."""
+    ``fmu_dir``, an absolute path, or ``udp://host:port``); the walker the prosthesis is put on (``walker``, a
+    name of :data:`~kneecosim.prosthesis_system.WALKERS`; unset: the subject's, else
+    :data:`~kneecosim.prosthesis_system.DEFAULT_WALKER`; :meth:`walker_name`)."""
 
     trials: int = 30
     seed: int = 0
@@ -165,6 +172,10 @@ class BatchConfig:
     actuator), name → value, SI."""
     compensation: bool = True
     """Whether the prosthesis controller feeds forward its actuator's inertia and friction."""
+    walker: str | None = None
+    """The walker FMU (``<walker>.fmu``) of the trials, a name of :data:`~kneecosim.prosthesis_system.WALKERS`;
+    None: the subject's declared walker, else :data:`~kneecosim.prosthesis_system.DEFAULT_WALKER`. A subject of
+    another walker is an error (its body and controller are another FMU's parameters)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "trials", _positive_int("trials", self.trials, maximum=MAX_TRIALS))
@@ -184,11 +195,15 @@ class BatchConfig:
             raise ValueError(f"batch config compensation = {self.compensation!r} must be true or false")
         for key in ("walker_parameters", "actuator_parameters"):
             object.__setattr__(self, key, _parameter_pairs(key, getattr(self, key)))
+        if self.walker is not None and (not isinstance(self.walker, str) or self.walker not in WALKERS):
+            raise ValueError(f"batch config walker = {self.walker!r} must be one of {', '.join(WALKERS)} (the walker "
+                             "FMU the prosthesis is put on)")
         if self.subject is not None:
             if not isinstance(self.subject, str):
                 raise ValueError(f"batch config subject = {self.subject!r} must be a subject name (models/subjects) "
                                  "or a subject file's path")
-            self.walker()  # an unknown subject is an error here, naming the subjects there are
+            self._check_subject_walker()
+            self.walker_values()  # an unknown subject is an error here, naming the subjects there are
         if not isinstance(self.actuator, str) or not self.actuator:
             raise ValueError(f"batch config actuator = {self.actuator!r} must be an FMU file name or udp://host:port")
         if not isinstance(self.fmu_dir, str | os.PathLike) or not str(self.fmu_dir):
@@ -200,14 +215,40 @@ class BatchConfig:
                                  "file path (JSON) or unset")
             object.__setattr__(self, "initial_impedance", Path(self.initial_impedance))
 
-    def walker(self) -> tuple[tuple[str, float], ...]:
-        """The walker FMU parameters of the trials: the subject's, extended or overridden by
-        ``walker_parameters`` (kept apart, so that another subject given later is not mixed with this one)."""
+    def _check_subject_walker(self) -> None:
+        """A subject declared for another walker than the given ``walker``: a :class:`ValueError` naming both
+        (before the subject's parameters are read for the wrong FMU)."""
+        from kneecosim.models.subjects import subject_names, subject_walker
+
+        declared = subject_walker(self.subject)
+        if self.walker is not None and declared in WALKERS and declared != self.walker:
+            raise ValueError(f"batch config subject = {self.subject!r} is a subject of walker {declared!r}, not of "
+                             f"walker = {self.walker!r}: set walker = {declared!r} (or leave it unset), or choose a "
+                             f"subject of {self.walker!r} ({', '.join(subject_names(self.walker))})")
+
+    def walker_name(self) -> str:
+        """The walker the trials run on: ``walker`` if given, else the subject's declared walker, else
+        :data:`~kneecosim.prosthesis_system.DEFAULT_WALKER`."""
+        if self.walker is not None:
+            return self.walker
+        if self.subject is not None:
+            from kneecosim.models.subjects import subject_walker
+
+            declared = subject_walker(self.subject)
+            if declared in WALKERS:
+                return declared
+        return DEFAULT_WALKER
+
+    def walker_values(self) -> tuple[tuple[str, float], ...]:
+        """The walker FMU parameters of the trials (name → value, SI): the subject's for :meth:`walker_name`,
+        extended or overridden by ``walker_parameters`` (kept apart, so that another subject given later is not
+        mixed with this one)."""
         if self.subject is None:
             return self.walker_parameters
         from kneecosim.models.subjects import load_subject
 
-        return _parameter_pairs("walker_parameters", load_subject(self.subject) | dict(self.walker_parameters))
+        return _parameter_pairs("walker_parameters",
+                                load_subject(self.subject, self.walker_name()) | dict(self.walker_parameters))
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], *, source: str = "batch config", base: Path | None = None,
@@ -305,6 +346,9 @@ class TrialSpec:
     """The initial impedance table (4 × 3, SI) when the batch fixes it; None: drawn from ``seed``."""
     actuator_parameters: tuple[tuple[str, float], ...] = ()
     compensation: bool = True
+    walker: str = DEFAULT_WALKER
+    """The walker FMU the trial runs on (:data:`~kneecosim.prosthesis_system.WALKERS`); ``<walker>.fmu`` is in the
+    worker's FMU folder under that name."""
 
     @property
     def policy(self) -> Policy:
@@ -312,8 +356,10 @@ class TrialSpec:
 
     @property
     def initial_impedance(self) -> ImpedanceTable:
+        """The trial's initial table (SI): the batch's, or drawn from ``seed`` within ±``spread`` of the walker's
+        nominal (each walker's human has its own intact knee, whose table is the prosthesis's nominal)."""
         if self.initial is None:
-            return perturbed_impedance(self.seed, self.spread)
+            return perturbed_impedance(self.seed, self.spread, base=walker_model(self.walker).nominal)
         return ImpedanceTable(np.array(self.initial, dtype=float))
 
 
@@ -324,7 +370,7 @@ def tuning_trial(fmu_dir: Path, spec: TrialSpec, *, rule: RuleFactory | None = N
                      initial=spec.initial_impedance,
                      walker_parameters=dict(spec.walker_parameters) or None, actuator=spec.actuator,
                      actuator_parameters=dict(spec.actuator_parameters) or None, compensation=spec.compensation,
-                     rule=rule, progress=progress)
+                     rule=rule, progress=progress, walker=spec.walker)
 
 
 def print_update(tuner: Any) -> None:
@@ -355,9 +401,9 @@ class ResolvedBatch:
 
     def specs(self) -> list[TrialSpec]:
         c = self.config
-        walker = c.walker()
-        return [TrialSpec(i, c.seed + i, c.spread, c.tuning, self.policy_gains, walker, self.actuator,
-                          self.initial, c.actuator_parameters, c.compensation) for i in range(c.trials)]
+        values, walker = c.walker_values(), c.walker_name()
+        return [TrialSpec(i, c.seed + i, c.spread, c.tuning, self.policy_gains, values, self.actuator,
+                          self.initial, c.actuator_parameters, c.compensation, walker) for i in range(c.trials)]
 
     def record(self) -> dict:
         """The content of ``config.json``."""
@@ -367,7 +413,8 @@ class ResolvedBatch:
             "spread": c.spread, "tuning": dataclasses.asdict(c.tuning),
             "policy_file": str(c.policy) if c.policy else None,
             "policy_gains": {ph: self.policy_gains[i] for i, ph in enumerate(PHASES)},
-            "subject": c.subject, "walker_parameters": dict(c.walker()), "actuator": self.actuator,
+            "subject": c.subject, "walker": c.walker_name(), "walker_parameters": dict(c.walker_values()),
+            "actuator": self.actuator,
             "actuator_parameters": dict(c.actuator_parameters), "compensation": c.compensation,
             "fmu_dir": str(c.fmu_dir.resolve()), "fmu_sha256": self.fmus.hashes(),
             "initial_impedance": self.initial,
@@ -378,16 +425,20 @@ def resolve(config: BatchConfig) -> ResolvedBatch:
     """Read the policy file and the FMUs named by ``config`` (clear errors when one is missing)."""
     policy = Policy.load(config.policy) if config.policy is not None else Policy(np.zeros((4, 3, 2)))
     gains = tuple(tuple(tuple(float(x) for x in row) for row in g) for g in policy.gains)
-    paths = {"walker.fmu": config.fmu_dir / "walker.fmu"}
+    walker_fmu = walker_model(config.walker_name()).fmu
+    paths = {walker_fmu: config.fmu_dir / walker_fmu}  # the workers find it under its own name
     actuator = config.actuator
     if not actuator.startswith("udp://"):
         p = Path(actuator)
-        if p.name == "walker.fmu":
-            raise ValueError(f"batch config actuator = {actuator!r} must not be named walker.fmu")
+        # in the bundle, files are by name: an actuator named like a walker FMU would take a walker's place
+        walker_files = sorted(f"{w}.fmu" for w in WALKERS)
+        if p.name in walker_files:
+            raise ValueError(f"batch config actuator = {actuator!r} must not be named like a walker FMU "
+                             f"({', '.join(walker_files)})")
         paths[p.name] = p if p.is_absolute() else config.fmu_dir / p
         actuator = p.name
-    if "walker.fmu" in paths and paths["walker.fmu"].is_file():
-        check_parameters("walker_parameters", config.walker(), paths["walker.fmu"])
+    if paths[walker_fmu].is_file():
+        check_parameters("walker_parameters", config.walker_values(), paths[walker_fmu])
     if not config.actuator.startswith("udp://") and paths[actuator].is_file():
         check_parameters("actuator_parameters", config.actuator_parameters, paths[actuator])
     initial = None
@@ -406,7 +457,7 @@ def check_batch_fmus(config: BatchConfig) -> None:
     an error naming the user's file before the first trial (the command line's batch, tune and compare)."""
     from kneecosim.prosthesis_system import check_fmus, fmu_files
 
-    check_fmus(fmu_files(config.fmu_dir, config.actuator))
+    check_fmus(fmu_files(config.fmu_dir, config.actuator, config.walker_name()))
 
 
 def check_parameters(key: str, params: tuple[tuple[str, float], ...], fmu: Path) -> None:
@@ -748,7 +799,8 @@ def _run_locked(out_dir: Path, config: BatchConfig, resolved: ResolvedBatch, tri
     store = TrialFiles()
     jobs = [Job(s.trial, trial_fn, s) for s in specs]
     extra = jobs[config.trials:]  # only read: the trials already there beyond the ones asked for
-    kept, _ = scan(out_dir, extra, store, record_identity(resolved.record(), NOT_IDENTITY)) if extra else ({}, {})
+    identity = record_identity(resolved.record(), NOT_IDENTITY, IDENTITY_DEFAULTS)
+    kept, _ = scan(out_dir, extra, store, identity) if extra else ({}, {})
     bar: _Progress | None = None
     running: Mapping[int, TrialResult] | None = None  # run_resumable's results so far (it adds to this mapping)
 
@@ -765,6 +817,7 @@ def _run_locked(out_dir: Path, config: BatchConfig, resolved: ResolvedBatch, tri
     try:
         done = run_resumable(out_dir, jobs[:config.trials], resolved.fmus, store,
                              record=resolved.record(), record_file=CONFIG_FILE, not_identity=NOT_IDENTITY,
+                             defaults=IDENTITY_DEFAULTS,
                              workers=workers, scheduler=scheduler, on_start=on_start, on_result=on_result)
     except BaseException:
         # Stopped (Ctrl-C, SIGTERM, a lost scheduler) maybe between a trial file's write and the summary's: the
@@ -797,7 +850,8 @@ def _fmus_replace_no_result(out_dir: Path, old: Mapping[str, Any], record: Mappi
     these FMUs: when none of its trials has a result (every trial file errored, as with broken FMUs), nothing
     would be mixed. Said on the logger when so; the trials are then run again."""
     keys = (set(old) | set(record)) - set(NOT_IDENTITY)
-    if [k for k in keys if old.get(k) != record.get(k)] != ["fmu_sha256"]:
+    differ = [k for k in keys if old.get(k, IDENTITY_DEFAULTS.get(k)) != record.get(k, IDENTITY_DEFAULTS.get(k))]
+    if differ != ["fmu_sha256"]:
         return False
     files = TrialFiles().files(out_dir)
     try:
@@ -842,10 +896,19 @@ def add_batch_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     parser.add_argument("--fmus", help=f"folder holding the FMUs (default: the config file's, else {DEFAULT_FMU_DIR})")
     parser.add_argument("--subject", help="virtual subject: a name of models/subjects or a subject file's path "
                                           "(.toml) (default: the config file's, else the nominal walker)")
+    add_walker_argument(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_wait_argument(parser)
     add_link_arguments(parser)
     return parser
+
+
+def add_walker_argument(parser: argparse.ArgumentParser) -> None:
+    """``--walker``, of the commands that run trials (batch, tune, compare, train-policy): unset, the config
+    file's, else the subject's, else the default walker (:meth:`BatchConfig.walker_name`)."""
+    parser.add_argument("--walker", choices=WALKERS,
+                        help="the walker FMU the prosthesis is put on; walker_feet: the 7-segment walker with feet "
+                             f"(default: the config file's, else the subject's, else {DEFAULT_WALKER})")
 
 
 def add_wait_argument(parser: argparse.ArgumentParser) -> None:
@@ -917,7 +980,8 @@ def cli_batch(args: argparse.Namespace, *, trial_fn: TrialFn | None = None, poli
     config = load_batch_config(getattr(args, "config", None), trials=getattr(args, "trials", None),
                                seed=getattr(args, "seed", None),
                                policy=None if arg_policy == ZERO_POLICY else arg_policy,
-                               fmu_dir=getattr(args, "fmus", None), subject=getattr(args, "subject", None))
+                               fmu_dir=getattr(args, "fmus", None), subject=getattr(args, "subject", None),
+                               walker=getattr(args, "walker", None))
     if policy is not _FROM_ARGS:
         config = dataclasses.replace(config, policy=policy)
     elif arg_policy == ZERO_POLICY:

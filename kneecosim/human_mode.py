@@ -167,4 +167,5 @@ def human_trial(fmu_dir: Path, spec: TrialSpec, *, protocol: HumanProtocol, verb
                      walker_parameters=dict(spec.walker_parameters) or None,
                      actuator=spec.actuator, actuator_parameters=dict(spec.actuator_parameters) or None,
                      compensation=spec.compensation, progress=print_update if verbose else None,
-                     intact=GoniometerIntact(gonio, smoothing_s=protocol.smoothing_s), profile_every=1, rule=rule)
+                     intact=GoniometerIntact(gonio, smoothing_s=protocol.smoothing_s), profile_every=1, rule=rule,
+                     walker=spec.walker)

@@ -425,12 +425,12 @@ def test_a_batch_walks_a_virtual_subject_and_its_own_parameters_win():
 
     ab1 = load_subject("AB1")
     config = BatchConfig(subject="AB1", walker_parameters={"v_target": 1.0})
-    walker = dict(config.walker())
+    walker = dict(config.walker_values())
     assert walker == ab1 | {"v_target": 1.0}
     # Another subject given later (a command-line override) is not mixed with the first one's values.
     other = config.with_overrides(subject="AB2")
-    assert dict(other.walker()) == load_subject("AB2") | {"v_target": 1.0}
-    assert dict(BatchConfig().walker()) == {}
+    assert dict(other.walker_values()) == load_subject("AB2") | {"v_target": 1.0}
+    assert dict(BatchConfig().walker_values()) == {}
     with pytest.raises(ValueError, match="no virtual subject 'AB9'"):
         BatchConfig(subject="AB9")
     with pytest.raises(ValueError, match="subject = 3 must be a subject name"):

@@ -547,7 +547,7 @@ def test_compare_takes_a_batch_configuration_and_flags_override_it(fmu_dir, tmp_
     assert config.subjects == (str(subject),) and config.tuning.learn is False
     batch = config.batch(config.subjects[0])
     assert batch.compensation is False and dict(batch.actuator_parameters) == {"rotor_inertia": 0.0}
-    assert batch.spread == 0.1 and dict(batch.walker()) == dict(BatchConfig(subject="AB1").walker())
+    assert batch.spread == 0.1 and dict(batch.walker_values()) == dict(BatchConfig(subject="AB1").walker_values())
     assert compare.tuner_folder(tmp_path, "policy-iteration", str(subject)).name == "walker"
 
 

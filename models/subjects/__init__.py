@@ -117,6 +117,13 @@ def subject_names(walker: str = "walker") -> tuple[str, ...]:
     return tuple(sorted(p.stem for p in SUBJECT_DIR.glob("*.toml") if _declared_walker(p) in (walker, None)))
 
 
+def subject_walker(name: str) -> str | None:
+    """The walker subject ``name`` (a name of ``models/subjects/`` or a subject file's path) is for, as its file
+    declares it (``"walker"`` when it does not say); None when the file does not parse or names no walker as a
+    string (:func:`read_subject` then says what is wrong). A missing subject is :func:`subject_path`'s error."""
+    return _declared_walker(subject_path(name))
+
+
 def tuning_subjects(walker: str = "walker") -> tuple[str, ...]:
     """The subjects a tuner is evaluated on: every subject of ``walker`` but the training session's."""
     return tuple(n for n in subject_names(walker) if n != TRAINING_SUBJECT)
