@@ -163,6 +163,7 @@ def _default_dhdp_networks(fmu_dir: Path, policy: Path | None) -> Path:
 
 def _cmd_tune(args: argparse.Namespace) -> int:
     from kneecosim.batch import (
+        BatchConfig,
         batch_verdict,
         cause_line,
         check_batch_fmus,
@@ -170,10 +171,17 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         run_batch,
         verbose_tuning_trial,
     )
-    from kneecosim.models.subjects import load_subject
+    from kneecosim.prosthesis_system import DEFAULT_WALKER
     from kneecosim.report import cli_report
 
-    load_subject(args.subject)  # an unknown subject is an error before any training session
+    args.walker = getattr(args, "walker", None)
+    if args.subject is None:  # the nominal subject is the 5-segment walker's; the 7-segment one's is its FMU's defaults
+        args.subject = "nominal" if (args.walker or DEFAULT_WALKER) == "walker" else None
+    # an unknown subject, or one of another walker, is an error before any training session
+    walker = BatchConfig(subject=args.subject, walker=args.walker).walker_name()
+    if args.mode == "human" and walker != "walker":
+        raise ValueError(f"--mode human runs on the 5-segment walker (its treadmill and goniometer protocol); the "
+                         f"trial asked for is on {walker!r}: use --mode sim")
     if args.mode == "sim" and (args.treadmill_speed is not None or args.max_updates is not None):
         raise ValueError("--treadmill-speed and --max-updates belong to --mode human")
     if args.mode == "human" and args.no_compensation:
@@ -185,7 +193,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     policy = _policy_choice(args.policy, Path(args.fmus))
     config = load_batch_config(None, trials=1, seed=args.seed, policy=policy, fmu_dir=args.fmus,
                                actuator=args.actuator, initial_impedance=args.initial_impedance,
-                               subject=args.subject, compensation=False if args.no_compensation else None)
+                               subject=args.subject, compensation=False if args.no_compensation else None,
+                               walker=args.walker)
     check_batch_fmus(config)
     summary = run_batch(Path(args.out), config, workers=1, trial_fn=verbose_tuning_trial, progress=False,
                         wait=args.wait)
@@ -204,16 +213,20 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
     from kneecosim.files import ensure_folder
     from kneecosim.models.phases import PHASES
     from kneecosim.models.subjects import training_subject
-    from kneecosim.prosthesis_system import check_fmus, fmu_files
+    from kneecosim.prosthesis_system import DEFAULT_WALKER, check_fmus, fmu_files
     from kneecosim.training import train_policy
 
-    check_fmus(fmu_files(Path(args.fmus)))
+    args.walker = getattr(args, "walker", None) or DEFAULT_WALKER
+    check_fmus(fmu_files(Path(args.fmus), walker=args.walker))
     out = Path(args.out)
     if out.is_dir():
         raise ValueError(f"policy file {out} is a folder (--out names the policy file to write)")
     ensure_folder(out.parent, "folder of the policy file")  # a read-only target refused before the training
-    policy = train_policy(Path(args.fmus), out, walker_parameters=training_subject(), cycles=args.cycles,
-                          rounds=args.rounds, trials=args.trials, workers=args.workers)
+    # The training subject is the 5-segment walker's; the 7-segment walker has none of its own, so its session
+    # runs on its FMU's defaults (the intact 7-segment body), a subject none of its amputees (TF1, TF2) is.
+    subject = training_subject() if args.walker == "walker" else None
+    policy = train_policy(Path(args.fmus), out, walker_parameters=subject, cycles=args.cycles,
+                          rounds=args.rounds, trials=args.trials, workers=args.workers, walker=args.walker)
     for i, ph in enumerate(PHASES):
         print(f"{ph}: gain {policy.gains[i].round(4).tolist()}")
     print(f"policy: {args.out}")
@@ -321,7 +334,11 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=TUNE_MODES, default="sim",
                    help="sim: the paper's simulation protocol; human: its human-experiment protocol (update every 4 "
                         "cycles, 2° and 3 %%, goniometer on the intact knee, treadmill) (default: %(default)s)")
-    p.add_argument("--subject", default="nominal", help=SUBJECT_HELP)
+    p.add_argument("--subject", help="virtual subject: a name of models/subjects or a subject file's path (.toml) "
+                                     "(default: nominal on walker, the FMU's defaults on walker_feet)")
+    p.add_argument("--walker", choices=WALKERS,
+                   help="the walker FMU the prosthesis is put on; walker_feet: the 7-segment walker with feet "
+                        f"(default: the subject's, else {DEFAULT_WALKER})")
     p.add_argument("--treadmill-speed", type=float,
                    help="human mode: belt speed in m/s, 0 = overground (default: the subject's speed)")
     p.add_argument("--max-updates", type=int, help="human mode: end the trial after this many updates (default: 80)")
@@ -343,6 +360,9 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, help="local worker processes for the walks and trials (default: one "
                    "per core; the policy is the same for any number)")
     p.add_argument("--fmus", default=str(DEFAULT_FMU_DIR), help="folder holding the FMUs (default: %(default)s)")
+    p.add_argument("--walker", default=DEFAULT_WALKER, choices=WALKERS,
+                   help="the walker FMU of the session; walker is trained on the training subject, walker_feet on "
+                        "its FMU's defaults (default: %(default)s)")
     p.set_defaults(func=_cmd_train_policy)
 
     from kneecosim.cosim import hil_emulator

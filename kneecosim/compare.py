@@ -23,6 +23,7 @@ from kneecosim.batch import (
     BatchConfig,
     TrialSpec,
     add_wait_argument,
+    add_walker_argument,
     check_batch_fmus,
     read_trial,
     run_batch,
@@ -36,7 +37,6 @@ from kneecosim.models.phases import PHASES
 from kneecosim.models.subjects import (
     TRAINING_SUBJECT,
     is_subject_file,
-    load_subject,
     read_subject,
     subject_names,
     tuning_subjects,
@@ -75,8 +75,9 @@ class ComparisonConfig:
     file (policy iteration starts from it; the linear agent is it), the tuning settings, and the
     pretrained dHDP networks file (needed by ``dhdp``; trained on a subject not compared). ``policy``
     None starts from zero gains (no transfer). ``base``: a batch configuration whose other settings
-    (walker and actuator parameters, the actuator, compensation, initial impedance) every (tuner,
-    subject) batch takes (``kneecosim compare --config FILE``)."""
+    (the walker, walker and actuator parameters, the actuator, compensation, initial impedance) every (tuner,
+    subject) batch takes (``kneecosim compare --config FILE``); its ``walker`` unset, each subject's batch runs
+    on that subject's walker (:meth:`kneecosim.batch.BatchConfig.walker_name`)."""
 
     policy: Path | None
     tuners: tuple[str, ...] = BUILT_IN
@@ -108,12 +109,13 @@ class ComparisonConfig:
         if not self.subjects:
             raise ValueError(f"comparison subjects = () must name at least one subject; subjects are "
                              f"{list(subject_names())}")
-        for s in self.subjects:
-            load_subject(s)  # a clear error naming the subjects there are
-        check_int("comparison seeds (trials per subject) =", self.seeds, 1, MAX_TRIALS)
-        check_seed("comparison seed =", self.seed, self.seeds, "seeds =")
         if not isinstance(self.base, BatchConfig):
             raise ValueError(f"comparison base = {self.base!r} must be a BatchConfig")
+        for s in self.subjects:
+            # a clear error naming the subjects there are, or the subject's walker when it is not the base's
+            dataclasses.replace(self.base, subject=s)
+        check_int("comparison seeds (trials per subject) =", self.seeds, 1, MAX_TRIALS)
+        check_seed("comparison seed =", self.seed, self.seeds, "seeds =")
         if self.policy is not None and not Path(self.policy).is_file():
             raise FileNotFoundError(f"policy file {self.policy} does not exist (make it: `kneecosim train-policy`)")
         self.batch(self.subjects[0])  # the batch settings' own checks (spread, tuning)
@@ -136,7 +138,7 @@ class ComparisonConfig:
     def batch(self, subject: str) -> BatchConfig:
         """The batch of one subject (the same for every tuner); in the human protocol on a treadmill at
         the subject's speed."""
-        belt = {"treadmill_speed": read_subject(subject).speed} if self.mode == "human" else {}
+        belt = {"treadmill_speed": self._speed(subject)} if self.mode == "human" else {}
         return dataclasses.replace(
             self.base, trials=self.seeds, seed=self.seed, spread=self.spread, tuning=self.tuning,
             policy=Path(self.policy) if self.policy is not None else None, subject=subject,
@@ -148,7 +150,12 @@ class ComparisonConfig:
             return None
         from kneecosim.human_mode import HumanProtocol
 
-        return HumanProtocol(tuning=self.tuning, treadmill_speed=read_subject(subject).speed, spread=self.spread)
+        return HumanProtocol(tuning=self.tuning, treadmill_speed=self._speed(subject), spread=self.spread)
+
+    def _speed(self, subject: str) -> float:
+        """The self-selected walking speed of ``subject`` on its batch's walker [m/s]."""
+        walker = dataclasses.replace(self.base, subject=subject).walker_name()
+        return read_subject(subject, walker=walker).speed
 
 
 def comparison_trial(tuner: str, fmu_dir: Path, spec: TrialSpec, dhdp_networks: DHDPNetworks | None = None,
@@ -419,6 +426,7 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
     parser.add_argument("--mode", choices=MODES, default="sim",
                         help="sim: the paper's simulation protocol; human: its human-experiment protocol (4 cycles "
                              "per update, 2° and 3 %%, goniometer, treadmill) (default: %(default)s)")
+    add_walker_argument(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress")
     add_wait_argument(parser)
     return parser
@@ -433,7 +441,7 @@ def cli_compare(args: argparse.Namespace, *, policy: Path | None,
     from kneecosim.batch import load_batch_config, read_config_file
 
     config_file = getattr(args, "config", None)
-    base = load_batch_config(config_file) if config_file else BatchConfig()
+    base = load_batch_config(config_file, walker=getattr(args, "walker", None))
     raw = read_config_file(config_file) if config_file else {}
     tuners = _names(args.tuners) or BUILT_IN
     tuners = tuple(tuners) + tuple(f"{AGENT_PREFIX}{a}" for a in args.agent)
@@ -450,6 +458,8 @@ def cli_compare(args: argparse.Namespace, *, policy: Path | None,
         kwargs["subjects"] = _names(args.subjects)
     elif base.subject is not None:
         kwargs["subjects"] = (base.subject,)
+    elif base.walker is not None:  # the default subjects are the asked walker's
+        kwargs["subjects"] = tuning_subjects(base.walker)
     if "tuning" in raw:
         kwargs["tuning"] = base.tuning
     seeds = args.seeds if args.seeds is not None else (base.trials if "trials" in raw else 10)

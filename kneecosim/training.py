@@ -22,6 +22,7 @@ import scipy.linalg
 
 from kneecosim.cosim.executors import LocalExecutor, check_workers, map_jobs
 from kneecosim.models.phases import PHASES
+from kneecosim.prosthesis_system import DEFAULT_WALKER, walker_model
 from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
 from kneecosim.tuner.reference import cost_to_go, improvement_step, optimal_gains, relative_distance
 from kneecosim.tuner.tuning import Policy, TuningConfig
@@ -35,7 +36,12 @@ REL_STEP = (0.10, 0.10)
 THETA_STEP_DEG = 1.5
 
 FMU_NAMES = ("walker.fmu", "actuator.fmu")
-"""The FMUs a training walk or trial needs."""
+"""The FMUs a training walk or trial on the 5-segment walker needs (:func:`fmu_names` for any walker)."""
+
+
+def fmu_names(walker: str = DEFAULT_WALKER) -> tuple[str, str]:
+    """The FMUs a training walk or trial on ``walker`` needs: its walker FMU and the actuator."""
+    return (walker_model(walker).fmu, "actuator.fmu")
 
 
 def sensitivity_tables(base: ImpedanceTable) -> tuple[list[ImpedanceTable], np.ndarray]:
@@ -64,13 +70,15 @@ def estimate_full_sensitivity(measure: Measure, base: ImpedanceTable | None = No
     degrees), by central differences of ``measure`` (24 measurements). With ``workers`` > 1 the
     measurements of a :class:`WalkFeatures` run on that many local processes (the same numbers), those of
     ``executor`` if given (:func:`~kneecosim.cosim.executors.map_jobs`)."""
-    tables, steps = sensitivity_tables(base or nominal_impedance())
+    if base is None:  # a walk's nominal is its walker's (each walker's human has its own intact knee)
+        base = walker_model(measure.walker).nominal if isinstance(measure, WalkFeatures) else nominal_impedance()
+    tables, steps = sensitivity_tables(base)
     if workers > 1:
         if not isinstance(measure, WalkFeatures):
             raise ValueError(f"workers = {workers} needs a WalkFeatures measure (walks in worker processes), "
                              f"got {measure!r}")
-        values = map_jobs(_measure_in_worker, [(measure, t) for t in tables], measure.fmu_dir, FMU_NAMES,
-                          workers, executor)
+        values = map_jobs(_measure_in_worker, [(measure, t) for t in tables], measure.fmu_dir,
+                          fmu_names(measure.walker), workers, executor)
     else:
         values = [measure(t) for t in tables]
     J = np.zeros((4, 2, 4, 3))
@@ -129,6 +137,8 @@ class WalkFeatures:
     cycles: int = 6
     walker_parameters: dict[str, float] | None = None
     against_intact: bool = False
+    walker: str = DEFAULT_WALKER
+    """The walker FMU walked (:data:`~kneecosim.prosthesis_system.WALKERS`)."""
 
     def __call__(self, table: ImpedanceTable) -> np.ndarray:
         from kneecosim.trial import GaitCycles
@@ -136,7 +146,7 @@ class WalkFeatures:
         def features(c) -> np.ndarray:
             return np.column_stack([c.peak_deg, 100 * np.asarray(c.phase_duration_s) / c.duration_s])
 
-        g = GaitCycles(self.fmu_dir, table, walker_parameters=self.walker_parameters)
+        g = GaitCycles(self.fmu_dir, table, walker_parameters=self.walker_parameters, walker=self.walker)
         try:
             g.warm_up(3)
             rows = []
@@ -154,9 +164,9 @@ class WalkFeatures:
 
 
 def walk_features(fmu_dir: Path, cycles: int = 6, walker_parameters: dict[str, float] | None = None, *,
-                  against_intact: bool = False) -> WalkFeatures:
-    """The :class:`WalkFeatures` measure of ``fmu_dir``'s FMUs."""
-    return WalkFeatures(Path(fmu_dir), cycles, walker_parameters, against_intact)
+                  against_intact: bool = False, walker: str = DEFAULT_WALKER) -> WalkFeatures:
+    """The :class:`WalkFeatures` measure of ``fmu_dir``'s FMUs on ``walker``."""
+    return WalkFeatures(Path(fmu_dir), cycles, walker_parameters, against_intact, walker)
 
 
 def _measure_in_worker(fmu_dir: Path, arg: tuple[WalkFeatures, ImpedanceTable]) -> np.ndarray:
@@ -167,8 +177,9 @@ def _measure_in_worker(fmu_dir: Path, arg: tuple[WalkFeatures, ImpedanceTable]) 
 def _frozen_trial_in_worker(fmu_dir: Path, arg: tuple) -> object:
     from kneecosim.trial import run_trial
 
-    seed, gains, config, walker_parameters = arg
-    return run_trial(fmu_dir, seed, policy=Policy(gains), config=config, walker_parameters=walker_parameters)
+    seed, gains, config, walker_parameters, walker = arg
+    return run_trial(fmu_dir, seed, policy=Policy(gains), config=config, walker_parameters=walker_parameters,
+                     walker=walker)
 
 
 def transitions(updates: pd.DataFrame, phase: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -228,9 +239,10 @@ def model_bellman_fit(updates: pd.DataFrame, J: np.ndarray, G: np.ndarray, confi
 
 def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] | None = None,
                  cycles: int = 6, rounds: int = 4, trials: int = 4, seed: int = 10_000,
-                 config: TuningConfig | None = None, progress=print, workers: int | None = None) -> Policy:
-    """The training session on the subject ``walker_parameters``; saves the policy to ``out`` with its
-    learning curve and the optimum it approaches.
+                 config: TuningConfig | None = None, progress=print, workers: int | None = None,
+                 walker: str = DEFAULT_WALKER) -> Policy:
+    """The training session on the subject ``walker_parameters`` of ``walker`` (its FMU's parameters, SI); saves
+    the policy to ``out`` with its learning curve and the optimum it approaches.
 
     1. Identify the sensitivities ``J`` (:func:`estimate_sensitivity`): the local model ``x' = x + J u``.
     2. ``rounds`` rounds of policy iteration from zero gains: the round's policy is measured by
@@ -241,9 +253,11 @@ def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] |
 
     The rounds' policies depend on the model alone, not on the trials that measure them, so the 24 walks of
     step 1 and then every round's trials run at once on ``workers`` local processes (default: one per core);
-    the numbers are the same for any ``workers``.
+    the numbers are the same for any ``workers``. The sensitivities are taken about ``walker``'s nominal table,
+    and its trials' trust region is a fraction of it (:func:`kneecosim.trial.run_trial`).
     """
     fmu_dir = Path(fmu_dir)
+    nominal = walker_model(walker).nominal  # checks the walker's name before any walk
     # checked before the walks, which run in this process when there is one worker
     workers = check_workers(workers if workers is not None else (os.cpu_count() or 1))
     cfg = config or TuningConfig(max_updates=60)
@@ -251,15 +265,15 @@ def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] |
     # One pool of workers for the walks and then the trials: spawning and importing them twice was about a
     # second of each core of a 2-core machine.
     with LocalExecutor(workers, keep_pool=True) as executor:
-        J = estimate_sensitivity(walk_features(fmu_dir, cycles, walker_parameters), workers=workers,
-                                 executor=executor)
+        J = estimate_sensitivity(walk_features(fmu_dir, cycles, walker_parameters, walker=walker), nominal,
+                                 workers=workers, executor=executor)
         optimum = optimal_gains(J, cfg.Rx, cfg.Ru, cfg.gamma)
         policies = [Policy.zero()]
         for _ in range(rounds):
             policies.append(Policy(improvement_step(J, policies[-1].gains, cfg.Rx, cfg.Ru, cfg.gamma)))
-        jobs = [(seed + r * trials + j, policies[r].gains, frozen, walker_parameters)
+        jobs = [(seed + r * trials + j, policies[r].gains, frozen, walker_parameters, walker)
                 for r in range(rounds) for j in range(trials)]
-        measured = map_jobs(_frozen_trial_in_worker, jobs, fmu_dir, FMU_NAMES, workers, executor)
+        measured = map_jobs(_frozen_trial_in_worker, jobs, fmu_dir, fmu_names(walker), workers, executor)
     curve: list[TrainingRound] = []
     for r in range(rounds):
         policy = policies[r]
@@ -276,7 +290,7 @@ def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] |
         if progress is not None:
             progress(rnd.line())
     policy = policies[rounds]
-    policy.save(out, training={"rounds": [dataclasses.asdict(c) for c in curve],
+    policy.save(out, training={"walker": walker, "rounds": [dataclasses.asdict(c) for c in curve],
                                "final_distance": relative_distance(policy.gains, optimum).round(6).tolist()},
                 reference={"sensitivity": J.tolist(), "Rx": list(cfg.Rx), "Ru": list(cfg.Ru), "gamma": cfg.gamma,
                            "gains": {ph: optimum[i].tolist() for i, ph in enumerate(PHASES)}})
