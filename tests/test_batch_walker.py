@@ -1,0 +1,205 @@
+"""The batch on either walker (``walker``, ``walker_feet``): the ``walker`` setting and the subject's declared
+walker, what the trials and the workers get, ``config.json``, resuming folders written before the walker was
+recorded, and one real short trial on walker_feet.
+
+The synthetic trial function is module-level: worker processes import it by reference (see test_batch.py).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kneecosim.batch import (
+    CONFIG_FILE,
+    CONFIG_KEYS,
+    IDENTITY_DEFAULTS,
+    NOT_IDENTITY,
+    STATUSES,
+    BatchConfig,
+    TrialSpec,
+    load_batch_config,
+    resolve,
+    run_batch,
+    tuning_trial,
+)
+from kneecosim.cosim.resumable import record_identity
+from kneecosim.models.phases import PHASES
+from kneecosim.models.subjects import load_subject
+from kneecosim.prosthesis_system import WALKERS, walker_model
+from kneecosim.trial import TrialResult, perturbed_impedance, summarize
+from kneecosim.tuner.tuning import TuningConfig
+
+
+def walker_echo_trial(fmu_dir: Path, spec: TrialSpec) -> TrialResult:
+    """A converged trial of one update whose reason says the spec's walker and the FMU files the worker got."""
+    import pandas as pd
+
+    rows = [dict(k=0, phase=ph, peak_prosthesis_deg=20.0, peak_target_deg=20.0, duration_prosthesis_s=0.3,
+                 duration_target_s=0.3, error_peak_deg=0.0, error_duration_pct=0.0, dK=0.0, dB=0.0, dtheta_e=0.0,
+                 K=100.0, B=2.0, theta_e=5.0, cost=0.0) for ph in PHASES]
+    files = ",".join(sorted(p.name for p in Path(fmu_dir).glob("*.fmu")))
+    summary = summarize(pd.DataFrame(rows), spec.trial, spec.seed, "converged",
+                        f"walker {spec.walker}; files {files}", 1, 3)
+    return TrialResult(pd.DataFrame(rows), summary, [])
+
+
+@pytest.fixture
+def both_walkers(tmp_path: Path) -> Path:
+    """A folder of stand-in FMUs of both walkers and the actuator (the synthetic trials only read their names)."""
+    d = tmp_path / "fmus"
+    d.mkdir()
+    for name in ("walker.fmu", "walker_feet.fmu", "actuator.fmu"):
+        (d / name).write_bytes(f"{name} bytes".encode())
+    return d
+
+
+# ---------------------------------------------------------------------------------------- the setting
+
+def test_walker_key_in_a_config_file(tmp_path: Path) -> None:
+    assert "walker" in CONFIG_KEYS
+    path = tmp_path / "study.toml"
+    path.write_text('walker = "walker_feet"\ntrials = 2\n')
+    config = load_batch_config(path)
+    assert config.walker == "walker_feet" and config.walker_name() == "walker_feet"
+    path.write_text('walker = "feet"\n')
+    with pytest.raises(ValueError) as exc:
+        load_batch_config(path)
+    text = str(exc.value)
+    # the file, the key, its value and the allowed names
+    assert str(path) in text and "walker = 'feet'" in text and all(w in text for w in WALKERS)
+    json_path = tmp_path / "study.json"
+    json_path.write_text(json.dumps({"walker": 3}))
+    with pytest.raises(ValueError, match=r"walker = 3 must be one of walker, walker_feet"):
+        load_batch_config(json_path)
+
+
+def test_effective_walker_default_subject_and_given() -> None:
+    assert BatchConfig().walker is None and BatchConfig().walker_name() == "walker"
+    assert BatchConfig(subject="TF1").walker_name() == "walker_feet"  # the subject's declared walker
+    assert BatchConfig(subject="AB1").walker_name() == "walker"
+    assert BatchConfig(walker="walker_feet").walker_name() == "walker_feet"
+    assert BatchConfig(subject="TF1", walker="walker_feet").walker_name() == "walker_feet"
+    # the subject's parameters are read for its walker (TF1 is no subject of the 5-segment walker)
+    assert dict(BatchConfig(subject="TF1").walker_values()) == load_subject("TF1", "walker_feet")
+    assert dict(BatchConfig(subject="AB1").walker_values()) == load_subject("AB1")
+
+
+@pytest.mark.parametrize(("subject", "walker", "declared"), [("TF1", "walker", "walker_feet"),
+                                                              ("AB1", "walker_feet", "walker")])
+def test_subject_of_another_walker_is_an_error(subject: str, walker: str, declared: str) -> None:
+    with pytest.raises(ValueError) as exc:
+        BatchConfig(subject=subject, walker=walker)
+    text = str(exc.value)
+    assert f"subject = {subject!r}" in text and f"walker = {walker!r}" in text and repr(declared) in text
+    with pytest.raises(ValueError, match="is a subject of walker"):  # an override on a file's subject, too
+        BatchConfig(subject=subject).with_overrides(walker=walker)
+
+
+def test_trial_spec_draws_around_its_walker_nominal() -> None:
+    base = dict(trial=0, seed=7, spread=0.2, tuning=TuningConfig(), policy_gains=np.zeros((4, 3, 2)).tolist(),
+                walker_parameters=(), actuator="actuator.fmu")
+    feet, five = TrialSpec(**base, walker="walker_feet"), TrialSpec(**base)
+    assert five.walker == "walker"
+    np.testing.assert_array_equal(feet.initial_impedance.values,
+                                  perturbed_impedance(7, 0.2, base=walker_model("walker_feet").nominal).values)
+    np.testing.assert_array_equal(five.initial_impedance.values,
+                                  perturbed_impedance(7, 0.2, base=walker_model("walker").nominal).values)
+    assert not np.allclose(feet.initial_impedance.values, five.initial_impedance.values)
+
+
+# ---------------------------------------------------------------------------------------- resolve and record
+
+def test_resolve_bundles_the_walker_fmu_and_records_it(both_walkers: Path) -> None:
+    resolved = resolve(BatchConfig(trials=2, walker="walker_feet", fmu_dir=both_walkers))
+    assert set(resolved.fmus.hashes()) == {"walker_feet.fmu", "actuator.fmu"}
+    assert [s.walker for s in resolved.specs()] == ["walker_feet", "walker_feet"]
+    assert resolved.record()["walker"] == "walker_feet"
+    five = resolve(BatchConfig(trials=1, fmu_dir=both_walkers))
+    assert set(five.fmus.hashes()) == {"walker.fmu", "actuator.fmu"} and five.record()["walker"] == "walker"
+    for name in ("walker.fmu", "walker_feet.fmu"):  # an actuator must not take a walker FMU's name
+        with pytest.raises(ValueError, match="must not be named like a walker FMU"):
+            resolve(BatchConfig(fmu_dir=both_walkers, actuator=name))
+
+
+def test_workers_get_the_walker_fmu_under_its_name(tmp_path: Path, both_walkers: Path) -> None:
+    summary = run_batch(tmp_path / "out", BatchConfig(trials=2, walker="walker_feet", fmu_dir=both_walkers),
+                        workers=2, trial_fn=walker_echo_trial, progress=False)
+    assert list(summary["reason"]) == ["walker walker_feet; files actuator.fmu,walker_feet.fmu"] * 2
+    assert json.loads((tmp_path / "out" / CONFIG_FILE).read_text())["walker"] == "walker_feet"
+
+
+def test_a_folder_without_a_recorded_walker_resumes(tmp_path: Path, both_walkers: Path) -> None:
+    out = tmp_path / "old"
+    config = BatchConfig(trials=2, fmu_dir=both_walkers)
+    run_batch(out, config, workers=1, trial_fn=walker_echo_trial, progress=False)
+    # a folder as written before the walker was recorded: no "walker" key, and its trial files carry the
+    # identity of that record
+    record = json.loads((out / CONFIG_FILE).read_text())
+    del record["walker"]
+    (out / CONFIG_FILE).write_text(json.dumps(record))
+    assert record_identity(record, NOT_IDENTITY) == record_identity(resolve(config).record(), NOT_IDENTITY,
+                                                                    IDENTITY_DEFAULTS)
+    before = {p.name: p.stat().st_mtime_ns for p in (out / "trials").glob("*.parquet")}
+    summary = run_batch(out, dataclasses_replace(config, trials=3), workers=1, trial_fn=walker_echo_trial,
+                        progress=False)
+    assert len(summary) == 3
+    after = {p.name: p.stat().st_mtime_ns for p in (out / "trials").glob("*.parquet")}
+    assert {k: after[k] for k in before} == before  # the old trials are kept, not run again
+    assert json.loads((out / CONFIG_FILE).read_text())["walker"] == "walker"
+    # but it is the 5-segment walker's folder: a walker_feet batch there is refused, naming the walker
+    record = json.loads((out / CONFIG_FILE).read_text())
+    del record["walker"]
+    (out / CONFIG_FILE).write_text(json.dumps(record))
+    with pytest.raises(ValueError, match="walker: 'walker' on disk, 'walker_feet' now"):
+        run_batch(out, dataclasses_replace(config, walker="walker_feet"), workers=1, trial_fn=walker_echo_trial,
+                  progress=False)
+
+
+def dataclasses_replace(config: BatchConfig, **changes) -> BatchConfig:
+    import dataclasses
+
+    return dataclasses.replace(config, **changes)
+
+
+# ---------------------------------------------------------------------------------------- a real trial
+
+def test_real_short_trial_on_walker_feet(fmu_dir: Path) -> None:
+    """The paper's trial through the batch's trial function on the 7-segment walker: a few updates run."""
+    config = BatchConfig(trials=1, walker="walker_feet", tuning=TuningConfig(max_updates=10, window=10),
+                         fmu_dir=fmu_dir)
+    spec = resolve(config).specs()[0]
+    assert spec.walker == "walker_feet"
+    result = tuning_trial(fmu_dir, spec)
+    assert result.summary["status"] in STATUSES
+    assert result.updates["k"].nunique() >= 3
+    assert set(result.updates["phase"]) == set(PHASES)
+
+
+# ---------------------------------------------------------------------------------------- the commands
+
+@pytest.mark.parametrize("command", ["batch", "tune", "compare", "train-policy"])
+def test_commands_take_walker(command: str) -> None:
+    from kneecosim.cli import build_parser
+
+    argv = [command, "--out", "x", "--walker", "walker_feet"]
+    assert build_parser(argv).parse_args(argv).walker == "walker_feet"
+    with pytest.raises(SystemExit):  # argparse names the choices
+        build_parser(argv).parse_args([command, "--out", "x", "--walker", "feet"])
+
+
+def test_comparison_batches_run_on_their_walker() -> None:
+    from kneecosim.compare import ComparisonConfig
+
+    config = ComparisonConfig(policy=None, tuners=("policy-iteration",), subjects=("TF1", "TF2"), seeds=1,
+                              base=BatchConfig(walker="walker_feet"))
+    assert {config.batch(s).walker_name() for s in config.subjects} == {"walker_feet"}
+    # a subject's own walker without a given one; a subject of another walker than the given one is refused
+    assert ComparisonConfig(policy=None, tuners=("policy-iteration",), subjects=("TF1",), seeds=1,
+                            ).batch("TF1").walker_name() == "walker_feet"
+    with pytest.raises(ValueError, match="is a subject of walker 'walker'"):
+        ComparisonConfig(policy=None, tuners=("policy-iteration",), subjects=("AB1",), seeds=1,
+                         base=BatchConfig(walker="walker_feet"))
