@@ -312,6 +312,9 @@ def electrical_step(current: Any, voltage: Any, omega_m: Any, p: Sym, h: Any) ->
 
 STATE_NAMES = ("motor_current", "pi_integrator", "velocity_filter_1", "velocity_filter_2", "started")
 INPUT_NAMES = ("torque_command", "knee_angle", "knee_velocity")
+TORQUE_COMMAND_LIMIT = 1000.0
+"""The FMU's ``torque_command`` input range is ±this [N·m]: far beyond what the motor can give (it saturates near
+130 N·m), so a command is refused only when a controller is broken; the FSM-IC clips its command to it."""
 OUTPUT_NAMES = (
     "knee_torque", "motor_current", "motor_voltage", "motor_speed", "screw_force", "moment_arm", "saturated",
 )
@@ -480,7 +483,7 @@ def fmu_spec(
     gains = design_current_gains(params) if gains is None else gains
     inputs = (
         Variable("torque_command", "input", "N.m", "Knee torque command, positive in flexion", 0.0,
-                 -1000.0, 1000.0),
+                 -TORQUE_COMMAND_LIMIT, TORQUE_COMMAND_LIMIT),
         Variable("knee_angle", "input", "rad", "Knee flexion angle (0 = straight)", 0.0, *KNEE_ANGLE_BOUNDS),
         Variable("knee_velocity", "input", "rad/s", "Knee flexion velocity", 0.0, -50.0, 50.0),
     )

@@ -25,6 +25,7 @@ from typing import TypeVar
 
 import numpy as np
 
+from kneecosim.models.actuator import TORQUE_COMMAND_LIMIT
 from kneecosim.models.phases import STE, STF, SWE, SWF
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable, nominal_impedance
 
@@ -241,7 +242,10 @@ class ProsthesisController:
         torque = -(k * (theta - theta_e) + b * omega)
         if self.compensation is not None:
             torque += self.compensation.torque(theta, omega, h)
-        self._y[0] = torque
+        # An impact's acceleration can drive the command past the actuator's input range, which refuses the
+        # step (issue #18: a heel strike of 3 BW on the 7-segment walker gave -1032 N·m); the motor saturates
+        # long before, so the command saturates at the range instead of ending the trial.
+        self._y[0] = min(max(torque, -TORQUE_COMMAND_LIMIT), TORQUE_COMMAND_LIMIT)
 
     def get_outputs(self) -> np.ndarray:
         return self._y

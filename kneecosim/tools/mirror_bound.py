@@ -1,0 +1,128 @@
+"""How well can a fixed FSM-IC table mirror the intact knee on a walker? A CMA-ES search of the 12 impedances.
+
+The tuner's task is reachable only if some table puts every feature error (each phase's peak angle [deg] and
+duration [% of the cycle], prosthesis minus its intact partner, as :class:`kneecosim.trial.GaitCycles` pairs
+them) inside the convergence tolerances. This tool searches for the table that comes closest: fixed-impedance
+walks with the actuator FMU, scored by the mean squared error in units of the tolerances. A best score whose
+errors stay outside the tolerances is a lower bound on what any tuner of this FSM-IC can reach on that walker.
+
+``python -m kneecosim.tools.mirror_bound --walker walker_feet --iterations 40``; results: ``docs/walker-feet-study.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from kneecosim.cosim.component import ComponentError
+from kneecosim.files import write_json_atomic
+from kneecosim.fmus.locations import DEFAULT_FMU_DIR
+from kneecosim.models.phases import PHASES
+from kneecosim.prosthesis_system import WALKERS, walker_model
+from kneecosim.tools.gait_search import cma_search
+from kneecosim.trial import GaitCycles, WalkerFell
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceTable
+from kneecosim.tuner.tuning import TuningConfig
+
+FACTOR = 2.0
+"""K and B range over [nominal / FACTOR, nominal · FACTOR] (log-uniform in the unit box)."""
+THETA_SPAN_DEG = 10.0
+"""θe ranges over the nominal ± this [deg]."""
+
+
+@dataclass(frozen=True)
+class MirrorErrors:
+    """Mean feature errors of a fixed table over its walked cycles: (4, 2), [deg, %], rows STF..SWE; None: fell."""
+
+    mean: np.ndarray | None
+    cycles: int
+
+
+def table_at(x: np.ndarray, nominal: ImpedanceTable) -> ImpedanceTable:
+    """The table of a point ``x`` of the unit box [0, 1]¹² (row-major STF..SWE × K, B, θe; 0.5 is the nominal),
+    clipped to the FSM's safe bounds."""
+    u = np.asarray(x, dtype=float).reshape(4, 3)
+    v = nominal.values.copy()
+    v[:, :2] = nominal.values[:, :2] * FACTOR ** ((u[:, :2] - 0.5) * 2.0)
+    v[:, 2] = nominal.values[:, 2] + np.radians((u[:, 2] - 0.5) * 2.0 * THETA_SPAN_DEG)
+    return ImpedanceTable(np.clip(v, DEFAULT_BOUNDS.lower, DEFAULT_BOUNDS.upper))
+
+
+def mirror_errors(fmu_dir: Path, table: ImpedanceTable, walker: str, cycles: int = 4) -> MirrorErrors:
+    """Walk ``table`` fixed on ``walker`` (actuator FMU in the loop; the tuner's two warm-up strikes first) and
+    average the feature errors of ``cycles`` paired cycles; ``mean`` None when the walker fell or the
+    co-simulation refused a step (a torque command beyond the actuator's range)."""
+    gc = GaitCycles(fmu_dir, table, walker=walker)
+    try:
+        gc.warm_up()
+        errors = []
+        for _ in range(cycles):
+            pair = gc.next_cycle()
+            if pair is None:
+                continue
+            p, i = pair.prosthesis, pair.intact
+            dp = np.subtract(p.peak_deg, i.peak_deg)
+            dd = np.subtract(p.phase_duration_s, i.phase_duration_s) / i.duration_s * 100.0
+            errors.append(np.column_stack([dp, dd]))
+        return MirrorErrors(np.mean(errors, axis=0) if errors else None, len(errors))
+    except (WalkerFell, ComponentError):
+        return MirrorErrors(None, 0)
+    finally:
+        gc.close()
+
+
+def score(errors: MirrorErrors, tolerance: np.ndarray, min_cycles: int = 3) -> float:
+    """Mean squared error in units of ``tolerance`` (deg, %); 1e3 for a fall or fewer than ``min_cycles``."""
+    if errors.mean is None or errors.cycles < min_cycles:
+        return 1e3
+    return float(np.mean((errors.mean / tolerance) ** 2))
+
+
+def main(argv: list[str] | None = None) -> None:  # noqa: D103
+    ap = argparse.ArgumentParser(prog="python -m kneecosim.tools.mirror_bound", description=__doc__.split("\n")[0])
+    ap.add_argument("--walker", choices=WALKERS, default="walker_feet")
+    ap.add_argument("--iterations", type=int, default=40)
+    ap.add_argument("--popsize", type=int, default=10)
+    ap.add_argument("--sigma", type=float, default=0.15)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
+    ap.add_argument("--out", type=Path, default=Path("mirror_bound.json"))
+    args = ap.parse_args(argv)
+    cfg = TuningConfig()
+    tol = np.array([cfg.tol_peak_deg, cfg.tol_duration_pct])
+    nominal = walker_model(args.walker).nominal
+
+    def f(x: np.ndarray) -> float:
+        return score(mirror_errors(args.fmu_dir, table_at(x, nominal), args.walker), tol)
+
+    def report(name: str, x: np.ndarray) -> dict:
+        e = mirror_errors(args.fmu_dir, table_at(x, nominal), args.walker)
+        rows = {ph: {"peak_deg": float(e.mean[k, 0]), "duration_pct": float(e.mean[k, 1])}
+                for k, ph in enumerate(PHASES)} if e.mean is not None else None
+        print(f"{name}: score {score(e, tol):.3f}")
+        for ph, r in (rows or {}).items():
+            inside = abs(r["peak_deg"]) <= tol[0] and abs(r["duration_pct"]) <= tol[1]
+            print(f"  {ph}  ΔP {r['peak_deg']:+6.2f}°  ΔD {r['duration_pct']:+6.2f} %  {'inside' if inside else 'OUT'}")
+        return {"score": score(e, tol), "errors": rows, "table": table_at(x, nominal).values.tolist()}
+
+    x0 = np.full(12, 0.5)
+    result = {"walker": args.walker, "tolerance": tol.tolist(), "nominal": report("nominal", x0)}
+    best, _ = cma_search(f, x0, args.sigma, args.iterations, popsize=args.popsize, seed=args.seed,
+                         log=lambda s: print(s, flush=True))
+    result["best"] = report("best", best)
+    result["search"] = {"iterations": args.iterations, "popsize": args.popsize, "sigma": args.sigma,
+                        "seed": args.seed, "factor": FACTOR, "theta_span_deg": THETA_SPAN_DEG}
+    write_json_atomic(args.out, result)
+    rows = result["best"]["errors"] or {}
+    out = [f"{ph} {k}" for ph, r in rows.items() for k, tk in (("peak_deg", 0), ("duration_pct", 1))
+           if abs(r[k]) > tol[tk]]
+    print(f"wrote {args.out}; {args.iterations * args.popsize} evaluations; best table's errors outside the "
+          f"tolerances: {', '.join(out) if rows else 'all (it fell)'}" if out or not rows else
+          f"wrote {args.out}; the best table mirrors every feature within the tolerances")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,51 @@
+"""The mirror bound (kneecosim/tools/mirror_bound.py): its box maps onto the tables it says, falls score as
+failures, and a real fixed-impedance walk on the 7-segment walker gives the errors the tuner itself sees."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kneecosim.prosthesis_system import walker_model
+from kneecosim.tools.mirror_bound import FACTOR, THETA_SPAN_DEG, MirrorErrors, mirror_errors, score, table_at
+from kneecosim.trial import GaitCycles
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS
+
+TOL = np.array([1.5, 2.0])
+
+
+def test_box_centre_is_the_nominal_and_corners_are_the_stated_range():
+    nominal = walker_model("walker").nominal
+    assert np.array_equal(table_at(np.full(12, 0.5), nominal).values, nominal.values)
+    hi = table_at(np.ones(12), nominal).values
+    expect = np.column_stack([nominal.values[:, :2] * FACTOR, nominal.values[:, 2] + np.radians(THETA_SPAN_DEG)])
+    assert np.allclose(hi, np.clip(expect, DEFAULT_BOUNDS.lower, DEFAULT_BOUNDS.upper))
+    # the corners outside the FSM's safe envelope are clipped into it
+    lo = table_at(np.zeros(12), nominal).values
+    assert (lo >= DEFAULT_BOUNDS.lower - 1e-12).all() and (hi <= DEFAULT_BOUNDS.upper + 1e-12).all()
+
+
+def test_score_counts_falls_and_short_walks_as_failures():
+    assert score(MirrorErrors(None, 0), TOL) == 1e3
+    assert score(MirrorErrors(np.zeros((4, 2)), 2), TOL) == 1e3
+    e = np.tile([1.5, 2.0], (4, 1))
+    assert score(MirrorErrors(e, 4), TOL) == pytest.approx(1.0)
+
+
+def test_nominal_walk_on_the_feet_walker_gives_the_tuners_errors(fmu_dir):
+    nominal = walker_model("walker_feet").nominal
+    e = mirror_errors(fmu_dir, nominal, "walker_feet", cycles=3)
+    assert e.mean is not None and e.cycles == 3
+    # the same features through the tuner's own loop: the third cycle after its warm-up
+    gc = GaitCycles(fmu_dir, nominal, walker="walker_feet")
+    try:
+        gc.warm_up()
+        pairs = [gc.next_cycle() for _ in range(3)]
+    finally:
+        gc.close()
+    per = [np.column_stack([np.subtract(p.prosthesis.peak_deg, p.intact.peak_deg),
+                            np.subtract(p.prosthesis.phase_duration_s, p.intact.phase_duration_s)
+                            / p.intact.duration_s * 100.0]) for p in pairs]
+    assert np.allclose(e.mean, np.mean(per, axis=0))
+    # the measured finding (docs/walker-feet-study.md): the nominal's STF is short and its SWE long
+    assert e.mean[0, 1] < -TOL[1] and e.mean[3, 1] > TOL[1]
