@@ -38,7 +38,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 from kneecosim.files import mark_owned
 
@@ -152,14 +152,6 @@ def execute(job: Job, fmus: Path | FmuBundle) -> Outcome:
 
 
 OnOutcome = Callable[[Job, Outcome], None]
-
-
-class Executor(Protocol):
-    """Runs jobs and reports each one's outcome to ``on_outcome`` on the client."""
-
-    def run(self, jobs: Sequence[Job], fmus: FmuBundle, on_outcome: OnOutcome) -> None: ...
-
-    def close(self) -> None: ...
 
 
 def _ignore_interrupts() -> None:

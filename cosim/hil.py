@@ -223,14 +223,6 @@ class HILAdapter:
         c = self._c
         return HILCounters(lost=c["timeouts"] - c["late"], **c)
 
-    @property
-    def local_address(self) -> tuple[str, int]:
-        """The adapter's own ``(host, port)`` (after :meth:`setup`)."""
-        if self._sock is None:
-            raise ComponentError(f"HILAdapter {self.name!r}: no socket before setup()")
-        host, port = self._sock.getsockname()[:2]
-        return str(host), int(port)
-
     # -- life cycle ------------------------------------------------------------------------------
 
     def _reset_trial(self) -> None:

@@ -300,12 +300,6 @@ class HILEmulator:
             y = self._fmu.get_outputs()
             return {n: float(y[i]) for n, i in zip(DEVICE_OUTPUTS, self._out_index, strict=True)}
 
-    @property
-    def device_time_s(self) -> float:
-        """The device's clock [s] (driven by the commands)."""
-        with self._lock:
-            return self._time_us / 1e6
-
     # -- the loop --------------------------------------------------------------------------------
 
     def serve_forever(self) -> None:

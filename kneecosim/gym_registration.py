@@ -2,11 +2,10 @@
 :class:`kneecosim.env.TuningEnv` with ``kwargs`` passed through (``fmu_dir``, ``config``,
 ``walker_parameters``, ``spread``, ``intact``).
 
-The id is registered by :func:`register_envs`: when :mod:`kneecosim.env` is imported; when ``kneecosim``
+The id is registered by :func:`register_envs`: when :mod:`kneecosim.env` is imported, and when ``kneecosim``
 is imported (at once if Gymnasium is already loaded, else as soon as it is: ``import kneecosim`` stays
-light, Gymnasium takes half a second to import); and through the ``gymnasium.envs`` entry point of the
-package's metadata, which Gymnasium releases that load plugins (before 1.0) call. Nothing heavy is
-imported here.
+light, Gymnasium takes half a second to import). Gymnasium 1.x (the one the project needs) loads no plugin
+entry points, so the package declares none. Nothing heavy is imported here.
 """
 
 from __future__ import annotations

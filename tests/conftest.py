@@ -82,23 +82,6 @@ def dhdp_networks_file(fmu_dir: Path, policy_file: Path, request: pytest.Fixture
     return _built_once(request, tmp_path_factory, "dhdp.json", build)
 
 
-# Files whose module-scoped fixtures are expensive (a walk, a notebook run, an FMU instance): under
-# pytest-xdist's ``--dist loadgroup`` (``make test``) each stays on one worker, so its fixtures are built
-# once; the tests of every other file are spread one by one.
-WHOLE_FILES = {
-    "test_actuator_fmu", "test_coadaptation", "test_fmu_pipeline", "test_fused_step", "test_hil", "test_hil_walk",
-    "test_install", "test_master", "test_notebooks", "test_subjects", "test_tuning_cosim", "test_walker_fmu",
-    "test_walking",
-}
-
-
-def pytest_collection_modifyitems(config, items) -> None:
-    for item in items:
-        name = item.module.__name__.rsplit(".", 1)[-1]
-        if name in WHOLE_FILES:
-            item.add_marker(pytest.mark.xdist_group(name))
-
-
 KERNEL = "kneecosim-test"
 """The Jupyter kernel of the notebook tests (tests/test_notebooks.py, tests/test_notebook_co_adaptation.py)."""
 

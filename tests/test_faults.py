@@ -565,12 +565,9 @@ def test_subject_may_be_a_file(tmp_path):
 @pytest.mark.parametrize("order", ["import kneecosim, gymnasium", "import gymnasium, kneecosim"])
 def test_gymnasium_make_builds_the_tuning_environment(fmu_dir, order):
     code = (f"{order}\n"
-            "from kneecosim.env import TuningEnv\n"
             f"env = gymnasium.make('kneecosim/Tuning-v0', fmu_dir={str(fmu_dir)!r}, spread=0.1)\n"
+            "from kneecosim.env import TuningEnv\n"  # after make: the id was registered without it
             "assert isinstance(env.unwrapped, TuningEnv) and env.unwrapped.spread == 0.1\n"
-            "from importlib.metadata import entry_points\n"
-            "(ep,) = [e for e in entry_points(group='gymnasium.envs') if e.name == 'kneecosim']\n"
-            "ep.load()()\n"
             "print('ok')\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr

@@ -146,11 +146,31 @@ def test_policy_file_round_trip_and_errors(tmp_path):
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [({"tol_peak_deg": 0.0}, "tol_peak_deg"), ({"required": 11}, "required"), ({"gamma": 1.5}, "gamma"),
-     ({"Ru": (1.0, 0.0, 1.0)}, "positive definite"), ({"max_updates": 3}, "max_updates")],
+     ({"Ru": (1.0, 0.0, 1.0)}, "positive definite"), ({"max_updates": 3}, "max_updates"),
+     ({"target_window": 0}, "target_window"), ({"target_window": 2.5}, "target_window"),
+     ({"target_peak_threshold_deg": -1.0}, "target_peak_threshold_deg"),
+     ({"target_peak_threshold_deg": math.nan}, "target_peak_threshold_deg")],
 )
 def test_bad_config_is_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
         TuningConfig(**kwargs)
+
+
+def test_target_filter_settings_reach_the_tuner_and_a_batch_file():
+    import tomllib
+
+    from kneecosim.batch import BatchConfig
+
+    tuner = OnlineTuner(nominal_impedance(), Policy(np.zeros((4, 3, 2))),
+                        TuningConfig(target_window=5, target_peak_threshold_deg=0.5))
+    assert tuner.targets.window == 5 and tuner.targets.peak_threshold_deg == 0.5
+    default = OnlineTuner(nominal_impedance(), Policy(np.zeros((4, 3, 2)))).targets
+    assert default.window == 10 and default.peak_threshold_deg == 1.5  # the paper's
+    data = tomllib.loads("[tuning]\ntarget_window = 5\ntarget_peak_threshold_deg = 2\n")
+    tuning = BatchConfig.from_mapping(data).tuning
+    assert tuning.target_window == 5 and tuning.target_peak_threshold_deg == 2
+    with pytest.raises(ValueError, match="target_window"):
+        BatchConfig.from_mapping({"tuning": {"target_window": "5"}})
 
 
 def test_sensitivity_estimate_recovers_the_plant_and_its_policy_converges():

@@ -3,8 +3,8 @@
 At each update ``k`` the tuner receives the features of the prosthesis's finished cycle and of the
 intact knee's cycle half a gait cycle earlier, and per phase:
 
-1. filters the intact features into a target (10-sample moving average, 1.5° threshold:
-   :class:`tuner.features.TargetFilter`);
+1. filters the intact features into a target (a moving average of ``target_window`` samples, moved past
+   ``target_peak_threshold_deg``: 10 and 1.5° by default, :class:`tuner.features.TargetFilter`);
 2. forms the state ``x_k = [ΔP_k, ΔD_k]`` (deg, % of the gait cycle) and the cost of the previous
    step ``U = x_kᵀ R_x x_k + u_kᵀ R_u u_k``;
 3. records the transition ``(x_{k-1}, u_{k-1}, U_{k-1}, x_k)`` in that phase's policy iteration and,
@@ -81,11 +81,17 @@ class TuningConfig:
     """The nominal impedance table (4 × 3: K [N·m/rad], B [N·m·s/rad], θe [rad] per phase) whose |K| and |B|
     ``exploration`` and ``max_step`` are fractions of; None: :func:`~kneecosim.tuner.impedance.nominal_impedance`
     (the 5-segment walker's). A trial on another walker sets its walker's (:func:`kneecosim.trial.run_trial`)."""
+    target_window: int = 10
+    """Samples of the intact knee's features in the target's moving average
+    (:class:`~kneecosim.tuner.features.TargetFilter`'s ``window``)."""
+    target_peak_threshold_deg: float = 1.5
+    """How far [deg] a feature angle's moving average must move from its target before the target jumps to it
+    (:class:`~kneecosim.tuner.features.TargetFilter`'s ``peak_threshold_deg``; 0: the target is the average)."""
 
     def __post_init__(self) -> None:
         for name in ("tol_peak_deg", "tol_duration_pct", "failure_peak_deg", "failure_duration_pct"):
             _check_number(name, getattr(self, name), positive=True)
-        for name in ("window", "required", "max_updates", "cycles_per_update"):
+        for name in ("window", "required", "max_updates", "cycles_per_update", "target_window"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"tuning config {name} = {v!r} must be a positive integer")
@@ -95,6 +101,10 @@ class TuningConfig:
             raise ValueError(f"tuning config required = {self.required} must be between 1 and window = {self.window}")
         if self.max_updates < self.window:
             raise ValueError(f"tuning config max_updates = {self.max_updates} must be at least window = {self.window}")
+        _check_number("target_peak_threshold_deg", self.target_peak_threshold_deg)
+        if self.target_peak_threshold_deg < 0:
+            raise ValueError(f"tuning config target_peak_threshold_deg = {self.target_peak_threshold_deg!r} "
+                             "must be a finite number >= 0")
         _check_number("gamma", self.gamma)
         if not (0 < self.gamma <= 1):
             raise ValueError(f"tuning config gamma = {self.gamma} must be in (0, 1]")
@@ -403,7 +413,7 @@ class OnlineTuner:
             raise ValueError(f"OnlineTuner needs exactly one of policy (for policy iteration) and rule, "
                              f"got policy = {policy!r} and rule = {rule!r}")
         self.rule: DecisionRule = rule if rule is not None else PolicyIterationRule(policy, cfg, self.rng)
-        self.targets = TargetFilter(window=10, peak_threshold_deg=1.5)
+        self.targets = TargetFilter(window=cfg.target_window, peak_threshold_deg=cfg.target_peak_threshold_deg)
         self._step_limit = nominal_scale(cfg.max_step, cfg.scale_table)
         self.Rx, self.Ru = np.diag(cfg.Rx), np.diag(cfg.Ru)
         self.k = 0
