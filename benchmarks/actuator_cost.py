@@ -57,6 +57,7 @@ import kneecosim.fmus.codegen as codegen
 from kneecosim.actuator_run import input_tapes
 from kneecosim.cosim.fmu_component import FMUComponent
 from kneecosim.cosim.master import Execution
+from kneecosim.files import write_atomic
 from kneecosim.fmu_models import MODELS
 from kneecosim.fmus.build import CFLAGS, build
 from kneecosim.models import actuator as A
@@ -187,7 +188,7 @@ def figure(runs: Runs, path: Path) -> None:
         ax.set_xlabel("time [s]")
         ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    write_atomic(path, lambda fh: fig.savefig(fh, format="png", dpi=110))
     plt.close(fig)
     print(f"   figure: {path}")
 

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from kneecosim.dhdp_training import PretrainingConfig, pretrain_dhdp, session_trial
+from kneecosim.files import write_text_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.tuner.dhdp import DHDPConfig
 from kneecosim.tuner.tuning import Policy, TuningConfig
@@ -83,9 +84,7 @@ def main() -> int:
                      f"{ok}/{args.eval} | {mean:.1f} |")
     lines += ["", f"Selected: lr_actor {best.lr_actor}, lr_critic {best.lr_critic}, alpha {best.alpha}, "
               f"hidden {best.hidden}, state_scale {best.state_scale}"]
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text("\n".join(lines) + "\n")
+    write_text_atomic(args.out, "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 

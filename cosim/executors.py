@@ -27,7 +27,6 @@ import hashlib
 import multiprocessing
 import os
 import re
-import shutil
 import signal
 import tempfile
 import traceback
@@ -40,7 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from kneecosim.files import mark_owned
+from kneecosim.files import mark_owned, write_folder_atomic
 
 CONNECT_TIMEOUT_S = 4.0
 """How long to wait for a Dask scheduler before giving up [s]."""
@@ -95,29 +94,8 @@ class FmuBundle:
         """The folder ``root/kneecosim-fmus-<digest>`` holding the files (default ``root``: this
         machine's temporary directory), created atomically if it is not there yet."""
         root = Path(root) if root is not None else Path(tempfile.gettempdir())
-        target = root / f"kneecosim-fmus-{self.digest[:24]}"
-        if self._complete(target):
-            return target
-        root.mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=root))
-        try:
-            for name, data in self.files:
-                (staging / name).write_bytes(data)
-            try:
-                os.replace(staging, target)  # atomic: readers see all files or no folder
-            except OSError:
-                # Another worker got there first (the target is a non-empty folder): use theirs,
-                # unless it is incomplete (a crash of an older version), which we replace.
-                if not self._complete(target):
-                    shutil.rmtree(target, ignore_errors=True)
-                    os.replace(staging, target)
-        finally:
-            shutil.rmtree(staging, ignore_errors=True)
-        return target
-
-    def _complete(self, folder: Path) -> bool:
-        return folder.is_dir() and all(
-            (folder / n).is_file() and (folder / n).stat().st_size == len(d) for n, d in self.files)
+        # atomic: readers see all files or no folder; another worker's whole folder is taken as it is
+        return write_folder_atomic(root / f"kneecosim-fmus-{self.digest[:24]}", self.files)
 
 
 @dataclass(frozen=True)

@@ -29,10 +29,10 @@ HANDSHAKE_VERSION = 1
 """HELLO, WELCOME and ERROR keep this layout and this version byte in every protocol version."""
 
 ACTUATOR_INPUTS = ("torque_command", "knee_angle", "knee_velocity")
-"""The actuator's inputs (DESIGN §5): what a command carries besides its header fields."""
+"""The actuator's inputs (docs/hil-protocol.md §2, COMMAND): what a command carries besides its header fields."""
 ACTUATOR_OUTPUTS = ("knee_torque", "motor_current", "motor_voltage", "motor_speed", "screw_force", "moment_arm",
                     "saturated")
-"""The actuator's outputs (DESIGN §5): what a reply carries (``saturated`` as a status bit)."""
+"""The actuator's outputs (docs/hil-protocol.md §2, REPLY): what a reply carries (``saturated`` as a status bit)."""
 
 _HEADER = struct.Struct("<2sBB")
 _CRC = struct.Struct("<I")

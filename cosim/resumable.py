@@ -15,14 +15,13 @@ with others. What a result is and how it is stored is the caller's: a :class:`Re
 from __future__ import annotations
 
 import logging
-import os
 import pickle
 from collections.abc import Callable, Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 from kneecosim.cosim.executors import FmuBundle, Job, Outcome, check_scheduler_address, make_executor
-from kneecosim.files import write_json_atomic
+from kneecosim.files import set_aside, write_json_atomic
 
 log = logging.getLogger("kneecosim.batch")
 
@@ -196,9 +195,8 @@ def run_resumable(
         write_json_atomic(out_dir / record_file, dict(record))
         for key, why in corrupt.items():
             path = store.path(out_dir, key)
-            aside = path.with_name(path.name + ".corrupt")
-            log.warning("%s; kept as %s and recomputing trial %d", why, aside.name, key)
-            os.replace(path, aside)
+            log.warning("%s; kept as %s and recomputing trial %d", why, path.name + ".corrupt", key)
+            set_aside(path, ".corrupt")
         if on_start is not None:
             on_start(done)
 

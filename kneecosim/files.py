@@ -1,5 +1,6 @@
 """The project's one way of writing a file: atomically, readable by all, for bytes, text, JSON, Parquet and
-figures; and reading the JSON files users edit with errors that name the file.
+figures, and a folder of files at once; setting a file aside; and reading the JSON files users edit with
+errors that name the file (``tests/test_file_writes.py`` holds every other module of the project to these).
 
 A write goes to a temporary file in the target's folder (created if needed), is flushed and fsynced, gets
 mode 0644, and replaces the target with ``os.replace``: a reader sees the old file or the new one, never
@@ -12,8 +13,9 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
@@ -60,6 +62,46 @@ def write_text_atomic(path: Path | str, text: str) -> Path:
 def write_json_atomic(path: Path | str, data: Any, *, indent: int = 2) -> Path:
     """Write ``data`` as indented JSON to ``path`` atomically."""
     return write_text_atomic(path, json.dumps(data, indent=indent))
+
+
+def write_folder_atomic(folder: Path | str, files: Iterable[tuple[str, bytes]]) -> Path:
+    """The folder ``folder`` holding ``files`` (plain names with their bytes), published at once: the files
+    are written (as :func:`write_bytes_atomic` writes them) into a temporary folder beside it, which then
+    takes its name with ``os.replace``, so a reader sees every file or no folder. A folder already there
+    with every file at its size is kept (another process got there first); an incomplete one (left by a
+    crash) is replaced. Returns ``folder``."""
+    folder, files = Path(folder), tuple(files)
+
+    def complete() -> bool:
+        return folder.is_dir() and all((folder / n).is_file() and (folder / n).stat().st_size == len(d)
+                                       for n, d in files)
+
+    if complete():
+        return folder
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
+    try:
+        for name, data in files:
+            write_bytes_atomic(staging / name, data)
+        try:
+            os.replace(staging, folder)
+        except OSError:  # a non-empty folder of that name is there: keep it if it is whole
+            if not complete():
+                shutil.rmtree(folder, ignore_errors=True)
+                os.replace(staging, folder)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return folder
+
+
+def set_aside(path: Path | str, suffix: str) -> Path:
+    """Rename the file ``path`` to ``path`` + ``suffix`` (e.g. ``.corrupt``: an unreadable result kept for a
+    look, out of the way of the one that replaces it), replacing an older one of that name; returns the new
+    path."""
+    path = Path(path)
+    aside = path.with_name(path.name + suffix)
+    os.replace(path, aside)
+    return aside
 
 
 def write_parquet_atomic(path: Path | str, df: pd.DataFrame) -> Path:

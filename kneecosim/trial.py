@@ -104,7 +104,7 @@ def record_strides(signals: dict[str, np.ndarray], grf_threshold: float = DEFAUL
 
 class IntactMeasurement(Protocol):
     """How the intact knee is measured and segmented when not by the simulation's own FSM observer
-    (the human-experiment mode's goniometer, :class:`tuner.human_mode.GoniometerIntact`)."""
+    (the human-experiment mode's goniometer, :class:`kneecosim.human_mode.GoniometerIntact`)."""
 
     signals: tuple[str, ...]
     """Recorded signals it needs besides :data:`SIGNALS` (``component.variable``)."""

@@ -26,6 +26,8 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from kneecosim.files import write_text_atomic
+
 OSIM_PATH = Path(__file__).resolve().with_name("walker.osim")
 FEET_OSIM_PATH = Path(__file__).resolve().with_name("walker_feet.osim")
 """The 7-segment walker (feet, ankles, free trunk pitch, the right shank and foot a prosthesis)."""
@@ -668,7 +670,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{path}: {'up to date' if same else 'differs from the generator output'}")
             status |= 0 if same else 1
         else:
-            path.write_text(text, encoding="utf-8")
+            write_text_atomic(path, text)
             print(f"wrote {path}")
     return status
 

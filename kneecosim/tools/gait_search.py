@@ -20,6 +20,7 @@ import numpy as np
 from kneecosim.cosim.fmu_component import FMUComponent
 from kneecosim.cosim.master import Execution
 from kneecosim.cosim.recorder import Recorder
+from kneecosim.files import write_json_atomic
 from kneecosim.fmu_models import build_fmus
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES, SWE
@@ -752,12 +753,12 @@ def main() -> None:  # noqa: D103
     x0 = to_unit(params, space, feet=feet)
 
     def save(x: np.ndarray, fx: float) -> None:
-        Path(args.out).write_text(json.dumps(fixed | to_params(x, space) | {"_cost": fx}, indent=1))
+        write_json_atomic(args.out, fixed | to_params(x, space) | {"_cost": fx}, indent=1)
 
     best_x, best_f = cma_search(f, x0, args.sigma, args.iterations, popsize=args.popsize,
                                 log=lambda s: print(_time.strftime("%H:%M:%S"), s, flush=True), on_best=save)
     best = fixed | to_params(best_x, space)
-    Path(args.out).write_text(json.dumps(best, indent=1))
+    write_json_atomic(args.out, best, indent=1)
     print(best_f, json.dumps(best))
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kneecosim.files import write_json_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.normative import stance_entries
 from kneecosim.tools.gait_search import (
@@ -264,7 +265,7 @@ def search_subject(runner: GaitRunner, name: str, start: dict[str, float], itera
 
     def save(x: np.ndarray, fx: float) -> None:
         if out is not None:
-            out.write_text(json.dumps(to_params(x, space) | {"_cost": fx}, indent=1))
+            write_json_atomic(out, to_params(x, space) | {"_cost": fx}, indent=1)
 
     best, fx = cma_search(f, x0, sigma, iterations, seed=seed, on_best=save,
                           log=lambda s: log(_time.strftime("%H:%M:%S"), s, flush=True))
