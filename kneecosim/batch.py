@@ -85,6 +85,16 @@ IDENTITY_DEFAULTS = {"walker": "walker"}
 folder written before ``walker`` was recorded ran on the 5-segment walker (literally ``"walker"``, not
 :data:`DEFAULT_WALKER`, which may change), so it resumes as that walker's batch, its trial files still its own."""
 
+TUNING_SINCE = {"scale_table": None, "target_window": 10, "target_peak_threshold_deg": 1.5}
+"""Tuning settings newer than some batch folders, with the value those folders ran with: ``config.json`` leaves
+each out while it has that value, so that a folder written before it resumes (its identity unchanged)."""
+
+
+def recorded_tuning(tuning: TuningConfig) -> dict:
+    """The tuning settings as ``config.json`` records them: every field, but those of :data:`TUNING_SINCE` at the
+    value the older folders ran with."""
+    return {k: v for k, v in dataclasses.asdict(tuning).items() if not (k in TUNING_SINCE and v == TUNING_SINCE[k])}
+
 
 class TrialFileError(ResultFileError):
     """A trial file that cannot be read or is not a kneecosim trial."""
@@ -410,7 +420,7 @@ class ResolvedBatch:
         c = self.config
         return _json_safe({
             "format": CONFIG_FORMAT, "version": FORMAT_VERSION, "trials": c.trials, "seed": c.seed,
-            "spread": c.spread, "tuning": dataclasses.asdict(c.tuning),
+            "spread": c.spread, "tuning": recorded_tuning(c.tuning),
             "policy_file": str(c.policy) if c.policy else None,
             "policy_gains": {ph: self.policy_gains[i] for i, ph in enumerate(PHASES)},
             "subject": c.subject, "walker": c.walker_name(), "walker_parameters": dict(c.walker_values()),

@@ -203,3 +203,17 @@ def test_comparison_batches_run_on_their_walker() -> None:
     with pytest.raises(ValueError, match="is a subject of walker 'walker'"):
         ComparisonConfig(policy=None, tuners=("policy-iteration",), subjects=("AB1",), seeds=1,
                          base=BatchConfig(walker="walker_feet"))
+
+
+def test_tuning_settings_newer_than_old_folders_are_left_out_at_their_old_value():
+    import dataclasses
+
+    from kneecosim.batch import TUNING_SINCE, recorded_tuning
+    from kneecosim.tuner.tuning import TuningConfig
+
+    defaults = {f.name: f.default for f in dataclasses.fields(TuningConfig)}
+    assert all(defaults[k] == v for k, v in TUNING_SINCE.items())  # the value older folders ran with
+    recorded = recorded_tuning(TuningConfig())
+    assert set(recorded) == set(defaults) - set(TUNING_SINCE)
+    changed = recorded_tuning(TuningConfig(target_window=5, required=5))
+    assert changed["target_window"] == 5

@@ -1,0 +1,108 @@
+"""Probe tuning trials on a walker: their outcome under other FSM thresholds, and a trace of one trial's signals.
+
+The diagnosis of ``docs/walker-feet-study.md`` comes from these two views:
+
+- ``python -m kneecosim.tools.trial_probe outcomes --seeds 0,1,2,3 --grf-on 60 --load-swing 25`` runs the
+  paper's trial (``kneecosim.trial.run_trial``) for each seed with the prosthesis FSM's heel-strike and toe-off
+  load thresholds [N] set, and prints how each ended;
+- ``python -m kneecosim.tools.trial_probe trace --seed 0 --from 8.7 --to 10.2`` runs one trial and prints every
+  50 ms of it: knees, hips and ankles [deg], both feet's vertical forces [N], both FSM phases, pelvis height
+  [m] and trunk pitch [deg], and the actuator's torque [N·m] and saturation flag.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+import kneecosim.trial as trial_module
+from kneecosim.fmus.locations import DEFAULT_FMU_DIR
+from kneecosim.prosthesis_system import WALKERS
+from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
+from kneecosim.tuner.tuning import Policy
+
+TRACE = ("walker.hip_r", "walker.hip_l", "walker.ankle_r", "walker.ankle_l", "walker.pelvis_ty",
+         "walker.pelvis_tilt", "actuator.knee_torque", "actuator.saturated")
+"""Signals a trace records besides the trial's own (:data:`kneecosim.trial.SIGNALS`)."""
+
+
+def _controller_with(thresholds: FSMThresholds) -> type[ProsthesisController]:
+    """The prosthesis controller class with ``thresholds`` for every controller a trial builds (the trial's
+    and its intact-leg observer, which takes the controller's)."""
+
+    class Controller(ProsthesisController):
+        def __init__(self, *args, **kwargs) -> None:
+            kwargs["thresholds"] = thresholds
+            super().__init__(*args, **kwargs)
+
+    return Controller
+
+
+def run(fmu_dir: Path, seed: int, walker: str, policy: Policy, thresholds: FSMThresholds,
+        trace: bool = False) -> tuple[dict, dict[str, np.ndarray] | None]:
+    """One trial's summary row and (``trace``) its whole record, with the FSM's ``thresholds``."""
+    saved = trial_module.ProsthesisController, trial_module.SIGNALS, trial_module.GaitCycles.close
+    record: dict[str, np.ndarray] = {}
+
+    def close(self: trial_module.GaitCycles) -> None:
+        record.update({k: np.array(v) for k, v in self.recorder.since(0.0).items()})
+        saved[2](self)
+
+    try:
+        trial_module.ProsthesisController = _controller_with(thresholds)
+        if trace:
+            trial_module.SIGNALS = saved[1] + TRACE
+            trial_module.GaitCycles.close = close
+        result = trial_module.run_trial(fmu_dir, seed, policy=policy, walker=walker)
+    finally:
+        trial_module.ProsthesisController, trial_module.SIGNALS, trial_module.GaitCycles.close = saved
+    return result.summary, (record if trace else None)
+
+
+def print_trace(r: dict[str, np.ndarray], t0: float, t1: float) -> None:
+    """Every 50 ms of a record from ``t0`` to ``t1`` [s] (units as the module docstring)."""
+    d = np.degrees
+    t = r["time"]
+    for tt in np.arange(t0, t1, 0.05):
+        i = min(int(np.searchsorted(t, tt)), len(t) - 1)
+        print(f"{t[i]:6.2f}  knee {d(r['walker.knee_r'][i]):6.1f} {d(r['walker.knee_l'][i]):6.1f}  "
+              f"hip {d(r['walker.hip_r'][i]):6.1f} {d(r['walker.hip_l'][i]):6.1f}  "
+              f"ankle {d(r['walker.ankle_r'][i]):6.1f} {d(r['walker.ankle_l'][i]):6.1f}  "
+              f"grf {r['walker.grf_r_y'][i]:6.0f} {r['walker.grf_l_y'][i]:6.0f}  "
+              f"phase {r['controller.phase'][i]:.0f} {r['intact_phase.phase'][i]:.0f}  "
+              f"pelvis {r['walker.pelvis_ty'][i]:.3f} m, {d(r['walker.pelvis_tilt'][i]):6.1f}  "
+              f"torque {r['actuator.knee_torque'][i]:7.1f} sat {r['actuator.saturated'][i]:.0f}")
+
+
+def main(argv: list[str] | None = None) -> None:  # noqa: D103
+    ap = argparse.ArgumentParser(prog="python -m kneecosim.tools.trial_probe", description=__doc__.split("\n")[0])
+    ap.add_argument("view", choices=("outcomes", "trace"))
+    ap.add_argument("--walker", choices=WALKERS, default="walker_feet")
+    ap.add_argument("--seeds", default="0,1,2,3", help="outcomes: comma-separated trial seeds")
+    ap.add_argument("--seed", type=int, default=0, help="trace: the trial's seed")
+    ap.add_argument("--from", dest="t0", type=float, default=0.0, help="trace: from [s]")
+    ap.add_argument("--to", dest="t1", type=float, default=5.0, help="trace: to [s]")
+    defaults = FSMThresholds()
+    ap.add_argument("--grf-on", type=float, default=defaults.grf_on, help="heel-strike load [N]")
+    ap.add_argument("--load-swing", type=float, default=defaults.load_swing, help="toe-off load [N]")
+    ap.add_argument("--policy", default="build/policy.json", help="policy file, or zero")
+    ap.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
+    args = ap.parse_args(argv)
+    thresholds = FSMThresholds(grf_on=args.grf_on, load_swing=args.load_swing)
+    policy = Policy(np.zeros((4, 3, 2))) if args.policy == "zero" else Policy.load(args.policy)
+    if args.view == "outcomes":
+        for seed in (int(s) for s in args.seeds.split(",") if s):
+            summary, _ = run(args.fmu_dir, seed, args.walker, policy, thresholds)
+            print(f"seed {seed}: {summary['status']} after {summary['gait_cycles']} gait cycles: "
+                  f"{summary['reason'].splitlines()[0] if summary['reason'] else ''}", flush=True)
+    else:
+        summary, record = run(args.fmu_dir, args.seed, args.walker, policy, thresholds, trace=True)
+        reason = summary["reason"].splitlines()[0] if summary["reason"] else ""
+        print(f"seed {args.seed}: {summary['status']}: {reason}")
+        print_trace(record, args.t0, args.t1)
+
+
+if __name__ == "__main__":
+    main()
