@@ -337,6 +337,8 @@ FEET_EXTRA_PARAMETERS: tuple[Param, ...] = (
     # the phase laws above by knee_l_track, ankle_l_track and hip_l_track (0: the phase laws alone).
     Param("track_period", 1.2142811244018255, 0.5, 2.0, "s", "the intact leg's clock: the gait cycle the normative "
           "curves are played over, restarted at each intact heel strike"),
+    Param("track_wait", 1.0, 0.3, 1.0, "1", "the fraction of its cycle where the intact leg's clock waits until "
+          "the other foot has struck (1: it never waits)"),
     Param("track_t_strike_0", 0.674, 0.0, 2.0, "s", "at the start, the time since the heel strike of the leg "
           "that struck first (where its clock starts)"),
     Param("knee_l_track", 0.8, 0.0, 1.0, "1", "weight of the normative tracking law in the intact knee's torque"),
@@ -444,6 +446,18 @@ def _window(phi, start: float, end: float) -> ca.SX:
     return ca.if_else(inside, ca.sin(ca.pi * (phi - start) / (end - start)) ** 2, 0)
 
 
+def _intact_clock(ts_l, ts_r, p) -> ca.SX:
+    """The intact leg's gait phase φ in [0, 1]: its time since its own heel strike over ``track_period``, waiting at
+    ``track_wait`` until the prosthesis foot has struck (``ts_r`` < ``ts_l``: the right leg struck since), then
+    running on from there (``track_wait`` + ``ts_r``/period when that is the later). People's pre-swing and
+    push-off happen in double support; a clock that ran on would flex the intact knee under a body whose other
+    foot is still in the air (docs/walker-feet-study.md, mechanism 2). Continuous in time: at the other heel strike
+    the cap is ``track_wait``, which φ has reached only if it waited there."""
+    own = ts_l / p["track_period"]
+    cap = ca.if_else(ts_r < ts_l, p["track_wait"] + ts_r / p["track_period"], p["track_wait"])
+    return ca.fmin(ca.fmin(own, cap), 1.0)
+
+
 def _tracking(phi, stance, angle, speed, offset, p, joint: str) -> ca.SX:
     """Tracking torque [N·m] of an intact joint (``joint``: knee or ankle) towards its normative curve
     played on the clock: PD about the curve (its stance or swing stiffness) plus the normative moment fed
@@ -480,7 +494,7 @@ def controller_step_feet(
     - Intact ankle: :func:`_intact_ankle`. Prosthetic ankle: a passive spring-damper.
     """
     ev = _events(cstate, right, left, pelvis_x, pelvis_u, p, h)
-    phi = ca.fmin(ev.ts_l / p["track_period"], 1.0)
+    phi = _intact_clock(ev.ts_l, ev.ts_r, p)
     torques, holds = [], []
     for new, trail, leg, ref in ((ev.new_r, ev.trail_r, right, ev.foot_ref_r),
                                  (ev.new_l, ev.trail_l, left, ev.foot_ref_l)):

@@ -12,6 +12,7 @@ errors stay outside the tolerances is a lower bound on what any tuner of this FS
 from __future__ import annotations
 
 import argparse
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +27,7 @@ from kneecosim.tools.gait_search import cma_search
 from kneecosim.trial import GaitCycles, WalkerFell
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceTable
 from kneecosim.tuner.tuning import TuningConfig
+from kneecosim.walk import GRAVITY, walker_mass
 
 FACTOR = 2.0
 """K and B range over [nominal / FACTOR, nominal · FACTOR] (log-uniform in the unit box)."""
@@ -39,6 +41,8 @@ class MirrorErrors:
 
     mean: np.ndarray | None
     cycles: int
+    peak_grf_bw: tuple[float, float] = (math.nan, math.nan)
+    """The largest vertical force on the prosthesis and the intact foot over the walk after warm-up [body weights]."""
 
 
 def table_at(x: np.ndarray, nominal: ImpedanceTable) -> ImpedanceTable:
@@ -51,13 +55,15 @@ def table_at(x: np.ndarray, nominal: ImpedanceTable) -> ImpedanceTable:
     return ImpedanceTable(np.clip(v, DEFAULT_BOUNDS.lower, DEFAULT_BOUNDS.upper))
 
 
-def mirror_errors(fmu_dir: Path, table: ImpedanceTable, walker: str, cycles: int = 4) -> MirrorErrors:
-    """Walk ``table`` fixed on ``walker`` (actuator FMU in the loop; the tuner's two warm-up strikes first) and
-    average the feature errors of ``cycles`` paired cycles; ``mean`` None when the walker fell or the
-    co-simulation refused a step (a torque command beyond the actuator's range)."""
-    gc = GaitCycles(fmu_dir, table, walker=walker)
+def mirror_errors(fmu_dir: Path, table: ImpedanceTable, walker: str, cycles: int = 4,
+                  walker_parameters: dict[str, float] | None = None) -> MirrorErrors:
+    """Walk ``table`` fixed on ``walker`` (actuator FMU in the loop; the tuner's two warm-up strikes first;
+    ``walker_parameters``: FMU parameters, SI) and average the feature errors of ``cycles`` paired cycles; ``mean``
+    None when the walker fell or the co-simulation refused a step."""
+    gc = GaitCycles(fmu_dir, table, walker=walker, walker_parameters=walker_parameters)
     try:
         gc.warm_up()
+        t0 = gc.execution.time
         errors = []
         for _ in range(cycles):
             pair = gc.next_cycle()
@@ -67,7 +73,10 @@ def mirror_errors(fmu_dir: Path, table: ImpedanceTable, walker: str, cycles: int
             dp = np.subtract(p.peak_deg, i.peak_deg)
             dd = np.subtract(p.phase_duration_s, i.phase_duration_s) / i.duration_s * 100.0
             errors.append(np.column_stack([dp, dd]))
-        return MirrorErrors(np.mean(errors, axis=0) if errors else None, len(errors))
+        record = gc.recorder.since(t0)
+        weight = walker_mass(walker_parameters, walker) * GRAVITY
+        peaks = (float(record["walker.grf_r_y"].max() / weight), float(record["walker.grf_l_y"].max() / weight))
+        return MirrorErrors(np.mean(errors, axis=0) if errors else None, len(errors), peaks)
     except (WalkerFell, ComponentError):
         return MirrorErrors(None, 0)
     finally:

@@ -7,20 +7,27 @@ The diagnosis of ``docs/walker-feet-study.md`` comes from these two views:
   load thresholds [N] set, and prints how each ended;
 - ``python -m kneecosim.tools.trial_probe trace --seed 0 --from 8.7 --to 10.2`` runs one trial and prints every
   50 ms of it: knees, hips and ankles [deg], both feet's vertical forces [N], both FSM phases, pelvis height
-  [m] and trunk pitch [deg], and the actuator's torque [N·m] and saturation flag.
+  [m] and trunk pitch [deg], and the actuator's torque [N·m] and saturation flag;
+- ``python -m kneecosim.tools.trial_probe fixed --params '{"track_wait": 0.53}' --set SWE.theta_e=2`` walks the
+  walker's nominal table (``--set PHASE.K|B|theta_e=VALUE``: entries replaced, SI but θe in degrees) fixed for 8
+  cycles after the tuner's warm-up, with walker FMU parameters ``--params``, and prints the mean mirror errors
+  (:func:`kneecosim.tools.mirror_bound.mirror_errors`) and each foot's largest vertical force [BW].
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import numpy as np
 
 import kneecosim.trial as trial_module
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
-from kneecosim.prosthesis_system import WALKERS
+from kneecosim.models.phases import PHASES
+from kneecosim.prosthesis_system import WALKERS, walker_model
 from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
+from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.tuning import Policy
 
 TRACE = ("walker.hip_r", "walker.hip_l", "walker.ankle_r", "walker.ankle_l", "walker.pelvis_ty",
@@ -76,9 +83,25 @@ def print_trace(r: dict[str, np.ndarray], t0: float, t1: float) -> None:
               f"torque {r['actuator.knee_torque'][i]:7.1f} sat {r['actuator.saturated'][i]:.0f}")
 
 
+def table_with(nominal: ImpedanceTable, settings: list[str]) -> ImpedanceTable:
+    """``nominal`` with entries replaced by ``PHASE.COLUMN=VALUE`` settings (COLUMN K [N·m/rad], B [N·m·s/rad] or
+    theta_e [deg]); a clear error naming a malformed setting."""
+    values = nominal.values.copy()
+    columns = ("K", "B", "theta_e")
+    for item in settings:
+        name, _, value = item.partition("=")
+        phase, _, column = name.partition(".")
+        if phase not in PHASES or column not in columns or not value:
+            raise SystemExit(f"--set {item!r} must be PHASE.COLUMN=VALUE with PHASE in {', '.join(PHASES)} and "
+                             f"COLUMN in {', '.join(columns)}")
+        v = float(value)
+        values[PHASES.index(phase), columns.index(column)] = np.radians(v) if column == "theta_e" else v
+    return ImpedanceTable(values)
+
+
 def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap = argparse.ArgumentParser(prog="python -m kneecosim.tools.trial_probe", description=__doc__.split("\n")[0])
-    ap.add_argument("view", choices=("outcomes", "trace"))
+    ap.add_argument("view", choices=("outcomes", "trace", "fixed"))
     ap.add_argument("--walker", choices=WALKERS, default="walker_feet")
     ap.add_argument("--seeds", default="0,1,2,3", help="outcomes: comma-separated trial seeds")
     ap.add_argument("--seed", type=int, default=0, help="trace: the trial's seed")
@@ -89,7 +112,22 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap.add_argument("--load-swing", type=float, default=defaults.load_swing, help="toe-off load [N]")
     ap.add_argument("--policy", default="build/policy.json", help="policy file, or zero")
     ap.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
+    ap.add_argument("--params", default="{}", help="fixed: walker FMU parameters, a JSON object (SI)")
+    ap.add_argument("--set", action="append", default=[], help="fixed: PHASE.COLUMN=VALUE (θe in degrees)")
     args = ap.parse_args(argv)
+    if args.view == "fixed":
+        from kneecosim.tools.mirror_bound import mirror_errors
+
+        table = table_with(walker_model(args.walker).nominal, args.set)
+        e = mirror_errors(args.fmu_dir, table, args.walker, cycles=8, walker_parameters=json.loads(args.params))
+        if e.mean is None:
+            print("fell (or the co-simulation refused a step) within 8 cycles")
+            return
+        print(f"largest vertical force: prosthesis {e.peak_grf_bw[0]:.2f} BW, intact {e.peak_grf_bw[1]:.2f} BW "
+              f"({e.cycles} paired cycles)")
+        for k, ph in enumerate(PHASES):
+            print(f"  {ph}  ΔP {e.mean[k, 0]:+6.2f}°  ΔD {e.mean[k, 1]:+6.2f} %")
+        return
     thresholds = FSMThresholds(grf_on=args.grf_on, load_swing=args.load_swing)
     policy = Policy(np.zeros((4, 3, 2))) if args.policy == "zero" else Policy.load(args.policy)
     if args.view == "outcomes":
