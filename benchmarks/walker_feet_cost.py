@@ -52,6 +52,7 @@ from kneecosim.models import walker as W
 from kneecosim.models.multibody import load_walker, velocity_implicit_euler
 from kneecosim.normative import normative_measures
 from kneecosim.tools.integration_study import integrate_fixed, make_step, reference
+from kneecosim.tuner.gait_events import stance_entries
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -175,7 +176,7 @@ def torque_run(paths: dict[str, Path]) -> None:
 
 
 def _strike_times(phase: np.ndarray, dt: float) -> np.ndarray:
-    return (np.flatnonzero((phase[1:] == 0) & (phase[:-1] != 0)) + 1) * dt
+    return stance_entries(phase) * dt
 
 
 def walks(paths: dict[str, Path], cycles: int) -> None:

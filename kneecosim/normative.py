@@ -19,6 +19,7 @@ from typing import Protocol
 import numpy as np
 
 from kneecosim.models.normative_gait import ANKLE, BANDS, HIP, KNEE, Band
+from kneecosim.tuner.gait_events import stance_entries
 
 NORMATIVE_SIGNALS = ("pelvis_tx", "hip_l", "knee_l", "ankle_l", "grf_l_y", "human_phase_l", "human_phase_r",
                      "knee_r")
@@ -102,11 +103,6 @@ class NormativeMeasures:
         if band.name.startswith("ankle") and not self.has_ankle:
             return NO_ANKLE
         return TOO_FEW_CYCLES
-
-
-def stance_entries(phase: np.ndarray) -> np.ndarray:
-    """Sample indices where a leg's FSM phase signal enters STF (phase 0): its heel strikes."""
-    return np.flatnonzero((phase[1:] == 0) & (phase[:-1] != 0)) + 1
 
 
 def _rms(e: np.ndarray) -> float:

@@ -14,6 +14,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from kneecosim.tuner.gait_events import (
+    DEFAULT_MIN_SPELL_S,
+    PAIR_TOLERANCE,
+    contact_events,
+    half_cycle_partner,
+    stance_entries,
+)
+
 _IS_PEAK = (True, False, True, False)  # max for the flexion phases, min for the extension ones
 _PHASE_EDGES = np.arange(5)  # where phases 0..3 start in a sorted cycle, and its end
 _MIN_CYCLE_SAMPLES = 8
@@ -125,7 +133,7 @@ def prosthesis_features(
     t, a = _check_signals(time, knee_angle_rad)
     p = _check_phase(phase, t.shape)
     deg = np.rad2deg(_smooth(t, a, smoothing_s))
-    strikes = np.flatnonzero((p[1:] == 0) & (p[:-1] != 0)) + 1
+    strikes = stance_entries(p)
     dt = np.diff(t)
     cycles = []
     for s, e in zip(strikes[:-1], strikes[1:], strict=True):
@@ -220,31 +228,36 @@ def intact_features(
 
 
 def toe_off_times(time: ArrayLike, vertical_force: ArrayLike, threshold: float, *,
-                  min_interval_s: float = 0.3) -> np.ndarray:
-    """Times [s] at which ``vertical_force`` [N] falls through ``threshold`` [N] (linear interpolation);
-    falls within ``min_interval_s`` of the previous one are contact chatter and ignored."""
+                  min_spell_s: float = DEFAULT_MIN_SPELL_S) -> np.ndarray:
+    """Times [s] at which ``vertical_force`` [N] falls through ``threshold`` [N] (linear interpolation between
+    the two samples around it): the toe-offs of :func:`kneecosim.tuner.gait_events.contact_events`, the
+    project's one contact rule (spells shorter than ``min_spell_s`` [s] are chatter)."""
     t, f = _check_signals(time, vertical_force, "vertical_force")
-    return heel_strike_times(t, -f, -float(threshold), min_interval_s=min_interval_s)
+    return _crossing_times(t, f, threshold, min_spell_s)[1]
 
 
 def heel_strike_times(
-    time: ArrayLike, vertical_force: ArrayLike, threshold: float, *, min_interval_s: float = 0.3
+    time: ArrayLike, vertical_force: ArrayLike, threshold: float, *, min_spell_s: float = DEFAULT_MIN_SPELL_S
 ) -> np.ndarray:
-    """Times [s] at which ``vertical_force`` [N] rises through ``threshold`` [N] (linear interpolation).
-
-    A rise within ``min_interval_s`` of the previous heel strike is contact chatter and ignored.
-    """
+    """Times [s] at which ``vertical_force`` [N] rises through ``threshold`` [N] (linear interpolation between
+    the two samples around it): the heel strikes of :func:`kneecosim.tuner.gait_events.contact_events`, the
+    project's one heel-strike rule (spells shorter than ``min_spell_s`` [s] are contact chatter)."""
     t, f = _check_signals(time, vertical_force, "vertical_force")
+    return _crossing_times(t, f, threshold, min_spell_s)[0]
+
+
+def _crossing_times(t: np.ndarray, f: np.ndarray, threshold: float, min_spell_s: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
     threshold = float(threshold)
     if not np.isfinite(threshold):
         raise ValueError(f"threshold = {threshold} must be finite")
-    i = np.flatnonzero((f[:-1] < threshold) & (f[1:] >= threshold))
-    times = t[i] + (threshold - f[i]) / (f[i + 1] - f[i]) * (t[i + 1] - t[i])
-    kept: list[float] = []
-    for tt in times:
-        if not kept or tt - kept[-1] >= min_interval_s:
-            kept.append(float(tt))
-    return np.array(kept)
+    strikes, offs = contact_events(t, f, threshold, min_spell_s)
+
+    def crossing(j: np.ndarray) -> np.ndarray:  # between the sample before each event and the event's
+        i = j - 1
+        return t[i] + (threshold - f[i]) / (f[j] - f[i]) * (t[j] - t[i])
+
+    return crossing(strikes), crossing(offs)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -252,25 +265,21 @@ def heel_strike_times(
 
 
 def pair_cycles(
-    prosthesis: Sequence[CycleFeatures], intact: Sequence[CycleFeatures], tolerance: float = 0.25
+    prosthesis: Sequence[CycleFeatures], intact: Sequence[CycleFeatures], tolerance: float = PAIR_TOLERANCE
 ) -> list[tuple[CycleFeatures, CycleFeatures]]:
-    """Pair each prosthesis cycle with the intact cycle that started about half a cycle before it.
-
-    The intact cycle whose start is nearest to ``start − duration / 2`` of the prosthesis cycle is
-    taken if it lies within ``tolerance`` × the prosthesis cycle duration; prosthesis cycles without
-    such a partner are left out.
+    """Pair each prosthesis cycle with the intact cycle that started about half a cycle before it
+    (:func:`kneecosim.tuner.gait_events.half_cycle_partner`, the project's one pairing rule): the intact
+    cycle whose start is nearest to ``start − duration / 2`` of the prosthesis cycle, if within
+    ``tolerance`` × the prosthesis cycle duration; prosthesis cycles without such a partner are left out.
     """
     tolerance = float(tolerance)
     if not (0.0 < tolerance <= 0.5):
         raise ValueError(f"tolerance = {tolerance} must be in (0, 0.5] (fraction of a gait cycle)")
-    if not intact:
-        return []
     starts = np.array([c.start_s for c in intact])
     pairs = []
     for c in prosthesis:
-        wanted = c.start_s - 0.5 * c.duration_s
-        k = int(np.argmin(np.abs(starts - wanted)))
-        if abs(starts[k] - wanted) <= tolerance * c.duration_s:
+        k = half_cycle_partner(starts, c.start_s, c.duration_s, tolerance)
+        if k is not None:
             pairs.append((c, intact[k]))
     return pairs
 

@@ -64,16 +64,18 @@ class BilateralStride:
     intact: LegStride
 
 
-def leg_events(time: ArrayLike, grf_y: ArrayLike, threshold_n: float = DEFAULT_THRESHOLD_N,
-               min_spell_s: float = DEFAULT_MIN_SPELL_S) -> LegEvents:
-    """Heel strikes and toe-offs [s] of one leg from its vertical foot force ``grf_y`` [N] at ``time`` [s].
+def contact_events(time: ArrayLike, force: ArrayLike, threshold_n: float = DEFAULT_THRESHOLD_N,
+                   min_spell_s: float = DEFAULT_MIN_SPELL_S) -> tuple[np.ndarray, np.ndarray]:
+    """The project's one heel-strike rule: the sample indices where a load signal ``force`` [N] at ``time``
+    [s] rises above ``threshold_n`` [N] (heel strikes) and falls back to it or below (toe-offs), ascending.
 
-    An event is dated at the first sample past the threshold. The record's first spell has no event (its
-    onset is not in the record). Interior spells shorter than ``min_spell_s`` are merged into their
-    neighbours: first the unloaded ones (an impact bounce keeps its first contact as the heel strike),
-    then the loaded ones (a brush of the floor in swing is no step)."""
+    A sample is *loaded* while ``force > threshold_n``; an event is the first sample of a loaded (heel strike)
+    or an unloaded (toe-off) spell. The record's first spell has no event (its onset is not in the record).
+    Interior spells shorter than ``min_spell_s`` [s] are merged into their neighbours: first the unloaded
+    ones (an impact bounce keeps its first contact as the heel strike), then the loaded ones (a brush of
+    the floor in swing is no step). Who applies it with which threshold: ``docs/gait-events.md``."""
     t = np.asarray(time, dtype=float)
-    f = np.asarray(grf_y, dtype=float)
+    f = np.asarray(force, dtype=float)
     if t.ndim != 1 or f.shape != t.shape:
         raise ValueError(f"leg_events: time {t.shape} and grf_y {f.shape} must be 1-D arrays of one length")
     if t.size >= 2 and not (np.diff(t) > 0).all():
@@ -84,9 +86,8 @@ def leg_events(time: ArrayLike, grf_y: ArrayLike, threshold_n: float = DEFAULT_T
         raise ValueError(f"gait event threshold_n = {threshold_n} must be a finite force >= 0 N")
     if not (math.isfinite(min_spell_s) and min_spell_s >= 0):
         raise ValueError(f"gait event min_spell_s = {min_spell_s} must be a finite time >= 0 s")
-    empty = np.array([], dtype=float)
     if t.size < 2:
-        return LegEvents(empty, empty)
+        return np.array([], dtype=int), np.array([], dtype=int)
     loaded = f > threshold_n
     starts = list(np.flatnonzero(loaded[1:] != loaded[:-1]) + 1)  # first sample of each spell but the first
     bounds = [0, *starts, t.size]
@@ -102,9 +103,43 @@ def leg_events(time: ArrayLike, grf_y: ArrayLike, threshold_n: float = DEFAULT_T
                 del values[k:k + 2]
             else:
                 k += 1
-    strikes = [t[bounds[k]] for k in range(1, len(values)) if values[k]]
-    offs = [t[bounds[k]] for k in range(1, len(values)) if not values[k]]
-    return LegEvents(np.array(strikes, dtype=float), np.array(offs, dtype=float))
+    strikes = [bounds[k] for k in range(1, len(values)) if values[k]]
+    offs = [bounds[k] for k in range(1, len(values)) if not values[k]]
+    return np.array(strikes, dtype=int), np.array(offs, dtype=int)
+
+
+def leg_events(time: ArrayLike, grf_y: ArrayLike, threshold_n: float = DEFAULT_THRESHOLD_N,
+               min_spell_s: float = DEFAULT_MIN_SPELL_S) -> LegEvents:
+    """Heel strikes and toe-offs [s] of one leg from its vertical foot force ``grf_y`` [N] at ``time`` [s]:
+    the times of the samples :func:`contact_events` finds."""
+    strikes, offs = contact_events(time, grf_y, threshold_n, min_spell_s)
+    t = np.asarray(time, dtype=float)
+    return LegEvents(t[strikes], t[offs])
+
+
+def stance_entries(phase: ArrayLike) -> np.ndarray:
+    """Sample indices where a recorded FSM phase signal enters STF (phase 0) from another phase: the heel
+    strikes the FSM called (online, with :func:`kneecosim.tuner.fsm.leaves`), read back from its record."""
+    p = np.asarray(phase)
+    return np.flatnonzero((p[1:] == 0) & (p[:-1] != 0)) + 1
+
+
+PAIR_TOLERANCE = 0.25
+"""How far from half a cycle before a prosthesis cycle its intact partner may start, as a fraction of the
+prosthesis cycle (:func:`half_cycle_partner`)."""
+
+
+def half_cycle_partner(intact_starts: np.ndarray, start_s: float, duration_s: float,
+                       tolerance: float = PAIR_TOLERANCE) -> int | None:
+    """The project's one cycle-pairing rule: the index in ``intact_starts`` [s] of the intact cycle that
+    started about half a cycle before the prosthesis cycle starting at ``start_s`` [s] and lasting
+    ``duration_s`` [s] — the start nearest ``start_s − duration_s / 2``, if within ``tolerance`` ×
+    ``duration_s`` of it; else None (also for no starts)."""
+    if len(intact_starts) == 0:
+        return None
+    wanted = start_s - 0.5 * duration_s
+    k = int(np.argmin(np.abs(intact_starts - wanted)))
+    return k if abs(intact_starts[k] - wanted) <= tolerance * duration_s else None
 
 
 def bilateral_strides(time: ArrayLike, grf_prosthesis: ArrayLike, grf_intact: ArrayLike,
@@ -131,11 +166,12 @@ def bilateral_strides(time: ArrayLike, grf_prosthesis: ArrayLike, grf_intact: Ar
         if near_s is not None and not _near(s0, near_s, tolerance_s):
             continue
         off_p = _between(p.toe_off_s, s0, s1)
-        hs_i = _between(i.heel_strike_s, s0, s1)
-        prev_i = i.heel_strike_s[i.heel_strike_s < s0]
-        if off_p is None or hs_i is None or prev_i.size == 0:
+        k = half_cycle_partner(i.heel_strike_s[:-1], s0, s1 - s0)
+        if off_p is None or k is None:
             continue
-        h0 = prev_i[-1]
+        h0, hs_i = i.heel_strike_s[k], i.heel_strike_s[k + 1]
+        if not h0 < s0 < hs_i < s1:  # a bilateral stride: the intact stride ends inside the prosthesis's
+            continue
         off_i = _between(i.toe_off_s, h0, hs_i)
         if off_i is None:
             continue

@@ -29,11 +29,11 @@ from kneecosim.normative import (
     NormativeMeasures,
     normative_measures,
     normative_report,
-    stance_entries,
 )
 from kneecosim.prosthesis_system import BASE_STEP, TORQUE_LIMIT, build_prosthesis_system
 from kneecosim.trial import knee_cycles
 from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
+from kneecosim.tuner.gait_events import stance_entries
 from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
 
 BODY_WEIGHT = 73.0 * 9.81
@@ -232,7 +232,7 @@ def metrics(trial: Trial, skip: int = 3, thresholds: FSMThresholds | None = None
         return m
     for side in ("r", "l"):
         ph = s[f"human_phase_{side}"]
-        m.steps += int(np.sum((ph[1:] == 0) & (ph[:-1] != 0)))
+        m.steps += stance_entries(ph).size
     m.distance = float(s["pelvis_tx"][-1] - s["pelvis_tx"][0])
     cyc_r, cyc_l = knee_cycles(knee_signals(trial), thresholds or FSMThresholds())
     cyc_r, cyc_l = cyc_r[skip:], cyc_l[skip:]
@@ -477,7 +477,7 @@ def normative_cost(trial: Trial, t_end: float, skip: int = 3) -> tuple[float, No
     if trial.fallen:
         alive = trial.fall_time / t_end
         ph = trial.signals["human_phase_l"]
-        steps = 2 * int(np.sum((ph[1:] == 0) & (ph[:-1] != 0)))
+        steps = 2 * stance_entries(ph).size
         progress = min(1.0, steps / (t_end / 0.6))
         cost = 30.0 + 10.0 * (1.0 - alive) + 10.0 * (1.0 - progress)
     from kneecosim.models.normative_gait import BANDS
@@ -494,7 +494,7 @@ def normative_cost(trial: Trial, t_end: float, skip: int = 3) -> tuple[float, No
     # The prosthesis leg must step once per intact step: extra heel strikes on one side (a foot bouncing
     # through its FSM, a shuffling limp) are not a gait even if the intact leg's curves look right.
     phases = [trial.signals[f"human_phase_{side}"] for side in ("r", "l")]
-    n_r, n_l = (int(np.sum((ph[1:] == 0) & (ph[:-1] != 0))) for ph in phases)
+    n_r, n_l = (stance_entries(ph).size for ph in phases)
     # (one strike apart is any window of alternating steps)
     dev += (max(abs(n_r - n_l) - 1, 0) / max(1.0, 0.05 * n_l)) ** 2
     return cost + 4.0 * math.log1p(dev), nm

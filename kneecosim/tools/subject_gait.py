@@ -21,7 +21,6 @@ import numpy as np
 
 from kneecosim.files import write_json_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
-from kneecosim.normative import stance_entries
 from kneecosim.tools.gait_search import (
     FEET_RECORD,
     GaitRunner,
@@ -30,6 +29,7 @@ from kneecosim.tools.gait_search import (
     nominal_from_params,
     normative_measures,
 )
+from kneecosim.tuner.gait_events import stance_entries
 
 GRAVITY = 9.81
 """[m/s²]"""
