@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kneecosim import signals as S
 from kneecosim.batch import TrialSpec, print_update
 from kneecosim.cosim.goniometer import Goniometer, GoniometerSettings, samples
 from kneecosim.prosthesis_system import Sensor
@@ -135,12 +136,12 @@ class GoniometerIntact:
 
     def sensors(self) -> Sequence[Sensor]:
         return (Sensor(Goniometer("goniometer", self.settings), self.settings.period_s,
-                       ("walker.knee_l -> goniometer.knee_angle",)),)
+                       (S.connection(S.KNEE_L, "goniometer.knee_angle"),)),)
 
     def measured(self, signals: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(t [s], measured knee angle [rad], intact vertical force [N])`` at the goniometer's samples."""
         t, angle = samples(signals["goniometer.sample_time"], signals["goniometer.angle"])
-        return t, angle, np.interp(t, signals["time"], signals["walker.grf_l_y"])
+        return t, angle, np.interp(t, signals["time"], signals[S.GRF_L_Y])
 
     def cycles(self, signals: dict[str, np.ndarray]) -> list[CycleFeatures]:
         t, angle, force = self.measured(signals)

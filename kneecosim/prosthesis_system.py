@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from kneecosim import signals as S
 from kneecosim.cosim.component import Component
 from kneecosim.cosim.python_component import FunctionComponent
 from kneecosim.cosim.system import System, make_component
@@ -32,25 +33,18 @@ DEFAULT_WALKER = "walker"
 TORQUE_LIMIT = 500.0
 """Range of the walker FMU's ``prosthesis_knee_torque`` input [N·m]; beyond it the walker refuses the torque."""
 
-CONTROLLER_CONNECTIONS = (
-    "walker.knee_r -> controller.knee_angle",
-    "walker.knee_r_u -> controller.knee_velocity",
-    "walker.grf_r_y -> controller.grf_y",
-)
+CONTROLLER_CONNECTIONS = S.fsm_connections(S.CONTROLLER, S.PROSTHESIS_SIDE)
 ACTUATOR_CONNECTIONS = (
-    "walker.knee_r -> actuator.knee_angle",
-    "walker.knee_r_u -> actuator.knee_velocity",
-    "actuator.knee_torque -> walker.prosthesis_knee_torque",
+    S.connection(S.KNEE_R, S.signal(S.ACTUATOR, "knee_angle")),
+    S.connection(S.KNEE_R_U, S.signal(S.ACTUATOR, "knee_velocity")),
+    S.connection(S.ACTUATOR_KNEE_TORQUE, S.PROSTHESIS_KNEE_TORQUE),
 )
-CONNECTIONS = (*CONTROLLER_CONNECTIONS, "controller.torque_command -> actuator.torque_command", *ACTUATOR_CONNECTIONS)
-"""The standard system's wiring (controller, actuator FMU, walker)."""
+CONNECTIONS = (*CONTROLLER_CONNECTIONS, S.connection(S.CONTROLLER_TORQUE_COMMAND, S.ACTUATOR_TORQUE_COMMAND),
+               *ACTUATOR_CONNECTIONS)
+"""The standard system's wiring (controller, actuator FMU, walker); its signal names: :mod:`kneecosim.signals`."""
 
 
-INTACT_OBSERVER_CONNECTIONS = (
-    "walker.knee_l -> intact_phase.knee_angle",
-    "walker.knee_l_u -> intact_phase.knee_velocity",
-    "walker.grf_l_y -> intact_phase.grf_y",
-)
+INTACT_OBSERVER_CONNECTIONS = S.fsm_connections(S.INTACT_PHASE, S.INTACT_SIDE)
 
 
 @dataclass(frozen=True)
@@ -65,7 +59,7 @@ class Sensor:
 
 def torque_limiter(limit: float = TORQUE_LIMIT) -> FunctionComponent:
     """``torque_limit``: input ``torque_command``, output ``torque``, the command clipped to ±``limit`` [N·m]."""
-    return FunctionComponent("torque_limit", lambda _t, _h, u: (min(max(u[0], -limit), limit),),
+    return FunctionComponent(S.TORQUE_LIMITER, lambda _t, _h, u: (min(max(u[0], -limit), limit),),
                              inputs=("torque_command",), outputs=("torque",))
 
 
@@ -101,34 +95,34 @@ def build_prosthesis_system(
     (and the intact observer's and limiter's) sampling period, a multiple of :data:`BASE_STEP`."""
     fmu_dir = Path(fmu_dir)
     system = System(BASE_STEP)
-    controller = controller or ProsthesisController("controller")
+    controller = controller or ProsthesisController(S.CONTROLLER)
     made: list[Component] = []  # components made here, closed if the system cannot be completed
-    command = "controller.torque_command"
+    command = S.CONTROLLER_TORQUE_COMMAND
     try:
         system.add(controller, step=controller_step)
         if torque_limit is not None:
             system.add(torque_limiter(torque_limit), step=controller_step)
-            system.connect("controller.torque_command -> torque_limit.torque_command")
-            command = "torque_limit.torque"
+            system.connect(S.connection(S.CONTROLLER_TORQUE_COMMAND, S.signal(S.TORQUE_LIMITER, "torque_command")))
+            command = S.LIMITED_TORQUE
         if intact_observer:
-            system.add(ProsthesisController("intact_phase", thresholds=controller.thresholds, compensation=False),
+            system.add(ProsthesisController(S.INTACT_PHASE, thresholds=controller.thresholds, compensation=False),
                        step=controller_step)
         for sensor in sensors:
             system.add(sensor.component, step=sensor.step)
         if actuator is not None:
             if isinstance(actuator, str):
-                made.append(make_component("fmu", actuator, "actuator", fmu_dir, dict(actuator_options or {})))
+                made.append(make_component("fmu", actuator, S.ACTUATOR, fmu_dir, dict(actuator_options or {})))
                 actuator = made[-1]
             system.add(actuator, parameters=actuator_parameters)
         if isinstance(walker, str):
-            made.append(make_component("fmu", walker, "walker", fmu_dir, {}))
+            made.append(make_component("fmu", walker, S.WALKER, fmu_dir, {}))
             walker = made[-1]
         system.add(walker, parameters=walker_parameters)
         system.connect(*CONTROLLER_CONNECTIONS)
         if actuator is not None:
-            system.connect(f"{command} -> actuator.torque_command", *ACTUATOR_CONNECTIONS)
+            system.connect(S.connection(command, S.ACTUATOR_TORQUE_COMMAND), *ACTUATOR_CONNECTIONS)
         else:
-            system.connect(f"{command} -> walker.prosthesis_knee_torque")
+            system.connect(S.connection(command, S.PROSTHESIS_KNEE_TORQUE))
         if intact_observer:
             system.connect(*INTACT_OBSERVER_CONNECTIONS)
         for sensor in sensors:

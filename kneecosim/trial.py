@@ -20,6 +20,7 @@ from typing import Protocol
 import numpy as np
 import pandas as pd
 
+from kneecosim import signals as S
 from kneecosim.cosim.component import ComponentError
 from kneecosim.cosim.hil import DeviceUnavailable
 from kneecosim.cosim.master import Execution, NativeStop
@@ -41,9 +42,8 @@ from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.symmetry import INDEX_COLUMNS, mean_symmetry, symmetry_row
 from kneecosim.tuner.tuning import OnlineTuner, Policy, RuleFactory, TuningConfig
 
-SIGNALS = ("walker.knee_r", "walker.knee_l", "walker.knee_r_u", "walker.knee_l_u", "walker.grf_r_y",
-           "walker.grf_l_y", "controller.phase", "intact_phase.phase", "walker.pelvis_tx", "walker.foot_r_x",
-           "walker.foot_l_x")
+SIGNALS = (S.KNEE_R, S.KNEE_L, S.KNEE_R_U, S.KNEE_L_U, S.GRF_R_Y, S.GRF_L_Y, S.CONTROLLER_PHASE, S.INTACT_PHASE_PHASE,
+           S.PELVIS_TX, S.FOOT_R_X, S.FOOT_L_X)
 FEATURE_DECIMATION = 1  # every base step, so the sample at a heel strike already shows the new phase
 WARMUP_STRIKES = 2  # prosthesis heel strikes before the first update (the start-up transient)
 PROFILE_POINTS = 101
@@ -79,17 +79,17 @@ def knee_cycles(signals: dict[str, np.ndarray], thresholds: FSMThresholds,
     Both knees are segmented alike: by the FSM's phase (the prosthesis controller's, and the same FSM
     run on the intact leg, ``intact_phase``), each transition dated when its condition first held
     (:func:`tuner.fsm.refine_phase`), so that their phase durations are comparable."""
-    return (fsm_cycles(signals, "controller", "r", thresholds, ticks),
-            fsm_cycles(signals, "intact_phase", "l", thresholds, ticks))
+    return (fsm_cycles(signals, S.CONTROLLER, S.PROSTHESIS_SIDE, thresholds, ticks),
+            fsm_cycles(signals, S.INTACT_PHASE, S.INTACT_SIDE, thresholds, ticks))
 
 
 def fsm_cycles(signals: dict[str, np.ndarray], fsm: str, side: str, thresholds: FSMThresholds,
                ticks: int = round(CONTROLLER_STEP / BASE_STEP)) -> list[CycleFeatures]:
     """One knee's complete cycles (see :func:`knee_cycles`): segmented by the phase of the FSM component
     ``fsm`` running on leg ``side`` (``"r"`` or ``"l"``)."""
-    phase = refine_phase(signals[f"{fsm}.phase"], signals[f"walker.knee_{side}_u"], signals[f"walker.grf_{side}_y"],
+    phase = refine_phase(signals[S.phase(fsm)], signals[S.knee_velocity(side)], signals[S.grf_y(side)],
                          thresholds, ticks)
-    return prosthesis_features(signals["time"], signals[f"walker.knee_{side}"], phase)
+    return prosthesis_features(signals["time"], signals[S.knee(side)], phase)
 
 
 def record_strides(signals: dict[str, np.ndarray], grf_threshold: float = DEFAULT_THRESHOLD_N,
@@ -97,8 +97,8 @@ def record_strides(signals: dict[str, np.ndarray], grf_threshold: float = DEFAUL
     """Every complete bilateral stride of a record (keys as :data:`SIGNALS`, plus ``time``), the right leg
     being the prosthesis: :func:`tuner.gait_events.bilateral_strides` on the feet's forces and positions
     (``near_s`` [s]: only those :func:`tuner.gait_events.stride_near` may take for it)."""
-    return bilateral_strides(signals["time"], signals["walker.grf_r_y"], signals["walker.grf_l_y"],
-                             signals["walker.foot_r_x"], signals["walker.foot_l_x"], threshold_n=grf_threshold,
+    return bilateral_strides(signals["time"], signals[S.GRF_R_Y], signals[S.GRF_L_Y],
+                             signals[S.FOOT_R_X], signals[S.FOOT_L_X], threshold_n=grf_threshold,
                              near_s=near_s)
 
 
@@ -141,8 +141,8 @@ class HeelStrikeStop:
         self._count = execution.index(f"{controller.name}.heel_strikes")
         self._start = int(self._values[self._count])
         self._level = self._start + cycles + 0.5  # strikes > cycles, as a threshold on the count
-        self._fallen = execution.index("walker.fallen")
-        self._faulted = execution.index("actuator.hil_faulted") if hardware else None
+        self._fallen = execution.index(S.FALLEN)
+        self._faulted = execution.index(S.ACTUATOR_HIL_FAULTED) if hardware else None
 
     @property
     def strikes(self) -> int:
@@ -156,8 +156,8 @@ class HeelStrikeStop:
 
     def native_stop(self, _execution: Execution) -> NativeStop:
         """Each part of :meth:`__call__` is a threshold: the native loop tests them after every base step."""
-        above = ((f"{self.controller.name}.heel_strikes", self._level), ("walker.fallen", 0.5)) + \
-            ((("actuator.hil_faulted", 0.5),) if self._faulted is not None else ())
+        above = ((S.signal(self.controller.name, "heel_strikes"), self._level), (S.FALLEN, 0.5)) + \
+            (((S.ACTUATOR_HIL_FAULTED, 0.5),) if self._faulted is not None else ())
         return NativeStop(above=above)
 
 
@@ -201,7 +201,7 @@ class GaitCycles:
         self.intact = intact
         self.signals = SIGNALS + (intact.signals if intact is not None else ())
         self.controller = ProsthesisController(
-            "controller", impedance=impedance,
+            S.CONTROLLER, impedance=impedance,
             compensation=ActuatorCompensation(actuator_parameters) if compensation else False,
             initial_phase=model.initial_phase)
         self.system = build_prosthesis_system(
@@ -239,7 +239,7 @@ class GaitCycles:
         self.execution.run_until(t_limit, stop=HeelStrikeStop(self.execution, self.controller, 0,
                                                               hardware=self.hardware))
         self._check_hardware()
-        if self.execution.value("walker.fallen") > 0.5:
+        if self.execution.value(S.FALLEN) > 0.5:
             raise WalkerFell(f"the walker fell at t = {self.execution.time:.3f} s")
         if self.execution.time >= t_limit - 1e-9:
             raise WalkerFell(f"no prosthesis heel strike within {self.max_cycle_s} s (t = {self.execution.time:.3f} s)")
@@ -270,14 +270,14 @@ class GaitCycles:
         # The FSM segmentations see only the samples that can change the result (see _FSM_MARGIN_S): the
         # prosthesis the new cycle, the intact knee the span where its partner can start and what follows.
         near = _samples_since(col, t0 - _FSM_MARGIN_S)
-        t, knee_r, knee_l = near["time"], near["walker.knee_r"], near["walker.knee_l"]
-        pros = [c for c in fsm_cycles(near, "controller", "r", th) if abs(c.start_s - t0) < PAIR_START_S]
+        t, knee_r, knee_l = near["time"], near[S.KNEE_R], near[S.KNEE_L]
+        pros = [c for c in fsm_cycles(near, S.CONTROLLER, S.PROSTHESIS_SIDE, th) if abs(c.start_s - t0) < PAIR_START_S]
         if not pros:
             return None
         if self.intact is None:
             # a partner starts within PAIR_TOLERANCE of the cycle's duration of half a cycle earlier
             earliest = min(c.start_s - (0.5 + PAIR_TOLERANCE) * c.duration_s for c in pros)
-            intact = fsm_cycles(_samples_since(col, earliest - _FSM_MARGIN_S), "intact_phase", "l", th)
+            intact = fsm_cycles(_samples_since(col, earliest - _FSM_MARGIN_S), S.INTACT_PHASE, S.INTACT_SIDE, th)
         else:  # measured: the simulation's own segmentation of the intact knee is not used
             intact = self.intact.cycles(col)
         pairs = pair_cycles(pros, intact, PAIR_TOLERANCE)

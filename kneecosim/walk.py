@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
+from kneecosim import signals as S
 from kneecosim.cosim.hil import LinkThresholds, hardware_record
 from kneecosim.cosim.master import Execution
 from kneecosim.cosim.recorder import Recorder
@@ -46,13 +47,10 @@ if TYPE_CHECKING:
 
 GRAVITY = 9.81
 RECORDED = (
-    "walker.pelvis_tx", "walker.pelvis_ty", "walker.pelvis_tx_u", "walker.hip_r", "walker.hip_l",
-    "walker.knee_r", "walker.knee_l", "walker.knee_r_u", "walker.knee_l_u",
-    "walker.grf_r_x", "walker.grf_r_y", "walker.grf_l_x", "walker.grf_l_y", "walker.foot_r_x", "walker.foot_l_x",
-    "walker.fallen",
-    "controller.phase", "intact_phase.phase", "controller.torque_command", "actuator.knee_torque",
-    "actuator.motor_current",
-    "actuator.motor_voltage", "actuator.saturated", "walker.stance_peak_l", "walker.adapt_theta_e",
+    S.PELVIS_TX, S.PELVIS_TY, S.PELVIS_TX_U, S.HIP_R, S.HIP_L, S.KNEE_R, S.KNEE_L, S.KNEE_R_U, S.KNEE_L_U,
+    S.GRF_R_X, S.GRF_R_Y, S.GRF_L_X, S.GRF_L_Y, S.FOOT_R_X, S.FOOT_L_X, S.FALLEN,
+    S.CONTROLLER_PHASE, S.INTACT_PHASE_PHASE, S.CONTROLLER_TORQUE_COMMAND, S.ACTUATOR_KNEE_TORQUE,
+    S.ACTUATOR_MOTOR_CURRENT, S.ACTUATOR_MOTOR_VOLTAGE, S.ACTUATOR_SATURATED, S.STANCE_PEAK_L, S.ADAPT_THETA_E,
 )
 """Signals every walk records (both walkers have them)."""
 
@@ -93,8 +91,8 @@ def gait_table(ts: pd.DataFrame, body_mass: float, thresholds: FSMThresholds | N
     pros, intact = knee_cycles(signals, thresholds or FSMThresholds(), ticks)
     partner = {p.start_s: i for p, i in pair_cycles(pros, intact)} if intact else {}
     strides = record_strides(signals, grf_threshold)
-    x = ts["walker.pelvis_tx"].to_numpy()
-    fy = np.maximum(ts["walker.grf_r_y"].to_numpy(), ts["walker.grf_l_y"].to_numpy())
+    x = ts[S.PELVIS_TX].to_numpy()
+    fy = np.maximum(ts[S.GRF_R_Y].to_numpy(), ts[S.GRF_L_Y].to_numpy())
     rows = []
     for k, c in enumerate(pros):
         t0, t1 = c.start_s, c.start_s + c.duration_s
@@ -143,16 +141,17 @@ def walk(
     if not (math.isfinite(grf_threshold) and grf_threshold >= 0):
         raise ValueError(f"grf_threshold = {grf_threshold} must be a finite force >= 0 N")
     model = walker_model(walker)
-    controller = ProsthesisController("controller", impedance=impedance or model.nominal,
+    controller = ProsthesisController(S.CONTROLLER, impedance=impedance or model.nominal,
                                       compensation=compensation, initial_phase=model.initial_phase)
     max_time = max_time if max_time is not None else 2.0 * cycles + 5.0
     system = build_prosthesis_system(fmu_dir, controller, actuator=actuator, walker=f"{walker}.fmu",
                                      walker_parameters=walker_parameters, actuator_options=actuator_options,
                                      torque_limit=torque_limit, controller_step=controller_step)
-    recorded = RECORDED if actuator is not None else tuple(r for r in RECORDED if not r.startswith("actuator."))
+    ideal = tuple(r for r in RECORDED if not r.startswith(S.signal(S.ACTUATOR, "")))  # no actuator's signals
+    recorded = RECORDED if actuator is not None else ideal
     # the normative measures' signals that this walker has (the 5-segment walker has no ankle)
-    outputs = set(system.component("walker").outputs)
-    recorded += tuple(f"walker.{s}" for s in NORMATIVE_SIGNALS if s in outputs and f"walker.{s}" not in recorded)
+    outputs = set(system.component(S.WALKER).outputs)
+    recorded += tuple(S.walker(s) for s in NORMATIVE_SIGNALS if s in outputs and S.walker(s) not in recorded)
     recorder = Recorder(recorded, capacity=int(max_time / BASE_STEP) + 2)
     hardware = actuator is not None and actuator.startswith("udp://")
     interrupted = None
@@ -165,7 +164,7 @@ def walk(
             execution.run_until(max_time, stop=HeelStrikeStop(execution, controller, cycles, hardware=hardware))
         except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: what was walked is kept, as after a lost device
             interrupted = exc
-        fallen = execution.value("walker.fallen") > 0.5
+        fallen = execution.value(S.FALLEN) > 0.5
         t_end = execution.time
     hw = None
     if hardware:  # after the close: the adapter's counters include its closing SAFE_STOP
@@ -190,7 +189,8 @@ def walk_normative(ts: pd.DataFrame, body_weight: float, fallen_at: float | None
     series ``ts`` (columns ``time`` [s] and ``walker.<output>``): every intact cycle after the
     :data:`NORMATIVE_SKIP` start-up ones, the forces over ``body_weight`` [N]; ``fallen_at`` [s] when it fell,
     ``belt_speed`` [m/s] on a treadmill."""
-    signals = {c.removeprefix("walker."): ts[c].to_numpy() for c in ts.columns if c.startswith("walker.")}
+    prefix = S.walker("")
+    signals = {c.removeprefix(prefix): ts[c].to_numpy() for c in ts.columns if c.startswith(prefix)}
     recording = Recording(ts["time"].to_numpy(), signals, body_weight, fallen_at is not None,
                           math.nan if fallen_at is None else fallen_at)
     # a cycle is more than one sample: the series' length bounds the cycles
@@ -233,8 +233,8 @@ def knee_profiles_figure(ts: pd.DataFrame, gait: pd.DataFrame) -> Figure:
     fig = Figure(figsize=(7, 4))
     ax = fig.subplots()
     draw_joint_band(ax, KNEE, grid, label="normative knee, mean ± 1 SD (heel strike at 0 %)")
-    for col, color, label in (("walker.knee_r", "tab:red", "prosthesis (right)"),
-                              ("walker.knee_l", "tab:blue", "intact (left)")):
+    for col, color, label in ((S.KNEE_R, "tab:red", "prosthesis (right)"),
+                              (S.KNEE_L, "tab:blue", "intact (left)")):
         curves = []
         for _, row in gait.iterrows():
             s = row["start_s"]

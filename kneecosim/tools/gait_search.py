@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kneecosim import signals as S
 from kneecosim.cosim.fmu_component import FMUComponent
 from kneecosim.cosim.master import Execution
 from kneecosim.cosim.recorder import Recorder
@@ -93,10 +94,10 @@ class GaitRunner:
                  walker: str = "walker") -> None:
         names = (walker, "actuator")
         paths = build_fmus(fmu_dir, names) if build else {n: Path(fmu_dir) / f"{n}.fmu" for n in names}
-        self.walker = FMUComponent(paths[walker], "walker")
+        self.walker = FMUComponent(paths[walker], S.WALKER)
         self.feet = walker == "walker_feet"
         """The 7-segment walker: its human's defaults are ``FEET_PARAMETERS``."""
-        self.actuator = FMUComponent(paths["actuator"], "actuator") if actuator else None
+        self.actuator = FMUComponent(paths["actuator"], S.ACTUATOR) if actuator else None
         self.out = {n: i for i, n in enumerate(self.walker.outputs)}
         self.defaults = {n: v.start for n, v in self.walker.variables.items() if v.causality == "parameter"}
         masses = [v for n, v in self.defaults.items() if n.endswith("_mass")]
@@ -130,8 +131,8 @@ class GaitRunner:
                                          walker_parameters=params, torque_limit=TORQUE_LIMIT)
         execution = Execution(system)
         n = int(round(t_max / BASE_STEP))
-        walker_signals = [f"walker.{o}" for o in self.walker.outputs]
-        rec = Recorder([*walker_signals, "controller.phase", "intact_phase.phase"], capacity=n + 2)
+        walker_signals = [S.walker(o) for o in self.walker.outputs]
+        rec = Recorder([*walker_signals, S.CONTROLLER_PHASE, S.INTACT_PHASE_PHASE], capacity=n + 2)
         execution.add_observer(rec)
         execution.initialize()
         walk = _Walk(execution, ctrl, cycles, schedule)
@@ -147,9 +148,9 @@ class GaitRunner:
             if fallen:
                 fall_time = execution.time
         m = len(rec) - 1 if walk.ended else len(rec)  # a walk ended by its cycles stops before the walker's step
-        sig = {s: rec.column(f"walker.{s}")[:m] for s in record}
-        sig["prosthesis_phase"] = rec.column("controller.phase")[:m]
-        sig["intact_phase"] = rec.column("intact_phase.phase")[:m]
+        sig = {s: rec.column(S.walker(s))[:m] for s in record}
+        sig["prosthesis_phase"] = rec.column(S.CONTROLLER_PHASE)[:m]
+        sig["intact_phase"] = rec.column(S.INTACT_PHASE_PHASE)[:m]
         columns = [rec.column(s) for s in walker_signals] if walk.strike_rows else []
         strike_y = [np.array([c[r] for c in columns]) for r in walk.strike_rows]
         return Trial(np.arange(m) * BASE_STEP, sig, fallen, fall_time, max(walk.strikes - 1, 0), strike_y,
@@ -179,7 +180,7 @@ class _Walk:
     def __init__(self, execution: Execution, controller: ProsthesisController, cycles: int,
                  schedule: Callable[[int], ImpedanceTable | None] | None) -> None:
         self.values = execution.values
-        self.i_fallen, self.i_knee = execution.index("walker.fallen"), execution.index("walker.knee_r")
+        self.i_fallen, self.i_knee = execution.index(S.FALLEN), execution.index(S.KNEE_R)
         self.controller, self.cycles, self.schedule = controller, cycles, schedule
         self.last_phase = controller.phase
         self.strikes = 0
@@ -217,8 +218,8 @@ def knee_signals(trial: Trial) -> dict[str, np.ndarray]:
     """The trial's signals under the names of :data:`kneecosim.trial.SIGNALS` (``walker.knee_r``, ...,
     ``controller.phase``, ``intact_phase.phase``) and ``time``: what :func:`kneecosim.trial.knee_cycles` reads."""
     s = trial.signals
-    out = {f"walker.{n}": s[n] for n in METRIC_SIGNALS}
-    return out | {"controller.phase": s["prosthesis_phase"], "intact_phase.phase": s["intact_phase"],
+    out = {S.walker(n): s[n] for n in METRIC_SIGNALS}
+    return out | {S.CONTROLLER_PHASE: s["prosthesis_phase"], S.INTACT_PHASE_PHASE: s["intact_phase"],
                   "time": trial.time}
 
 
