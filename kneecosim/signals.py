@@ -36,34 +36,21 @@ def walker(variable: str) -> str:
     return signal(WALKER, variable)
 
 
-def knee(side: str) -> str:
-    """Knee angle [rad] of leg ``side`` (``"r"`` or ``"l"``)."""
-    return walker(f"knee_{side}")
+KNEE = "knee_{side}"
+"""Knee angle [rad] of a leg: a walker output's name with the leg's suffix for ``{side}`` (:func:`leg`)."""
+KNEE_VELOCITY = "knee_{side}_u"
+"""Knee angular velocity [rad/s] of a leg."""
+GRF_Y, GRF_X = "grf_{side}_y", "grf_{side}_x"
+"""Vertical and horizontal ground reaction force [N] on a leg's foot."""
+FOOT_X = "foot_{side}_x"
+"""Horizontal position [m] of a leg's foot."""
+HIP = "hip_{side}"
+"""Hip angle [rad] of a leg."""
 
 
-def knee_velocity(side: str) -> str:
-    """Knee angular velocity [rad/s] of leg ``side``."""
-    return walker(f"knee_{side}_u")
-
-
-def grf_y(side: str) -> str:
-    """Vertical ground reaction force [N] on the foot of leg ``side``."""
-    return walker(f"grf_{side}_y")
-
-
-def grf_x(side: str) -> str:
-    """Horizontal ground reaction force [N] on the foot of leg ``side``."""
-    return walker(f"grf_{side}_x")
-
-
-def foot_x(side: str) -> str:
-    """Horizontal position [m] of the foot of leg ``side``."""
-    return walker(f"foot_{side}_x")
-
-
-def hip(side: str) -> str:
-    """Hip angle [rad] of leg ``side``."""
-    return walker(f"hip_{side}")
+def leg(output: str, side: str) -> str:
+    """The signal name of walker output ``output`` (e.g. :data:`KNEE`) of leg ``side`` (``"r"`` or ``"l"``)."""
+    return walker(output.format(side=side))
 
 
 def phase(fsm: str) -> str:
@@ -71,12 +58,12 @@ def phase(fsm: str) -> str:
     return signal(fsm, "phase")
 
 
-KNEE_R, KNEE_L = knee("r"), knee("l")
-KNEE_R_U, KNEE_L_U = knee_velocity("r"), knee_velocity("l")
-GRF_R_Y, GRF_L_Y = grf_y("r"), grf_y("l")
-GRF_R_X, GRF_L_X = grf_x("r"), grf_x("l")
-FOOT_R_X, FOOT_L_X = foot_x("r"), foot_x("l")
-HIP_R, HIP_L = hip("r"), hip("l")
+KNEE_R, KNEE_L = leg(KNEE, "r"), leg(KNEE, "l")
+KNEE_R_U, KNEE_L_U = leg(KNEE_VELOCITY, "r"), leg(KNEE_VELOCITY, "l")
+GRF_R_Y, GRF_L_Y = leg(GRF_Y, "r"), leg(GRF_Y, "l")
+GRF_R_X, GRF_L_X = leg(GRF_X, "r"), leg(GRF_X, "l")
+FOOT_R_X, FOOT_L_X = leg(FOOT_X, "r"), leg(FOOT_X, "l")
+HIP_R, HIP_L = leg(HIP, "r"), leg(HIP, "l")
 PELVIS_TX, PELVIS_TY, PELVIS_TX_U = walker("pelvis_tx"), walker("pelvis_ty"), walker("pelvis_tx_u")
 FALLEN = walker("fallen")
 STANCE_PEAK_L = walker("stance_peak_l")
@@ -99,6 +86,6 @@ ACTUATOR_HIL_FAULTED = signal(ACTUATOR, "hil_faulted")
 
 def fsm_connections(fsm: str, side: str) -> tuple[str, str, str]:
     """The inputs of the FSM component ``fsm`` (knee angle, knee velocity, load) wired from leg ``side``."""
-    return (connection(knee(side), signal(fsm, "knee_angle")),
-            connection(knee_velocity(side), signal(fsm, "knee_velocity")),
-            connection(grf_y(side), signal(fsm, "grf_y")))
+    return (connection(leg(KNEE, side), signal(fsm, "knee_angle")),
+            connection(leg(KNEE_VELOCITY, side), signal(fsm, "knee_velocity")),
+            connection(leg(GRF_Y, side), signal(fsm, "grf_y")))

@@ -87,9 +87,9 @@ def fsm_cycles(signals: dict[str, np.ndarray], fsm: str, side: str, thresholds: 
                ticks: int = round(CONTROLLER_STEP / BASE_STEP)) -> list[CycleFeatures]:
     """One knee's complete cycles (see :func:`knee_cycles`): segmented by the phase of the FSM component
     ``fsm`` running on leg ``side`` (``"r"`` or ``"l"``)."""
-    phase = refine_phase(signals[S.phase(fsm)], signals[S.knee_velocity(side)], signals[S.grf_y(side)],
+    phase = refine_phase(signals[S.phase(fsm)], signals[S.leg(S.KNEE_VELOCITY, side)], signals[S.leg(S.GRF_Y, side)],
                          thresholds, ticks)
-    return prosthesis_features(signals["time"], signals[S.knee(side)], phase)
+    return prosthesis_features(signals["time"], signals[S.leg(S.KNEE, side)], phase)
 
 
 def record_strides(signals: dict[str, np.ndarray], grf_threshold: float = DEFAULT_THRESHOLD_N,

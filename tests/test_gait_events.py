@@ -83,7 +83,7 @@ def former_bilateral_pairs(p_hs, i_hs):
 @pytest.mark.parametrize("side", ["r", "l"])
 @pytest.mark.parametrize("every", [1, 10])  # the record's 1 kHz, and the human mode's 100 Hz
 def test_the_one_rule_gives_the_former_force_threshold_strikes_and_toe_offs(recorded, side, every):
-    t, f = recorded["time"][::every], recorded[S.grf_y(side)][::every]
+    t, f = recorded["time"][::every], recorded[S.leg(S.GRF_Y, side)][::every]
     hs = heel_strike_times(t, f, TH.grf_on)
     assert hs.size >= 9
     np.testing.assert_array_equal(hs, former_heel_strike_times(t, f, TH.grf_on))
@@ -94,10 +94,10 @@ def test_the_one_rule_gives_the_former_force_threshold_strikes_and_toe_offs(reco
 def test_the_fsms_heel_strikes_are_the_one_rule_at_its_threshold(recorded, fsm, side):
     """The FSM calls a heel strike online (``leaves``, at the 100 Hz tick); dated back (``refine_phase``) its
     strikes are the samples the one rule finds at ``grf_on`` with ``t_min_phase`` as the shortest spell."""
-    t, f = recorded["time"], recorded[S.grf_y(side)]
+    t, f = recorded["time"], recorded[S.leg(S.GRF_Y, side)]
     phase = recorded[S.phase(fsm)]
     np.testing.assert_array_equal(stance_entries(phase), former_stance_entries(phase))
-    refined = stance_entries(refine_phase(phase, recorded[S.knee_velocity(side)], f, TH, TICKS))
+    refined = stance_entries(refine_phase(phase, recorded[S.leg(S.KNEE_VELOCITY, side)], f, TH, TICKS))
     strikes, _ = contact_events(t, f, TH.grf_on, TH.t_min_phase)
     # The FSM's first STF entry may be its start-up (a walk that starts with the foot loaded enters STF once
     # SWE has lasted t_min_phase): the record's first spell has no event, so compare from its first strike on.
