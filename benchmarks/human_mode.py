@@ -22,8 +22,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from kneecosim.batch import read_trial, trial_path  # noqa: E402
 from kneecosim.cli import main as kneecosim  # noqa: E402
+from kneecosim.trial_store import read_trial, trial_path  # noqa: E402
 
 PAPER = {"AB1": "STE peak error 10° → 0.3°; intact stance flexion rose",
          "AB2": "STE peak error 10° → 0°; intact stance flexion fell"}

@@ -28,7 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from kneecosim.batch import BatchConfig, run_batch
+from kneecosim.batch import run_batch
+from kneecosim.batch_config import BatchConfig
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.report import PAPER, compute_headline, learning_summary, load_batch, reference_gains

@@ -21,7 +21,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from kneecosim.batch import BatchConfig, run_batch
+from kneecosim.batch import run_batch
+from kneecosim.batch_config import BatchConfig
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 
 

@@ -35,13 +35,13 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from kneecosim.batch import read_summary, read_trial, trial_path
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.models.subjects import load_subject
 from kneecosim.report import load_batch
 from kneecosim.symmetry_report import pooled_symmetry, symmetry_markdown, symmetry_stats
 from kneecosim.trial import perturbed_impedance
+from kneecosim.trial_store import read_summary, read_trial, trial_path
 from kneecosim.tuner.gait_events import MEASURES
 from kneecosim.tuner.symmetry import index_column
 from kneecosim.walk import walk

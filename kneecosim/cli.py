@@ -8,12 +8,16 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from kneecosim import bounds
 from kneecosim.files import EXIT_BUSY, FolderBusy
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.stopping import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, sigterm_raises
 from kneecosim.tuner.gait_events import DEFAULT_THRESHOLD_N
+
+if TYPE_CHECKING:
+    from kneecosim.batch import TrialFn
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
@@ -111,7 +115,7 @@ def _policy_choice(arg: str | None, fmu_dir: Path, config_file: str | None = Non
     """The initial policy of ``batch``, ``tune`` and ``compare``: ``--policy zero`` is zero gains (None),
     ``--policy FILE`` that file; unset, the configuration file's ``policy`` if it sets one, else the
     training session's (:func:`_default_policy`, trained first if missing)."""
-    from kneecosim.batch import ZERO_POLICY, load_batch_config, read_config_file
+    from kneecosim.batch_config import ZERO_POLICY, load_batch_config, read_config_file
 
     if arg == ZERO_POLICY:
         return None
@@ -162,17 +166,11 @@ def _default_dhdp_networks(fmu_dir: Path, policy: Path | None) -> Path:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from kneecosim.batch import (
-        BatchConfig,
-        batch_verdict,
-        cause_line,
-        check_batch_fmus,
-        load_batch_config,
-        run_batch,
-        verbose_tuning_trial,
-    )
+    from kneecosim.batch import check_batch_fmus, run_batch, verbose_tuning_trial
+    from kneecosim.batch_config import BatchConfig, load_batch_config
     from kneecosim.prosthesis_system import DEFAULT_WALKER
     from kneecosim.report import cli_report
+    from kneecosim.trial_store import batch_verdict, cause_line
 
     args.walker = getattr(args, "walker", None)
     if args.subject is None:  # the nominal subject is the 5-segment walker's; the 7-segment one's is its FMU's defaults
@@ -234,14 +232,14 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
 
 
 def _cmd_batch(args: argparse.Namespace) -> int:
-    from kneecosim.batch import cli_batch, load_batch_config
+    from kneecosim.batch_config import load_batch_config
 
     fmu_dir = Path(args.fmus) if args.fmus else load_batch_config(args.config).fmu_dir
     return cli_batch(args, policy=_policy_choice(args.policy, fmu_dir, args.config))
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from kneecosim.batch import load_batch_config
+    from kneecosim.batch_config import load_batch_config
     from kneecosim.compare import cli_compare
 
     fmu_dir = Path(args.fmus) if args.fmus else load_batch_config(args.config).fmu_dir
@@ -255,12 +253,140 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return cli_report(args)
 
 
-# Sub-commands whose options live with their (heavy) implementation: imported only when chosen.
-_LAZY_ARGUMENTS = {
-    "batch": ("kneecosim.batch", "add_batch_arguments"),
-    "report": ("kneecosim.report", "add_report_arguments"),
-    "compare": ("kneecosim.compare", "add_compare_arguments"),
-}
+# ---------------------------------------------------------------------------------------- batch, compare, report
+
+def add_batch_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The options of ``kneecosim batch`` (see :func:`cli_batch`)."""
+    from kneecosim.batch_config import CONFIG_KEYS
+    from kneecosim.cosim.hil import add_link_arguments
+
+    parser.add_argument("--trials", type=int, help="number of trials N (default: the config file's, else 30)")
+    parser.add_argument("--out", required=True, help="batch folder (created; an unfinished batch there is resumed)")
+    parser.add_argument("--seed", type=int, help="seed of trial 0; trial i uses seed + i (default: 0)")
+    parser.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    parser.add_argument("--scheduler", help="Dask scheduler address tcp://host:port (instead of local workers)")
+    parser.add_argument("--config", help=f"batch configuration file (.toml or .json; keys: {', '.join(CONFIG_KEYS)})")
+    parser.add_argument("--policy", help="initial policy file (JSON), or 'zero' (a reserved word: zero gains, no "
+                                         "transfer) (default: the config file's, else the training session's "
+                                         "build/policy.json, trained first if missing)")
+    parser.add_argument("--fmus", help=f"folder holding the FMUs (default: the config file's, else {DEFAULT_FMU_DIR})")
+    parser.add_argument("--subject", help="virtual subject: a name of models/subjects or a subject file's path "
+                                          "(.toml) (default: the config file's, else the nominal walker)")
+    add_walker_argument(parser)
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_wait_argument(parser)
+    add_link_arguments(parser)
+    return parser
+
+
+def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The options of ``kneecosim compare`` (see :func:`kneecosim.compare.cli_compare`)."""
+    from kneecosim.compare import MODES
+    from kneecosim.models.subjects import TRAINING_SUBJECT
+    from kneecosim.tuner.tuners import BUILT_IN
+
+    parser.add_argument("--out", required=True, help="output folder (created; an unfinished comparison there resumes)")
+    parser.add_argument("--tuners", help=f"comma-separated tuners (default: {','.join(BUILT_IN)})")
+    parser.add_argument("--agent", action="append", default=[], metavar="MODULE:ATTR",
+                        help="also compare this Gymnasium agent (predict(obs) or callable; repeatable)")
+    parser.add_argument("--subjects", help="comma-separated virtual subjects (default: all but the training "
+                                           f"subject {TRAINING_SUBJECT!r})")
+    parser.add_argument("--config", help="batch configuration file (.toml or .json, as `kneecosim batch --config`): "
+                                         "spread, subject, walker and actuator parameters, compensation, tuning, "
+                                         "initial impedance, policy; the options here override it")
+    parser.add_argument("--seeds", type=int, help="trials per subject and tuner (default: the config file's trials, "
+                                                  "else 10)")
+    parser.add_argument("--seed", type=int, help="seed of trial 0; trial i uses seed + i (default: the config "
+                                                 "file's, else 0)")
+    parser.add_argument("--spread", type=float,
+                        help="initial impedances uniform within ± this fraction of nominal (default: the config "
+                             "file's, else 0.2)")
+    parser.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    parser.add_argument("--scheduler", help="Dask scheduler address tcp://host:port (instead of local workers)")
+    parser.add_argument("--policy", help="transferred initial policy (JSON), or 'zero' (a reserved word: zero "
+                                         "gains, no transfer) (default: the config file's, else build/policy.json, "
+                                         "trained first if missing)")
+    parser.add_argument("--dhdp-networks", help="pretrained dHDP networks (JSON) of the tuner dhdp (default: "
+                                                "build/dhdp.json, trained first on the training subject if "
+                                                "missing or made from another policy)")
+    parser.add_argument("--fmus", help=f"folder holding the FMUs (default: the config file's, else {DEFAULT_FMU_DIR})")
+    parser.add_argument("--mode", choices=MODES, default="sim",
+                        help="sim: the paper's simulation protocol; human: its human-experiment protocol (4 cycles "
+                             "per update, 2° and 3 %%, goniometer, treadmill) (default: %(default)s)")
+    add_walker_argument(parser)
+    parser.add_argument("--quiet", action="store_true", help="no progress")
+    add_wait_argument(parser)
+    return parser
+
+
+def add_report_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The arguments of ``kneecosim report`` (see :func:`kneecosim.report.cli_report`)."""
+    parser.add_argument("dir", help="batch folder (written by `kneecosim batch`)")
+    return parser
+
+
+def add_walker_argument(parser: argparse.ArgumentParser) -> None:
+    """``--walker``, of the commands that run trials (batch, tune, compare, train-policy): unset, the config
+    file's, else the subject's, else the default walker (:meth:`kneecosim.batch_config.BatchConfig.walker_name`)."""
+    from kneecosim.prosthesis_system import DEFAULT_WALKER, WALKERS
+
+    parser.add_argument("--walker", choices=WALKERS,
+                        help="the walker FMU the prosthesis is put on; walker_feet: the 7-segment walker with feet "
+                             f"(default: the config file's, else the subject's, else {DEFAULT_WALKER})")
+
+
+def add_wait_argument(parser: argparse.ArgumentParser) -> None:
+    """``--wait``, of the commands that write a batch folder (batch, tune, compare)."""
+    parser.add_argument("--wait", action="store_true",
+                        help="if another process is writing the folder, wait for it to end (default: refuse, exit "
+                             f"{EXIT_BUSY})")
+
+
+_FROM_ARGS = object()
+
+
+def cli_batch(args: argparse.Namespace, *, trial_fn: TrialFn | None = None, policy: Any = _FROM_ARGS) -> int:
+    """``kneecosim batch``: run the batch, print one line of counts; the exit code of
+    :func:`batch_verdict` (0 when the batch completed, 1 when a trial faulted or every trial errored,
+    with one line on stderr naming the cause). Errors raise ``ValueError``/``FileNotFoundError``/``RuntimeError``.
+
+    ``policy``: the initial policy file, None for zero gains (the command line resolves ``--policy`` and
+    its default); left out, ``args.policy`` (``zero`` or a file) or else the config file's is used."""
+    import dataclasses
+
+    from kneecosim.batch import check_batch_fmus, run_batch
+    from kneecosim.batch_config import ZERO_POLICY, load_batch_config
+    from kneecosim.cosim.hil import link_thresholds
+    from kneecosim.trial_store import STATUSES, SUMMARY_FILE, batch_verdict, degraded_note
+
+    arg_policy = getattr(args, "policy", None)
+    config = load_batch_config(getattr(args, "config", None), trials=getattr(args, "trials", None),
+                               seed=getattr(args, "seed", None),
+                               policy=None if arg_policy == ZERO_POLICY else arg_policy,
+                               fmu_dir=getattr(args, "fmus", None), subject=getattr(args, "subject", None),
+                               walker=getattr(args, "walker", None))
+    if policy is not _FROM_ARGS:
+        config = dataclasses.replace(config, policy=policy)
+    elif arg_policy == ZERO_POLICY:
+        config = dataclasses.replace(config, policy=None)
+    if trial_fn is None:  # the real trials load the FMUs: a broken one is found now, by its name, not in each trial
+        check_batch_fmus(config)
+    summary = run_batch(Path(args.out), config, workers=getattr(args, "workers", None),
+                        scheduler=getattr(args, "scheduler", None), trial_fn=trial_fn,
+                        progress=not getattr(args, "quiet", False), wait=getattr(args, "wait", False))
+    counts = summary["status"].value_counts()
+    print(f"{len(summary)} trials: " + ", ".join(f"{counts.get(s, 0)} {s}" for s in STATUSES)
+          + f" -> {Path(args.out) / SUMMARY_FILE}")
+    degraded = degraded_note(summary, link_thresholds(args) if hasattr(args, "max_held_fraction") else None)
+    if degraded:
+        print(f"kneecosim batch: warning: {degraded}", file=sys.stderr)
+    code, why = batch_verdict(summary)
+    if why:
+        print(f"kneecosim batch: {'error: ' if code else ''}{why}", file=sys.stderr)
+    return code
+
+# Sub-commands whose options need their (heavy) implementation's names: added only when chosen.
+_LAZY_ARGUMENTS = {"batch": add_batch_arguments, "report": add_report_arguments, "compare": add_compare_arguments}
 
 
 NO_ACTUATOR = "none"
@@ -385,10 +511,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     ):
         p = sub.add_parser(name, help=helptext)
         if chosen == name:
-            import importlib
-
-            module, attr = _LAZY_ARGUMENTS[name]
-            getattr(importlib.import_module(module), attr)(p)
+            _LAZY_ARGUMENTS[name](p)
         p.set_defaults(func=func)
     return parser
 

@@ -19,17 +19,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from kneecosim.batch import (
-    BatchConfig,
-    TrialSpec,
-    add_wait_argument,
-    add_walker_argument,
-    check_batch_fmus,
-    read_trial,
-    run_batch,
-    trial_path,
-    tuning_trial,
-)
+from kneecosim.batch import check_batch_fmus, run_batch, tuning_trial
+from kneecosim.batch_config import BatchConfig, TrialSpec
 from kneecosim.bounds import MAX_TRIALS, check_int, check_seed
 from kneecosim.files import locked_folder, save_figure, write_parquet_atomic, write_text_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
@@ -43,6 +34,7 @@ from kneecosim.models.subjects import (
 )
 from kneecosim.symmetry_report import MEASURE_LABELS
 from kneecosim.trial import TrialResult
+from kneecosim.trial_store import read_trial, trial_path
 from kneecosim.tuner.dhdp import DHDPNetworks
 from kneecosim.tuner.gait_events import MEASURES
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, nominal_impedance
@@ -396,49 +388,13 @@ def _names(text: str | None) -> tuple[str, ...] | None:
     return None if text is None else tuple(t.strip() for t in text.split(",") if t.strip())
 
 
-def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The options of ``kneecosim compare`` (see :func:`cli_compare`)."""
-    parser.add_argument("--out", required=True, help="output folder (created; an unfinished comparison there resumes)")
-    parser.add_argument("--tuners", help=f"comma-separated tuners (default: {','.join(BUILT_IN)})")
-    parser.add_argument("--agent", action="append", default=[], metavar="MODULE:ATTR",
-                        help="also compare this Gymnasium agent (predict(obs) or callable; repeatable)")
-    parser.add_argument("--subjects", help="comma-separated virtual subjects (default: all but the training "
-                                           f"subject {TRAINING_SUBJECT!r})")
-    parser.add_argument("--config", help="batch configuration file (.toml or .json, as `kneecosim batch --config`): "
-                                         "spread, subject, walker and actuator parameters, compensation, tuning, "
-                                         "initial impedance, policy; the options here override it")
-    parser.add_argument("--seeds", type=int, help="trials per subject and tuner (default: the config file's trials, "
-                                                  "else 10)")
-    parser.add_argument("--seed", type=int, help="seed of trial 0; trial i uses seed + i (default: the config "
-                                                 "file's, else 0)")
-    parser.add_argument("--spread", type=float,
-                        help="initial impedances uniform within ± this fraction of nominal (default: the config "
-                             "file's, else 0.2)")
-    parser.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
-    parser.add_argument("--scheduler", help="Dask scheduler address tcp://host:port (instead of local workers)")
-    parser.add_argument("--policy", help="transferred initial policy (JSON), or 'zero' (a reserved word: zero "
-                                         "gains, no transfer) (default: the config file's, else build/policy.json, "
-                                         "trained first if missing)")
-    parser.add_argument("--dhdp-networks", help="pretrained dHDP networks (JSON) of the tuner dhdp (default: "
-                                                "build/dhdp.json, trained first on the training subject if "
-                                                "missing or made from another policy)")
-    parser.add_argument("--fmus", help=f"folder holding the FMUs (default: the config file's, else {DEFAULT_FMU_DIR})")
-    parser.add_argument("--mode", choices=MODES, default="sim",
-                        help="sim: the paper's simulation protocol; human: its human-experiment protocol (4 cycles "
-                             "per update, 2° and 3 %%, goniometer, treadmill) (default: %(default)s)")
-    add_walker_argument(parser)
-    parser.add_argument("--quiet", action="store_true", help="no progress")
-    add_wait_argument(parser)
-    return parser
-
-
 def cli_compare(args: argparse.Namespace, *, policy: Path | None,
                 dhdp_networks: Callable[[], Path] | None = None) -> int:
     """``kneecosim compare``: run the comparison, print the table; 0 when it completed. ``policy``: the
     initial policy file (None: zero gains). ``dhdp_networks`` gives the pretrained networks' file (called
     only when a tuner needs them and ``--dhdp-networks`` is not given, so that they are trained only
     then). ``--config FILE`` gives the batch settings; the other options override them."""
-    from kneecosim.batch import load_batch_config, read_config_file
+    from kneecosim.batch_config import load_batch_config, read_config_file
 
     config_file = getattr(args, "config", None)
     base = load_batch_config(config_file, walker=getattr(args, "walker", None))

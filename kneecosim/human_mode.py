@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from kneecosim.batch import TrialSpec, print_update
+from kneecosim.batch import print_update
+from kneecosim.batch_config import TrialSpec
 from kneecosim.cosim.goniometer import Goniometer, GoniometerSettings, samples
 from kneecosim.prosthesis_system import Sensor
 from kneecosim.trial import TrialResult, run_trial

@@ -33,7 +33,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from kneecosim.batch import (
+from kneecosim.cosim.hil import LinkThresholds
+from kneecosim.files import write_text_atomic
+from kneecosim.first_last import WINDOW, anova_p, first_last, rms
+from kneecosim.models.phases import PHASES
+from kneecosim.report_figures import FigureWorker, draw_example, draw_gains, draw_profiles, draw_rmse
+from kneecosim.symmetry_report import FIGURE_FILE as SYMMETRY_FIGURE
+from kneecosim.symmetry_report import symmetry_section
+from kneecosim.trial import TrialResult
+from kneecosim.trial_store import (
     RETRIED,
     STATUSES,
     TrialFileError,
@@ -43,14 +51,6 @@ from kneecosim.batch import (
     read_trial,
     trial_path,
 )
-from kneecosim.cosim.hil import LinkThresholds
-from kneecosim.files import write_text_atomic
-from kneecosim.first_last import WINDOW, anova_p, first_last, rms
-from kneecosim.models.phases import PHASES
-from kneecosim.report_figures import FigureWorker, draw_example, draw_gains, draw_profiles, draw_rmse
-from kneecosim.symmetry_report import FIGURE_FILE as SYMMETRY_FIGURE
-from kneecosim.symmetry_report import symmetry_section
-from kneecosim.trial import TrialResult
 from kneecosim.tuner.reference import relative_distance
 from kneecosim.tuner.tuning import GAIN_COLUMNS, Policy, TuningConfig
 
@@ -424,12 +424,6 @@ def _write_report(batch: Batch, link_thresholds: LinkThresholds | None = None,
         symmetry,
     ])
     return write_text_atomic(path / REPORT_FILE, text), h
-
-
-def add_report_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The arguments of ``kneecosim report`` (see :func:`cli_report`)."""
-    parser.add_argument("dir", help="batch folder (written by `kneecosim batch`)")
-    return parser
 
 
 def cli_report(args: argparse.Namespace) -> int:

@@ -23,7 +23,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from kneecosim.batch import read_batch_config, read_summary, read_trial, trial_path
 from kneecosim.files import read_json, save_figure, write_text_atomic
 from kneecosim.first_last import WINDOW, first_last, rms
 from kneecosim.human_mode import PROTOCOL_FILE
@@ -32,6 +31,7 @@ from kneecosim.plotting import empty_panel
 from kneecosim.symmetry_report import FIGURE_FILE as SYMMETRY_FIGURE
 from kneecosim.symmetry_report import symmetry_section
 from kneecosim.trial import TrialResult
+from kneecosim.trial_store import read_batch_config, read_summary, read_trial, trial_path
 from kneecosim.tuner.tuning import TuningConfig
 
 FIGURE_FILE = "fig_human.png"

@@ -12,7 +12,8 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from kneecosim.batch import batch_verdict, cause_line, load_batch_config, read_trial, run_batch, trial_path
+from kneecosim.batch import run_batch
+from kneecosim.batch_config import load_batch_config
 from kneecosim.files import read_json, write_json_atomic
 from kneecosim.human_mode import (
     HUMAN_TUNING,
@@ -24,6 +25,7 @@ from kneecosim.human_mode import (
     walker_parameter_names,
 )
 from kneecosim.report_human import human_summary, write_human_report
+from kneecosim.trial_store import batch_verdict, cause_line, read_trial, trial_path
 
 
 def _check_protocol_file(out_dir: Path, record: dict) -> None:

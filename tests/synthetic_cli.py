@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from kneecosim.batch import TrialSpec
+from kneecosim.batch_config import TrialSpec
 from kneecosim.trial import TrialResult, summarize
 
 CALLS_ENV, SLOW_ENV, PAUSE_ENV = "KNEECOSIM_SYNTH_CALLS", "KNEECOSIM_SYNTH_SLOW", "KNEECOSIM_SYNTH_PAUSE"

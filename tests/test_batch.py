@@ -22,21 +22,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kneecosim.batch import (
-    SUMMARY_COLUMNS,
-    TRIAL_COLUMNS,
-    BatchConfig,
-    TrialSpec,
-    cli_batch,
-    load_batch_config,
-    read_trial,
-    run_batch,
-    trial_path,
-)
+from kneecosim.batch import run_batch
+from kneecosim.batch_config import BatchConfig, TrialSpec, load_batch_config
+from kneecosim.cli import cli_batch
 from kneecosim.cosim.executors import SchedulerUnreachable
 from kneecosim.files import LOCK_FILE
 from kneecosim.models.phases import PHASES
 from kneecosim.trial import TrialResult, summarize
+from kneecosim.trial_store import SUMMARY_COLUMNS, TRIAL_COLUMNS, read_trial, trial_path
 
 CALLS_ENV = "KNEECOSIM_TEST_CALLS"
 MARKER_ENV = "KNEECOSIM_TEST_MARKER"
@@ -420,7 +413,7 @@ def test_real_trials_end_to_end(tmp_path: Path, fmu_dir: Path) -> None:
 
 
 def test_a_batch_walks_a_virtual_subject_and_its_own_parameters_win():
-    from kneecosim.batch import BatchConfig
+    from kneecosim.batch_config import BatchConfig
     from kneecosim.models.subjects import load_subject
 
     ab1 = load_subject("AB1")

@@ -13,24 +13,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kneecosim.batch import (
-    CONFIG_FILE,
-    CONFIG_KEYS,
-    IDENTITY_DEFAULTS,
-    NOT_IDENTITY,
-    STATUSES,
-    BatchConfig,
-    TrialSpec,
-    load_batch_config,
-    resolve,
-    run_batch,
-    tuning_trial,
-)
+from kneecosim.batch import IDENTITY_DEFAULTS, NOT_IDENTITY, resolve, run_batch, tuning_trial
+from kneecosim.batch_config import CONFIG_KEYS, BatchConfig, TrialSpec, load_batch_config
 from kneecosim.cosim.resumable import record_identity
 from kneecosim.models.phases import PHASES
 from kneecosim.models.subjects import load_subject
 from kneecosim.prosthesis_system import WALKERS, walker_model
 from kneecosim.trial import TrialResult, perturbed_impedance, summarize
+from kneecosim.trial_store import CONFIG_FILE, STATUSES
 from kneecosim.tuner.tuning import TuningConfig
 
 
@@ -208,7 +198,7 @@ def test_comparison_batches_run_on_their_walker() -> None:
 def test_tuning_settings_newer_than_old_folders_are_left_out_at_their_old_value():
     import dataclasses
 
-    from kneecosim.batch import TUNING_SINCE, recorded_tuning
+    from kneecosim.batch_config import TUNING_SINCE, recorded_tuning
     from kneecosim.tuner.tuning import TuningConfig
 
     defaults = {f.name: f.default for f in dataclasses.fields(TuningConfig)}

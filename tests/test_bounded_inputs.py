@@ -71,7 +71,8 @@ def erroring_trial(fmu_dir: Path, spec) -> None:
 def test_6_broken_fmus_are_named_before_any_work_and_a_folder_they_made_is_resumed(fmu_dir, tmp_path):
     import shutil
 
-    from kneecosim.batch import BatchConfig, run_batch
+    from kneecosim.batch import run_batch
+    from kneecosim.batch_config import BatchConfig
 
     broken = tmp_path / "build" / "fmus"  # the default --fmus of a command run in tmp_path
     broken.mkdir(parents=True)
@@ -174,7 +175,8 @@ def test_7_no_device_at_all_is_exit_1_for_walk_and_tune(fmu_dir, tmp_path):
 
 @pytest.mark.timeout(60)
 def test_7_a_report_of_an_all_errored_batch_prints_no_library_warnings(fmu_dir, tmp_path):
-    from kneecosim.batch import BatchConfig, run_batch
+    from kneecosim.batch import run_batch
+    from kneecosim.batch_config import BatchConfig
 
     run_batch(tmp_path / "b", BatchConfig(trials=2, fmu_dir=fmu_dir), workers=1, trial_fn=erroring_trial,
               progress=False)

@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kneecosim.batch import read_trial, trial_path
 from kneecosim.cli import main
+from kneecosim.trial_store import read_trial, trial_path
 from kneecosim.tuner.tuning import Policy
 
 RISE_DEG = 2.0

@@ -9,12 +9,12 @@ import pandas as pd
 import pytest
 from test_tuning import LinearPlant, _gauss_newton_policy, _perturbed, _run
 
-from kneecosim.batch import LEARNING_DEFAULTS, read_trial, trial_path
 from kneecosim.cli import main
 from kneecosim.compare import PLOT_FILE, RESULT_FILE, TABLE_FILE, censored_updates, tuner_folder, worst_excursion
 from kneecosim.dhdp_training import PRETRAINED_CONFIG, initial_networks
 from kneecosim.first_last import per_update_means
 from kneecosim.models.phases import PHASES
+from kneecosim.trial_store import LEARNING_DEFAULTS, read_trial, trial_path
 from kneecosim.tuner.agents import AgentRule, LinearAgent, load_agent
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, nominal_impedance
 from kneecosim.tuner.spaces import ACTION_HIGH
@@ -155,8 +155,8 @@ def test_compare_rejects_a_bad_tuner_before_running(tmp_path, policy_file, capsy
 def test_kneecosim_compare_in_the_human_protocol(fmu_dir, policy_file, tmp_path):
     """``--mode human``: the co-adapting subject on a treadmill at its speed, 4 cycles per update, 2° and
     3 %, the goniometer's profile features, the human mode's start (STE θe 20°), for every tuner alike."""
-    from kneecosim.batch import read_batch_config, read_trial, trial_path
     from kneecosim.models.subjects import read_subject
+    from kneecosim.trial_store import read_batch_config, read_trial, trial_path
 
     out = tmp_path / "human"
     argv = ["compare", "--out", str(out), "--seeds", "1", "--subjects", "AB1", "--workers", "1", "--mode", "human",

@@ -30,22 +30,20 @@ import pandas as pd
 import pytest
 from test_hil_walk import Emulator as HILEmulatorProcess
 
-from kneecosim.batch import (
+from kneecosim.batch import resolve, run_batch
+from kneecosim.batch_config import BatchConfig, TrialSpec
+from kneecosim.cli import cli_batch
+from kneecosim.trial import TrialResult, summarize
+from kneecosim.trial_store import (
     CONFIG_FILE,
-    SYMMETRY_COLUMNS,
     SYMMETRY_SUMMARY_COLUMNS,
-    BatchConfig,
-    TrialSpec,
     batch_verdict,
-    cli_batch,
     read_trial,
-    resolve,
-    run_batch,
     trial_identity,
     trial_path,
 )
-from kneecosim.trial import TrialResult, summarize
 from kneecosim.tuner.impedance import nominal_impedance
+from kneecosim.tuner.symmetry import SYMMETRY_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
 CALLS_ENV = "KNEECOSIM_FAULTS_CALLS"
@@ -496,7 +494,6 @@ def test_errored_results_round_trip_and_old_trial_files_still_read(fmu_dir, tmp_
 # ---------------------------------------------------------------------------------------- issue 11, the command line
 
 def test_policy_zero_is_a_reserved_word_and_batch_defaults_to_the_trained_policy(tmp_path, monkeypatch):
-    import kneecosim.batch
     import kneecosim.cli as cli
 
     trained = tmp_path / "trained.json"
@@ -506,7 +503,7 @@ def test_policy_zero_is_a_reserved_word_and_batch_defaults_to_the_trained_policy
         seen["policy"] = policy
         return 0
 
-    monkeypatch.setattr(kneecosim.batch, "cli_batch", fake_cli_batch)
+    monkeypatch.setattr(cli, "cli_batch", fake_cli_batch)
     (tmp_path / "cfg.toml").write_text('policy = "zero"\n')
     (tmp_path / "own.toml").write_text('policy = "own.json"\n')
     for argv, expected in ((["--policy", "zero"], None), ([], trained), (["--policy", "p.json"], Path("p.json")),
@@ -538,7 +535,9 @@ def test_compare_takes_a_batch_configuration_and_flags_override_it(fmu_dir, tmp_
 
     monkeypatch.setattr(compare, "run_comparison", fake_run)
     monkeypatch.setattr(compare, "comparison_table", lambda *a, **k: "")
-    args = compare.add_compare_arguments(argparse.ArgumentParser()).parse_args(
+    from kneecosim.cli import add_compare_arguments
+
+    args = add_compare_arguments(argparse.ArgumentParser()).parse_args(
         ["--out", str(tmp_path / "c"), "--config", str(tmp_path / "scenario.toml"), "--tuners", "policy-iteration",
          "--spread", "0.1", "--fmus", str(fmu_dir)])
     assert compare.cli_compare(args, policy=None) == 0

@@ -132,8 +132,8 @@ def test_emulator_killed_mid_walk_faults_to_zero_torque_and_keeps_the_record(fmu
 
 @pytest.mark.timeout(90)
 def test_tuning_trial_over_udp_keeps_its_counters_in_the_trial_file(fmu_dir, tmp_path):
-    from kneecosim.batch import read_trial, write_trial
     from kneecosim.trial import run_trial
+    from kneecosim.trial_store import read_trial, write_trial
     from kneecosim.tuner.tuning import Policy, TuningConfig
 
     emu = Emulator(fmu_dir / "actuator.fmu")

@@ -11,7 +11,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kneecosim.batch import read_trial, trial_path
 from kneecosim.cli import main
 from kneecosim.cosim.goniometer import GoniometerSettings
 from kneecosim.human_mode import (
@@ -25,6 +24,7 @@ from kneecosim.human_mode import (
 from kneecosim.models.phases import PHASES
 from kneecosim.report_human import error_table, profile_blocks
 from kneecosim.trial import GaitCycles, TrialResult, knee_cycles
+from kneecosim.trial_store import read_trial, trial_path
 from kneecosim.tuner.impedance import nominal_impedance
 from kneecosim.tuner.tuning import Policy
 

@@ -51,9 +51,9 @@ def co_adaptation_run(kernel: str, fmu_dir: Path, policy_file: Path, tmp_path_fa
 
 
 def test_co_adaptation_notebook_runs_the_human_mode_and_the_comparison(co_adaptation_run, fmu_dir: Path) -> None:
-    from kneecosim.batch import read_summary, read_trial, trial_path
     from kneecosim.models.subjects import read_subject, subject_names
     from kneecosim.report_human import FIGURE_FILE, REPORT_FILE, error_table
+    from kneecosim.trial_store import read_summary, read_trial, trial_path
     from kneecosim.walk import walk
 
     root, nb, probe, elapsed = co_adaptation_run

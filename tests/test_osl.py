@@ -257,7 +257,7 @@ def test_the_bench_zeroes_its_actuator_on_lost_commands_and_keeps_the_sdks_limit
 @pytest.mark.acceptance  # a whole tuning trial (paced to the wall clock) with its report: the slow tier
 def test_tune_against_the_osl_bench_runs_a_trial_end_to_end(osl_python: Path, fmu_dir: Path, tmp_path: Path,
                                                             nominal_file: Path) -> None:
-    from kneecosim.batch import read_trial, trial_path
+    from kneecosim.trial_store import read_trial, trial_path
 
     bench = Bench(osl_python, tmp_path)
     try:
@@ -278,7 +278,7 @@ def test_tune_against_the_osl_bench_runs_a_trial_end_to_end(osl_python: Path, fm
 @pytest.mark.realtime  # a real-time tuning trial over UDP against the bench process
 def test_tune_reports_a_fault_when_the_osl_bench_is_killed(osl_python: Path, fmu_dir: Path, tmp_path: Path,
                                                            nominal_file: Path) -> None:
-    from kneecosim.batch import read_trial, trial_path
+    from kneecosim.trial_store import read_trial, trial_path
 
     bench = Bench(osl_python, tmp_path)
     proc = _tune(fmu_dir, bench.address, tmp_path, nominal_file)

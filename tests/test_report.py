@@ -17,10 +17,10 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from kneecosim.batch import CONFIG_FORMAT, SUMMARY_COLUMNS, TRIAL_COLUMNS, summary_frame, trial_path, write_trial
 from kneecosim.models.phases import PHASES
 from kneecosim.report import FIGURES, compute_headline, headline_table, load_batch, write_report
 from kneecosim.trial import TrialResult
+from kneecosim.trial_store import CONFIG_FORMAT, SUMMARY_COLUMNS, TRIAL_COLUMNS, summary_frame, trial_path, write_trial
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

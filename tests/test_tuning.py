@@ -159,7 +159,7 @@ def test_bad_config_is_refused(kwargs, match):
 def test_target_filter_settings_reach_the_tuner_and_a_batch_file():
     import tomllib
 
-    from kneecosim.batch import BatchConfig
+    from kneecosim.batch_config import BatchConfig
 
     tuner = OnlineTuner(nominal_impedance(), Policy(np.zeros((4, 3, 2))),
                         TuningConfig(target_window=5, target_peak_threshold_deg=0.5))

@@ -1,0 +1,321 @@
+"""A batch's configuration: :class:`BatchConfig` (what a batch runs), its TOML/JSON file and the checks of its
+settings, and :class:`TrialSpec` (what one trial of it needs, as plain picklable values).
+
+    config = load_batch_config("study.toml", trials=30)        # or BatchConfig(trials=30, seed=0)
+
+The keys of a configuration file: :data:`CONFIG_KEYS` (``docs/architecture.md``, "Batch folders").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kneecosim.bounds import MAX_TRIALS, check_int, check_seed
+from kneecosim.fmus.locations import DEFAULT_FMU_DIR
+from kneecosim.prosthesis_system import DEFAULT_WALKER, WALKERS, walker_model
+from kneecosim.trial import perturbed_impedance
+from kneecosim.tuner.impedance import ImpedanceTable
+from kneecosim.tuner.tuning import Policy, TuningConfig
+
+CONFIG_KEYS = ("trials", "seed", "spread", "tuning", "policy", "subject", "walker", "walker_parameters", "actuator",
+               "fmu_dir", "initial_impedance", "actuator_parameters", "compensation")
+TUNING_KEYS = tuple(f.name for f in dataclasses.fields(TuningConfig))
+ZERO_POLICY = "zero"
+"""The reserved policy name: start from zero gains (no transfer), on the command line (``--policy zero``)
+and in a configuration file (``policy = "zero"``)."""
+
+TUNING_SINCE = {"scale_table": None, "target_window": 10, "target_peak_threshold_deg": 1.5}
+"""Tuning settings newer than some batch folders, with the value those folders ran with: ``config.json`` leaves
+each out while it has that value, so that a folder written before it resumes (its identity unchanged)."""
+
+
+def recorded_tuning(tuning: TuningConfig) -> dict:
+    """The tuning settings as ``config.json`` records them: every field, but those of :data:`TUNING_SINCE` at the
+    value the older folders ran with."""
+    return {k: v for k, v in dataclasses.asdict(tuning).items() if not (k in TUNING_SINCE and v == TUNING_SINCE[k])}
+
+
+
+_TUNING_DEFAULTS = {f.name: f.default for f in dataclasses.fields(TuningConfig)}
+_TUNING_RANGES = {  # what TuningConfig itself does not check: (low, high), both included
+    "window": (1, math.inf), "max_updates": (1, math.inf), "pi_window": (1, math.inf),
+    "blend": (0.0, 1.0), "min_fit": (-math.inf, 1.0), "max_gain_growth": (0.0, math.inf),
+}
+
+
+def _is_number(value: Any) -> bool:
+    return not isinstance(value, bool) and isinstance(value, int | float | np.integer | np.floating) \
+        and math.isfinite(value)
+
+
+def check_tuning_values(values: Mapping[str, Any], source: str) -> None:
+    """Each tuning setting of ``values`` checked by type, the type of :class:`TuningConfig`'s default
+    (an integer, a number, true/false, or a list of that many numbers), and by the ranges
+    ``TuningConfig`` does not check itself; a :class:`ValueError` naming ``source`` and the key."""
+    for key, value in values.items():
+        default = _TUNING_DEFAULTS[key]
+        if isinstance(default, bool):
+            ok, want = isinstance(value, bool | np.bool_), "true or false"
+        elif isinstance(default, int):
+            ok, want = not isinstance(value, bool) and isinstance(value, int | np.integer), "an integer"
+        elif isinstance(default, float):
+            ok, want = _is_number(value), "a finite number"
+        elif isinstance(default, tuple):
+            ok = isinstance(value, list | tuple) and len(value) == len(default) and all(map(_is_number, value))
+            want = f"a list of {len(default)} finite numbers"
+        else:  # a setting of another kind: TuningConfig checks it
+            continue
+        if not ok:
+            raise ValueError(f"{source}: tuning {key} = {value!r} must be {want}")
+        lo, hi = _TUNING_RANGES.get(key, (-math.inf, math.inf))
+        if key in _TUNING_RANGES and not lo <= value <= hi:
+            raise ValueError(f"{source}: tuning {key} = {value!r} must be in [{lo:g}, {hi:g}]")
+
+
+def _positive_int(name: str, value: Any, minimum: int = 1, maximum: int | float = math.inf) -> int:
+    return check_int(f"batch config {name} =", value, minimum, maximum)
+
+
+def _parameter_pairs(key: str, params: Any) -> tuple[tuple[str, float], ...]:
+    """``{name: value}`` or pairs as sorted ``(name, float)`` pairs, with errors naming ``key``."""
+    items = params.items() if isinstance(params, Mapping) else params
+    try:
+        pairs = tuple(sorted((k, v) for k, v in items))
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"batch config {key} = {params!r} must map names to numbers") from exc
+    for name, value in pairs:
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"batch config {key}: name {name!r} must be a non-empty string")
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise ValueError(f"batch config {key}[{name!r}] = {value!r} must be a finite number")
+    return tuple((k, float(v)) for k, v in pairs)
+
+
+@dataclass(frozen=True)
+class BatchConfig:
+    """What a batch runs: ``trials`` trials, trial ``i`` with seed ``seed + i`` and an initial
+    impedance drawn uniformly within ±``spread`` of nominal; the tuning settings; the initial policy
+    file (None: zero gains, policy iteration starts from exploration alone); the virtual subject
+    (``subject``, a name of :mod:`kneecosim.models.subjects`, whose walker parameters ``walker_parameters`` (FMU
+    parameter name → value, SI) extend or override); the actuator (an FMU file name relative to
+    ``fmu_dir``, an absolute path, or ``udp://host:port``); the walker the prosthesis is put on (``walker``, a
+    name of :data:`~kneecosim.prosthesis_system.WALKERS`; unset: the subject's, else
+    :data:`~kneecosim.prosthesis_system.DEFAULT_WALKER`; :meth:`walker_name`)."""
+
+    trials: int = 30
+    seed: int = 0
+    spread: float = 0.2
+    tuning: TuningConfig = field(default_factory=TuningConfig)
+    policy: Path | None = None
+    subject: str | None = None
+    walker_parameters: tuple[tuple[str, float], ...] = ()
+    actuator: str = "actuator.fmu"
+    fmu_dir: Path = DEFAULT_FMU_DIR
+    initial_impedance: Path | None = None
+    """An impedance table file (JSON) every trial starts from instead of a ±spread draw."""
+    actuator_parameters: tuple[tuple[str, float], ...] = ()
+    """Actuator FMU parameters that differ from its defaults (e.g. ``rotor_inertia = 0`` for an ideal
+    actuator), name → value, SI."""
+    compensation: bool = True
+    """Whether the prosthesis controller feeds forward its actuator's inertia and friction."""
+    walker: str | None = None
+    """The walker FMU (``<walker>.fmu``) of the trials, a name of :data:`~kneecosim.prosthesis_system.WALKERS`;
+    None: the subject's declared walker, else :data:`~kneecosim.prosthesis_system.DEFAULT_WALKER`. A subject of
+    another walker is an error (its body and controller are another FMU's parameters)."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "trials", _positive_int("trials", self.trials, maximum=MAX_TRIALS))
+        object.__setattr__(self, "seed", check_seed("batch config seed =", self.seed, self.trials, "trials ="))
+        spread = self.spread
+        if isinstance(spread, bool) or not isinstance(spread, int | float) or not (0.0 <= spread < 1.0):
+            raise ValueError(f"batch config spread = {spread!r} must be a number in [0, 1)")
+        object.__setattr__(self, "spread", float(spread))
+        if not isinstance(self.tuning, TuningConfig):
+            raise ValueError(f"batch config tuning = {self.tuning!r} must be a TuningConfig")
+        check_tuning_values(dataclasses.asdict(self.tuning), "batch config")
+        if self.policy is not None:
+            if not isinstance(self.policy, str | os.PathLike) or not str(self.policy):
+                raise ValueError(f"batch config policy = {self.policy!r} must be a file path or None")
+            object.__setattr__(self, "policy", Path(self.policy))
+        if not isinstance(self.compensation, bool):
+            raise ValueError(f"batch config compensation = {self.compensation!r} must be true or false")
+        for key in ("walker_parameters", "actuator_parameters"):
+            object.__setattr__(self, key, _parameter_pairs(key, getattr(self, key)))
+        if self.walker is not None and (not isinstance(self.walker, str) or self.walker not in WALKERS):
+            raise ValueError(f"batch config walker = {self.walker!r} must be one of {', '.join(WALKERS)} (the walker "
+                             "FMU the prosthesis is put on)")
+        if self.subject is not None:
+            if not isinstance(self.subject, str):
+                raise ValueError(f"batch config subject = {self.subject!r} must be a subject name (models/subjects) "
+                                 "or a subject file's path")
+            self._check_subject_walker()
+            self.walker_values()  # an unknown subject is an error here, naming the subjects there are
+        if not isinstance(self.actuator, str) or not self.actuator:
+            raise ValueError(f"batch config actuator = {self.actuator!r} must be an FMU file name or udp://host:port")
+        if not isinstance(self.fmu_dir, str | os.PathLike) or not str(self.fmu_dir):
+            raise ValueError(f"batch config fmu_dir = {self.fmu_dir!r} must be a folder path")
+        object.__setattr__(self, "fmu_dir", Path(self.fmu_dir))
+        if self.initial_impedance is not None:
+            if not isinstance(self.initial_impedance, str | os.PathLike) or not str(self.initial_impedance):
+                raise ValueError(f"batch config initial_impedance = {self.initial_impedance!r} must be an impedance "
+                                 "file path (JSON) or unset")
+            object.__setattr__(self, "initial_impedance", Path(self.initial_impedance))
+
+    def _check_subject_walker(self) -> None:
+        """A subject declared for another walker than the given ``walker``: a :class:`ValueError` naming both
+        (before the subject's parameters are read for the wrong FMU)."""
+        from kneecosim.models.subjects import subject_names, subject_walker
+
+        declared = subject_walker(self.subject)
+        if self.walker is not None and declared in WALKERS and declared != self.walker:
+            raise ValueError(f"batch config subject = {self.subject!r} is a subject of walker {declared!r}, not of "
+                             f"walker = {self.walker!r}: set walker = {declared!r} (or leave it unset), or choose a "
+                             f"subject of {self.walker!r} ({', '.join(subject_names(self.walker))})")
+
+    def walker_name(self) -> str:
+        """The walker the trials run on: ``walker`` if given, else the subject's declared walker, else
+        :data:`~kneecosim.prosthesis_system.DEFAULT_WALKER`."""
+        if self.walker is not None:
+            return self.walker
+        if self.subject is not None:
+            from kneecosim.models.subjects import subject_walker
+
+            declared = subject_walker(self.subject)
+            if declared in WALKERS:
+                return declared
+        return DEFAULT_WALKER
+
+    def walker_values(self) -> tuple[tuple[str, float], ...]:
+        """The walker FMU parameters of the trials (name → value, SI): the subject's for :meth:`walker_name`,
+        extended or overridden by ``walker_parameters`` (kept apart, so that another subject given later is not
+        mixed with this one)."""
+        if self.subject is None:
+            return self.walker_parameters
+        from kneecosim.models.subjects import load_subject
+
+        return _parameter_pairs("walker_parameters",
+                                load_subject(self.subject, self.walker_name()) | dict(self.walker_parameters))
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], *, source: str = "batch config", base: Path | None = None,
+                     ) -> BatchConfig:
+        """From a parsed TOML/JSON table (keys :data:`CONFIG_KEYS`; ``tuning`` a table of
+        :class:`TuningConfig` fields). Relative ``policy`` and ``fmu_dir`` are taken in ``base``."""
+        if not isinstance(data, Mapping):
+            raise ValueError(f"{source}: must be a table of settings, got {type(data).__name__}")
+        unknown = sorted(set(data) - set(CONFIG_KEYS))
+        if unknown:
+            raise ValueError(f"{source}: unknown keys {unknown}; allowed keys: {', '.join(CONFIG_KEYS)}")
+        kwargs = dict(data)
+        tuning = kwargs.pop("tuning", {})
+        if not isinstance(tuning, Mapping):
+            raise ValueError(f"{source}: tuning must be a table of {', '.join(TUNING_KEYS)}, got {tuning!r}")
+        unknown = sorted(set(tuning) - set(TUNING_KEYS))
+        if unknown:
+            raise ValueError(f"{source}: unknown keys in tuning {unknown}; allowed keys: {', '.join(TUNING_KEYS)}")
+        check_tuning_values(tuning, source)  # by type first: TuningConfig's own checks assume the types
+        tuning = {k: tuple(v) if isinstance(v, list) else v for k, v in tuning.items()}
+        try:
+            kwargs["tuning"] = TuningConfig(**tuning)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{source}: {exc}") from exc
+        from kneecosim.models.subjects import is_subject_file
+
+        if kwargs.get("policy") == ZERO_POLICY:
+            kwargs["policy"] = None
+        for key in ("policy", "fmu_dir", "initial_impedance", "subject"):
+            value = kwargs.get(key)
+            if key == "subject" and not (isinstance(value, str) and is_subject_file(value)):
+                continue  # a subject's name, not a file
+            if isinstance(value, str) and value and base is not None and not Path(value).is_absolute():
+                kwargs[key] = base / value if key != "subject" else str(base / value)
+        try:
+            return cls(**kwargs)
+        except ValueError as exc:  # the settings' own checks: named by the file they came from
+            text = str(exc)
+            raise ValueError(text.replace("batch config", source, 1) if text.startswith("batch config ")
+                             else f"{source}: {text}") from exc
+
+    def with_overrides(self, **overrides: Any) -> BatchConfig:
+        """A copy with the given fields replaced; ``None`` values are ignored (an unset CLI option)."""
+        unknown = sorted(set(overrides) - set(CONFIG_KEYS))
+        if unknown:
+            raise ValueError(f"batch config: unknown keys {unknown}; allowed keys: {', '.join(CONFIG_KEYS)}")
+        return dataclasses.replace(self, **{k: v for k, v in overrides.items() if v is not None})
+
+
+def read_config_file(path: Path | str) -> dict:
+    """The settings of a batch configuration file as written (``.toml`` or ``.json``), unchecked; a
+    clear error if it is missing or does not parse."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"batch config file {path} does not exist")
+    text = path.read_text()
+    try:
+        if path.suffix == ".toml":
+            data = tomllib.loads(text)
+        elif path.suffix == ".json":
+            data = json.loads(text)
+        else:
+            raise ValueError(f"batch config file {path}: suffix {path.suffix!r} must be .toml or .json")
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"batch config file {path} does not parse: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ValueError(f"batch config file {path}: must be a table of settings, got {type(data).__name__}")
+    return data
+
+
+def load_batch_config(path: Path | str | None = None, **overrides: Any) -> BatchConfig:
+    """The configuration in ``path`` (``.toml`` or ``.json``; None: the defaults), with ``overrides``
+    (e.g. ``trials=30, seed=None``: command-line options win over the file, unset ones are ignored)."""
+    if path is None:
+        return BatchConfig().with_overrides(**overrides)
+    path = Path(path)
+    data = read_config_file(path)
+    return BatchConfig.from_mapping(data, source=f"batch config file {path}", base=path.parent).with_overrides(
+        **overrides)
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """Everything one trial needs, as plain picklable values (a worker may not share the client's disk).
+    ``actuator`` is relative to the worker's FMU folder or ``udp://host:port``."""
+
+    trial: int
+    seed: int
+    spread: float
+    tuning: TuningConfig
+    policy_gains: tuple
+    walker_parameters: tuple[tuple[str, float], ...]
+    actuator: str
+    initial: tuple | None = None
+    """The initial impedance table (4 × 3, SI) when the batch fixes it; None: drawn from ``seed``."""
+    actuator_parameters: tuple[tuple[str, float], ...] = ()
+    compensation: bool = True
+    walker: str = DEFAULT_WALKER
+    """The walker FMU the trial runs on (:data:`~kneecosim.prosthesis_system.WALKERS`); ``<walker>.fmu`` is in the
+    worker's FMU folder under that name."""
+
+    @property
+    def policy(self) -> Policy:
+        return Policy(np.array(self.policy_gains, dtype=float))
+
+    @property
+    def initial_impedance(self) -> ImpedanceTable:
+        """The trial's initial table (SI): the batch's, or drawn from ``seed`` within ±``spread`` of the walker's
+        nominal (each walker's human has its own intact knee, whose table is the prosthesis's nominal)."""
+        if self.initial is None:
+            return perturbed_impedance(self.seed, self.spread, base=walker_model(self.walker).nominal)
+        return ImpedanceTable(np.array(self.initial, dtype=float))
+
+
