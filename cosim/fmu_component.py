@@ -8,59 +8,45 @@ FMUs built by :mod:`kneecosim.fmus.build` also export ``kneecosim_step`` (those 
 ``fmus/c/fmi2_wrapper.c``): :meth:`FMUComponent.step_io` then costs a single foreign call, and falls back
 to the three standard calls for any other FMU.
 
-An FMU file is extracted to a temporary folder (``kneecosim-<stem>-*``) shared by the instances of
-the same unchanged file open at the same time; the last one's :meth:`FMUComponent.close` removes it.
+An FMU file is extracted to a temporary folder (``kneecosim-<stem>-*``, :mod:`kneecosim.cosim.fmu_cache`) shared
+by the instances of the same unchanged file open at the same time; the last one's :meth:`FMUComponent.close` removes
+it.
 A component that is never closed releases its hold when it is garbage-collected or at interpreter
 exit (``weakref.finalize``), and one whose construction fails holds nothing. A process killed with -9
 cleans nothing: each folder names its process (:func:`kneecosim.files.mark_owned`), and the next process
 to extract an FMU removes the folders of processes that have ended.
 
-Logging: fmpy's native proxy (which formats the FMU's printf-style messages) forwards to a single
-process-wide Python logger; ours routes each message to the instance it came from by the callback's
-``componentEnvironment`` and forwards anything else to fmpy's default printer. The last messages are
+Logging: each instance's FMU messages are routed to it (:mod:`kneecosim.cosim.fmu_log`); the last messages are
 kept so that an error can say what the FMU complained about. If other code later registers its own
 fmpy logger (``fmpy.simulate_fmu(logger=...)``), our messages go there until the next :meth:`setup`.
 """
 
 from __future__ import annotations
 
-import atexit
 import ctypes
-import itertools
 import math
 import os
-import shutil
-import tempfile
-import threading
 import weakref
-import zipfile
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from fmpy import calloc as _calloc
-from fmpy import free as _free
-from fmpy.fmi1 import printLogMessage
 from fmpy.fmi2 import (
     FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
     fmi2Component,
     fmi2FMUstate,
     fmi2Real,
     fmi2Status,
     fmi2ValueReference,
 )
-from fmpy.model_description import ModelDescription, read_model_description
+from fmpy.model_description import ModelDescription
 
 from kneecosim.cosim.component import ComponentError
+from kneecosim.cosim.fmu_cache import acquire_fmu, release_fmu
+from kneecosim.cosim.fmu_log import close_sink, install_logger_proxy, open_sink
 from kneecosim.cosim.native_loop import NativeBinding
-from kneecosim.files import mark_owned, remove_stale_folders
-from kneecosim.fmus.locations import PLATFORM, binary_entry
 
 _HOT_METHODS = ("step_io", "set_inputs", "step", "get_outputs")
 FUSED_STEP_FUNCTION = "kneecosim_step"
@@ -85,140 +71,8 @@ class FMUVariable:
     description: str
 
 
-# ---------------------------------------------------------------------------------------------- loading
-
-
-@dataclass
-class _Unpacked:
-    """One extraction folder of an FMU file and the components using it (counted under the lock)."""
-
-    key: tuple[str, int, int, int]
-    directory: Path
-    model_description: ModelDescription
-    pid: int
-    users: int = 0
-
-
-_unpack_lock = threading.Lock()
-_unpacked: dict[tuple[str, int, int, int], _Unpacked] = {}
-_descriptions: dict[tuple[str, int, int], ModelDescription] = {}
-"""Checked model descriptions by (path, size, mtime): a file re-extracted later is not re-checked."""
-
-
-def _remove_folder(u: _Unpacked) -> None:
-    # a forked child inherits the registry but must not delete its parent's folders
-    if os.getpid() == u.pid:
-        shutil.rmtree(u.directory, ignore_errors=True)
-
-
-def _cleanup_unpacked() -> None:
-    """At interpreter exit: remove every folder this process extracted and still holds."""
-    with _unpack_lock:
-        for u in _unpacked.values():
-            _remove_folder(u)
-        _unpacked.clear()
-
-
-atexit.register(_cleanup_unpacked)
-
-
-EXTRACTION_PREFIX = "kneecosim-"
-_swept: set[int] = set()
-
-
-def _sweep_stale_once() -> None:
-    """Once per process, before its first extraction: remove the extraction folders (and batch snapshots)
-    of processes that ended without cleaning up (killed with -9), told by their owner file."""
-    if os.getpid() in _swept:
-        return
-    _swept.add(os.getpid())
-    remove_stale_folders(tempfile.gettempdir(), EXTRACTION_PREFIX)
-
-
 def _float_or_none(text: str | None) -> float | None:
     return None if text is None else float(text)
-
-
-def acquire_fmu(path: str | os.PathLike[str]) -> _Unpacked:
-    """Check ``path`` is an FMI 2.0 co-simulation FMU with a linux64 binary and hold an extraction of it.
-
-    The extraction folder is shared by every holder of the same unchanged file in this process
-    (keyed by path, size, modification time and process id), must not be modified, and is removed by
-    :func:`release_fmu` when its last holder lets go. Raises :class:`FileNotFoundError` or
-    :class:`ValueError` naming the file and what is wrong (then nothing is held or left on disk).
-    """
-    p = Path(path).expanduser().resolve()
-    if not p.exists():
-        raise FileNotFoundError(f"FMU file {str(p)!r} does not exist")
-    if not p.is_file():
-        raise ValueError(f"FMU {str(p)!r} is not a file")
-    st = p.stat()
-    file_key = (str(p), st.st_size, st.st_mtime_ns)
-    key = (*file_key, os.getpid())
-    with _unpack_lock:
-        hit = _unpacked.get(key)
-        if hit is not None and hit.directory.is_dir():
-            hit.users += 1
-            return hit
-        md = _descriptions.get(file_key)
-        if md is None:
-            md = _check_fmu_archive(p)
-        _sweep_stale_once()
-        directory = Path(tempfile.mkdtemp(prefix=f"{EXTRACTION_PREFIX}{p.stem}-"))
-        try:
-            mark_owned(directory)
-            with zipfile.ZipFile(p) as zf:
-                zf.extractall(directory)
-        except BaseException:
-            shutil.rmtree(directory, ignore_errors=True)
-            raise
-        _descriptions[file_key] = md
-        u = _Unpacked(key, directory, md, os.getpid(), users=1)
-        _unpacked[key] = u
-        return u
-
-
-def release_fmu(u: _Unpacked) -> None:
-    """Let go of an extraction held by :func:`acquire_fmu` (once per acquisition): the last holder
-    removes the folder."""
-    with _unpack_lock:
-        u.users -= 1
-        if u.users > 0:
-            return
-        if _unpacked.get(u.key) is u:
-            del _unpacked[u.key]
-    _remove_folder(u)
-
-
-def _check_fmu_archive(p: Path) -> ModelDescription:
-    if not zipfile.is_zipfile(p):
-        raise ValueError(f"FMU {str(p)!r} is not a zip archive (an FMU is a zip file)")
-    try:
-        with zipfile.ZipFile(p) as zf:
-            names = set(zf.namelist())
-            bad = zf.testzip()
-    except (zipfile.BadZipFile, OSError) as e:
-        raise ValueError(f"FMU {str(p)!r} is a damaged zip archive: {e}") from e
-    if bad is not None:
-        raise ValueError(f"FMU {str(p)!r} is a damaged zip archive (member {bad!r} fails its CRC check)")
-    if "modelDescription.xml" not in names:
-        raise ValueError(f"{str(p)!r} is not an FMU: the archive has no modelDescription.xml")
-    try:
-        md = read_model_description(str(p), validate=False)
-    except Exception as e:
-        raise ValueError(f"FMU {str(p)!r}: its modelDescription.xml cannot be read: {e}") from e
-    if md.fmiVersion != "2.0":
-        raise ValueError(f"FMU {str(p)!r} is FMI {md.fmiVersion}; only FMI 2.0 is supported")
-    if md.coSimulation is None:
-        raise ValueError(f"FMU {str(p)!r} has no co-simulation interface (model exchange only)")
-    ident = md.coSimulation.modelIdentifier
-    lib = binary_entry(ident)
-    if lib not in names:
-        found = sorted(n for n in names if n.startswith("binaries/") and not n.endswith("/"))
-        raise ValueError(
-            f"FMU {str(p)!r} has no {PLATFORM} binary: expected {lib!r}, the archive has {found or 'no binaries'}"
-        )
-    return md
 
 
 def _variables(md: ModelDescription, path: Path) -> dict[str, FMUVariable]:
@@ -242,51 +96,6 @@ def _variables(md: ModelDescription, path: Path) -> dict[str, FMUVariable]:
             description=v.description or "",
         )
     return out
-
-
-# ---------------------------------------------------------------------------------------------- logging
-
-_log_lock = threading.Lock()
-_log_sinks: dict[int, deque[tuple[int, str, str]]] = {}
-_env_ids = itertools.count(1)
-
-
-def _route_log(env: int | None, instance: bytes | None, status: int, category: bytes | None,
-               message: bytes | None) -> None:
-    sink = _log_sinks.get(env) if env else None
-    if sink is None:
-        # not one of ours (e.g. fmpy's default callbacks): behave as fmpy would
-        printLogMessage(env, instance, status, category or b"", message or b"")
-        return
-    sink.append((int(status), (category or b"").decode("utf-8", "replace"),
-                 (message or b"").decode("utf-8", "replace")))
-
-
-_logger_fn = fmi2CallbackLoggerTYPE(_route_log)
-# fmpy's calloc/free as callbacks, kept module-wide so they outlive every instance
-_alloc_fn = fmi2CallbackAllocateMemoryTYPE(_calloc)
-_free_fn = fmi2CallbackFreeMemoryTYPE(_free)
-
-
-def _install_logger_proxy() -> None:
-    """Make fmpy's native formatting proxy forward to :func:`_route_log` (it keeps one global target)."""
-    from fmpy.logging import addLoggerProxy
-
-    probe = fmi2CallbackFunctions()
-    probe.logger = _logger_fn
-    addLoggerProxy(ctypes.byref(probe))
-
-
-def _callbacks_for(env_id: int) -> fmi2CallbackFunctions:
-    cb = fmi2CallbackFunctions()
-    cb.logger = _logger_fn
-    cb.allocateMemory = _alloc_fn
-    cb.freeMemory = _free_fn
-    cb.componentEnvironment = env_id
-    from fmpy.logging import addLoggerProxy
-
-    addLoggerProxy(ctypes.byref(cb))  # replaces cb.logger by the native proxy, target = _route_log
-    return cb
 
 
 # ---------------------------------------------------------------------------------------------- component
@@ -358,12 +167,9 @@ class FMUComponent:
         self._no_inputs_c = ctypes.c_size_t(0)
         self._failed_call = (ctypes.c_int * 1)()  # kneecosim_step's report of which call failed
 
-        self._env_id = next(_env_ids)
         self.messages: deque[tuple[int, str, str]] = deque(maxlen=64)
         """The FMU's last logger messages as ``(status, category, message)``."""
-        self._callbacks = _callbacks_for(self._env_id)
-        with _log_lock:
-            _log_sinks[self._env_id] = self.messages
+        self._env_id, self._callbacks = open_sink(self.messages)
         self._slave: FMU2Slave | None = None
         self._c: ctypes.c_void_p | None = None
         self._states: list[FMUState] = []
@@ -396,7 +202,7 @@ class FMUComponent:
                 raise ValueError(f"FMU {self.name!r}: parameter {k!r} = {val!r} is not a number") from None
             values.append((self.variables[k].value_reference, x))
 
-        _install_logger_proxy()
+        install_logger_proxy()
         self._t = float(start_time)
         if self._slave is None:
             self._instantiate()
@@ -493,8 +299,7 @@ class FMUComponent:
                 self._c = None
         finally:
             self._initialized = False
-            with _log_lock:
-                _log_sinks.pop(self._env_id, None)
+            close_sink(self._env_id)
             self._release_extraction()
 
     def __enter__(self) -> FMUComponent:
