@@ -69,7 +69,7 @@ class ComparisonConfig:
     None starts from zero gains (no transfer). ``base``: a batch configuration whose other settings
     (the walker, walker and actuator parameters, the actuator, compensation, initial impedance) every (tuner,
     subject) batch takes (``kneecosim compare --config FILE``); its ``walker`` unset, each subject's batch runs
-    on that subject's walker (:meth:`kneecosim.batch.BatchConfig.walker_name`)."""
+    on that subject's walker (:meth:`kneecosim.batch_config.BatchConfig.walker_name`)."""
 
     policy: Path | None
     tuners: tuple[str, ...] = BUILT_IN

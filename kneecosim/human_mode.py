@@ -159,7 +159,7 @@ class GoniometerIntact:
 
 def human_trial(fmu_dir: Path, spec: TrialSpec, *, protocol: HumanProtocol, verbose: bool = False,
                 rule: RuleFactory | None = None) -> TrialResult:
-    """One human-mode trial for a :class:`kneecosim.batch.TrialSpec` (a batch's ``trial_fn`` when bound to
+    """One human-mode trial for a :class:`kneecosim.batch_config.TrialSpec` (a batch's ``trial_fn`` when bound to
     ``protocol`` with :func:`functools.partial`): the goniometer's seed from the trial's, profiles every
     update. ``rule``: another tuner's decision rule (:mod:`kneecosim.tuner.tuners`); None is policy iteration."""
     gonio = dataclasses.replace(protocol.goniometer, seed=spec.seed + GONIOMETER_SEED_OFFSET)

@@ -1,4 +1,5 @@
-"""The batch machinery (cosim/batch.py, cosim/executors.py) with fast synthetic trials, and once with
+"""The batch machinery (kneecosim/batch.py, batch_config.py, trial_store.py, cosim/executors.py) with fast
+synthetic trials, and once with
 the real co-simulation trial end to end.
 
 The synthetic trial functions are module-level functions of this file: worker processes import them

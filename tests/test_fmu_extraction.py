@@ -1,5 +1,5 @@
-"""FMU extraction folders (cosim/fmu_component.py): shared while open, removed by the last close(), by
-garbage collection or at interpreter exit when close() was forgotten, and never left by a failed
+"""FMU extraction folders (cosim/fmu_cache.py, held by cosim/fmu_component.py): shared while open, removed by
+the last close(), by garbage collection or at interpreter exit when close() was forgotten, and never left by a failed
 construction or set-up.
 
 Each test points ``tempfile`` at a folder of its own, so the folders counted are only this test's

@@ -1,6 +1,7 @@
-"""The batch report (tuner/report.py) on synthetic batch folders whose numbers are computed here by hand.
+"""The batch report (kneecosim/report.py) on synthetic batch folders whose numbers are computed here by hand.
 
-The folder is written with the batch's own file functions (the format is tested in test_batch.py);
+The folder is written with the batch's own file functions (kneecosim/trial_store.py; the format is tested in
+test_batch.py);
 the errors are chosen so that the pooling rules matter: a trial longer than 20 updates, one shorter
 than 10 (its first and last 10 overlap), an errored trial without updates, rows stored out of order.
 """
