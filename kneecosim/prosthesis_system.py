@@ -203,7 +203,7 @@ def check_fmus(paths: Mapping[str, Path]) -> None:
     """Each FMU of ``paths`` (name → file) there and whole (its archive, model description and binary, as loading
     it checks them), before any work is done with it: a ``FileNotFoundError`` or ``ValueError`` naming the file
     as given, not a worker's copy of it."""
-    from kneecosim.cosim.fmu_component import acquire_fmu, release_fmu
+    from kneecosim.cosim.fmu_cache import acquire_fmu, release_fmu
 
     for name, path in paths.items():
         if not Path(path).is_file():

@@ -330,7 +330,7 @@ def summarize(updates: pd.DataFrame, trial: int, seed: int, status: str, reason:
     """The ``summary.parquet`` row of a trial (``docs/architecture.md``, "Batch folders"): RMSE over the
     first and last 10 updates, and each symmetry index's mean over them (NaN-aware; NaN without values).
 
-    ``updates``: rows of :data:`kneecosim.batch.TRIAL_COLUMNS` (errors in deg and %) in any order; "first"
+    ``updates``: rows of :data:`kneecosim.trial_store.TRIAL_COLUMNS` (errors in deg and %) in any order; "first"
     and "last" are by ``k`` (a stable sort, so rows of one ``k`` keep their order)."""
     row: dict = {"trial": trial, "seed": seed, "status": status, "reason": reason,
                  "updates_to_converge": updates_to_converge, "gait_cycles": gait_cycles}
