@@ -557,6 +557,57 @@ TRACK_SEARCH_SPACE: dict[str, tuple[float, float]] = {
 """``FEET_SEARCH_SPACE`` with the intact knee's and ankle's normative tracking law (its clock, weights,
 gains and feedforward)."""
 
+ROBUST_SEARCH_SPACE: dict[str, tuple[float, float]] = {
+    **{k: v for k, v in TRACK_SEARCH_SPACE.items() if k.startswith(("knee_l_K_", "knee_l_B_", "knee_l_theta_e_"))},
+    **{k: TRACK_SEARCH_SPACE[k] for k in ("hip_swing_K", "hip_swing_B", "hip_swing_theta_d0", "hip_swf_offset", "c_d",
+                                          "c_v", "trunk_lean", "hip_preswing_K", "hip_preswing_B",
+                                          "hip_preswing_theta")},
+    "track_wait": (0.5, 1.0),
+}
+"""What ``--mirror`` searches: the intact knee's rows (the prosthesis's nominal table), the hips' placement and
+pre-swing, the trunk's lean and the intact clock's wait (``docs/walker-feet-study.md``)."""
+
+
+def tuning_walk_falls(runner: GaitRunner, params: dict[str, float], nominal: ImpedanceTable,
+                      seeds: tuple[int, ...] = (0, 1), t_end: float = 30.0, spread: float = 0.2) -> float:
+    """How much of ``t_end`` [s] the walker fails to walk, summed over ``seeds``, when the prosthesis's table
+    moves as a tuner's does: drawn within ±``spread`` of ``nominal``, then at every prosthesis heel strike a
+    random-walk step of 4 % of each K and B and 0.7° of each θe, within ±35 % and ±6° of the draw, clipped to
+    the FSM's safe bounds (0: every walk lasted)."""
+    from kneecosim.tuner.impedance import DEFAULT_BOUNDS
+
+    lost = 0.0
+    for sd in seeds:
+        base = perturbed_impedance(sd, spread, nominal)
+        rng = np.random.default_rng(100 + sd)
+        state = {"f": np.ones((4, 2)), "d": np.zeros(4)}
+
+        def schedule(_k: int, base: ImpedanceTable = base, rng: np.random.Generator = rng,
+                     state: dict = state) -> ImpedanceTable:
+            state["f"] = np.clip(state["f"] * (1 + rng.normal(0, 0.04, (4, 2))), 0.65, 1.35)
+            state["d"] = np.clip(state["d"] + rng.normal(0, 0.7, 4), -6.0, 6.0)
+            v = base.values.copy()
+            v[:, :2] *= state["f"]
+            v[:, 2] += np.radians(state["d"])
+            return ImpedanceTable(np.clip(v, DEFAULT_BOUNDS.lower, DEFAULT_BOUNDS.upper))
+
+        t = runner.run(params, base, cycles=10_000, t_max=t_end, schedule=schedule)
+        lost += (1.0 - t.fall_time / t_end) if t.fallen else 0.0
+    return lost
+
+
+def mirror_cost(fmu_dir: Path, params: dict[str, float]) -> float:
+    """The prosthesis's mirror score on its nominal table for ``params`` (:func:`kneecosim.tools.mirror_bound.score`
+    in tolerance units, capped at 30: a fall)."""
+    from kneecosim.tools.mirror_bound import mirror_errors, score
+    from kneecosim.tuner.tuning import TuningConfig
+
+    cfg = TuningConfig()
+    e = mirror_errors(fmu_dir, nominal_from_params(params, feet=True), "walker_feet", cycles=4,
+                      walker_parameters=params)
+    return min(score(e, np.array([cfg.tol_peak_deg, cfg.tol_duration_pct])), 30.0)
+
+
 FEET_SEARCH_START = (-0.05, 0.6, 0.1, 0.05, 1.1, "l", 2.5, 0.0)
 """Start of the 7-segment search walks (``start_state`` arguments before ``osim``): left stance, right leg
 in early swing; the trunk at ``trunk_lean``."""
@@ -687,6 +738,9 @@ def main() -> None:  # noqa: D103
     ap.add_argument("--refine", action="store_true", help="search with REFINED_TARGETS")
     ap.add_argument("--fix", type=lambda t: [n for n in t.split(",") if n], default=[],
                     help="comma-separated parameters to keep at their --params values (out of the search)")
+    ap.add_argument("--mirror", action="store_true",
+                    help="walker_feet: search ROBUST_SEARCH_SPACE, adding the prosthesis's mirror score (4·log(1 + s)) "
+                         "and the walks lost while its table moves as a tuner's (20 per whole walk) to the cost")
     ap.add_argument("--track", action="store_true",
                     help="walker_feet: search the normative tracking law too (TRACK_SEARCH_SPACE)")
     args = ap.parse_args()
@@ -736,7 +790,10 @@ def main() -> None:  # noqa: D103
         return
     seeds = (None, *range(args.seeds))
     targets = REFINED_TARGETS if args.refine else GaitTargets()
-    space = (TRACK_SEARCH_SPACE if args.track else FEET_SEARCH_SPACE) if feet else SEARCH_SPACE
+    if args.mirror and not feet:
+        raise SystemExit("--mirror is for --walker walker_feet")
+    space = ((ROBUST_SEARCH_SPACE if args.mirror else TRACK_SEARCH_SPACE if args.track else FEET_SEARCH_SPACE)
+             if feet else SEARCH_SPACE)
     unknown = [k for k in args.fix if k not in space]
     if unknown:
         raise SystemExit(f"--fix {','.join(unknown)}: not in the search space; it holds {sorted(space)}")
@@ -749,7 +806,12 @@ def main() -> None:  # noqa: D103
         st = start
         if feet and args.from_start:  # the start's trunk pitch is the searched lean
             st = start_state(*FEET_SEARCH_START, osim=FEET_OSIM, trunk=p["trunk_lean"])
-        return evaluate(r, st | p, seeds, args.t_end, args.spread, targets, score=score).cost
+        cost = evaluate(r, st | p, seeds, args.t_end, args.spread, targets, score=score).cost
+        if args.mirror:
+            nominal = nominal_from_params(p, feet=True)
+            cost += 4.0 * math.log1p(mirror_cost(Path(args.fmu_dir), st | p)) + \
+                20.0 * tuning_walk_falls(r, st | p, nominal)
+        return cost
 
     x0 = to_unit(params, space, feet=feet)
 

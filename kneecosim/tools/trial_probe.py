@@ -47,9 +47,27 @@ def _controller_with(thresholds: FSMThresholds) -> type[ProsthesisController]:
     return Controller
 
 
+def nominal_for(walker: str, params: dict[str, float]) -> ImpedanceTable:
+    """The prosthesis's nominal table on ``walker`` with its human's parameters changed by ``params`` (the intact
+    knee's rows, which the nominal is): the walker's own without them."""
+    if not params:
+        return walker_model(walker).nominal
+    from kneecosim.tools.gait_search import nominal_from_params
+
+    return nominal_from_params(params, feet=walker == "walker_feet")
+
+
 def run(fmu_dir: Path, seed: int, walker: str, policy: Policy, thresholds: FSMThresholds,
-        trace: bool = False) -> tuple[dict, dict[str, np.ndarray] | None]:
-    """One trial's summary row and (``trace``) its whole record, with the FSM's ``thresholds``."""
+        trace: bool = False, params: dict[str, float] | None = None) -> tuple[dict, dict[str, np.ndarray] | None]:
+    """One trial's summary row and (``trace``) its whole record, with the FSM's ``thresholds`` and walker FMU
+    parameters ``params`` (SI; the initial table drawn, and the trust region scaled, about :func:`nominal_for`)."""
+    import dataclasses
+
+    from kneecosim.trial import perturbed_impedance
+    from kneecosim.tuner.tuning import TuningConfig
+
+    nominal = nominal_for(walker, params or {})
+    config = dataclasses.replace(TuningConfig(), scale_table=tuple(map(tuple, nominal.values)))
     saved = trial_module.ProsthesisController, trial_module.SIGNALS, trial_module.GaitCycles.close
     record: dict[str, np.ndarray] = {}
 
@@ -62,7 +80,9 @@ def run(fmu_dir: Path, seed: int, walker: str, policy: Policy, thresholds: FSMTh
         if trace:
             trial_module.SIGNALS = saved[1] + TRACE
             trial_module.GaitCycles.close = close
-        result = trial_module.run_trial(fmu_dir, seed, policy=policy, walker=walker)
+        result = trial_module.run_trial(fmu_dir, seed, policy=policy, walker=walker, config=config,
+                                        initial=perturbed_impedance(seed, base=nominal),
+                                        walker_parameters=params or None)
     finally:
         trial_module.ProsthesisController, trial_module.SIGNALS, trial_module.GaitCycles.close = saved
     return result.summary, (record if trace else None)
@@ -112,14 +132,18 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap.add_argument("--load-swing", type=float, default=defaults.load_swing, help="toe-off load [N]")
     ap.add_argument("--policy", default="build/policy.json", help="policy file, or zero")
     ap.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
-    ap.add_argument("--params", default="{}", help="fixed: walker FMU parameters, a JSON object (SI)")
+    ap.add_argument("--params", default="{}", help="walker FMU parameters: a JSON object (SI) or @file (a gait "
+                                                   "search's result); the nominal table follows its knee rows")
     ap.add_argument("--set", action="append", default=[], help="fixed: PHASE.COLUMN=VALUE (θe in degrees)")
     args = ap.parse_args(argv)
+    text = args.params
+    params = {k: v for k, v in json.loads(Path(text[1:]).read_text() if text.startswith("@") else text).items()
+              if not k.startswith("_")}  # a gait search's result file holds its cost as "_cost"
     if args.view == "fixed":
         from kneecosim.tools.mirror_bound import mirror_errors
 
-        table = table_with(walker_model(args.walker).nominal, args.set)
-        e = mirror_errors(args.fmu_dir, table, args.walker, cycles=8, walker_parameters=json.loads(args.params))
+        table = table_with(nominal_for(args.walker, params), args.set)
+        e = mirror_errors(args.fmu_dir, table, args.walker, cycles=8, walker_parameters=params or None)
         if e.mean is None:
             print("fell (or the co-simulation refused a step) within 8 cycles")
             return
@@ -132,11 +156,11 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     policy = Policy(np.zeros((4, 3, 2))) if args.policy == "zero" else Policy.load(args.policy)
     if args.view == "outcomes":
         for seed in (int(s) for s in args.seeds.split(",") if s):
-            summary, _ = run(args.fmu_dir, seed, args.walker, policy, thresholds)
+            summary, _ = run(args.fmu_dir, seed, args.walker, policy, thresholds, params=params)
             print(f"seed {seed}: {summary['status']} after {summary['gait_cycles']} gait cycles: "
                   f"{summary['reason'].splitlines()[0] if summary['reason'] else ''}", flush=True)
     else:
-        summary, record = run(args.fmu_dir, args.seed, args.walker, policy, thresholds, trace=True)
+        summary, record = run(args.fmu_dir, args.seed, args.walker, policy, thresholds, trace=True, params=params)
         reason = summary["reason"].splitlines()[0] if summary["reason"] else ""
         print(f"seed {args.seed}: {summary['status']}: {reason}")
         print_trace(record, args.t0, args.t1)
