@@ -23,7 +23,7 @@ from kneecosim.files import write_json_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import WALKERS, walker_model
-from kneecosim.tools.gait_search import cma_search
+from kneecosim.tools.cma import cma_search
 from kneecosim.trial import GaitCycles, WalkerFell
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceTable
 from kneecosim.tuner.tuning import TuningConfig

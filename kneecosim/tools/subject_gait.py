@@ -239,7 +239,7 @@ trunk balance and the prosthetic foot. ``hip_r_strength`` is not among them: it 
 
 def search_subject(runner: GaitRunner, name: str, start: dict[str, float], iterations: int, t_end: float = 20.0,
                    sigma: float = 0.15, seed: int = 0, out: Path | None = None, log=print) -> dict[str, float]:
-    """CMA-ES (:func:`~kneecosim.tools.gait_search.cma_search`) over :data:`SUBJECT_SEARCH_SPACE` from the
+    """CMA-ES (:func:`~kneecosim.tools.cma.cma_search`) over :data:`SUBJECT_SEARCH_SPACE` from the
     subject's file (and the defaults), each candidate two walks of ``t_end`` [s], one from the file's own
     start and one from ``start`` (a gait that only one start leads into is not the subject's), scored by
     :func:`subject_cost` as their mean plus half the worse; the best parameters (for the file's
@@ -247,7 +247,8 @@ def search_subject(runner: GaitRunner, name: str, start: dict[str, float], itera
     import tomllib
 
     from kneecosim.models.subjects import subject_path
-    from kneecosim.tools.gait_search import cma_search, to_params, to_unit
+    from kneecosim.tools.cma import cma_search
+    from kneecosim.tools.gait_search import to_params, to_unit
 
     space = SUBJECT_SEARCH_SPACE
     own = tomllib.loads(subject_path(name).read_text()).get("parameters", {})
