@@ -10,7 +10,7 @@ FMU_DIR := build/fmus
 # tests took 39 s with them and 10 s without on this 2-core machine under load.
 export OPENBLAS_NUM_THREADS ?= 1
 
-.PHONY: run test check setup fmus lint bench clean actuator osl
+.PHONY: run test check setup fmus lint bench clean actuator osl notebooks
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -48,6 +48,20 @@ run: fmus $(POLICY)
 # The actuator alone over a normative gait (the main job before the study existed).
 actuator: fmus
 	$(BIN)/kneecosim run --fmus $(FMU_DIR) --out results/actuator
+
+# The notebooks (notebooks/*.ipynb, stored without outputs) executed with their stored parameters into HTML pages
+# with their figures, results/notebooks/<name>.html (a failing notebook writes none, and the target fails). The
+# co-adaptation notebook runs the human mode and a small comparison unless their folders exist (about a minute);
+# the tuning notebook reads the study's batch folder (`make run`, or `make notebooks STUDY=DIR`) and is skipped
+# while there is none.
+NOTEBOOK_OUT := results/notebooks
+RENDER := $(BIN)/python -m kneecosim.tools.render_notebooks --out $(NOTEBOOK_OUT) --timeout 900
+notebooks: fmus $(POLICY)
+	$(RENDER) notebooks/actuator_saturation.ipynb notebooks/co_adaptation.ipynb
+	@if [ -f $(STUDY)/summary.parquet ]; then \
+		echo "$(RENDER) -p BATCH_DIR=$(STUDY) notebooks/tuning_results.ipynb"; \
+		$(RENDER) -p BATCH_DIR=$(STUDY) notebooks/tuning_results.ipynb; \
+	else echo "notebooks/tuning_results.ipynb: skipped, no batch folder $(STUDY) (make run)"; fi
 
 # Two passes: the unit and integration suite on every core (pytest-xdist, a test file per worker at a time), then
 # the real-time tests alone, because they are paced to the wall clock and a busy core would make them miss their

@@ -16,6 +16,7 @@ from __future__ import annotations
 import copy
 import json
 import re
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -222,3 +223,43 @@ def test_tuning_notebook_on_a_synthetic_batch(kernel: str, batch_dir: Path, tmp_
     assert probe["rows"] == 5
     html = [o.data["text/html"] for o in outputs(nb) if "text/html" in o.get("data", {})]
     assert any("RuntimeError: boom" in h and "failed" in h for h in html)  # the per-trial table with its reasons
+
+
+def test_make_notebooks_renders_every_notebook() -> None:
+    """`make notebooks` (the Makefile's target) names every stored notebook."""
+    makefile = (ROOT / "Makefile").read_text()
+    recipe = makefile[makefile.index("\nnotebooks:"):].split("\n\n", 1)[0]
+    assert "kneecosim.tools.render_notebooks" in makefile
+    for path in NOTEBOOKS.glob("*.ipynb"):
+        assert f"notebooks/{path.name}" in recipe, path.name
+
+
+def render_command(out: Path, *args: str) -> subprocess.CompletedProcess:
+    """`make notebooks`' command, ``python -m kneecosim.tools.render_notebooks --out OUT ARGS``, from the root."""
+    return subprocess.run([sys.executable, "-m", "kneecosim.tools.render_notebooks", "--out", str(out), *args],
+                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.acceptance
+def test_render_writes_a_page_with_the_figures(batch_dir: Path, tmp_path: Path) -> None:
+    """The tuning notebook over the synthetic batch, rendered as `make notebooks` does: a standalone HTML page
+    with its figures embedded and the overriding parameters shown; the stored notebook is left as it was."""
+    stored = TUNING.read_bytes()
+    out = tmp_path / "pages"
+    run = render_command(out, "-p", f"BATCH_DIR={batch_dir}", "-p", f"FIG_DIR={tmp_path / 'figs'}", str(TUNING))
+    assert run.returncode == 0, run.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["tuning_results.html"]  # no temporary file left
+    html = (out / "tuning_results.html").read_text(encoding="utf-8")
+    assert len(re.findall(r'<img[^>]*src="data:image/png;base64,', html)) >= 6
+    assert "3/5" in html and "RuntimeError: boom" in html  # the headline table, the per-trial table
+    assert "# set by render_notebooks" in html and str(batch_dir) in html
+    assert TUNING.read_bytes() == stored
+
+
+@pytest.mark.acceptance
+def test_render_of_a_failing_notebook_writes_no_page(tmp_path: Path) -> None:
+    out = tmp_path / "pages"
+    run = render_command(out, "-p", f"BATCH_DIR={tmp_path / 'missing'}", str(TUNING))
+    assert run.returncode == 1
+    assert "tuning_results.ipynb: failed, no page written" in run.stderr
+    assert list(out.iterdir()) == []
