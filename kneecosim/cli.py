@@ -283,10 +283,12 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
     """The options of ``kneecosim compare`` (see :func:`kneecosim.compare.cli_compare`)."""
     from kneecosim.compare import MODES
     from kneecosim.models.subjects import TRAINING_SUBJECT
-    from kneecosim.tuner.tuners import BUILT_IN
+    from kneecosim.tuner.tuners import BUILT_IN, tuners_help
 
     parser.add_argument("--out", required=True, help="output folder (created; an unfinished comparison there resumes)")
-    parser.add_argument("--tuners", help=f"comma-separated tuners (default: {','.join(BUILT_IN)})")
+    parser.add_argument("--tuners", help=f"comma-separated tuners, of those registered "
+                                         f"(kneecosim.tuner.tuners.register_tuner): {tuners_help()} "
+                                         f"(default: {','.join(BUILT_IN)})")
     parser.add_argument("--agent", action="append", default=[], metavar="MODULE:ATTR",
                         help="also compare this Gymnasium agent (predict(obs) or callable; repeatable)")
     parser.add_argument("--subjects", help="comma-separated virtual subjects (default: all but the training "

@@ -39,7 +39,7 @@ from kneecosim.tuner.dhdp import DHDPNetworks
 from kneecosim.tuner.gait_events import MEASURES
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, nominal_impedance
 from kneecosim.tuner.symmetry import INDEX_COLUMNS, INDEX_LABELS, INDICES, index_column
-from kneecosim.tuner.tuners import AGENT_PREFIX, BUILT_IN, NEEDS_NETWORKS, check_tuner_name, rule_factory
+from kneecosim.tuner.tuners import AGENT_PREFIX, BUILT_IN, check_tuner_name, needs_networks, rule_factory
 from kneecosim.tuner.tuning import Policy, TuningConfig
 
 RESULT_FILE, TABLE_FILE, PLOT_FILE = "comparison.parquet", "comparison.md", "comparison.png"
@@ -111,7 +111,7 @@ class ComparisonConfig:
         if self.policy is not None and not Path(self.policy).is_file():
             raise FileNotFoundError(f"policy file {self.policy} does not exist (make it: `kneecosim train-policy`)")
         self.batch(self.subjects[0])  # the batch settings' own checks (spread, tuning)
-        needs = [t for t in self.tuners if t in NEEDS_NETWORKS]
+        needs = [t for t in self.tuners if needs_networks(t)]
         if needs and self.dhdp_networks is None:
             raise ValueError(f"comparison tuners {needs} start from pretrained dHDP networks: dhdp_networks "
                              "must name their file (kneecosim compare --dhdp-networks FILE)")
@@ -246,9 +246,9 @@ def _run_comparison_locked(out_dir: Path, config: ComparisonConfig, workers: int
                            progress: bool, wait: bool) -> pd.DataFrame:
     """:func:`run_comparison` once it holds the folder's lock."""
     rows = []
-    networks = config.networks() if any(t in NEEDS_NETWORKS for t in config.tuners) else None
+    networks = config.networks() if any(needs_networks(t) for t in config.tuners) else None
     for tuner in config.tuners:
-        tuner_networks = networks if tuner in NEEDS_NETWORKS else None
+        tuner_networks = networks if needs_networks(tuner) else None
         if tuner_networks is not None:
             record_networks(tuner_folder(out_dir, tuner, config.subjects[0]).parent, tuner_networks)
         for subject in config.subjects:
@@ -404,7 +404,7 @@ def cli_compare(args: argparse.Namespace, *, policy: Path | None,
     for t in tuners:
         check_tuner_name(t)
     networks_file = None
-    if any(t in NEEDS_NETWORKS for t in tuners):
+    if any(needs_networks(t) for t in tuners):
         if getattr(args, "dhdp_networks", None):
             networks_file = Path(args.dhdp_networks)
         elif dhdp_networks is not None:

@@ -14,6 +14,7 @@ import math
 import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Protocol
 
@@ -39,6 +40,7 @@ from kneecosim.tuner.features import CycleFeatures, pair_cycles, prosthesis_feat
 from kneecosim.tuner.fsm import ActuatorCompensation, FSMThresholds, ProsthesisController, refine_phase
 from kneecosim.tuner.gait_events import DEFAULT_THRESHOLD_N, BilateralStride, bilateral_strides, stride_near
 from kneecosim.tuner.impedance import ImpedanceTable
+from kneecosim.tuner.rules import PolicyIterationRule
 from kneecosim.tuner.symmetry import INDEX_COLUMNS, mean_symmetry, symmetry_row
 from kneecosim.tuner.tuning import OnlineTuner, Policy, RuleFactory, TuningConfig
 
@@ -373,9 +375,10 @@ def run_trial(
     table = initial or perturbed_impedance(seed, base=nominal)
     rng = np.random.default_rng(seed + 1_000_003)
     if rule is None:
-        tuner = OnlineTuner(table, policy, cfg, rng=rng)
-    else:
-        tuner = OnlineTuner(table, config=cfg, rule=rule(cfg, rng), rng=rng)
+        if policy is None:
+            raise ValueError("run_trial needs a policy (policy iteration starts from it) or a rule factory")
+        rule = partial(PolicyIterationRule, policy)
+    tuner = OnlineTuner(table, rule(cfg, rng), cfg, rng=rng)
     profiles: list[dict] = []
     symmetry: dict[int, dict[str, float]] = {}
     status, reason = "running", ""

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-from test_tuning import LinearPlant, _gauss_newton_policy, _perturbed, _run
+from test_tuning import LinearPlant, _gauss_newton_policy, _perturbed, _run, pi_tuner
 
 from kneecosim.cli import main
 from kneecosim.compare import PLOT_FILE, RESULT_FILE, TABLE_FILE, censored_updates, tuner_folder, worst_excursion
@@ -18,13 +18,13 @@ from kneecosim.trial_store import LEARNING_DEFAULTS, read_trial, trial_path
 from kneecosim.tuner.agents import AgentRule, LinearAgent, load_agent
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, nominal_impedance
 from kneecosim.tuner.spaces import ACTION_HIGH
-from kneecosim.tuner.tuners import BUILT_IN, NEEDS_NETWORKS, rule_factory
+from kneecosim.tuner.tuners import BUILT_IN, needs_networks, rule_factory
 from kneecosim.tuner.tuning import GAIN_COLUMNS, OnlineTuner, TuningConfig
 
 
 def test_the_frozen_policy_as_a_gymnasium_agent_matches_policy_iteration_without_learning():
     policy, cfg = _gauss_newton_policy(), TuningConfig(learn=False)
-    a = _run(OnlineTuner(_perturbed(3), policy, cfg), LinearPlant())
+    a = _run(pi_tuner(_perturbed(3), policy, cfg), LinearPlant())
     b = _run(OnlineTuner(_perturbed(3), config=cfg, rule=AgentRule(LinearAgent(policy))), LinearPlant())
     assert a.status.state == b.status.state == "converged"
     ra, rb = pd.DataFrame([r.__dict__ for r in a.records]), pd.DataFrame([r.__dict__ for r in b.records])
@@ -42,7 +42,7 @@ def test_the_frozen_policy_as_a_gymnasium_agent_matches_policy_iteration_without
 def test_every_tuner_runs_in_the_same_loop_within_trust_region_and_bounds(name):
     cfg = TuningConfig(max_updates=20)
     networks = (initial_networks(_gauss_newton_policy(), cfg, PRETRAINED_CONFIG, np.random.default_rng(0))
-                if name in NEEDS_NETWORKS else None)
+                if needs_networks(name) else None)
     factory = rule_factory(name, _gauss_newton_policy(), networks)
     tuner = _run(OnlineTuner(_perturbed(1), config=cfg, rule=factory(cfg, np.random.default_rng(0)),
                              rng=np.random.default_rng(0)), LinearPlant(noise_deg=0.3))

@@ -11,11 +11,11 @@ import numpy as np
 import pandas as pd
 import pytest
 from test_tuning import J as PLANT_J
-from test_tuning import LinearPlant, _perturbed, _run
+from test_tuning import LinearPlant, _perturbed, _run, pi_tuner
 
 from kneecosim.models.phases import PHASES
 from kneecosim.tuner.reference import improvement_step, optimal_gains, relative_distance
-from kneecosim.tuner.tuning import GAIN_COLUMNS, OnlineTuner, Policy, TuningConfig
+from kneecosim.tuner.tuning import GAIN_COLUMNS, Policy, TuningConfig
 
 
 def test_optimal_gains_are_dlqr_and_policy_iteration_on_the_model_reaches_them():
@@ -42,7 +42,7 @@ def test_the_online_rule_learns_from_zero_gains_towards_the_plants_optimum():
     its gains end near the plant's discounted-LQR optimum: the learning, not a transferred policy."""
     cfg = TuningConfig(max_updates=120)
     G_star = optimal_gains(PLANT_J, cfg.Rx, cfg.Ru, cfg.gamma)
-    tuner = _run(OnlineTuner(_perturbed(5), Policy.zero(), cfg, rng=np.random.default_rng(5)), LinearPlant())
+    tuner = _run(pi_tuner(_perturbed(5), Policy.zero(), cfg, rng=np.random.default_rng(5)), LinearPlant())
     assert tuner.status.state == "converged", tuner.status.reason
     rows = pd.DataFrame([r.__dict__ for r in tuner.records])
     assert rows["improved"].any()
@@ -60,7 +60,7 @@ def test_the_online_rule_learns_from_zero_gains_towards_the_plants_optimum():
 
 def test_frozen_rule_records_its_gain_and_never_improves():
     pol = Policy(np.full((4, 3, 2), 0.01))
-    tuner = _run(OnlineTuner(_perturbed(1), pol, TuningConfig(learn=False)), LinearPlant(), limit=5)
+    tuner = _run(pi_tuner(_perturbed(1), pol, TuningConfig(learn=False)), LinearPlant(), limit=5)
     rows = pd.DataFrame([r.__dict__ for r in tuner.records])
     assert not rows["improved"].any() and (rows[list(GAIN_COLUMNS)] == 0.01).all().all()
     assert (rows["pi_samples"] == 0).all()

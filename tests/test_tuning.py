@@ -15,6 +15,7 @@ import pytest
 from kneecosim.models.phases import PHASES
 from kneecosim.tuner.features import CycleFeatures
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceTable, nominal_impedance
+from kneecosim.tuner.rules import PolicyIterationRule
 from kneecosim.tuner.tuning import OnlineTuner, Policy, TuningConfig
 
 CYCLE = 1.1
@@ -57,6 +58,14 @@ def _perturbed(seed: int) -> ImpedanceTable:
     return ImpedanceTable(nominal_impedance().values * rng.uniform(0.8, 1.2, (4, 3)))
 
 
+def pi_tuner(initial: ImpedanceTable, policy: Policy, config: TuningConfig | None = None,
+             rng: np.random.Generator | None = None) -> OnlineTuner:
+    """An online tuner around the paper's policy iteration from ``policy`` (the rule and the tuner share ``rng``,
+    default ``default_rng(0)``, as :func:`kneecosim.trial.run_trial`'s do)."""
+    cfg, rng = config or TuningConfig(), rng or np.random.default_rng(0)
+    return OnlineTuner(initial, PolicyIterationRule(policy, cfg, rng), cfg, rng=rng)
+
+
 def _run(tuner: OnlineTuner, plant: LinearPlant, limit: int = 200) -> OnlineTuner:
     table = tuner.impedance
     for _ in range(limit):
@@ -72,7 +81,7 @@ def test_converges_on_a_linear_plant_from_perturbed_impedances(seed):
     initial = _perturbed(seed)
     x0 = plant.features(initial)[0]
     assert np.max(np.abs(np.array(x0.peak_deg) - TARGET_PEAK)) > 1.5  # starts out of tolerance
-    tuner = _run(OnlineTuner(initial, _gauss_newton_policy(), TuningConfig(learn=False)), plant)
+    tuner = _run(pi_tuner(initial, _gauss_newton_policy(), TuningConfig(learn=False)), plant)
     assert tuner.status.state == "converged", tuner.status.reason
     # Errors halve per update (alpha = 0.5): within tolerance after at most a few, so 8 of 10 are
     # within as soon as the window is full, or one or two updates later.
@@ -83,7 +92,7 @@ def test_converges_on_a_linear_plant_from_perturbed_impedances(seed):
 
 def test_records_follow_the_impedance_arithmetic():
     plant = LinearPlant()
-    tuner = OnlineTuner(_perturbed(3), _gauss_newton_policy(), TuningConfig(learn=False))
+    tuner = pi_tuner(_perturbed(3), _gauss_newton_policy(), TuningConfig(learn=False))
     before = tuner.impedance.values.copy()
     after = tuner.update(*plant.features(tuner.impedance)).values
     rows = tuner.records
@@ -102,7 +111,7 @@ def test_records_follow_the_impedance_arithmetic():
 def test_actions_never_leave_the_bounds():
     plant = LinearPlant()
     # A wildly aggressive policy: every proposal overshoots far past the bounds.
-    tuner = OnlineTuner(_perturbed(1), _gauss_newton_policy(alpha=500.0), TuningConfig(learn=False))
+    tuner = pi_tuner(_perturbed(1), _gauss_newton_policy(alpha=500.0), TuningConfig(learn=False))
     for _ in range(15):
         if tuner.status.state != "running":
             break
@@ -112,7 +121,7 @@ def test_actions_never_leave_the_bounds():
 
 def test_diverging_policy_fails_with_a_reason():
     plant = LinearPlant()
-    tuner = _run(OnlineTuner(_perturbed(2), _gauss_newton_policy(alpha=-0.8), TuningConfig(learn=False)), plant)
+    tuner = _run(pi_tuner(_perturbed(2), _gauss_newton_policy(alpha=-0.8), TuningConfig(learn=False)), plant)
     assert tuner.status.state == "failed"
     assert "safety bounds" in tuner.status.reason or "not converged" in tuner.status.reason
     with pytest.raises(RuntimeError, match="has ended"):
@@ -124,7 +133,7 @@ def test_online_learning_keeps_converging_with_noise():
     # The surrogate's stance peaks are ten times more sensitive to K than the walker's, so its
     # exploration is scaled down to keep the excitation below the tolerance.
     cfg = TuningConfig(learn=True, max_updates=80, exploration=(0.002, 0.01, 0.1))
-    tuner = _run(OnlineTuner(_perturbed(4), _gauss_newton_policy(), cfg, rng=np.random.default_rng(4)), plant)
+    tuner = _run(pi_tuner(_perturbed(4), _gauss_newton_policy(), cfg, rng=np.random.default_rng(4)), plant)
     assert tuner.status.state == "converged", tuner.status.reason
     assert tuner.status.updates_to_converge <= 30
 
@@ -161,10 +170,10 @@ def test_target_filter_settings_reach_the_tuner_and_a_batch_file():
 
     from kneecosim.batch_config import BatchConfig
 
-    tuner = OnlineTuner(nominal_impedance(), Policy(np.zeros((4, 3, 2))),
-                        TuningConfig(target_window=5, target_peak_threshold_deg=0.5))
+    tuner = pi_tuner(nominal_impedance(), Policy(np.zeros((4, 3, 2))),
+                     TuningConfig(target_window=5, target_peak_threshold_deg=0.5))
     assert tuner.targets.window == 5 and tuner.targets.peak_threshold_deg == 0.5
-    default = OnlineTuner(nominal_impedance(), Policy(np.zeros((4, 3, 2)))).targets
+    default = pi_tuner(nominal_impedance(), Policy(np.zeros((4, 3, 2)))).targets
     assert default.window == 10 and default.peak_threshold_deg == 1.5  # the paper's
     data = tomllib.loads("[tuning]\ntarget_window = 5\ntarget_peak_threshold_deg = 2\n")
     tuning = BatchConfig.from_mapping(data).tuning
@@ -185,7 +194,7 @@ def test_sensitivity_estimate_recovers_the_plant_and_its_policy_converges():
     J_est = estimate_sensitivity(measure)
     # The duration rows are measured in % of the nominal cycle; the plant's are defined the same way.
     np.testing.assert_allclose(J_est, J, rtol=1e-6, atol=1e-9)
-    tuner = _run(OnlineTuner(_perturbed(7), gauss_newton_policy(J_est), TuningConfig(learn=False)), plant)
+    tuner = _run(pi_tuner(_perturbed(7), gauss_newton_policy(J_est), TuningConfig(learn=False)), plant)
     assert tuner.status.state == "converged"
     with pytest.raises(ValueError, match="alpha"):
         gauss_newton_policy(J_est, alpha=0.0)

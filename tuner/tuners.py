@@ -1,20 +1,28 @@
-"""The benchmark's tuners by name, each a :data:`kneecosim.tuner.tuning.RuleFactory` for
-:func:`kneecosim.trial.run_trial`.
+"""The benchmark's tuners by name: a registry of :data:`TunerFactory` functions, each of which makes the
+:data:`kneecosim.tuner.tuning.RuleFactory` that :func:`kneecosim.trial.run_trial` takes.
 
-- ``policy-iteration``: the paper's online approximate policy iteration from the transferred policy;
+The built-ins register here, as any other tuner does (:func:`register_tuner`):
+
+- ``policy-iteration``: the paper's online approximate policy iteration from the transferred policy
+  (:class:`kneecosim.tuner.rules.PolicyIterationRule`);
 - ``dhdp``: direct heuristic dynamic programming (:mod:`kneecosim.tuner.dhdp`) from networks pretrained on the
   training subject (:mod:`kneecosim.dhdp_training`; the fair counterpart of the transferred policy);
 - ``dhdp-scratch``: dHDP from random networks (the papers' start);
 - ``hand-tuning``: a clinician's proportional rules (:mod:`kneecosim.tuner.hand_tuning`);
 - ``linear-agent``: the transferred policy frozen, as a Gymnasium agent (:mod:`kneecosim.tuner.agents`);
-- ``agent:MODULE:ATTR``: a user's Gymnasium agent (an object with ``predict`` or a callable).
+
+and ``agent:MODULE:ATTR`` names a user's Gymnasium agent (an object with ``predict`` or a callable) without
+registering it. :func:`tuners` lists what is registered (``kneecosim compare --help`` prints it).
 
 A tuner is named by a string so that a trial specification stays plain data that worker processes
-can receive and rebuild.
+can receive and rebuild: a tuner registered outside this module must be registered on import of a module
+the workers import too (its factory a module-level function), or the comparison run with ``--workers 1``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
@@ -22,44 +30,87 @@ import numpy as np
 from kneecosim.tuner.agents import AgentRule, LinearAgent, load_agent
 from kneecosim.tuner.dhdp import DHDPNetworks, DHDPRule
 from kneecosim.tuner.hand_tuning import HandTuningRule
-from kneecosim.tuner.tuning import DecisionRule, Policy, PolicyIterationRule, RuleFactory, TuningConfig
+from kneecosim.tuner.rules import PolicyIterationRule
+from kneecosim.tuner.tuning import DecisionRule, Policy, RuleFactory, TuningConfig
 
-BUILT_IN = ("policy-iteration", "dhdp", "dhdp-scratch", "hand-tuning", "linear-agent")
-NEEDS_NETWORKS = ("dhdp",)
-"""The tuners that start from pretrained dHDP networks (:class:`kneecosim.tuner.dhdp.DHDPNetworks`)."""
+
+@dataclass(frozen=True)
+class TunerStart:
+    """What a tuner may start from: ``policy``, the transferred initial policy (gains (4, 3, 2), see
+    :class:`~kneecosim.tuner.tuning.Policy`; zero gains without transfer), and ``dhdp_networks``, the
+    pretrained dHDP networks (None unless given; a tuner registered with ``needs_networks`` always gets them)."""
+
+    policy: Policy
+    dhdp_networks: DHDPNetworks | None = None
+
+
+TunerFactory = Callable[[TunerStart, TuningConfig, np.random.Generator], DecisionRule]
+"""``factory(start, config, rng) -> DecisionRule``: a tuner's rule for one trial, from what it starts from
+(:class:`TunerStart`), the trial's tuning settings and its generator (``rng``, shared with nothing else)."""
+
+
+@dataclass(frozen=True)
+class Tuner:
+    """A registered tuner: its ``name`` (as ``kneecosim compare --tuners`` takes it), its factory, a one-line
+    ``description``, and whether it needs pretrained dHDP networks."""
+
+    name: str
+    factory: TunerFactory
+    description: str
+    needs_networks: bool = False
+
+
+_TUNERS: dict[str, Tuner] = {}
 AGENT_PREFIX = "agent:"
+
+
+def register_tuner(name: str, factory: TunerFactory, description: str, *, needs_networks: bool = False,
+                   replace: bool = False) -> Tuner:
+    """Register tuner ``name`` (lower case, digits and ``-``; not ``agent:...``), made by ``factory``
+    (:data:`TunerFactory`) and described in one line by ``description``; ``needs_networks``: it starts from
+    pretrained dHDP networks (a comparison then requires ``--dhdp-networks``). A name already registered is a
+    :class:`ValueError` unless ``replace``. Returns the entry."""
+    if not (isinstance(name, str) and name and all(c.isalnum() or c == "-" for c in name) and name == name.lower()):
+        raise ValueError(f"tuner name {name!r} must be lower-case letters, digits and '-'")
+    if not callable(factory):
+        raise ValueError(f"tuner {name!r}: factory {factory!r} must be callable (start, config, rng) -> DecisionRule")
+    if not isinstance(description, str) or not description.strip():
+        raise ValueError(f"tuner {name!r} needs a one-line description")
+    if name in _TUNERS and not replace:
+        raise ValueError(f"tuner {name!r} is already registered (replace=True to replace it)")
+    entry = Tuner(name, factory, description.strip(), bool(needs_networks))
+    _TUNERS[name] = entry
+    return entry
+
+
+def unregister_tuner(name: str) -> None:
+    """Remove tuner ``name`` from the registry (tests that register a toy one)."""
+    _TUNERS.pop(name, None)
+
+
+def tuners() -> dict[str, Tuner]:
+    """The registered tuners by name, in registration order (the built-ins first)."""
+    return dict(_TUNERS)
+
+
+def tuners_help() -> str:
+    """The registered tuners as ``name (description)``, comma-separated, and the agent form: for ``--help``."""
+    listed = "; ".join(f"{t.name} ({t.description})" for t in _TUNERS.values())
+    return f"{listed}; or {AGENT_PREFIX}MODULE:ATTR (a Gymnasium agent)"
+
+
+def needs_networks(name: str) -> bool:
+    """Whether tuner ``name`` starts from pretrained dHDP networks (:class:`kneecosim.tuner.dhdp.DHDPNetworks`)."""
+    entry = _TUNERS.get(name)
+    return entry is not None and entry.needs_networks
 
 
 def check_tuner_name(name: str) -> str:
     """``name`` if it names a tuner, else a :class:`ValueError` listing the names allowed."""
-    if isinstance(name, str) and (name in BUILT_IN or (name.startswith(AGENT_PREFIX) and name.count(":") == 2)):
+    if isinstance(name, str) and (name in _TUNERS or (name.startswith(AGENT_PREFIX) and name.count(":") == 2)):
         return name
-    raise ValueError(f"tuner {name!r} is not known; tuners are {', '.join(BUILT_IN)} "
+    raise ValueError(f"tuner {name!r} is not known; tuners are {', '.join(_TUNERS)} "
                      f"or {AGENT_PREFIX}MODULE:ATTR (a Gymnasium agent)")
-
-
-def _policy_iteration(policy: Policy, config: TuningConfig, rng: np.random.Generator) -> DecisionRule:
-    return PolicyIterationRule(policy, config, rng)
-
-
-def _linear_agent(policy: Policy, config: TuningConfig, rng: np.random.Generator) -> DecisionRule:
-    return AgentRule(LinearAgent(policy))
-
-
-def _user_agent(ref: str, config: TuningConfig, rng: np.random.Generator) -> DecisionRule:
-    return AgentRule(load_agent(ref))
-
-
-def _dhdp_scratch(config: TuningConfig, rng: np.random.Generator) -> DecisionRule:
-    return DHDPRule(config, rng)
-
-
-def _dhdp_pretrained(networks: DHDPNetworks, config: TuningConfig, rng: np.random.Generator) -> DecisionRule:
-    return DHDPRule(config, rng, networks=networks)
-
-
-def _hand_tuning(config: TuningConfig, rng: np.random.Generator) -> DecisionRule:
-    return HandTuningRule(config)
 
 
 def rule_factory(name: str, policy: Policy, dhdp_networks: DHDPNetworks | None = None) -> RuleFactory:
@@ -67,19 +118,46 @@ def rule_factory(name: str, policy: Policy, dhdp_networks: DHDPNetworks | None =
     ``policy-iteration`` and ``linear-agent``), ``dhdp_networks`` the pretrained networks (needed by
     ``dhdp``)."""
     check_tuner_name(name)
-    if name == "policy-iteration":
-        return partial(_policy_iteration, policy)
-    if name == "linear-agent":
-        return partial(_linear_agent, policy)
-    if name == "dhdp":
-        if dhdp_networks is None:
-            raise ValueError("tuner 'dhdp' starts from pretrained networks, and none were given "
-                             "(kneecosim compare --dhdp-networks FILE; `dhdp-scratch` starts from random ones)")
-        return partial(_dhdp_pretrained, dhdp_networks)
-    if name == "dhdp-scratch":
-        return _dhdp_scratch
-    if name == "hand-tuning":
-        return _hand_tuning
-    ref = name[len(AGENT_PREFIX):]
-    load_agent(ref)  # fail now, naming the agent, rather than in every trial
-    return partial(_user_agent, ref)
+    if name.startswith(AGENT_PREFIX):
+        ref = name[len(AGENT_PREFIX):]
+        load_agent(ref)  # fail now, naming the agent, rather than in every trial
+        return partial(_user_agent, ref)
+    entry = _TUNERS[name]
+    if entry.needs_networks and dhdp_networks is None:
+        raise ValueError(f"tuner {name!r} starts from pretrained networks, and none were given "
+                         "(kneecosim compare --dhdp-networks FILE; `dhdp-scratch` starts from random ones)")
+    return partial(entry.factory, TunerStart(policy, dhdp_networks))
+
+
+def _policy_iteration(start: TunerStart, config: TuningConfig, rng: np.random.Generator) -> DecisionRule:
+    return PolicyIterationRule(start.policy, config, rng)
+
+
+def _linear_agent(start: TunerStart, config: TuningConfig, rng: np.random.Generator) -> DecisionRule:
+    return AgentRule(LinearAgent(start.policy))
+
+
+def _user_agent(ref: str, config: TuningConfig, rng: np.random.Generator) -> DecisionRule:
+    return AgentRule(load_agent(ref))
+
+
+def _dhdp_scratch(start: TunerStart, config: TuningConfig, rng: np.random.Generator) -> DecisionRule:
+    return DHDPRule(config, rng)
+
+
+def _dhdp_pretrained(start: TunerStart, config: TuningConfig, rng: np.random.Generator) -> DecisionRule:
+    return DHDPRule(config, rng, networks=start.dhdp_networks)
+
+
+def _hand_tuning(start: TunerStart, config: TuningConfig, rng: np.random.Generator) -> DecisionRule:
+    return HandTuningRule(config)
+
+
+register_tuner("policy-iteration", _policy_iteration, "the paper's online policy iteration from the transferred policy")
+register_tuner("dhdp", _dhdp_pretrained, "dHDP from networks pretrained on the training subject", needs_networks=True)
+register_tuner("dhdp-scratch", _dhdp_scratch, "dHDP from random networks")
+register_tuner("hand-tuning", _hand_tuning, "a clinician's proportional rules")
+register_tuner("linear-agent", _linear_agent, "the transferred policy frozen, as a Gymnasium agent")
+
+BUILT_IN = tuple(_TUNERS)
+"""The tuners this module registers: a comparison's default (``kneecosim compare`` without ``--tuners``)."""

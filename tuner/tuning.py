@@ -344,64 +344,18 @@ def trust_region(u: np.ndarray, limit: np.ndarray) -> np.ndarray:
     return u / np.maximum(ratio, 1.0)[..., None]
 
 
-class PolicyIterationRule:
-    """The paper's rule: per phase online approximate policy iteration (:mod:`tuner.policy_iteration`)
-    from ``policy``. Every transition enters the phase's recursive least-squares statistics (forgetting
-    ``config.forgetting``); as soon as they are informative enough the policy is improved by policy
-    iteration on them, and acts at once. While a phase is out of tolerance its impedance is perturbed
-    around the policy's path (``config.exploration``) for persistent excitation. ``learning`` holds what
-    each phase did at the last decision. See docs/learning.md."""
-
-    def __init__(self, policy: Policy, config: TuningConfig, rng: np.random.Generator) -> None:
-        self.config = cfg = config
-        self.rng = rng
-        self._noise_scale = nominal_scale(cfg.exploration, cfg.scale_table)
-        self._offset = np.zeros((4, N_ACTION))  # the exploration offset now in the impedance
-        self.policies = [
-            PolicyIteration(N_STATE, N_ACTION, gamma=cfg.gamma, forgetting=cfg.forgetting, gain0=policy.gains[i],
-                            min_samples=cfg.min_samples, state_matrix=np.eye(N_STATE))
-            for i in range(4)
-        ]
-        self.learning: list[PhaseLearning] = []
-
-    @property
-    def policy(self) -> Policy:
-        return Policy(np.array([p.gain for p in self.policies]))
-
-    def decide(self, k: int, x: np.ndarray, impedance: ImpedanceTable, previous: Transition | None) -> np.ndarray:
-        cfg = self.config
-        actions, learning = [], []
-        for i, pi in enumerate(self.policies):
-            improved, fit = False, math.nan
-            if cfg.learn and previous is not None:
-                pi.record(previous.x[i], previous.u[i], float(previous.cost[i]), x[i])
-                step = pi.update()
-                improved, fit = step.improved, step.bellman_r2
-            u = pi.act(x[i])
-            if cfg.learn:
-                # Explore only while the phase is out of tolerance: inside it there is nothing to learn,
-                # and noise would only push the errors out again.
-                outside = max(abs(x[i, 0]) / cfg.tol_peak_deg, abs(x[i, 1]) / cfg.tol_duration_pct) - 1.0
-                offset = self._noise_scale[i] * float(np.clip(outside, 0.0, 1.0)) * self.rng.standard_normal(N_ACTION)
-                u = u + offset - self._offset[i]
-                self._offset[i] = offset
-            actions.append(u)
-            learning.append(PhaseLearning(pi.gain, improved, fit, pi.effective_samples))
-        self.learning = learning
-        return np.array(actions)
-
-
 class OnlineTuner:
-    """The bookkeeping of a tuning trial around a :class:`DecisionRule` (default: the paper's policy
-    iteration from ``policy``), fed one cycle pair per update."""
+    """The bookkeeping of a tuning trial around a :class:`DecisionRule` (the paper's is
+    :class:`kneecosim.tuner.rules.PolicyIterationRule`; every tuner's: :mod:`kneecosim.tuner.tuners`), fed one
+    cycle pair per update. ``initial`` is clipped to ``bounds``; ``rng`` is the trial's generator (the rule's
+    own, if it draws, should be the same one)."""
 
     def __init__(
         self,
         initial: ImpedanceTable,
-        policy: Policy | None = None,
+        rule: DecisionRule,
         config: TuningConfig | None = None,
         *,
-        rule: DecisionRule | None = None,
         bounds: ImpedanceBounds = DEFAULT_BOUNDS,
         rng: np.random.Generator | None = None,
     ) -> None:
@@ -409,10 +363,10 @@ class OnlineTuner:
         self.bounds = bounds
         self.impedance = initial.clipped(bounds)
         self.rng = rng or np.random.default_rng(0)
-        if (policy is None) == (rule is None):
-            raise ValueError(f"OnlineTuner needs exactly one of policy (for policy iteration) and rule, "
-                             f"got policy = {policy!r} and rule = {rule!r}")
-        self.rule: DecisionRule = rule if rule is not None else PolicyIterationRule(policy, cfg, self.rng)
+        if not callable(getattr(rule, "decide", None)):
+            raise ValueError(f"OnlineTuner needs a decision rule (an object with decide(k, x, impedance, previous)), "
+                             f"got {rule!r}")
+        self.rule: DecisionRule = rule
         self.targets = TargetFilter(window=cfg.target_window, peak_threshold_deg=cfg.target_peak_threshold_deg)
         self._step_limit = nominal_scale(cfg.max_step, cfg.scale_table)
         self.Rx, self.Ru = np.diag(cfg.Rx), np.diag(cfg.Ru)
@@ -429,10 +383,11 @@ class OnlineTuner:
 
     @property
     def policies(self) -> list[PolicyIteration]:
-        """The per-phase policy iterations (policy-iteration rule only)."""
-        if not isinstance(self.rule, PolicyIterationRule):
+        """The per-phase policy iterations (rules that have them: policy iteration)."""
+        policies = getattr(self.rule, "policies", None)
+        if policies is None:
             raise AttributeError(f"the tuner's rule {type(self.rule).__name__} has no policy iterations")
-        return self.rule.policies
+        return policies
 
     @property
     def policy(self) -> Policy:
