@@ -400,8 +400,12 @@ def _add_actuator_arguments(p: argparse.ArgumentParser, none: bool = False) -> N
     command also takes ``--actuator none``."""
     also = (f", or '{NO_ACTUATOR}' (a reserved word: the controller's command straight on the knee, clipped to "
             "the walker's ±500 N·m, its feed-forward of the actuator kept: the gait search's walk)") if none else ""
+    from kneecosim.fmu_models import actuators
+
+    built = ", ".join(f"{name}.fmu" for name in actuators())
     p.add_argument("--actuator", default="actuator.fmu",
-                   help=f"actuator: an FMU (relative to --fmus) or udp://host:port{also} (default: %(default)s)")
+                   help=f"actuator: an FMU (relative to --fmus; those `kneecosim build` makes: {built}) or "
+                        f"udp://host:port{also} (default: %(default)s)")
     p.add_argument("--fmus", default=str(DEFAULT_FMU_DIR), help="folder holding the FMUs (default: %(default)s)")
 
 
@@ -411,6 +415,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     The options of ``batch``, ``report`` and ``compare`` are added only when ``argv`` names that command, so that
     the other commands (and ``--help``) start without importing the whole simulation stack."""
     from kneecosim.cosim.hil import add_link_arguments
+    from kneecosim.fmu_models import models, models_help
     from kneecosim.prosthesis_system import DEFAULT_WALKER, WALKERS
 
     parser = argparse.ArgumentParser(
@@ -422,7 +427,9 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p = sub.add_parser("build", help="build the FMUs and the master's native loop (cached by a hash of their "
                                      "inputs) and print their paths")
     p.add_argument("--out", default=str(DEFAULT_FMU_DIR), help="folder for the FMUs (default: %(default)s)")
-    p.add_argument("--model", action="append", help="build only this model (repeatable; default: all)")
+    p.add_argument("--model", action="append", choices=list(models()), metavar="MODEL",
+                   help=f"build only this model (repeatable; default: all); the registered models "
+                        f"(kneecosim.fmu_models.register_model, register_actuator): {models_help()}")
     p.set_defaults(func=_cmd_build)
 
     p = sub.add_parser(
