@@ -1,0 +1,145 @@
+"""The how-tos of ``docs/architecture.md`` ("How to add a tuner, a subject, an actuator or a hardware adapter"),
+each done with a toy one: a tuner registered and run through a trial, a subject file walked, an actuator FMU
+registered, built and listed, and a hardware source registered and walked with."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from kneecosim import signals as S
+from kneecosim.cli import main
+from kneecosim.cosim import system as system_module
+from kneecosim.cosim.python_component import FunctionComponent
+from kneecosim.cosim.system import register_source, source_kinds
+from kneecosim.fmu_models import actuators, build_fmus, models, register_actuator, unregister_model
+from kneecosim.models import actuator as actuator_model
+from kneecosim.models.subjects import read_subject
+from kneecosim.trial import run_trial
+from kneecosim.tuner.impedance import ImpedanceTable
+from kneecosim.tuner.tuners import (
+    BUILT_IN,
+    TunerStart,
+    check_tuner_name,
+    register_tuner,
+    rule_factory,
+    tuners,
+    unregister_tuner,
+)
+from kneecosim.tuner.tuning import Policy, Transition, TuningConfig
+
+
+class _StiffenRule:
+    """A toy decision rule: each update, 1 N·m/rad more stiffness in every phase where the knee bends too far
+    (ΔP > 0), nothing else."""
+
+    def decide(self, k: int, x: np.ndarray, impedance: ImpedanceTable, previous: Transition | None) -> np.ndarray:
+        u = np.zeros((4, 3))
+        u[:, 0] = np.where(x[:, 0] > 0, 1.0, 0.0)
+        return u
+
+
+def _stiffen(start: TunerStart, config: TuningConfig, rng: np.random.Generator) -> _StiffenRule:
+    return _StiffenRule()
+
+
+def test_a_toy_tuner_registered_is_listed_and_runs_a_trial(fmu_dir, capsys):
+    register_tuner("toy-stiffen", _stiffen, "one N·m/rad stiffer where the knee bends too far")
+    try:
+        assert list(tuners())[:len(BUILT_IN)] == list(BUILT_IN) and "toy-stiffen" in tuners()
+        assert check_tuner_name("toy-stiffen") == "toy-stiffen"
+        with pytest.raises(ValueError, match="already registered"):
+            register_tuner("toy-stiffen", _stiffen, "again")
+        with pytest.raises(SystemExit):
+            main(["compare", "--help"])
+        # argparse wraps the help, also at hyphens
+        assert "toy-stiffen (one N·m/rad stiffer" in " ".join(capsys.readouterr().out.split()).replace("- ", "-")
+        cfg = TuningConfig(window=2, required=2, max_updates=3)
+        result = run_trial(fmu_dir, seed=0, config=cfg, rule=rule_factory("toy-stiffen", Policy.zero()))
+        assert result.summary["status"] in ("converged", "failed"), result.summary
+        assert 1 <= result.updates["k"].nunique() <= 3
+        d = result.updates
+        np.testing.assert_array_equal(d["dK"], np.where(d["error_peak_deg"] > 0, 1.0, 0.0))
+        assert d["dB"].eq(0).all() and d["dtheta_e"].eq(0).all()
+    finally:
+        unregister_tuner("toy-stiffen")
+    with pytest.raises(ValueError, match="tuner 'toy-stiffen' is not known"):
+        check_tuner_name("toy-stiffen")
+
+
+def test_a_toy_subject_file_is_read_and_walked(fmu_dir, tmp_path):
+    path = tmp_path / "toy.toml"
+    path.write_text('description = "A toy subject: the nominal walker with a little stride noise at the knee."\n'
+                    "speed = 1.0\n\n[parameters]\nnoise_knee_theta_e = 0.01\n")
+    subject = read_subject(str(path))
+    assert subject.parameters["noise_knee_theta_e"] == 0.01 and subject.speed == 1.0
+    out = tmp_path / "walk"
+    assert main(["walk", "--subject", str(path), "--cycles", "3", "--fmus", str(fmu_dir), "--out", str(out)]) == 0
+    assert len(pd.read_parquet(out / "gait.parquet")) >= 3
+
+
+def test_a_toy_actuator_registered_is_listed_and_built(tmp_path, capsys):
+    def toy_spec():  # the actuator's model under a new name: the FMU of another actuator
+        return dataclasses.replace(actuator_model.fmu_spec(), name="toy_actuator")
+
+    register_actuator("toy_actuator", toy_spec, "the bundled actuator under another name")
+    try:
+        assert "toy_actuator" in actuators() and models()["toy_actuator"].kind == "actuator"
+        for command in ("build", "walk"):
+            with pytest.raises(SystemExit):
+                main([command, "--help"])
+        helps = " ".join(capsys.readouterr().out.split())
+        assert "toy_actuator (actuator: the bundled actuator" in helps  # build --model
+        assert "actuator.fmu, toy_actuator.fmu" in helps  # walk --actuator
+        path = build_fmus(tmp_path, ["toy_actuator"])["toy_actuator"]
+        assert path == tmp_path / "toy_actuator.fmu" and path.is_file()
+        with pytest.raises(ValueError, match="already registered"):
+            register_actuator("toy_actuator", toy_spec, "again")
+    finally:
+        unregister_model("toy_actuator")
+    assert "toy_actuator" not in models()
+
+
+def test_a_toy_hardware_source_registered_carries_the_walk(fmu_dir):
+    from kneecosim.walk import walk
+
+    commands: list[float] = []
+
+    def ideal(t: float, h: float, u: np.ndarray) -> tuple[float, ...]:
+        commands.append(float(u[0]))
+        return (u[0], 0.0, 0.0, 0.0)  # knee_torque = torque_command: an ideal bench
+
+    def bench_source(name, value, base_dir, options):
+        assert value == "toybench://bench-1"
+        return FunctionComponent(name, ideal, inputs=("torque_command", "knee_angle", "knee_velocity"),
+                                 outputs=("knee_torque", "motor_current", "motor_voltage", "saturated"))
+
+    register_source("toybench", bench_source)
+    try:
+        assert "toybench" in source_kinds()
+        result = walk(fmu_dir, 3, actuator="toybench://bench-1", compensation=False)
+        assert len(result.gait) >= 1 and len(commands) > 1000 and any(c != 0 for c in commands)
+        ts = result.timeseries
+        np.testing.assert_array_equal(ts[S.ACTUATOR_KNEE_TORQUE], ts[S.CONTROLLER_TORQUE_COMMAND])
+    finally:
+        system_module._SOURCES.pop("toybench", None)
+
+
+def test_registering_bad_entries_is_a_clear_error():
+    with pytest.raises(ValueError, match="lower-case letters"):
+        register_tuner("Toy Tuner", _stiffen, "bad name")
+    with pytest.raises(ValueError, match="one-line description"):
+        register_tuner("toy", _stiffen, " ")
+    with pytest.raises(ValueError, match="kind = 'motor'"):
+        from kneecosim.fmu_models import register_model
+
+        register_model("toy", actuator_model.fmu_spec, "x", kind="motor")
+    assert "toy" not in tuners() and "toy" not in models()
+
+
+def test_the_built_in_names_are_the_registered_ones():
+    assert BUILT_IN == ("policy-iteration", "dhdp", "dhdp-scratch", "hand-tuning", "linear-agent")
+    assert list(models()) == ["actuator", "walker", "walker_feet"] and list(actuators()) == ["actuator"]
