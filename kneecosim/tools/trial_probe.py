@@ -167,4 +167,9 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
 
 
 if __name__ == "__main__":
-    main()
+    from kneecosim.cosim.component import ComponentError
+
+    try:
+        main()
+    except (ComponentError, ValueError, OSError) as exc:  # a bad parameter, table or file: one line, no traceback
+        raise SystemExit(f"trial_probe: {exc}") from None
