@@ -16,7 +16,6 @@ from pathlib import Path
 
 from kneecosim.fmus.build import SpecFactory, build_all
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
-from kneecosim.models import actuator, walker
 
 KINDS = ("actuator", "walker")
 """What a registered model is in the prosthesis system: the prosthesis's actuator, or a walker (body and human)."""
@@ -36,6 +35,22 @@ class FMUModel:
 _REGISTRY: dict[str, FMUModel] = {}
 MODELS: dict[str, SpecFactory] = {}
 """The models built into FMUs, by FMU name: the registry's spec factories (kept in step with it)."""
+
+
+def lazy_spec(path: str) -> SpecFactory:
+    """A spec factory that imports ``"package.module:function"`` only when called: the registry, and with it every
+    command's ``--help``, is read without importing CasADi and the models (0.7 s of each command's start)."""
+    module, _, attr = path.partition(":")
+    if not module or not attr:
+        raise ValueError(f"spec path {path!r} must be 'package.module:function'")
+
+    def factory() -> object:
+        import importlib
+
+        return getattr(importlib.import_module(module), attr)()
+
+    factory.__qualname__ = factory.__name__ = path
+    return factory
 
 
 def register_model(name: str, spec: SpecFactory, description: str, *, kind: str, replace: bool = False) -> FMUModel:
@@ -92,6 +107,9 @@ def build_fmus(out_dir: Path | str = DEFAULT_FMU_DIR, names: Iterable[str] | Non
     return build_all(Path(out_dir), MODELS, names)
 
 
-register_actuator("actuator", actuator.fmu_spec, "the knee's ball-screw actuator with its current loop")
-register_model("walker", walker.fmu_spec, "the 5-segment walker and its human", kind="walker")
-register_model("walker_feet", walker.fmu_spec_feet, "the 7-segment walker with feet and its human", kind="walker")
+register_actuator("actuator", lazy_spec("kneecosim.models.actuator:fmu_spec"),
+                  "the knee's ball-screw actuator with its current loop")
+register_model("walker", lazy_spec("kneecosim.models.walker:fmu_spec"), "the 5-segment walker and its human",
+               kind="walker")
+register_model("walker_feet", lazy_spec("kneecosim.models.walker:fmu_spec_feet"),
+               "the 7-segment walker with feet and its human", kind="walker")

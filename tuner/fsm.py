@@ -25,7 +25,6 @@ from typing import TypeVar
 
 import numpy as np
 
-from kneecosim.models.actuator import TORQUE_COMMAND_LIMIT
 from kneecosim.models.phases import STE, STF, SWE, SWF
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable, nominal_impedance
 
@@ -165,6 +164,10 @@ class ProsthesisController:
         if initial_phase not in (STF, STE, SWF, SWE):
             raise ValueError(f"initial_phase {initial_phase!r} must be one of 0 (STF), 1 (STE), 2 (SWF), 3 (SWE)")
         self.name = name
+        # imported here, so that CasADi loads with a controller and not with every importer of this module
+        from kneecosim.models.actuator import TORQUE_COMMAND_LIMIT
+
+        self._command_limit = TORQUE_COMMAND_LIMIT
         self.bounds = bounds
         self.thresholds = thresholds or FSMThresholds()
         self._initial_phase = initial_phase
@@ -245,7 +248,7 @@ class ProsthesisController:
         # An impact's acceleration can drive the command past the actuator's input range, which refuses the
         # step (issue #18: a heel strike of 3 BW on the 7-segment walker gave -1032 N·m); the motor saturates
         # long before, so the command saturates at the range instead of ending the trial.
-        self._y[0] = min(max(torque, -TORQUE_COMMAND_LIMIT), TORQUE_COMMAND_LIMIT)
+        self._y[0] = min(max(torque, -self._command_limit), self._command_limit)
 
     def get_outputs(self) -> np.ndarray:
         return self._y
