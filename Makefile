@@ -23,9 +23,16 @@ $(STAMP): pyproject.toml | $(BIN)/python
 
 setup: $(STAMP)
 
-# The FMU build caches by a hash of its inputs, so this is fast when nothing changed.
+# The FMU build caches by a hash of its inputs, but computing that hash builds the models' CasADi expressions (about
+# 1.5 s). So the build is asked only when a source file is newer than its last run, or an FMU is missing: an
+# unchanged checkout starts its job at once.
+FMU_STAMP := $(FMU_DIR)/.built
+FMU_SOURCES := models fmus cosim kneecosim tuner pyproject.toml
 fmus: setup
-	$(BIN)/kneecosim build --out $(FMU_DIR)
+	@if [ ! -f $(FMU_STAMP) ] || [ ! -f $(FMU_DIR)/walker.fmu ] || [ ! -f $(FMU_DIR)/walker_feet.fmu ] || \
+		[ ! -f $(FMU_DIR)/actuator.fmu ] || [ -n "$$(find $(FMU_SOURCES) -newer $(FMU_STAMP) \
+		\( -name '*.py' -o -name '*.c' -o -name '*.h' -o -name '*.osim' -o -name '*.toml' \) -print -quit)" ]; then \
+		$(BIN)/kneecosim build --out $(FMU_DIR) && touch $(FMU_STAMP); fi
 
 POLICY := build/policy.json
 STUDY := results/study
