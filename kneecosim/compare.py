@@ -280,26 +280,6 @@ def _mean_sd(values: pd.Series, digits: int = 1) -> str:
     return f"{v.mean():.{digits}f} ({sd:.{digits}f})"
 
 
-def tuner_summary(df: pd.DataFrame, max_updates: int = TuningConfig().max_updates) -> pd.DataFrame:
-    """Per tuner (in the rows' order): trials, converged, success rate [%], mean and SD of updates to
-    converge (converged trials), the mean with non-converged trials counted as ``max_updates``, mean
-    final RMSE per phase, median and maximum worst excursion [%]."""
-    out = []
-    for tuner, d in df.groupby("tuner", sort=False):
-        row = {"tuner": tuner, "trials": len(d), "converged": int((d["status"] == "converged").sum())}
-        row["success_pct"] = 100.0 * row["converged"] / len(d)
-        u = d["updates_to_converge"].dropna().astype(float)
-        row["updates_mean"] = float(u.mean()) if len(u) else math.nan
-        row["updates_sd"] = float(u.std(ddof=1)) if len(u) > 1 else math.nan
-        row["updates_censored_mean"] = float(censored_updates(d, max_updates).mean())
-        for c in ROW_COLUMNS[7:15]:
-            row[c] = float(d[c].mean())
-        row["excursion_median_pct"] = float(d["worst_excursion_pct"].median())
-        row["excursion_max_pct"] = float(d["worst_excursion_pct"].max())
-        out.append(row)
-    return pd.DataFrame(out)
-
-
 def comparison_table(df: pd.DataFrame, max_updates: int = TuningConfig().max_updates,
                      config: ComparisonConfig | None = None) -> str:
     """``comparison.md``: the protocol, the per-tuner table, then success and updates per tuner and subject."""
