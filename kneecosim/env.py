@@ -13,13 +13,15 @@ FSM's safe bounds, the update records, the convergence and failure tests), so an
 ``terminated`` when the trial converged (8 of 10 updates within tolerance), an error left the safety
 bounds, or the walker fell; ``truncated`` after ``max_updates``. ``reset(options=...)`` may fix the
 trial: ``initial`` (an :class:`~kneecosim.tuner.impedance.ImpedanceTable` or a (4, 3) array, SI) instead of the
-±``spread`` draw from the episode's seed. ``info`` carries the impedance in force, ``k``, the
+±``spread`` draw from the episode's seed. ``walker``: the walker FMU (``"walker_feet"``: the 7-segment walker).
+``info`` carries the impedance in force, ``k``, the
 trial's ``records`` so far, the last observed cycle's gait ``symmetry`` (both legs' measures and the
 indices of :mod:`kneecosim.tuner.symmetry`, for a reward of one's own) and, at the end, ``status`` and ``reason``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +30,7 @@ import numpy as np
 
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.gym_registration import register_envs
+from kneecosim.prosthesis_system import DEFAULT_WALKER, check_walker, walker_model
 from kneecosim.trial import GaitCycles, Unpaired, WalkerFell, perturbed_impedance
 from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.spaces import action_space, observation_space
@@ -49,11 +52,17 @@ class TuningEnv(gym.Env):
 
     def __init__(self, fmu_dir: Path | str = DEFAULT_FMU_DIR, config: TuningConfig | None = None,
                  walker_parameters: dict[str, float] | None = None, spread: float = 0.2, *,
-                 intact=None) -> None:
+                 intact=None, walker: str = DEFAULT_WALKER) -> None:
         if not (0.0 <= spread < 1.0):
             raise ValueError(f"TuningEnv spread = {spread!r} must be in [0, 1)")
         self.fmu_dir = Path(fmu_dir)
+        self.walker = check_walker(walker)
+        """The walker FMU of the episodes (:data:`~kneecosim.prosthesis_system.WALKERS`): the ±``spread`` draw is
+        around its nominal table, and the trust region is scaled by it, as in :func:`kneecosim.trial.run_trial`."""
+        self._nominal = walker_model(walker).nominal
         self.config = config or TuningConfig()
+        if self.config.scale_table is None:
+            self.config = dataclasses.replace(self.config, scale_table=tuple(map(tuple, self._nominal.values)))
         self.walker_parameters = walker_parameters
         self.spread = spread
         self.intact = intact
@@ -87,12 +96,12 @@ class TuningEnv(gym.Env):
         trial_seed = int(self.np_random.integers(0, 2**31 - 1))
         initial = options.get("initial")
         if initial is None:
-            table = perturbed_impedance(trial_seed, self.spread)
+            table = perturbed_impedance(trial_seed, self.spread, base=self._nominal)
         else:
             table = initial if isinstance(initial, ImpedanceTable) else ImpedanceTable(np.asarray(initial, float))
         self.tuner = OnlineTuner(table, config=self.config, rule=_AgentActs())
         self._cycles = GaitCycles(self.fmu_dir, self.tuner.impedance, walker_parameters=self.walker_parameters,
-                                  intact=self.intact)
+                                  intact=self.intact, walker=self.walker)
         self._cycles.warm_up()
         pair = self._cycles.next_pair(self.config.cycles_per_update)
         self._symmetry = pair.symmetry

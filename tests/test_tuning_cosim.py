@@ -194,3 +194,35 @@ def test_an_agent_through_the_environment_is_the_same_trial_as_in_the_trial_loop
     assert done == (loop.summary["status"] != "failed" or "not converged" not in loop.summary["reason"])
     with pytest.raises(ValueError, match="options \\['subject'\\] are not known"):
         env.reset(options={"subject": "AB1"})
+
+
+def test_the_environment_runs_on_the_walker_with_feet_as_the_trial_loop_does(fmu_dir):
+    """``TuningEnv(walker="walker_feet")``: the draw about that walker's nominal, its trust region, and the same
+    first updates as :func:`run_trial` on that walker with the same agent (zero actions: the policy's path alone)."""
+    import pandas as pd
+
+    from kneecosim.prosthesis_system import walker_model
+    from kneecosim.trial import perturbed_impedance
+    from kneecosim.tuner.agents import AgentRule, LinearAgent
+    from kneecosim.tuner.tuning import Policy
+
+    nominal = walker_model("walker_feet").nominal
+    table = perturbed_impedance(2, base=nominal)
+    cfg = TuningConfig(max_updates=10)
+    agent = LinearAgent(Policy(np.zeros((4, 3, 2))))
+    loop = run_trial(fmu_dir, seed=2, config=cfg, initial=table, rule=lambda c, rng: AgentRule(agent),
+                     walker="walker_feet")
+    env = TuningEnv(fmu_dir, config=cfg, walker="walker_feet")
+    try:
+        assert np.allclose(np.array(env.config.scale_table), nominal.values)
+        obs, info = env.reset(seed=0, options={"initial": table})
+        for _ in range(3):
+            obs, reward, done, truncated, info = env.step(np.zeros((4, 3), dtype=np.float32))
+            if done or truncated:
+                break
+    finally:
+        env.close()
+    episode = pd.DataFrame([r.__dict__ for r in info["records"]])
+    pd.testing.assert_frame_equal(episode, loop.updates[episode.columns].iloc[:len(episode)])
+    with pytest.raises(ValueError, match="walker = 'feet' is not a walker FMU"):
+        TuningEnv(fmu_dir, walker="feet")
