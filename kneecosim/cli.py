@@ -50,13 +50,18 @@ def _cmd_walk(args: argparse.Namespace) -> int:
         raise ValueError(f"--grf-threshold {args.grf_threshold} must be a finite force >= 0 N")
     from kneecosim.cosim.hil import DeviceUnavailable, link_thresholds
     from kneecosim.files import ensure_folder
-    from kneecosim.models.subjects import load_subject
-    from kneecosim.prosthesis_system import TORQUE_LIMIT, check_fmus, fmu_files
+    from kneecosim.models.subjects import load_subject, subject_walker
+    from kneecosim.prosthesis_system import DEFAULT_WALKER, TORQUE_LIMIT, check_fmus, fmu_files
 
     thresholds = link_thresholds(args)
     # every input read and checked before the output folder is made
     impedance = ImpedanceTable.load(Path(args.impedance)) if args.impedance else None
-    walker = load_subject(args.subject)
+    # the walker: the option, else the subject's declared one; the subject: the option, else the walker's nominal
+    # (the 5-segment walker's nominal subject, the 7-segment walker's FMU defaults); a subject of another walker
+    # than the option's is refused by load_subject, naming both
+    args.walker = args.walker or (subject_walker(args.subject) if args.subject else None) or DEFAULT_WALKER
+    subject = args.subject if args.subject is not None else ("nominal" if args.walker == "walker" else None)
+    walker = load_subject(subject, args.walker) if subject is not None else {}
     actuator = None if args.actuator == NO_ACTUATOR else args.actuator
     fmus = fmu_files(Path(args.fmus), actuator, args.walker)
     check_fmus(fmus)
@@ -447,10 +452,11 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p = sub.add_parser("walk", help="walk N gait cycles at a fixed prosthesis impedance; prints the gait table")
     p.add_argument("--cycles", type=int, default=20, help="prosthesis gait cycles (default: %(default)s)")
     p.add_argument("--impedance", help="impedance table JSON (phases STF..SWE with K, B, theta_e_deg)")
-    p.add_argument("--subject", default="nominal", help=SUBJECT_HELP)
-    p.add_argument("--walker", default=DEFAULT_WALKER, choices=WALKERS,
+    p.add_argument("--subject", help="virtual subject: a name of models/subjects or a subject file's path (.toml) "
+                                     "(default: nominal on walker, the FMU's defaults on walker_feet)")
+    p.add_argument("--walker", choices=WALKERS,
                    help="the walker FMU the prosthesis is put on; walker_feet: the 7-segment walker with feet "
-                        "(default: %(default)s)")
+                        f"(default: the subject's, else {DEFAULT_WALKER})")
     p.add_argument("--treadmill-speed", type=float, help="walk on a treadmill belt at this speed [m/s] (default: "
                                                           "overground)")
     p.add_argument("--grf-threshold", type=float, default=DEFAULT_THRESHOLD_N,

@@ -207,3 +207,22 @@ def test_tuning_settings_newer_than_old_folders_are_left_out_at_their_old_value(
     assert set(recorded) == set(defaults) - set(TUNING_SINCE)
     changed = recorded_tuning(TuningConfig(target_window=5, required=5))
     assert changed["target_window"] == 5
+
+
+def test_walk_takes_the_subjects_walker_and_refuses_another(fmu_dir, tmp_path, capsys):
+    """``kneecosim walk --subject TF1`` walks the 7-segment walker (TF1 declares it); with ``--walker walker`` it is
+    refused, naming both walkers; ``--walker walker_feet`` alone walks that walker's FMU defaults."""
+    from kneecosim.cli import main
+
+    assert main(["walk", "--subject", "TF1", "--cycles", "2", "--fmus", str(fmu_dir), "--out",
+                 str(tmp_path / "tf1")]) == 0
+    import pandas as pd
+
+    # only the 7-segment walker has an intact ankle to record
+    assert "walker.ankle_l" in pd.read_parquet(tmp_path / "tf1" / "timeseries.parquet").columns
+    assert main(["walk", "--walker", "walker_feet", "--cycles", "2", "--fmus", str(fmu_dir), "--out",
+                 str(tmp_path / "feet")]) == 0
+    assert main(["walk", "--walker", "walker", "--subject", "TF1", "--cycles", "2", "--fmus", str(fmu_dir),
+                 "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err
+    assert "walker_feet" in err and "walker='walker'" in err
