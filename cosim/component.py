@@ -28,6 +28,11 @@ class ComponentError(RuntimeError):
     """A component failed in a way the trial cannot continue from (the message says which and why)."""
 
 
+class DeviceUnavailable(ComponentError):
+    """No device answered when a hardware adapter opened its session: the bench is away (not a wrong setting), as
+    a device lost later is; a run cannot be done now, and may be once it is back."""
+
+
 class SystemConfigError(ValueError):
     """A system description that cannot be run (the message names the offending item)."""
 

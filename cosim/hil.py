@@ -20,7 +20,6 @@ from the device's address, of this session, answering the command being waited f
 
 from __future__ import annotations
 
-import argparse
 import ipaddress
 import math
 import secrets
@@ -34,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from kneecosim.cosim.component import ComponentError, SystemConfigError
+from kneecosim.cosim.component import ComponentError, DeviceUnavailable, SystemConfigError
 from kneecosim.cosim.hil_protocol import (
     ACTUATOR_INPUTS,
     ACTUATOR_OUTPUTS,
@@ -65,11 +64,6 @@ _STOP_COPIES = 3
 _RECV_BYTES = 2048
 _EFFORT = tuple(ACTUATOR_OUTPUTS.index(n) for n in ("knee_torque", "motor_current", "motor_voltage", "screw_force",
                                                      "saturated"))
-
-
-class DeviceUnavailable(ComponentError):
-    """No device answered the session's HELLO: the bench is away (not a wrong setting), as a device lost later
-    is; a run cannot be done now, and may be once it is back."""
 
 
 @dataclass(frozen=True)
@@ -175,6 +169,10 @@ class HILAdapter:
     parameters: tuple[str, ...] = ()
     """A device keeps its parameters itself; none are set over the link."""
     input_start: tuple[float, ...] = (0.0, 0.0, 0.0)
+    faulted_output: str = "hil_faulted"
+    """The output that reads 1 once the adapter has faulted (:class:`kneecosim.cosim.hardware.HardwareAdapter`)."""
+    paced: bool = True
+    """A device keeps its own clock: runs on it are paced to the wall clock."""
 
     def __init__(self, address: str = "udp://127.0.0.1:5005", name: str = "actuator", *, deadline_s: float = 0.002,
                  max_hold_steps: int = 20, handshake_timeout_s: float = 1.0, local_port: int = 0) -> None:
@@ -222,6 +220,10 @@ class HILAdapter:
         """The packet counts so far (a frozen snapshot)."""
         c = self._c
         return HILCounters(lost=c["timeouts"] - c["late"], **c)
+
+    def link_counters(self) -> dict[str, int]:
+        """:attr:`counters` by name (:class:`kneecosim.cosim.hardware.HardwareAdapter`)."""
+        return self.counters.as_dict()
 
     # -- life cycle ------------------------------------------------------------------------------
 
@@ -549,74 +551,3 @@ def udp_source(name: str, value: str, base_dir: Path, options: Mapping[str, Any]
         return HILAdapter(value, name=name, **dict(options))
     except ValueError as e:
         raise SystemConfigError(f"component {name!r}: {e}") from e
-
-
-@dataclass(frozen=True)
-class LinkThresholds:
-    """Below these a run on hardware is told degraded (:func:`link_warnings`): its numbers came from a bench
-    that did not keep up, though it did not fault."""
-
-    max_held_fraction: float = 0.02
-    """Largest fraction of actuator steps whose outputs were held values (a reply late or lost)."""
-    max_overrun_fraction: float = 0.10
-    """Largest fraction of steps on which the real-time pacer overran its deadline."""
-
-    def __post_init__(self) -> None:
-        for name in ("max_held_fraction", "max_overrun_fraction"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
-                raise ValueError(f"{name} = {value!r} must be a fraction in [0, 1]")
-
-
-def add_link_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--max-held-fraction`` and ``--max-overrun-fraction``: the :class:`LinkThresholds` of a command that may
-    run on hardware (its defaults); :func:`link_thresholds` reads them back."""
-    parser.add_argument("--max-held-fraction", type=float, default=LinkThresholds.max_held_fraction,
-                        help="with udp://: warn when more than this fraction of actuator steps were held replies "
-                             "(late or lost) (default: %(default)s)")
-    parser.add_argument("--max-overrun-fraction", type=float, default=LinkThresholds.max_overrun_fraction,
-                        help="with udp://: warn when the real-time pacer overran on more than this fraction of steps "
-                             "(default: %(default)s)")
-
-
-def link_thresholds(args: argparse.Namespace) -> LinkThresholds:
-    """The thresholds of :func:`add_link_arguments`' options, checked: an error names the option."""
-    try:
-        return LinkThresholds(max_held_fraction=args.max_held_fraction, max_overrun_fraction=args.max_overrun_fraction)
-    except ValueError as exc:  # "max_held_fraction = 2 must be ...": named as the option
-        raise ValueError(f"--{str(exc).replace('_', '-', 2).replace(' = ', ' ', 1)}") from exc
-
-
-def link_warnings(record: Mapping[str, Any], thresholds: LinkThresholds = LinkThresholds()) -> list[str]:
-    """What of a hardware record (:func:`hardware_record`) is beyond ``thresholds``, one sentence each (none: the
-    bench kept up)."""
-    out = []
-    counters = record.get("counters") or {}
-    sent = counters.get("sent") or 0
-    if sent:
-        held = (counters.get("held_steps") or 0) / sent
-        if held > thresholds.max_held_fraction:
-            out.append(f"{held:.1%} of {sent} actuator steps were held replies (late or lost; threshold "
-                       f"{thresholds.max_held_fraction:.1%})")
-    pacer = record.get("pacer") or {}
-    if pacer.get("steps"):
-        rate = pacer.get("overruns", 0) / pacer["steps"]
-        if rate > thresholds.max_overrun_fraction:
-            out.append(f"the real-time pacer overran on {rate:.1%} of {pacer['steps']} steps (threshold "
-                       f"{thresholds.max_overrun_fraction:.1%})")
-    return out
-
-
-def hardware_record(adapter: HILAdapter, pacer: Any, thresholds: LinkThresholds = LinkThresholds()) -> dict[str, Any]:
-    """What a run with hardware keeps beside its signals: the adapter's packet counters and fault, the
-    real-time pacer's statistics (``pacer`` with ``steps``, ``overruns``, ``overrun_rate``,
-    ``max_lateness_s``; None when the run was not paced), and whether the link was degraded (``degraded``:
-    :func:`link_warnings` against ``thresholds``, which are kept too). Taken after the adapter's close, its
-    counters include the SAFE_STOP sent then."""
-    paced = None if pacer is None else {"steps": pacer.steps, "overruns": pacer.overruns,
-                                        "overrun_rate": pacer.overrun_rate, "max_lateness_s": pacer.max_lateness_s}
-    record = {"counters": adapter.counters.as_dict(), "faulted": bool(adapter.faulted),
-              "fault_reason": adapter.fault_reason, "fault_time": adapter.fault_time, "pacer": paced}
-    record["thresholds"] = asdict(thresholds)
-    record["degraded"] = link_warnings(record, thresholds)
-    return record

@@ -27,6 +27,7 @@ import pandas as pd
 
 from kneecosim.batch_config import BatchConfig, TrialSpec, recorded_tuning
 from kneecosim.cosim.executors import FmuBundle, Job
+from kneecosim.cosim.hardware import is_hardware
 from kneecosim.cosim.resumable import record_identity, run_resumable, scan
 from kneecosim.files import locked_folder, write_json_atomic, write_parquet_atomic
 from kneecosim.models.phases import PHASES
@@ -92,7 +93,7 @@ class ResolvedBatch:
     policy_gains: tuple
     fmus: FmuBundle
     actuator: str
-    """The actuator as the workers see it: an FMU name in the bundle, or udp://host:port."""
+    """The actuator as the workers see it: an FMU name in the bundle, or a hardware setting (udp://host:port)."""
     initial: tuple | None = None
 
     def specs(self) -> list[TrialSpec]:
@@ -124,7 +125,7 @@ def resolve(config: BatchConfig) -> ResolvedBatch:
     walker_fmu = walker_model(config.walker_name()).fmu
     paths = {walker_fmu: config.fmu_dir / walker_fmu}  # the workers find it under its own name
     actuator = config.actuator
-    if not actuator.startswith("udp://"):
+    if not is_hardware(actuator):
         p = Path(actuator)
         # in the bundle, files are by name: an actuator named like a walker FMU would take a walker's place
         walker_files = sorted(f"{w}.fmu" for w in WALKERS)
@@ -135,7 +136,7 @@ def resolve(config: BatchConfig) -> ResolvedBatch:
         actuator = p.name
     if paths[walker_fmu].is_file():
         check_parameters("walker_parameters", config.walker_values(), paths[walker_fmu])
-    if not config.actuator.startswith("udp://") and paths[actuator].is_file():
+    if not is_hardware(config.actuator) and paths[actuator].is_file():
         check_parameters("actuator_parameters", config.actuator_parameters, paths[actuator])
     initial = None
     if config.initial_impedance is not None:

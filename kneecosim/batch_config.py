@@ -161,7 +161,8 @@ class BatchConfig:
             self._check_subject_walker()
             self.walker_values()  # an unknown subject is an error here, naming the subjects there are
         if not isinstance(self.actuator, str) or not self.actuator:
-            raise ValueError(f"batch config actuator = {self.actuator!r} must be an FMU file name or udp://host:port")
+            raise ValueError(f"batch config actuator = {self.actuator!r} must be an FMU file name or a hardware "
+                             "setting (udp://host:port)")
         if not isinstance(self.fmu_dir, str | os.PathLike) or not str(self.fmu_dir):
             raise ValueError(f"batch config fmu_dir = {self.fmu_dir!r} must be a folder path")
         object.__setattr__(self, "fmu_dir", Path(self.fmu_dir))

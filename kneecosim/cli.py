@@ -48,7 +48,7 @@ def _cmd_walk(args: argparse.Namespace) -> int:
 
     if not (math.isfinite(args.grf_threshold) and args.grf_threshold >= 0):
         raise ValueError(f"--grf-threshold {args.grf_threshold} must be a finite force >= 0 N")
-    from kneecosim.cosim.hil import DeviceUnavailable, link_thresholds
+    from kneecosim.cosim.hardware import DeviceUnavailable, link_thresholds
     from kneecosim.files import ensure_folder
     from kneecosim.models.subjects import load_subject
     from kneecosim.prosthesis_system import TORQUE_LIMIT, check_fmus, fmu_files
@@ -198,7 +198,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
                         wait=args.wait)
     row = summary.iloc[0]
     print(f"trial {int(row['trial'])} (seed {int(row['seed'])}): {row['status']} - {row['reason']}")
-    from kneecosim.cosim.hil import link_thresholds
+    from kneecosim.cosim.hardware import link_thresholds
 
     cli_report(argparse.Namespace(dir=args.out, link_thresholds=link_thresholds(args)))
     code, why = batch_verdict(summary)
@@ -258,7 +258,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def add_batch_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The options of ``kneecosim batch`` (see :func:`cli_batch`)."""
     from kneecosim.batch_config import CONFIG_KEYS
-    from kneecosim.cosim.hil import add_link_arguments
+    from kneecosim.cosim.hardware import add_link_arguments
 
     parser.add_argument("--trials", type=int, help="number of trials N (default: the config file's, else 30)")
     parser.add_argument("--out", required=True, help="batch folder (created; an unfinished batch there is resumed)")
@@ -358,7 +358,7 @@ def cli_batch(args: argparse.Namespace, *, trial_fn: TrialFn | None = None, poli
 
     from kneecosim.batch import check_batch_fmus, run_batch
     from kneecosim.batch_config import ZERO_POLICY, load_batch_config
-    from kneecosim.cosim.hil import link_thresholds
+    from kneecosim.cosim.hardware import link_thresholds
     from kneecosim.trial_store import STATUSES, SUMMARY_FILE, batch_verdict, degraded_note
 
     arg_policy = getattr(args, "policy", None)
@@ -405,7 +405,8 @@ def _add_actuator_arguments(p: argparse.ArgumentParser, none: bool = False) -> N
     built = ", ".join(f"{name}.fmu" for name in actuators())
     p.add_argument("--actuator", default="actuator.fmu",
                    help=f"actuator: an FMU (relative to --fmus; those `kneecosim build` makes: {built}) or "
-                        f"udp://host:port{also} (default: %(default)s)")
+                        f"hardware: udp://host:port (or a scheme registered with kneecosim.cosim.hardware."
+                        f"register_hardware){also} (default: %(default)s)")
     p.add_argument("--fmus", default=str(DEFAULT_FMU_DIR), help="folder holding the FMUs (default: %(default)s)")
 
 
@@ -414,7 +415,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
 
     The options of ``batch``, ``report`` and ``compare`` are added only when ``argv`` names that command, so that
     the other commands (and ``--help``) start without importing the whole simulation stack."""
-    from kneecosim.cosim.hil import add_link_arguments
+    from kneecosim.cosim.hardware import add_link_arguments
     from kneecosim.fmu_models import models, models_help
     from kneecosim.prosthesis_system import DEFAULT_WALKER, WALKERS
 
@@ -540,7 +541,7 @@ def check_options(args: argparse.Namespace) -> None:
         if values.get(dest) is not None:
             bounds.check_int(_option(dest), values[dest], low, high)
     if "max_held_fraction" in values:  # the degraded-bench thresholds of the commands that take them
-        from kneecosim.cosim.hil import link_thresholds
+        from kneecosim.cosim.hardware import link_thresholds
 
         link_thresholds(args)
     for dest in ("subject", "subjects"):  # a folder is neither a subject's name nor its file

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 
 from kneecosim import signals as S
 from kneecosim.cosim.component import Component
+from kneecosim.cosim.hardware import is_hardware, make_adapter
 from kneecosim.cosim.python_component import FunctionComponent
 from kneecosim.cosim.system import System, make_component
 from kneecosim.models.phases import STF, SWE
@@ -78,7 +79,8 @@ def build_prosthesis_system(
     controller_step: float = CONTROLLER_STEP,
 ) -> System:
     """Walker + actuator + controller, connected. ``actuator``: an FMU path (relative paths are taken
-    in ``fmu_dir``) or ``udp://host:port`` for hardware in the loop; ``actuator_options`` are its
+    in ``fmu_dir``) or a hardware setting (``udp://host:port``, or a scheme of
+    :func:`kneecosim.cosim.hardware.register_hardware`) for hardware in the loop; ``actuator_options`` are its
     constructor's keyword arguments (e.g. ``deadline_s`` of a hardware adapter). ``walker`` and
     ``actuator`` may also be components already made (reused across systems: the caller closes them);
     ``actuator=None`` puts the torque command straight on the walker's knee (an ideal actuator).
@@ -110,8 +112,11 @@ def build_prosthesis_system(
         for sensor in sensors:
             system.add(sensor.component, step=sensor.step)
         if actuator is not None:
-            if isinstance(actuator, str):
+            if is_hardware(actuator):  # udp://..., or a scheme of kneecosim.cosim.hardware.register_hardware
+                made.append(make_adapter(actuator, S.ACTUATOR, actuator_options, fmu_dir))
+            elif isinstance(actuator, str):
                 made.append(make_component("fmu", actuator, S.ACTUATOR, fmu_dir, dict(actuator_options or {})))
+            if isinstance(actuator, str):
                 actuator = made[-1]
             system.add(actuator, parameters=actuator_parameters)
         if isinstance(walker, str):
@@ -187,7 +192,7 @@ def fmu_files(fmu_dir: Path, actuator: str | None = "actuator.fmu", walker: str 
     file name."""
     name = f"{check_walker(walker)}.fmu"
     files = {name: Path(fmu_dir) / name}
-    if actuator is not None and not actuator.startswith("udp://"):
+    if actuator is not None and not is_hardware(actuator):
         path = Path(actuator)
         files[path.name] = path if path.is_absolute() else Path(fmu_dir) / path
     return files

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from kneecosim.cosim.hil import LinkThresholds
+from kneecosim.cosim.hardware import LinkThresholds
 from kneecosim.files import write_text_atomic
 from kneecosim.first_last import WINDOW, anova_p, first_last, rms
 from kneecosim.models.phases import PHASES

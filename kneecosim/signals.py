@@ -81,7 +81,6 @@ ACTUATOR_TORQUE_COMMAND = signal(ACTUATOR, "torque_command")
 ACTUATOR_MOTOR_CURRENT = signal(ACTUATOR, "motor_current")
 ACTUATOR_MOTOR_VOLTAGE = signal(ACTUATOR, "motor_voltage")
 ACTUATOR_SATURATED = signal(ACTUATOR, "saturated")
-ACTUATOR_HIL_FAULTED = signal(ACTUATOR, "hil_faulted")
 
 
 def fsm_connections(fsm: str, side: str) -> tuple[str, str, str]:

@@ -23,7 +23,7 @@ import pandas as pd
 
 from kneecosim import signals as S
 from kneecosim.cosim.component import ComponentError
-from kneecosim.cosim.hil import DeviceUnavailable
+from kneecosim.cosim.hardware import DeviceUnavailable, HardwareAdapter, hardware_record, is_hardware
 from kneecosim.cosim.master import Execution, NativeStop
 from kneecosim.cosim.recorder import Recorder
 from kneecosim.first_last import per_update_means
@@ -136,7 +136,7 @@ class HeelStrikeStop:
     once, here; a call reads three or four entries of the live value vector and changes nothing."""
 
     def __init__(self, execution: Execution, controller: ProsthesisController, cycles: int, *,
-                 hardware: bool = False) -> None:
+                 hardware: HardwareAdapter | None = None) -> None:
         self.controller = controller
         self.cycles = cycles
         self._values = execution.values
@@ -144,7 +144,8 @@ class HeelStrikeStop:
         self._start = int(self._values[self._count])
         self._level = self._start + cycles + 0.5  # strikes > cycles, as a threshold on the count
         self._fallen = execution.index(S.FALLEN)
-        self._faulted = execution.index(S.ACTUATOR_HIL_FAULTED) if hardware else None
+        self._faulted_signal = S.signal(hardware.name, hardware.faulted_output) if hardware is not None else None
+        self._faulted = execution.index(self._faulted_signal) if self._faulted_signal is not None else None
 
     @property
     def strikes(self) -> int:
@@ -159,7 +160,7 @@ class HeelStrikeStop:
     def native_stop(self, _execution: Execution) -> NativeStop:
         """Each part of :meth:`__call__` is a threshold: the native loop tests them after every base step."""
         above = ((S.signal(self.controller.name, "heel_strikes"), self._level), (S.FALLEN, 0.5)) + \
-            (((S.ACTUATOR_HIL_FAULTED, 0.5),) if self._faulted is not None else ())
+            (((self._faulted_signal, 0.5),) if self._faulted_signal is not None else ())
         return NativeStop(above=above)
 
 
@@ -210,10 +211,12 @@ class GaitCycles:
             fmu_dir, self.controller, actuator=actuator, walker=model.fmu, walker_parameters=walker_parameters,
             actuator_parameters=actuator_parameters, sensors=intact.sensors() if intact is not None else ())
         self.recorder = Recorder(self.signals, decimation=FEATURE_DECIMATION, capacity=20_000)
-        self.hardware = actuator.startswith("udp://")
+        self.adapter: HardwareAdapter | None = self.system.component(S.ACTUATOR) if is_hardware(actuator) else None
+        self.hardware = self.adapter is not None
         # Hardware keeps its own clock: the master paces its steps to the wall clock.
         try:
-            self.execution = Execution(self.system, real_time_factor=1.0 if self.hardware else None)
+            paced = self.adapter is not None and self.adapter.paced
+            self.execution = Execution(self.system, real_time_factor=1.0 if paced else None)
             self.execution.add_observer(self.recorder)
             self.max_cycle_s = max_cycle_s
             self._strikes: list[float] = []
@@ -231,15 +234,15 @@ class GaitCycles:
 
     def _check_hardware(self) -> None:
         """Raise :class:`HardwareFault` with the adapter's reason once the hardware actuator has faulted."""
-        if self.hardware:
-            adapter = self.system.component("actuator")
+        adapter = self.adapter
+        if adapter is not None:
             if adapter.faulted:
                 raise HardwareFault(f"hardware fault at t = {adapter.fault_time:.3f} s: {adapter.fault_reason}")
 
     def _run_to_strike(self) -> float:
         t_limit = self.execution.time + self.max_cycle_s
         self.execution.run_until(t_limit, stop=HeelStrikeStop(self.execution, self.controller, 0,
-                                                              hardware=self.hardware))
+                                                              hardware=self.adapter))
         self._check_hardware()
         if self.execution.value(S.FALLEN) > 0.5:
             raise WalkerFell(f"the walker fell at t = {self.execution.time:.3f} s")
@@ -306,11 +309,9 @@ class GaitCycles:
 
     def hardware_record(self) -> dict | None:
         """The hardware adapter's counters and fault and the pacer's statistics (None without hardware)."""
-        if not self.hardware:
+        if self.adapter is None:
             return None
-        from kneecosim.cosim.hil import hardware_record
-
-        return hardware_record(self.system.component("actuator"), self.execution.pacer)
+        return hardware_record(self.adapter, self.execution.pacer)
 
     def close(self) -> None:
         self.system.close()

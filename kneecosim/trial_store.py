@@ -21,7 +21,7 @@ import pandas as pd
 
 from kneecosim.batch_config import TrialSpec
 from kneecosim.cosim.executors import Job, Outcome
-from kneecosim.cosim.hil import LinkThresholds, link_warnings
+from kneecosim.cosim.hardware import LinkThresholds, link_warnings
 from kneecosim.cosim.resumable import ResultFileError, read_record
 from kneecosim.files import write_atomic
 from kneecosim.models.phases import PHASES
@@ -345,7 +345,7 @@ def batch_verdict(summary: pd.DataFrame) -> tuple[int, str | None]:
 
 def degraded_note(summary: pd.DataFrame, thresholds: LinkThresholds | None = None) -> str | None:
     """One sentence naming the trials that ran on a degraded bench, with the first one's reasons; None when
-    none did. Degraded: by ``thresholds`` (:func:`kneecosim.cosim.hil.link_warnings` of the trial's counters),
+    none did. Degraded: by ``thresholds`` (:func:`kneecosim.cosim.hardware.link_warnings` of the trial's counters),
     or, None, as the trial's hardware record says (``degraded``, by the default thresholds)."""
     found = []
     for _, row in summary.iterrows():

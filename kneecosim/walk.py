@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from kneecosim import signals as S
-from kneecosim.cosim.hil import LinkThresholds, hardware_record
+from kneecosim.cosim.hardware import LinkThresholds, hardware_record, is_hardware
 from kneecosim.cosim.master import Execution
 from kneecosim.cosim.recorder import Recorder
 from kneecosim.files import save_figure, write_json_atomic, write_parquet_atomic
@@ -124,9 +124,10 @@ def walk(
 ) -> WalkResult:
     """Run until ``cycles`` prosthesis gait cycles are complete, the walker falls, or ``max_time`` [s].
 
-    ``actuator``: an FMU file in ``fmu_dir``, ``udp://host:port`` (hardware), or None (the controller's
-    command straight on the knee, clipped to ± ``torque_limit`` [N·m] when given); ``compensation``: the
-    controller's feed-forward of the actuator's friction and inertia (pointless without an actuator);
+    ``actuator``: an FMU file in ``fmu_dir``, ``udp://host:port`` or another hardware setting
+    (:func:`kneecosim.cosim.hardware.is_hardware`), or None (the controller's command straight on the knee,
+    clipped to ± ``torque_limit`` [N·m] when given); ``compensation``: the controller's feed-forward of the
+    actuator's friction and inertia (pointless without an actuator);
     ``controller_step``: the controller's sampling period [s] (a multiple of the 1 ms base step);
     ``grf_threshold``: the vertical foot force [N] that dates the gait events of the symmetry columns;
     ``link_thresholds``: below them a hardware walk is told degraded (``hardware["degraded"]``);
@@ -153,11 +154,11 @@ def walk(
     outputs = set(system.component(S.WALKER).outputs)
     recorded += tuple(S.walker(s) for s in NORMATIVE_SIGNALS if s in outputs and S.walker(s) not in recorded)
     recorder = Recorder(recorded, capacity=int(max_time / BASE_STEP) + 2)
-    hardware = actuator is not None and actuator.startswith("udp://")
+    hardware = system.component(S.ACTUATOR) if is_hardware(actuator) else None
     interrupted = None
     with system:
         # Hardware keeps its own clock: the master paces its steps to the wall clock.
-        execution = Execution(system, real_time_factor=1.0 if hardware else None)
+        execution = Execution(system, real_time_factor=1.0 if hardware is not None and hardware.paced else None)
         execution.add_observer(recorder)
         try:
             execution.initialize()  # opens the hardware session
@@ -167,8 +168,8 @@ def walk(
         fallen = execution.value(S.FALLEN) > 0.5
         t_end = execution.time
     hw = None
-    if hardware:  # after the close: the adapter's counters include its closing SAFE_STOP
-        hw = hardware_record(system.component("actuator"), execution.pacer, link_thresholds or LinkThresholds())
+    if hardware is not None:  # after the close: the adapter's counters include what its close sent
+        hw = hardware_record(hardware, execution.pacer, link_thresholds or LinkThresholds())
         hw["interrupted"] = interrupted is not None
     ts = recorder.to_dataframe()
     params = walker_parameters or {}

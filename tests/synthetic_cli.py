@@ -36,7 +36,7 @@ def _result(spec: TrialSpec) -> TrialResult:
     df = pd.DataFrame(rows)
     hardware = None
     if os.environ.get(HELD_ENV):
-        from kneecosim.cosim.hil import link_warnings
+        from kneecosim.cosim.hardware import link_warnings
 
         sent = 10_000
         hardware = {"counters": {"sent": sent, "held_steps": round(float(os.environ[HELD_ENV]) * sent)},

@@ -42,7 +42,7 @@ def test_4_a_degraded_bench_is_told_on_stderr_and_in_hardware_json(fmu_dir, tmp_
     # degraded either way, and said so before the fault's error line.
     assert proc.returncode == (1 if hw["faulted"] else 0), stderr
     warnings = [line for line in stderr.splitlines() if line.startswith("kneecosim walk: warning: degraded bench: ")]
-    assert any("actuator steps were held replies (late or lost; threshold 2.0%)" in w for w in warnings), stderr
+    assert any("hardware steps were held replies (late or lost; threshold 2.0%)" in w for w in warnings), stderr
     assert hw["thresholds"] == {"max_held_fraction": 0.02, "max_overrun_fraction": 0.1}
     held = hw["counters"]["held_steps"] / hw["counters"]["sent"]
     assert held > 0.15 and any(f"{held:.1%} of" in d for d in hw["degraded"]), hw
@@ -56,7 +56,7 @@ def test_4_trials_on_a_degraded_bench_are_told_by_batch_and_in_the_report(fmu_di
                      str(fmu_dir), "--out", "b", cwd=tmp_path, env={HELD_ENV: "0.25"})
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 0, stderr
-    message = ("degraded bench in 2 of 2 trials (trial 0: 25.0% of 10000 actuator steps were held replies (late or "
+    message = ("degraded bench in 2 of 2 trials (trial 0: 25.0% of 10000 hardware steps were held replies (late or "
                "lost; threshold 2.0%)); their numbers come from a link below its thresholds")
     assert f"kneecosim batch: warning: {message}" in stderr.splitlines(), stderr
     report = kneecosim("report", "b", cwd=tmp_path)
@@ -75,7 +75,7 @@ def test_4_the_thresholds_are_settings_of_batch_and_tune_too(fmu_dir, tmp_path):
                      cwd=tmp_path, env={HELD_ENV: "0.25"})
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 0, stderr
-    assert "kneecosim report: warning: degraded bench in 1 of 1 trials (trial 0: 25.0% of 10000 actuator steps " \
+    assert "kneecosim report: warning: degraded bench in 1 of 1 trials (trial 0: 25.0% of 10000 hardware steps " \
            "were held replies (late or lost; threshold 10.0%))" in stderr, stderr
     assert "threshold 10.0%" in (tmp_path / "t" / "report.md").read_text()
     code, _, stderr = run("batch", "--max-overrun-fraction", "-1", "--out", "b", cwd=tmp_path)

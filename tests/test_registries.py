@@ -1,10 +1,12 @@
 """The how-tos of ``docs/architecture.md`` ("How to add a tuner, a subject, an actuator or a hardware adapter"),
 each done with a toy one: a tuner registered and run through a trial, a subject file walked, an actuator FMU
-registered, built and listed, and a hardware source registered and walked with."""
+registered, built and listed, a component source registered and walked with, and a hardware adapter registered
+(:func:`kneecosim.cosim.hardware.register_hardware`) and walked with through the command line."""
 
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pandas as pd
@@ -13,7 +15,15 @@ import pytest
 from kneecosim import signals as S
 from kneecosim.cli import main
 from kneecosim.cosim import system as system_module
-from kneecosim.cosim.python_component import FunctionComponent
+from kneecosim.cosim.hardware import (
+    HardwareAdapter,
+    hardware_schemes,
+    is_hardware,
+    is_paced,
+    register_hardware,
+    unregister_hardware,
+)
+from kneecosim.cosim.python_component import FunctionComponent, PythonComponent
 from kneecosim.cosim.system import register_source, source_kinds
 from kneecosim.fmu_models import actuators, build_fmus, models, register_actuator, unregister_model
 from kneecosim.models import actuator as actuator_model
@@ -126,6 +136,84 @@ def test_a_toy_hardware_source_registered_carries_the_walk(fmu_dir):
         np.testing.assert_array_equal(ts[S.ACTUATOR_KNEE_TORQUE], ts[S.CONTROLLER_TORQUE_COMMAND])
     finally:
         system_module._SOURCES.pop("toybench", None)
+
+
+class ToyBench(PythonComponent):
+    """A toy hardware adapter: an ideal bench (knee_torque = torque_command) that faults after ``fault_after`` steps
+    (never: None), with the interface of :class:`kneecosim.cosim.hardware.HardwareAdapter`."""
+
+    inputs = ("torque_command", "knee_angle", "knee_velocity")
+    outputs = ("knee_torque", "motor_current", "motor_voltage", "saturated", "bench_faulted")
+    faulted_output = "bench_faulted"
+    paced = False  # a simulated bench follows the commands' times: no wall-clock pacing in the test
+
+    def __init__(self, name: str, fault_after: int | None) -> None:
+        super().__init__(name)
+        self.fault_after = fault_after
+        self.steps = 0
+        self._fault: tuple[float, str] | None = None
+
+    def setup(self, start_time, parameters):
+        super().setup(start_time, parameters)
+        self.steps, self._fault = 0, None
+
+    @property
+    def faulted(self) -> bool:
+        return self._fault is not None
+
+    @property
+    def fault_time(self):
+        return None if self._fault is None else self._fault[0]
+
+    @property
+    def fault_reason(self):
+        return None if self._fault is None else self._fault[1]
+
+    def link_counters(self):
+        return {"sent": self.steps, "held_steps": 0}
+
+    def step(self, t: float, h: float) -> None:
+        if self._fault is None:
+            self.steps += 1
+            if self.fault_after is not None and self.steps > self.fault_after:
+                self._fault = (t + h, "the toy bench tripped")
+        self.y[:] = (0.0, 0.0, 0.0, 0.0, 1.0) if self._fault else (self.u[0], 0.0, 0.0, 0.0, 0.0)
+
+
+def test_a_toy_hardware_adapter_registered_walks_through_the_command_line(fmu_dir, tmp_path, capsys):
+    made: list[ToyBench] = []
+
+    def bench(name, value, base_dir, options):
+        made.append(ToyBench(name, options.get("fault_after")))
+        return made[-1]
+
+    register_hardware("toybench", bench, paced=False)
+    try:
+        assert "toybench" in hardware_schemes() and is_hardware("toybench://bench-1")
+        assert is_hardware("udp://127.0.0.1:5005") and is_paced("udp://127.0.0.1:5005")
+        assert not is_hardware("actuator.fmu") and not is_paced("toybench://bench-1")
+        with pytest.raises(ValueError, match="already registered"):
+            register_hardware("toybench", bench)
+        out = tmp_path / "walk"
+        assert main(["walk", "--actuator", "toybench://bench-1", "--cycles", "2",
+                     "--fmus", str(fmu_dir), "--out", str(out)]) == 0
+        assert isinstance(made[-1], HardwareAdapter)
+        record = json.loads((out / "hardware.json").read_text())
+        assert record["faulted"] is False and record["counters"]["sent"] == made[-1].steps > 1000
+        assert record["pacer"] is None and record["degraded"] == []
+        ts = pd.read_parquet(out / "timeseries.parquet")
+        np.testing.assert_array_equal(ts[S.ACTUATOR_KNEE_TORQUE], ts[S.CONTROLLER_TORQUE_COMMAND])
+        # a fault ends the walk at its step, through the adapter's faulted output, as udp:// does
+        from kneecosim.walk import walk
+
+        result = walk(fmu_dir, 5, actuator="toybench://bench-1", actuator_options={"fault_after": 1500},
+                      compensation=False)
+        assert result.hardware["faulted"] and result.hardware["fault_reason"] == "the toy bench tripped"
+        assert result.hardware["fault_time"] == pytest.approx(1.501) and made[-1].steps == 1501
+        assert result.timeseries["time"].iloc[-1] == pytest.approx(1.501)
+    finally:
+        unregister_hardware("toybench")
+    assert not is_hardware("toybench://bench-1") and "toybench" not in source_kinds()
 
 
 def test_registering_bad_entries_is_a_clear_error():
