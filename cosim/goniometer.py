@@ -53,11 +53,11 @@ class GoniometerSettings:
 
 
 class Goniometer(PythonComponent):
-    """The goniometer component: input ``knee_angle`` [rad] (the true angle); outputs ``angle``
+    """The goniometer component: input ``true_angle`` [rad] (the angle it is strapped across); outputs ``angle``
     [rad] (measured, held between samples) and ``sample_time`` [s]. Add it to a system with
     ``step = settings.period_s``. Deterministic: :meth:`setup` restarts the noise from ``settings.seed``."""
 
-    inputs = ("knee_angle",)
+    inputs = ("true_angle",)
     outputs = ("angle", "sample_time")
 
     def __init__(self, name: str = "goniometer", settings: GoniometerSettings | None = None) -> None:

@@ -137,7 +137,7 @@ class GoniometerIntact:
 
     def sensors(self) -> Sequence[Sensor]:
         return (Sensor(Goniometer("goniometer", self.settings), self.settings.period_s,
-                       (S.connection(S.KNEE_L, "goniometer.knee_angle"),)),)
+                       (S.connection(S.KNEE_L, "goniometer.true_angle"),)),)
 
     def measured(self, signals: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(t [s], measured knee angle [rad], intact vertical force [N])`` at the goniometer's samples."""

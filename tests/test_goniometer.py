@@ -25,7 +25,7 @@ def _record(settings: GoniometerSettings, angle, t_end: float) -> dict[str, np.n
     system.add(Goniometer("gonio", settings), step=settings.period_s)
     system.add(FunctionComponent("source", lambda t, h, u: [angle(t + h)], inputs=(), outputs=("angle",),
                                  output_start=(angle(0.0),)))
-    system.connect("source.angle -> gonio.knee_angle")
+    system.connect("source.angle -> gonio.true_angle")
     rec = Recorder(["source.angle", "gonio.angle", "gonio.sample_time"], capacity=int(t_end / BASE) + 2)
     ex = Execution(system)
     ex.add_observer(rec)
