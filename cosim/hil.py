@@ -1,9 +1,12 @@
-"""The hardware adapter: a :class:`kneecosim.cosim.component.Component` that is the actuator, over UDP.
+"""The UDP hardware adapter: a :class:`kneecosim.cosim.hardware.HardwareAdapter` that reaches a device over UDP.
 
-``HILAdapter("udp://127.0.0.1:5005", name="actuator")`` has the inputs and outputs of ``actuator.fmu``
-(plus a few link outputs), so a system swaps the FMU for hardware by configuration only
-(``udp = "udp://127.0.0.1:5005"`` instead of ``fmu = "actuator.fmu"``; importing this module registers
-the ``udp`` source kind). The protocol is ``docs/hil-protocol.md``.
+``HILAdapter("udp://127.0.0.1:5005", name="actuator", channels=...)`` has the inputs and outputs its
+:class:`HILChannels` name: which component input each command value carries and which output each reply value
+(and the SATURATED status bit) is, plus a few link outputs. With the application's channels
+(``kneecosim/hil_channels.py``) those are the actuator FMU's, so a system swaps the FMU for hardware by
+configuration only (``udp = "udp://127.0.0.1:5005"`` instead of ``fmu = "actuator.fmu"``; the ``udp`` source kind
+is registered by :mod:`kneecosim.cosim.system`). Without channels the names are the protocol's own fields
+(:data:`kneecosim.cosim.hil_protocol.COMMAND_FIELDS`, ``REPLY_FIELDS``). The protocol is ``docs/hil-protocol.md``.
 
 Each :meth:`HILAdapter.step` sends one command and waits up to ``deadline_s`` for the reply with its
 sequence number. A reply that does not come in time leaves the previous outputs in place (held,
@@ -20,6 +23,7 @@ from the device's address, of this session, answering the command being waited f
 
 from __future__ import annotations
 
+import importlib
 import ipaddress
 import math
 import secrets
@@ -35,8 +39,8 @@ import numpy as np
 
 from kneecosim.cosim.component import ComponentError, DeviceUnavailable, SystemConfigError
 from kneecosim.cosim.hil_protocol import (
-    ACTUATOR_INPUTS,
-    ACTUATOR_OUTPUTS,
+    COMMAND_FIELDS,
+    REPLY_FIELDS,
     VERSION,
     Command,
     Error,
@@ -55,15 +59,57 @@ from kneecosim.cosim.hil_protocol import (
     seq_age,
 )
 
-LINK_OUTPUTS = ("device_knee_angle", "device_knee_velocity", "hil_held", "hil_faulted", "hil_round_trip")
-"""Outputs beyond the actuator's: the knee angle [rad] and velocity [rad/s] the device measured, 1 while
-the outputs are held values, 1 once faulted, and the last reply's round trip [s]."""
+LINK_OUTPUTS = ("hil_held", "hil_faulted", "hil_round_trip")
+"""Outputs after the channels': 1 while the outputs are held values, 1 once faulted, and the last reply's round trip
+[s]."""
+SATURATED = "saturated"
+"""The reply source of :attr:`HILChannels.outputs` that is the SATURATED status bit (1 while set, else 0)."""
 
 _HISTORY = 4096  # sequence numbers remembered for classifying late and duplicate replies
 _STOP_COPIES = 3
 _RECV_BYTES = 2048
-_EFFORT = tuple(ACTUATOR_OUTPUTS.index(n) for n in ("knee_torque", "motor_current", "motor_voltage", "screw_force",
-                                                     "saturated"))
+
+
+@dataclass(frozen=True)
+class HILChannels:
+    """What the protocol's values are to the component: its configuration, not the protocol's.
+
+    ``inputs``: the component's three inputs, carried as a command's ``effort``, ``position``, ``velocity``
+    (:data:`~kneecosim.cosim.hil_protocol.COMMAND_FIELDS`, in that order). ``outputs``: ``(output, source)``
+    pairs in the component's output order, a source being a reply field
+    (:data:`~kneecosim.cosim.hil_protocol.REPLY_FIELDS`) or :data:`SATURATED` (a field may feed several outputs
+    or none). ``zero_at_fault``: the outputs set to 0 once the adapter has faulted (the effort the device no
+    longer delivers); the others keep the last reply's values."""
+
+    inputs: tuple[str, ...] = COMMAND_FIELDS
+    outputs: tuple[tuple[str, str], ...] = tuple((f, f) for f in REPLY_FIELDS) + ((SATURATED, SATURATED),)
+    zero_at_fault: tuple[str, ...] = ("effort", "current", "voltage", SATURATED)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "inputs", tuple(self.inputs))
+        object.__setattr__(self, "outputs", tuple((str(o), str(s)) for o, s in self.outputs))
+        object.__setattr__(self, "zero_at_fault", tuple(self.zero_at_fault))
+        if len(self.inputs) != len(COMMAND_FIELDS):
+            raise ValueError(f"HILChannels inputs {self.inputs} must name {len(COMMAND_FIELDS)} inputs (a "
+                             f"command's {', '.join(COMMAND_FIELDS)})")
+        names = [*self.inputs, *(o for o, _ in self.outputs), *LINK_OUTPUTS]
+        bad = [n for n in names if not n.isidentifier()]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if bad or twice:
+            raise ValueError(f"HILChannels: names must be identifiers, once each (bad: {bad}, repeated: {twice}; "
+                             f"{list(LINK_OUTPUTS)} are the adapter's own)")
+        sources = (*REPLY_FIELDS, SATURATED)
+        unknown = [s for _, s in self.outputs if s not in sources]
+        if unknown:
+            raise ValueError(f"HILChannels outputs' sources {unknown} are unknown; a source is one of {list(sources)}")
+        missing = sorted(set(self.zero_at_fault) - {o for o, _ in self.outputs})
+        if missing:
+            raise ValueError(f"HILChannels zero_at_fault names {missing}, which are not outputs")
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        """The channels' outputs, in order (the adapter's outputs are these and then :data:`LINK_OUTPUTS`)."""
+        return tuple(o for o, _ in self.outputs)
 
 
 @dataclass(frozen=True)
@@ -156,16 +202,17 @@ def _positive(what: str, value: float) -> float:
 
 
 class HILAdapter:
-    """The actuator as a UDP device speaking the HIL protocol (a :class:`kneecosim.cosim.component.Component`).
+    """A UDP device speaking the HIL protocol, as a component (:class:`kneecosim.cosim.hardware.HardwareAdapter`).
 
-    ``address``: ``udp://HOST:PORT`` of the device; ``name``: the component's name in the system;
+    ``address``: ``udp://HOST:PORT`` of the device; ``name``: the component's name in the system; ``channels``:
+    its inputs and outputs (:class:`HILChannels`; default: the protocol's field names);
     ``deadline_s`` [s]: how long a step waits for its reply; ``max_hold_steps``: how many consecutive
     steps may hold the last reply before the adapter faults; ``handshake_timeout_s`` [s]: how long
     :meth:`setup` tries to reach the device; ``local_port``: the adapter's own UDP port (0: any).
     """
 
-    inputs: tuple[str, ...] = ACTUATOR_INPUTS
-    outputs: tuple[str, ...] = ACTUATOR_OUTPUTS + LINK_OUTPUTS
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
     parameters: tuple[str, ...] = ()
     """A device keeps its parameters itself; none are set over the link."""
     input_start: tuple[float, ...] = (0.0, 0.0, 0.0)
@@ -174,11 +221,24 @@ class HILAdapter:
     paced: bool = True
     """A device keeps its own clock: runs on it are paced to the wall clock."""
 
-    def __init__(self, address: str = "udp://127.0.0.1:5005", name: str = "actuator", *, deadline_s: float = 0.002,
-                 max_hold_steps: int = 20, handshake_timeout_s: float = 1.0, local_port: int = 0) -> None:
+    def __init__(self, address: str = "udp://127.0.0.1:5005", name: str = "device", *,
+                 channels: HILChannels | None = None, deadline_s: float = 0.002, max_hold_steps: int = 20,
+                 handshake_timeout_s: float = 1.0, local_port: int = 0) -> None:
         if not isinstance(name, str) or not name.isidentifier():
             raise ValueError(f"component name {name!r} must be an identifier (letters, digits, _)")
         self.name = name
+        channels = HILChannels() if channels is None else channels
+        if not isinstance(channels, HILChannels):
+            raise ValueError(f"HILAdapter channels = {channels!r} must be a HILChannels")
+        self.channels = channels
+        self.inputs = channels.inputs
+        self.outputs = channels.output_names + LINK_OUTPUTS
+        n = len(channels.outputs)
+        sources = (*REPLY_FIELDS, SATURATED)
+        self._source = np.array([sources.index(s) for _, s in channels.outputs], dtype=np.intp)
+        self._zero = np.array([self.outputs.index(o) for o in channels.zero_at_fault], dtype=np.intp)
+        self._held, self._faulted_at, self._round_trip = n, n + 1, n + 2
+        self._reply = np.zeros(len(sources))
         self.address = parse_udp_address(address)
         self.deadline_s = _positive("deadline_s", deadline_s)
         self.handshake_timeout_s = _positive("handshake_timeout_s", handshake_timeout_s)
@@ -341,7 +401,7 @@ class HILAdapter:
     # -- the hot path ----------------------------------------------------------------------------
 
     def set_inputs(self, values: np.ndarray) -> None:
-        """``torque_command`` [N·m], ``knee_angle`` [rad], ``knee_velocity`` [rad/s]."""
+        """The command's values, in the order of :attr:`inputs` (``effort``, ``position``, ``velocity`` on the wire)."""
         self._u[:] = values
 
     def step(self, t: float, h: float) -> None:
@@ -352,9 +412,10 @@ class HILAdapter:
             self._collect(0.0)  # keep counting what still arrives
             return
         self._t_end = t + h
-        tau, angle, velocity = (float(x) for x in self._u)
+        effort, position, velocity = (float(x) for x in self._u)
         try:
-            cmd = Command(self._session, seq_after(self._seq), seconds_to_us(t + h), tau, angle, velocity, Mode.RUN)
+            cmd = Command(self._session, seq_after(self._seq), seconds_to_us(t + h), effort, position, velocity,
+                          Mode.RUN)
         except ValueError as e:
             raise ComponentError(f"HILAdapter {self.name!r} at t = {t:.9g} s: inputs "
                                  f"{dict(zip(self.inputs, self._u.tolist(), strict=True))} cannot be sent: {e}") \
@@ -377,12 +438,16 @@ class HILAdapter:
                             f"(deadline {self.deadline_s * 1e3:g} ms each, at most {self.max_hold_steps} held)")
             else:
                 self._c["held_steps"] += 1
-                y[9] = 1.0  # hil_held: the other outputs keep the last reply's values
+                y[self._held] = 1.0  # hil_held: the other outputs keep the last reply's values
             return
         self._holding = 0
-        y[:] = (reply.knee_torque, reply.motor_current, reply.motor_voltage, reply.motor_speed, reply.screw_force,
-                reply.moment_arm, 1.0 if reply.status & Status.SATURATED else 0.0, reply.knee_angle,
-                reply.knee_velocity, 0.0, 0.0, time.perf_counter() - sent_at)
+        r = self._reply
+        r[:-1] = reply.values()
+        r[-1] = 1.0 if reply.status & Status.SATURATED else 0.0
+        n = len(self._source)
+        y[:n] = r[self._source]
+        y[self._held] = y[self._faulted_at] = 0.0
+        y[self._round_trip] = time.perf_counter() - sent_at
         bad = reply.status & (Status.FAULT | Status.WATCHDOG | Status.SAFE_STOP)
         if bad:
             self._fault(f"device {self.address} reports {bad!r} (status {int(reply.status):#06x})")
@@ -513,12 +578,12 @@ class HILAdapter:
     # -- faults ----------------------------------------------------------------------------------
 
     def _send_safe_stop(self, copies: int) -> None:
-        tau, angle, velocity = 0.0, *(float(x) if math.isfinite(x) else 0.0 for x in self._u[1:])
+        effort, position, velocity = 0.0, *(float(x) if math.isfinite(x) else 0.0 for x in self._u[1:])
         for _ in range(copies):
             self._seq = seq_after(self._seq)
             self._remember_waiting(self._seq, awaited=False)
             # the last command's time: a SAFE_STOP does not advance the device's clock
-            self._send(encode(Command(self._session or 0, self._seq, self._last_time_us, tau, angle, velocity,
+            self._send(encode(Command(self._session or 0, self._seq, self._last_time_us, effort, position, velocity,
                                       Mode.SAFE_STOP)))
             self._c["safe_stops"] += 1
 
@@ -527,9 +592,8 @@ class HILAdapter:
         self._fault_time = self._t_end
         self._send_safe_stop(_STOP_COPIES)
         y = self._y
-        for i in _EFFORT:
-            y[i] = 0.0
-        y[9], y[10] = 0.0, 1.0
+        y[self._zero] = 0.0
+        y[self._held], y[self._faulted_at] = 0.0, 1.0
 
     def __repr__(self) -> str:
         return f"HILAdapter({str(self.address)!r}, name={self.name!r})"
@@ -538,16 +602,35 @@ class HILAdapter:
 # ---------------------------------------------------------------------------------------------- registry
 
 
-_OPTIONS = ("deadline_s", "max_hold_steps", "handshake_timeout_s", "local_port")
+_OPTIONS = ("channels", "deadline_s", "max_hold_steps", "handshake_timeout_s", "local_port")
+
+
+def _channels(value: object) -> HILChannels | None:
+    """A ``channels`` option: a :class:`HILChannels`, ``"module:attribute"`` naming one (a system file's), or None."""
+    if value is None or isinstance(value, HILChannels):
+        return value
+    module, sep, attr = value.partition(":") if isinstance(value, str) else ("", "", "")
+    if not (sep and module and attr):
+        raise ValueError(f"channels = {value!r} must be a HILChannels or 'module:attribute' naming one")
+    try:
+        found = getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as e:
+        raise ValueError(f"channels = {value!r}: {e}") from None
+    if not isinstance(found, HILChannels):
+        raise ValueError(f"channels = {value!r} names {found!r}, not a HILChannels")
+    return found
 
 
 def udp_source(name: str, value: str, base_dir: Path, options: Mapping[str, Any]) -> HILAdapter:
     """The ``udp`` component source of :mod:`kneecosim.cosim.system`: ``udp = "udp://HOST:PORT"`` with ``options``
-    among ``deadline_s``, ``max_hold_steps``, ``handshake_timeout_s``, ``local_port``."""
+    among ``channels`` (:class:`HILChannels`, or ``"module:attribute"`` naming one), ``deadline_s``,
+    ``max_hold_steps``, ``handshake_timeout_s``, ``local_port``."""
     unknown = sorted(set(options) - set(_OPTIONS))
     if unknown:
         raise SystemConfigError(f"component {name!r}: udp options {unknown} are unknown; allowed: {list(_OPTIONS)}")
     try:
-        return HILAdapter(value, name=name, **dict(options))
+        kwargs = dict(options)
+        kwargs["channels"] = _channels(kwargs.get("channels"))
+        return HILAdapter(value, name=name, **kwargs)
     except ValueError as e:
         raise SystemConfigError(f"component {name!r}: {e}") from e

@@ -28,11 +28,15 @@ VERSION = 1
 HANDSHAKE_VERSION = 1
 """HELLO, WELCOME and ERROR keep this layout and this version byte in every protocol version."""
 
-ACTUATOR_INPUTS = ("torque_command", "knee_angle", "knee_velocity")
-"""The actuator's inputs (docs/hil-protocol.md §2, COMMAND): what a command carries besides its header fields."""
-ACTUATOR_OUTPUTS = ("knee_torque", "motor_current", "motor_voltage", "motor_speed", "screw_force", "moment_arm",
-                    "saturated")
-"""The actuator's outputs (docs/hil-protocol.md §2, REPLY): what a reply carries (``saturated`` as a status bit)."""
+COMMAND_FIELDS = ("effort", "position", "velocity")
+"""The values a command carries besides its header fields (docs/hil-protocol.md §2, COMMAND), in wire order: the
+effort to deliver and the position and velocity the simulation measured. What they are of a device (kneecosim's
+actuator: ``torque_command``, ``knee_angle``, ``knee_velocity``) is the master's configuration
+(``kneecosim/hil_channels.py``), not the protocol's."""
+REPLY_FIELDS = ("position", "velocity", "effort", "current", "voltage", "speed", "aux_0", "aux_1")
+"""The values a reply carries besides its header fields and status (docs/hil-protocol.md §2, REPLY), in wire
+order: measured position, velocity, delivered effort, drive current, voltage, speed and two more channels whose
+meaning the device documents (kneecosim's actuator: its ball screw's force and moment arm)."""
 
 _HEADER = struct.Struct("<2sBB")
 _CRC = struct.Struct("<I")
@@ -56,7 +60,7 @@ class Mode(IntEnum):
     """What a command asks of the device."""
 
     RUN = 0
-    """Apply ``torque_command``."""
+    """Apply ``effort``."""
     HOLD = 1
     """Keep applying the last RUN torque; this packet's torque is ignored (a keep-alive)."""
     SAFE_STOP = 2
@@ -159,17 +163,22 @@ class Command:
     """Master → device, one per actuator step.
 
     ``time_us``: the controller time [µs] at the end of the step, i.e. when the master reads the reply.
-    ``knee_angle`` [rad] and ``knee_velocity`` [rad/s] are what the simulation measured: an emulator
-    needs them to drive its model, a real device measures its own and ignores them.
+    ``effort``: what to deliver (a torque [N·m] or force [N]); ``position`` [rad or m] and ``velocity`` are what
+    the simulation measured: an emulator needs them to drive its model, a real device measures its own and
+    ignores them.
     """
 
     session: int
     seq: int
     time_us: int
-    torque_command: float
-    knee_angle: float
-    knee_velocity: float
+    effort: float
+    position: float
+    velocity: float
     mode: Mode = Mode.RUN
+
+    def values(self) -> tuple[float, float, float]:
+        """``(effort, position, velocity)``: the fields of :data:`COMMAND_FIELDS`, in their order."""
+        return (self.effort, self.position, self.velocity)
 
     def __post_init__(self) -> None:
         _validate(self, {"session": _U32_MAX, "seq": _U32_MAX, "time_us": _U64_MAX, "mode": 255})
@@ -182,21 +191,27 @@ class Command:
 class Reply:
     """Device → master, answering command ``seq`` of ``session``; values as the device measured them (SI).
 
-    ``device_time_us`` [µs] is the device's clock when it measured; ``status`` a :class:`Status` set.
+    ``device_time_us`` [µs] is the device's clock when it measured; ``status`` a :class:`Status` set; the values
+    those of :data:`REPLY_FIELDS` (``aux_0``, ``aux_1``: as the device documents them, 0 when it has none).
     """
 
     session: int
     seq: int
     device_time_us: int
-    knee_angle: float
-    knee_velocity: float
-    knee_torque: float
-    motor_current: float
-    motor_voltage: float
-    motor_speed: float
-    screw_force: float
-    moment_arm: float
+    position: float
+    velocity: float
+    effort: float
+    current: float
+    voltage: float
+    speed: float
+    aux_0: float
+    aux_1: float
     status: Status = Status(0)
+
+    def values(self) -> tuple[float, ...]:
+        """The eight values of :data:`REPLY_FIELDS`, in their order."""
+        return (self.position, self.velocity, self.effort, self.current, self.voltage, self.speed, self.aux_0,
+                self.aux_1)
 
     def __post_init__(self) -> None:
         _validate(self, {"session": _U32_MAX, "seq": _U32_MAX, "device_time_us": _U64_MAX, "status": 0xFFFF})
@@ -319,10 +334,9 @@ def _fields_of(packet: Packet) -> tuple:
     t = _TYPE_OF[type(packet)]
     p = packet
     if t is PacketType.COMMAND:
-        return (p.session, p.seq, p.time_us, p.torque_command, p.knee_angle, p.knee_velocity, int(p.mode), b"\0" * 3)
+        return (p.session, p.seq, p.time_us, p.effort, p.position, p.velocity, int(p.mode), b"\0" * 3)
     if t is PacketType.REPLY:
-        return (p.session, p.seq, p.device_time_us, p.knee_angle, p.knee_velocity, p.knee_torque, p.motor_current,
-                p.motor_voltage, p.motor_speed, p.screw_force, p.moment_arm, int(p.status), b"\0" * 2)
+        return (p.session, p.seq, p.device_time_us, *p.values(), int(p.status), b"\0" * 2)
     if t is PacketType.HELLO:
         return (p.session, p.start_time_us, p.min_version, p.max_version, b"\0" * 2)
     if t is PacketType.WELCOME:

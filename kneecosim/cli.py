@@ -501,7 +501,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
                         "its FMU's defaults (default: %(default)s)")
     p.set_defaults(func=_cmd_train_policy)
 
-    from kneecosim.cosim import hil_emulator
+    from kneecosim import hil_emulator
 
     p = sub.add_parser("hil-emulator", help="serve the actuator FMU behind the hardware-in-the-loop UDP protocol")
     hil_emulator.add_arguments(p)

@@ -113,7 +113,9 @@ def build_prosthesis_system(
             system.add(sensor.component, step=sensor.step)
         if actuator is not None:
             if is_hardware(actuator):  # udp://..., or a scheme of kneecosim.cosim.hardware.register_hardware
-                made.append(make_adapter(actuator, S.ACTUATOR, actuator_options, fmu_dir))
+                from kneecosim.hil_channels import adapter_options  # the udp adapter's channels: the actuator's
+
+                made.append(make_adapter(actuator, S.ACTUATOR, adapter_options(actuator, actuator_options), fmu_dir))
             elif isinstance(actuator, str):
                 made.append(make_component("fmu", actuator, S.ACTUATOR, fmu_dir, dict(actuator_options or {})))
             if isinstance(actuator, str):

@@ -237,7 +237,7 @@ class VirtualLegServer:
         if self._latched:
             self._torque[0] = 0.0
         elif cmd.mode is hp.Mode.RUN:
-            self._torque[0] = cmd.torque_command
+            self._torque[0] = cmd.effort
         # whole base steps up to the command's time; a time between two steps waits for the next command
         target = (cmd.time_us - self._start_us) // _STEP_US
         n = max(0, target - self._steps)

@@ -1,7 +1,7 @@
 """The co-simulation engine (``cosim/``) is generic (``docs/architecture.md``, "Layers"): its code names
-no joint, leg, gait or prosthesis part, but in the modules listed in :data:`PROSTHESIS_AWARE`, which carry
-the prosthesis's hardware link and its sensor. Names, string constants and definitions are read from the
-syntax tree; docstrings and comments (examples, references) are prose and not read."""
+no joint, leg, gait or prosthesis part, but in the modules listed in :data:`PROSTHESIS_AWARE` (none). Names,
+string constants and definitions are read from the syntax tree; docstrings and comments (examples, references)
+are prose and not read."""
 
 from __future__ import annotations
 
@@ -13,13 +13,11 @@ ROOT = Path(__file__).resolve().parents[1]
 DOMAIN = re.compile(r"(?<![A-Za-z])(knee|hip|ankle|foot|heel|shank|thigh|screw|motor|prosthes\w*|gait|walker|"
                     r"actuator|stance|swing|impedance|phase)(?![a-z])", re.IGNORECASE)
 
-PROSTHESIS_AWARE = {
-    "hil_protocol.py": "the wire protocol carries the actuator's signals: torque_command, knee_angle, knee_torque, "
-                       "motor_*, screw_force, ... (docs/hil-protocol.md)",
-    "hil.py": "the hardware adapter speaks that protocol, and adds device_knee_angle and device_knee_velocity",
-    "hil_emulator.py": "the reference device: serves the actuator FMU (default build/fmus/actuator.fmu) behind it",
-    "goniometer.py": "the human mode's sensor: its input is knee_angle (docs/human-mode.md)",
-}
+PROSTHESIS_AWARE: dict[str, str] = {}
+"""Modules of ``cosim/`` allowed to name the prosthesis, with the reason (none now: the HIL protocol's fields are
+generic, ``effort``/``position``/...; the actuator's names for them are the application's,
+``kneecosim/hil_channels.py``; the emulator, which serves the actuator FMU, is ``kneecosim/hil_emulator.py``; the
+goniometer's input is ``true_angle``)."""
 
 
 def domain_words(source: str) -> set[str]:
@@ -45,7 +43,7 @@ def domain_words(source: str) -> set[str]:
     return words
 
 
-def test_cosim_names_the_prosthesis_only_in_its_hardware_link_and_sensor() -> None:
+def test_cosim_names_no_prosthesis_part() -> None:
     found = {p.name: domain_words(p.read_text(encoding="utf-8")) for p in sorted((ROOT / "cosim").glob("*.py"))}
     assert len(found) > 10
     stray = {name: sorted(words) for name, words in found.items() if words and name not in PROSTHESIS_AWARE}

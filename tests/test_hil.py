@@ -24,8 +24,8 @@ import pytest
 
 from kneecosim.cosim.component import Component, ComponentError
 from kneecosim.cosim.fmu_component import FMUComponent
+from kneecosim.cosim.hardware import HardwareAdapter
 from kneecosim.cosim.hil import HILAdapter, HILCounters, parse_udp_address
-from kneecosim.cosim.hil_emulator import HILEmulator
 from kneecosim.cosim.hil_protocol import (
     PACKET_SIZE,
     Command,
@@ -41,6 +41,8 @@ from kneecosim.cosim.hil_protocol import (
     encode,
 )
 from kneecosim.cosim.realtime import RealTimePacer
+from kneecosim.hil_channels import ACTUATOR_CHANNELS
+from kneecosim.hil_emulator import HILEmulator
 from kneecosim.models.gait_reference import knee_trajectory
 
 H = 0.001
@@ -106,20 +108,31 @@ def test_parse_udp_address() -> None:
         with pytest.raises(ValueError, match=re.escape(match)):
             parse_udp_address(bad)
     with pytest.raises(ValueError, match="max_hold_steps = -1"):
-        HILAdapter("udp://127.0.0.1:5005", max_hold_steps=-1)
+        HILAdapter("udp://127.0.0.1:5005", max_hold_steps=-1, name="actuator", channels=ACTUATOR_CHANNELS)
     with pytest.raises(ValueError, match="deadline_s = 0"):
-        HILAdapter("udp://127.0.0.1:5005", deadline_s=0)
+        HILAdapter("udp://127.0.0.1:5005", deadline_s=0, name="actuator", channels=ACTUATOR_CHANNELS)
 
 
 def test_udp_source_is_registered_for_systems() -> None:
     from kneecosim.cosim.system import SystemConfigError, make_component
 
-    comp = make_component("fmu", "udp://127.0.0.1:5999", "actuator", Path("."), {"deadline_s": 0.01})
-    assert isinstance(comp, HILAdapter) and isinstance(comp, Component)
-    assert comp.deadline_s == 0.01 and comp.name == "actuator"
+    comp = make_component("fmu", "udp://127.0.0.1:5999", "actuator", Path("."),
+                          {"deadline_s": 0.01, "channels": "kneecosim.hil_channels:ACTUATOR_CHANNELS"})
+    assert isinstance(comp, HILAdapter) and isinstance(comp, Component) and isinstance(comp, HardwareAdapter)
+    assert comp.deadline_s == 0.01 and comp.name == "actuator" and comp.channels is ACTUATOR_CHANNELS
     assert comp.inputs == ("torque_command", "knee_angle", "knee_velocity")
-    assert comp.outputs[:7] == ("knee_torque", "motor_current", "motor_voltage", "motor_speed", "screw_force",
-                                "moment_arm", "saturated")
+    assert comp.outputs == ("knee_torque", "motor_current", "motor_voltage", "motor_speed", "screw_force",
+                            "moment_arm", "saturated", "device_knee_angle", "device_knee_velocity", "hil_held",
+                            "hil_faulted", "hil_round_trip")
+    # without channels, the protocol's own fields
+    generic = make_component("udp", "udp://127.0.0.1:5999", "bench", Path("."), {})
+    assert generic.inputs == ("effort", "position", "velocity")
+    assert generic.outputs == ("position", "velocity", "effort", "current", "voltage", "speed", "aux_0", "aux_1",
+                               "saturated", "hil_held", "hil_faulted", "hil_round_trip")
+    generic.close()
+    comp.close()
+    with pytest.raises(SystemConfigError, match="not a HILChannels"):
+        make_component("udp", "udp://127.0.0.1:5999", "actuator", Path("."), {"channels": "kneecosim.signals:KNEE_R"})
     with pytest.raises(SystemConfigError, match=r"udp options \['deadline'\] are unknown"):
         make_component("udp", "udp://127.0.0.1:5999", "actuator", Path("."), {"deadline": 0.01})
     with pytest.raises(SystemConfigError, match="port '0'"):
@@ -131,7 +144,7 @@ def test_udp_source_is_registered_for_systems() -> None:
 
 def test_adapter_matches_in_process_fmu(actuator_fmu: Path, reference: np.ndarray) -> None:
     with HILEmulator(actuator_fmu) as emu:
-        adapter = HILAdapter(emu.address, deadline_s=0.05)
+        adapter = HILAdapter(emu.address, deadline_s=0.05, name="actuator", channels=ACTUATOR_CHANNELS)
         try:
             adapter.setup(0.0, {})
             assert adapter.device_watchdog_s == pytest.approx(0.05)
@@ -198,7 +211,7 @@ def test_swapping_the_fmu_for_udp_in_a_system_changes_no_code(actuator_fmu: Path
 
 def test_second_trial_resets_device_and_counts(actuator_fmu: Path, reference: np.ndarray) -> None:
     with HILEmulator(actuator_fmu) as emu:
-        adapter = HILAdapter(emu.address, deadline_s=0.05)
+        adapter = HILAdapter(emu.address, deadline_s=0.05, name="actuator", channels=ACTUATOR_CHANNELS)
         try:
             adapter.setup(0.0, {})
             _drive(adapter, 300)
@@ -206,7 +219,7 @@ def test_second_trial_resets_device_and_counts(actuator_fmu: Path, reference: np
             adapter.setup(0.0, {})  # a new trial: new session, the device's model back at its initial state
             assert adapter._session != first_session and adapter.counters.sent == 0
             y = _drive(adapter, 100)
-            rt = adapter.get_outputs()[HILAdapter.outputs.index("hil_round_trip")]
+            rt = adapter.get_outputs()[adapter.outputs.index("hil_round_trip")]
             c = adapter.counters
         finally:
             adapter.close()
@@ -220,7 +233,8 @@ def test_second_trial_resets_device_and_counts(actuator_fmu: Path, reference: np
 def test_loss_jitter_and_duplicates_are_counted(actuator_fmu: Path, reference: np.ndarray) -> None:
     n, loss, dup = 2000, 0.05, 0.02
     with HILEmulator(actuator_fmu, loss=loss, jitter_ms=2.0, duplicate=dup, seed=7) as emu:
-        adapter = HILAdapter(emu.address, deadline_s=0.005, max_hold_steps=50)
+        adapter = HILAdapter(emu.address, deadline_s=0.005, max_hold_steps=50,
+                             name="actuator", channels=ACTUATOR_CHANNELS)
         try:
             adapter.setup(0.0, {})
             y = _drive(adapter, n)
@@ -249,7 +263,8 @@ def test_loss_jitter_and_duplicates_are_counted(actuator_fmu: Path, reference: n
 def test_late_replies_are_late_not_answered(actuator_fmu: Path) -> None:
     n = 200
     with HILEmulator(actuator_fmu, delay_ms=3.0) as emu:
-        adapter = HILAdapter(emu.address, deadline_s=0.001, max_hold_steps=10 * n)
+        adapter = HILAdapter(emu.address, deadline_s=0.001, max_hold_steps=10 * n,
+                             name="actuator", channels=ACTUATOR_CHANNELS)
         try:
             adapter.setup(0.0, {})
             y = _drive(adapter, n)
@@ -268,7 +283,7 @@ def test_late_replies_are_late_not_answered(actuator_fmu: Path) -> None:
 
 def test_emulator_killed_mid_run_brings_zero_torque_and_fault(actuator_fmu: Path) -> None:
     """The emulator as its own process (``main``), killed with SIGKILL after 0.5 s of walking."""
-    proc = subprocess.Popen([sys.executable, "-m", "kneecosim.cosim.hil_emulator", "--fmu", str(actuator_fmu),
+    proc = subprocess.Popen([sys.executable, "-m", "kneecosim.hil_emulator", "--fmu", str(actuator_fmu),
                              "--port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -276,7 +291,8 @@ def test_emulator_killed_mid_run_brings_zero_torque_and_fault(actuator_fmu: Path
         m = re.search(r"udp://127\.0\.0\.1:\d+", line)
         assert m, f"emulator did not announce its address: {line!r} {proc.stderr.read() if proc.poll() else ''}"
         max_hold, deadline = 20, 0.002
-        adapter = HILAdapter(m.group(0), deadline_s=deadline, max_hold_steps=max_hold)
+        adapter = HILAdapter(m.group(0), deadline_s=deadline, max_hold_steps=max_hold,
+                             name="actuator", channels=ACTUATOR_CHANNELS)
         adapter.setup(0.0, {})
         _drive(adapter, 500)
         assert not adapter.faulted and abs(adapter.get_outputs()[0]) > 1.0
@@ -308,12 +324,12 @@ def test_emulator_killed_mid_run_brings_zero_torque_and_fault(actuator_fmu: Path
     assert adapter.fault_time == pytest.approx((500 + fault_steps) * H)
     assert "no reply" in adapter.fault_reason and str(max_hold) in adapter.fault_reason
     assert torque_after and all(t == 0.0 for t in torque_after)
-    assert adapter.get_outputs()[HILAdapter.outputs.index("hil_faulted")] == 1.0
+    assert adapter.get_outputs()[adapter.outputs.index("hil_faulted")] == 1.0
     assert c.safe_stops == 3 and c.sent == 500 + fault_steps  # no RUN command after the fault
 
 
 def test_emulator_process_stops_cleanly_on_sigterm(actuator_fmu: Path) -> None:
-    proc = subprocess.Popen([sys.executable, "-m", "kneecosim.cosim.hil_emulator", "--fmu", str(actuator_fmu),
+    proc = subprocess.Popen([sys.executable, "-m", "kneecosim.hil_emulator", "--fmu", str(actuator_fmu),
                              "--port", "0",
                              "--loss", "0.1", "--jitter-ms", "1"], stdout=subprocess.PIPE, text=True)
     try:
@@ -325,7 +341,7 @@ def test_emulator_process_stops_cleanly_on_sigterm(actuator_fmu: Path) -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait(5)
-    bad = subprocess.run([sys.executable, "-m", "kneecosim.cosim.hil_emulator", "--fmu", str(actuator_fmu),
+    bad = subprocess.run([sys.executable, "-m", "kneecosim.hil_emulator", "--fmu", str(actuator_fmu),
                              "--port", "0",
                           "--loss", "1.5"], capture_output=True, text=True, timeout=30)
     assert bad.returncode == 2 and "loss = 1.5" in bad.stderr
@@ -333,7 +349,7 @@ def test_emulator_process_stops_cleanly_on_sigterm(actuator_fmu: Path) -> None:
 
 def test_device_watchdog_stops_driving_when_commands_stop(actuator_fmu: Path) -> None:
     with HILEmulator(actuator_fmu, watchdog_s=0.05) as emu:
-        adapter = HILAdapter(emu.address, deadline_s=0.05)
+        adapter = HILAdapter(emu.address, deadline_s=0.05, name="actuator", channels=ACTUATOR_CHANNELS)
         try:
             adapter.setup(0.0, {})
             time.sleep(0.12)  # not armed before the first command: set-up may take long
@@ -428,7 +444,7 @@ def test_emulator_survives_fuzz_and_answers_bad_requests(actuator_fmu: Path) -> 
         assert s.hellos == 1 and s.commands == 2 and s.errors_sent - errors_before == 3
         assert s.malformed == sent + 1
         # still serving an adapter normally afterwards
-        adapter = HILAdapter(emu.address, deadline_s=0.05)
+        adapter = HILAdapter(emu.address, deadline_s=0.05, name="actuator", channels=ACTUATOR_CHANNELS)
         try:
             adapter.setup(0.0, {})
             _drive(adapter, 100)
@@ -442,7 +458,8 @@ def test_emulator_survives_fuzz_and_answers_bad_requests(actuator_fmu: Path) -> 
 def test_adapter_setup_errors(actuator_fmu: Path) -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:
         silent.bind(("127.0.0.1", 0))
-        adapter = HILAdapter(f"udp://127.0.0.1:{silent.getsockname()[1]}", handshake_timeout_s=0.2)
+        adapter = HILAdapter(f"udp://127.0.0.1:{silent.getsockname()[1]}", handshake_timeout_s=0.2,
+                             name="actuator", channels=ACTUATOR_CHANNELS)
         t0 = time.perf_counter()
         with pytest.raises(ComponentError, match="no WELCOME .* within 0.2 s"):
             adapter.setup(0.0, {})
@@ -452,7 +469,7 @@ def test_adapter_setup_errors(actuator_fmu: Path) -> None:
             adapter.step(0.0, H)
         adapter.close()
     with HILEmulator(actuator_fmu) as emu:
-        adapter = HILAdapter(emu.address)
+        adapter = HILAdapter(emu.address, name="actuator", channels=ACTUATOR_CHANNELS)
         try:
             with pytest.raises(ValueError, match=r"takes no parameters .*\['supply_voltage'\]"):
                 adapter.setup(0.0, {"supply_voltage": 24.0})
@@ -524,7 +541,7 @@ OK = Status(0)
 def _reply(cmd: Command, session: int | None = None, seq: int | None = None, torque: float | None = None,
            status: Status = OK) -> Reply:
     return Reply(cmd.session if session is None else session, cmd.seq if seq is None else seq, cmd.time_us,
-                 cmd.knee_angle, cmd.knee_velocity, float(cmd.seq) if torque is None else torque,
+                 cmd.position, cmd.velocity, float(cmd.seq) if torque is None else torque,
                  1.0, 2.0, 3.0, 4.0, 0.04, status)
 
 
@@ -553,7 +570,7 @@ def test_adapter_drops_and_counts_every_bad_packet() -> None:
 
     n = 300
     with ScriptedDevice(script) as dev:
-        adapter = HILAdapter(dev.address, deadline_s=0.1)
+        adapter = HILAdapter(dev.address, deadline_s=0.1, name="actuator", channels=ACTUATOR_CHANNELS)
         try:
             adapter.setup(0.0, {})
             torques = _drive(adapter, n)[:, 0]
@@ -586,7 +603,7 @@ def test_adapter_fuzzed_from_the_device_address() -> None:
         return junk + [(good, True)]
 
     with ScriptedDevice(script) as dev:
-        adapter = HILAdapter(dev.address, deadline_s=0.1)
+        adapter = HILAdapter(dev.address, deadline_s=0.1, name="actuator", channels=ACTUATOR_CHANNELS)
         try:
             adapter.setup(0.0, {})
             torques = _drive(adapter, n)[:, 0]
@@ -603,7 +620,7 @@ def test_device_reported_fault_faults_the_adapter(status: Status) -> None:
         return [(encode(_reply(cmd, status=status if cmd.seq >= 10 else OK)), True)]
 
     with ScriptedDevice(script) as dev:
-        adapter = HILAdapter(dev.address, deadline_s=0.1)
+        adapter = HILAdapter(dev.address, deadline_s=0.1, name="actuator", channels=ACTUATOR_CHANNELS)
         try:
             adapter.setup(0.0, {})
             y = _drive(adapter, 15)
@@ -624,7 +641,7 @@ def test_device_error_packets_fault_the_adapter_or_refuse_setup() -> None:
         return [(encode(Error(session, cmd.seq, ErrorCode.NO_SESSION)), True)]
 
     with ScriptedDevice(lost_session) as dev:
-        adapter = HILAdapter(dev.address, deadline_s=0.1)
+        adapter = HILAdapter(dev.address, deadline_s=0.1, name="actuator", channels=ACTUATOR_CHANNELS)
         try:
             adapter.setup(0.0, {})
             _drive(adapter, 8)
@@ -634,7 +651,7 @@ def test_device_error_packets_fault_the_adapter_or_refuse_setup() -> None:
 
     with ScriptedDevice(lost_session, on_hello=lambda h: encode(Error(h.session, 0, ErrorCode.UNSUPPORTED_VERSION,
                                                                       2, 3))) as dev:
-        adapter = HILAdapter(dev.address, deadline_s=0.1)
+        adapter = HILAdapter(dev.address, deadline_s=0.1, name="actuator", channels=ACTUATOR_CHANNELS)
         with pytest.raises(ComponentError, match=r"speaks protocol versions 2\.\.3; this adapter speaks 1"):
             adapter.setup(0.0, {})
         adapter.close()
@@ -724,7 +741,8 @@ def test_pacer_keeps_1khz_on_this_machine() -> None:
 def test_hil_paced_in_real_time(actuator_fmu: Path, reference: np.ndarray) -> None:
     n = 1000
     with HILEmulator(actuator_fmu) as emu:
-        adapter = HILAdapter(emu.address, deadline_s=0.0008, max_hold_steps=50)
+        adapter = HILAdapter(emu.address, deadline_s=0.0008, max_hold_steps=50,
+                             name="actuator", channels=ACTUATOR_CHANNELS)
         pacer = RealTimePacer(H)
         try:
             adapter.setup(0.0, {})

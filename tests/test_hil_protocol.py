@@ -99,8 +99,8 @@ def test_example_in_the_document_is_what_the_encoder_produces() -> None:
 def test_floats_travel_as_float32() -> None:
     c = Command(1, 2, 3, 0.1, 1 / 3, -2 / 3)
     d = decode(encode(c))
-    assert d.torque_command == pytest.approx(0.1, rel=1e-7) and d.torque_command != 0.1
-    assert d.torque_command == float(np.float32(0.1))
+    assert d.effort == pytest.approx(0.1, rel=1e-7) and d.effort != 0.1
+    assert d.effort == float(np.float32(0.1))
     assert encode(d) == encode(c)
 
 
@@ -113,11 +113,11 @@ def test_typed_decoder_rejects_other_type() -> None:
 
 @pytest.mark.parametrize("bad, match", [
     (dict(seq=-1), "seq"), (dict(seq=2**32), "seq"), (dict(time_us=-5), "time_us"), (dict(session=1.0), "session"),
-    (dict(torque_command=float("nan")), "torque_command"), (dict(knee_angle=float("inf")), "knee_angle"),
-    (dict(knee_velocity=1e39), "knee_velocity"), (dict(mode=3), "mode"), (dict(seq=True), "seq"),
+    (dict(effort=float("nan")), "effort"), (dict(position=float("inf")), "position"),
+    (dict(velocity=1e39), "velocity"), (dict(mode=3), "mode"), (dict(seq=True), "seq"),
 ])
 def test_constructing_an_invalid_packet_names_the_field(bad: dict, match: str) -> None:
-    fields = dict(session=1, seq=2, time_us=3, torque_command=0.0, knee_angle=0.0, knee_velocity=0.0, mode=0)
+    fields = dict(session=1, seq=2, time_us=3, effort=0.0, position=0.0, velocity=0.0, mode=0)
     fields.update(bad)
     with pytest.raises(ValueError, match=match):
         Command(**fields)
@@ -158,7 +158,7 @@ def test_each_bad_packet_raises_its_specific_error() -> None:
 def test_valid_checksum_with_invalid_fields_is_a_field_error() -> None:
     nan = struct.pack("<f", float("nan"))
     cmd = encode(Command(1, 2, 3, 0.0, 0.0, 0.0))[:-4]
-    with pytest.raises(FieldError, match="torque_command"):
+    with pytest.raises(FieldError, match="effort"):
         decode(_with_crc(cmd[:20] + nan + cmd[24:]))
     with pytest.raises(FieldError, match="mode"):
         decode(_with_crc(cmd[:32] + b"\x07" + cmd[33:]))

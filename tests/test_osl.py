@@ -147,11 +147,13 @@ def test_the_virtual_leg_server_answers_each_command_with_sensors_then_a_reply(f
 
 def test_a_master_that_does_not_know_sensors_packets_still_drives_the_virtual_leg(fmu_dir: Path) -> None:
     from kneecosim.cosim.hil import HILAdapter
+    from kneecosim.hil_channels import ACTUATOR_CHANNELS
 
     with VirtualLegServer(fmu_dir) as server:
         thread = threading.Thread(target=server.serve_forever, daemon=True)
         thread.start()
-        adapter = HILAdapter(server.address, deadline_s=5.0, handshake_timeout_s=30.0)
+        adapter = HILAdapter(server.address, deadline_s=5.0, handshake_timeout_s=30.0,
+                             name="actuator", channels=ACTUATOR_CHANNELS)
         try:
             adapter.setup(0.0, {})
             for k in range(10):

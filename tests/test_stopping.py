@@ -117,7 +117,7 @@ def test_1_sigterm_and_sigint_stop_the_emulator_with_one_line(fmu_dir, tmp_path)
                                                 (signal.SIGTERM, 143, "kneecosim walk: terminated (SIGTERM); "
                                                                       "finished work is kept")])
 def test_5_an_interrupted_hardware_walk_keeps_its_record_and_data(fmu_dir, tmp_path, signum, code, line):
-    from kneecosim.cosim.hil_emulator import HILEmulator
+    from kneecosim.hil_emulator import HILEmulator
 
     # the emulator in this process (a real one on a real socket), so that the test can see the walk's commands
     with HILEmulator(fmu_dir / "actuator.fmu", 0) as emu:

@@ -248,8 +248,8 @@ class OSLBench:
         if self._latched:
             self._torque = 0.0
         elif cmd.mode is hp.Mode.RUN:
-            clipped = max(-self.max_torque, min(self.max_torque, cmd.torque_command))
-            saturated = clipped != cmd.torque_command
+            clipped = max(-self.max_torque, min(self.max_torque, cmd.effort))
+            saturated = clipped != cmd.effort
             self._torque = clipped
         # HOLD keeps self._torque
         self._command_torque(self._torque)

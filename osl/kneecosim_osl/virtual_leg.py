@@ -159,8 +159,9 @@ class LegLink:
             if sensors is None:
                 raise LegLinkError(f"virtual leg {self.address}: the REPLY to command {self._seq} came without its "
                                    "SENSORS packet")
-            return Measurement(packet.device_time_us / 1e6, packet.knee_angle, packet.knee_velocity,
-                               packet.knee_torque, packet.motor_current, packet.motor_voltage, packet.motor_speed,
+            # the reply's fields as the virtual leg fills them (docs/osl.md): the prosthesis knee and its actuator
+            return Measurement(packet.device_time_us / 1e6, packet.position, packet.velocity,
+                               packet.effort, packet.current, packet.voltage, packet.speed,
                                int(packet.status), dict(zip(CHANNELS, sensors.channels, strict=True)))
 
     def _receive(self, until: float, wanted: Callable[[Any], bool]) -> Any:

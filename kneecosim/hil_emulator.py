@@ -44,8 +44,6 @@ import numpy as np
 
 from kneecosim.cosim.component import ComponentError
 from kneecosim.cosim.hil_protocol import (
-    ACTUATOR_INPUTS,
-    ACTUATOR_OUTPUTS,
     VERSION,
     Command,
     Error,
@@ -64,10 +62,13 @@ from kneecosim.cosim.hil_protocol import (
     seq_age,
 )
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
+from kneecosim.hil_channels import ACTUATOR_OUTPUTS, COMMAND_CHANNELS
 from kneecosim.stopping import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, signals_stop
 
-DEVICE_INPUTS = ACTUATOR_INPUTS
+DEVICE_INPUTS = COMMAND_CHANNELS
+"""The FMU inputs a command's ``effort``, ``position``, ``velocity`` drive (:mod:`kneecosim.hil_channels`)."""
 DEVICE_OUTPUTS = ACTUATOR_OUTPUTS
+"""The FMU outputs a reply carries after the command's position and velocity (``saturated``: the status bit)."""
 DEFAULT_FMU = DEFAULT_FMU_DIR / "actuator.fmu"
 _LATCHES = Status.SAFE_STOP | Status.WATCHDOG | Status.FAULT
 _RECV_BYTES = 2048  # anything longer than a packet is malformed anyway; the excess is cut by the kernel
@@ -418,13 +419,13 @@ class HILEmulator:
         if self._latched:
             self._torque = 0.0
         elif cmd.mode is Mode.RUN:
-            self._torque = cmd.torque_command
+            self._torque = cmd.effort
         # HOLD keeps self._torque
         dt_us = max(cmd.time_us - self._time_us, 0)
         if dt_us > seconds_to_us(self.max_step_s) and not self._latched & Status.FAULT:
             self._fault(f"command {cmd.seq} asks to step the device clock by {dt_us / 1e6:.6g} s "
                         f"(more than max_step_s = {self.max_step_s} s)")
-        self._step_model(self._torque, cmd.knee_angle, cmd.knee_velocity, dt_us)
+        self._step_model(self._torque, cmd.position, cmd.velocity, dt_us)
         self._queue_reply(sock, self._reply(cmd), addr, now)
 
     def _step_model(self, torque: float, angle: float, velocity: float, dt_us: int) -> None:
@@ -452,7 +453,7 @@ class HILEmulator:
             for i in (0, 1, 2, 4, 6):
                 v[i] = 0.0
         status = self._latched | (Status.SATURATED if v[6] > 0.5 else Status(0))
-        return Reply(cmd.session, cmd.seq, self._time_us, cmd.knee_angle, cmd.knee_velocity, *v[:6], status)
+        return Reply(cmd.session, cmd.seq, self._time_us, cmd.position, cmd.velocity, *v[:6], status)
 
     def _queue_reply(self, sock: socket.socket, reply: Reply, addr: tuple[str, int], now: float) -> None:
         rng = self._rng
@@ -550,7 +551,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m kneecosim.cosim.hil_emulator --port P [...]``: serve until SIGINT/SIGTERM; returns the exit code."""
+    """``python -m kneecosim.hil_emulator --port P [...]``: serve until SIGINT/SIGTERM; returns the exit code."""
     parser = argparse.ArgumentParser(prog="kneecosim hil-emulator",
                                      description="Serve the actuator FMU behind the HIL protocol on UDP.")
     add_arguments(parser)
