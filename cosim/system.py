@@ -359,7 +359,8 @@ class System:
 
             base_step = 0.001                       # [s]
             [components.actuator]                   # table order = stepping order
-            fmu = "actuator.fmu"                    # relative to this file; or "udp://host:port"
+            fmu = "actuator.fmu"                    # relative to this file; or "udp://host:port" (then
+                                                    # options = { channels = "module:HILChannels" } names its values)
             step = 0.001                            # [s], integer multiple of base_step (default: base_step)
             parameters = { v_supply = 36.0 }
             inputs = { knee_velocity = 0.0 }        # constant inputs
