@@ -5,8 +5,9 @@
 (and the SATURATED status bit) is, plus a few link outputs. With the application's channels
 (``kneecosim/hil_channels.py``) those are the actuator FMU's, so a system swaps the FMU for hardware by
 configuration only (``udp = "udp://127.0.0.1:5005"`` instead of ``fmu = "actuator.fmu"``; the ``udp`` source kind
-is registered by :mod:`kneecosim.cosim.system`). Without channels the names are the protocol's own fields
-(:data:`kneecosim.cosim.hil_protocol.COMMAND_FIELDS`, ``REPLY_FIELDS``). The protocol is ``docs/hil-protocol.md``.
+is registered by :mod:`kneecosim.cosim.system`). Without channels the outputs are the reply's fields
+(:data:`kneecosim.cosim.hil_protocol.REPLY_FIELDS`, then ``saturated``) and the inputs ``effort_command``,
+``sim_position``, ``sim_velocity``. The protocol is ``docs/hil-protocol.md``.
 
 Each :meth:`HILAdapter.step` sends one command and waits up to ``deadline_s`` for the reply with its
 sequence number. A reply that does not come in time leaves the previous outputs in place (held,
@@ -75,13 +76,14 @@ class HILChannels:
     """What the protocol's values are to the component: its configuration, not the protocol's.
 
     ``inputs``: the component's three inputs, carried as a command's ``effort``, ``position``, ``velocity``
-    (:data:`~kneecosim.cosim.hil_protocol.COMMAND_FIELDS`, in that order). ``outputs``: ``(output, source)``
+    (:data:`~kneecosim.cosim.hil_protocol.COMMAND_FIELDS`, in that order; default ``effort_command``,
+    ``sim_position``, ``sim_velocity``: an input and an output cannot share a name). ``outputs``: ``(output, source)``
     pairs in the component's output order, a source being a reply field
     (:data:`~kneecosim.cosim.hil_protocol.REPLY_FIELDS`) or :data:`SATURATED` (a field may feed several outputs
     or none). ``zero_at_fault``: the outputs set to 0 once the adapter has faulted (the effort the device no
     longer delivers); the others keep the last reply's values."""
 
-    inputs: tuple[str, ...] = COMMAND_FIELDS
+    inputs: tuple[str, ...] = ("effort_command", "sim_position", "sim_velocity")
     outputs: tuple[tuple[str, str], ...] = tuple((f, f) for f in REPLY_FIELDS) + ((SATURATED, SATURATED),)
     zero_at_fault: tuple[str, ...] = ("effort", "current", "voltage", SATURATED)
 

@@ -126,7 +126,7 @@ def test_udp_source_is_registered_for_systems() -> None:
                             "hil_faulted", "hil_round_trip")
     # without channels, the protocol's own fields
     generic = make_component("udp", "udp://127.0.0.1:5999", "bench", Path("."), {})
-    assert generic.inputs == ("effort", "position", "velocity")
+    assert generic.inputs == ("effort_command", "sim_position", "sim_velocity")
     assert generic.outputs == ("position", "velocity", "effort", "current", "voltage", "speed", "aux_0", "aux_1",
                                "saturated", "hil_held", "hil_faulted", "hil_round_trip")
     generic.close()
@@ -176,7 +176,8 @@ def _rms_cols(a: np.ndarray) -> np.ndarray:
 
 
 def test_swapping_the_fmu_for_udp_in_a_system_changes_no_code(actuator_fmu: Path) -> None:
-    """The same system built from ``fmu = path`` and from ``udp = address`` gives the same knee torque."""
+    """The same system built from ``fmu = path`` and from ``udp = address`` (with the actuator's channels as its
+    option, as a system file gives them) gives the same knee torque."""
     from kneecosim.cosim.master import Execution
     from kneecosim.cosim.python_component import FunctionComponent
     from kneecosim.cosim.system import System, make_component
@@ -185,10 +186,10 @@ def test_swapping_the_fmu_for_udp_in_a_system_changes_no_code(actuator_fmu: Path
         r = knee_trajectory(np.array([t]))
         return float(r.torque[0]), float(r.angle[0]), float(r.velocity[0])
 
-    def run(source: str) -> tuple[np.ndarray, Component]:
+    def run(source: str, options: dict) -> tuple[np.ndarray, Component]:
         system = System(H)
         system.add(FunctionComponent("gait", gait, inputs=(), outputs=("torque", "angle", "velocity")))
-        actuator = system.add(make_component("fmu", source, "actuator", actuator_fmu.parent, {}))
+        actuator = system.add(make_component("fmu", source, "actuator", actuator_fmu.parent, options))
         system.connect("gait.torque -> actuator.torque_command", "gait.angle -> actuator.knee_angle",
                        "gait.velocity -> actuator.knee_velocity")
         ex = Execution(system)
@@ -200,9 +201,9 @@ def test_swapping_the_fmu_for_udp_in_a_system_changes_no_code(actuator_fmu: Path
         system.close()
         return np.array(torque), actuator
 
-    in_process, _ = run(actuator_fmu.name)
+    in_process, _ = run(actuator_fmu.name, {})
     with HILEmulator(actuator_fmu) as emu:
-        over_udp, adapter = run(emu.address)
+        over_udp, adapter = run(emu.address, {"channels": "kneecosim.hil_channels:ACTUATOR_CHANNELS"})
     assert isinstance(adapter, HILAdapter)
     assert len(over_udp) == len(in_process) == 501
     # [1:]: before its first reply the adapter outputs zeros, the FMU its initial outputs
