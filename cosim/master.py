@@ -29,7 +29,7 @@ from kneecosim.cosim.native_loop import (
     load_native_loop,
     native_loop_default,
 )
-from kneecosim.cosim.realtime import RealTimePacer
+from kneecosim.cosim.realtime import RealTimePacer, realtime_scheduling
 from kneecosim.cosim.system import System, SystemConfigError, split_signal
 
 Algorithm = Literal["gauss-seidel", "jacobi"]
@@ -174,6 +174,8 @@ class Execution:
             pacer = RealTimePacer(system.base_step / real_time_factor)
         self.pacer = pacer
         """The real-time pacer (``None``: as fast as possible); its ``overruns`` count late base steps."""
+        self.realtime_scheduled: bool | None = None
+        """Whether the last paced run got real-time scheduling (None before one)."""
         self._params = self._split_parameters(parameters or {})
         self._layout()
         self._observers: list[tuple[Callable[[int, float, np.ndarray], None], int]] = []
@@ -498,6 +500,15 @@ class Execution:
         return RunResult(time=self.time, steps=done, reason="stop" if stopped else "t_end")
 
     def _advance(self, n_steps: int, stop: StopCondition | None) -> tuple[int, bool]:
+        """:meth:`_advance_loop`; a paced run under real-time scheduling where the OS grants it
+        (:func:`~kneecosim.cosim.realtime.realtime_scheduling`, whether granted in :attr:`realtime_scheduled`)."""
+        if self.pacer is None:
+            return self._advance_loop(n_steps, stop)
+        with realtime_scheduling() as granted:
+            self.realtime_scheduled = granted
+            return self._advance_loop(n_steps, stop)
+
+    def _advance_loop(self, n_steps: int, stop: StopCondition | None) -> tuple[int, bool]:
         """The only stepping loop (pacing, observers and stop included). Returns (steps done, stopped).
 
         With a native loop (:meth:`_native_for`), each turn first hands the base steps to C, which runs

@@ -61,6 +61,7 @@ from kneecosim.cosim.hil_protocol import (
     seconds_to_us,
     seq_age,
 )
+from kneecosim.cosim.realtime import realtime_scheduling
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.hil_channels import ACTUATOR_OUTPUTS, COMMAND_CHANNELS
 from kneecosim.stopping import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, signals_stop
@@ -304,7 +305,13 @@ class HILEmulator:
     # -- the loop --------------------------------------------------------------------------------
 
     def serve_forever(self) -> None:
-        """Serve until :meth:`request_stop` (or :meth:`stop`); in the calling thread."""
+        """Serve until :meth:`request_stop` (or :meth:`stop`); in the calling thread, under real-time scheduling
+        where the OS grants it, since a device answers within its slot
+        (:func:`kneecosim.cosim.realtime.realtime_scheduling`)."""
+        with realtime_scheduling():
+            self._serve()
+
+    def _serve(self) -> None:
         self.bind()
         sock = self._sock
         assert sock is not None

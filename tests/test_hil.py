@@ -40,7 +40,7 @@ from kneecosim.cosim.hil_protocol import (
     decode,
     encode,
 )
-from kneecosim.cosim.realtime import RealTimePacer
+from kneecosim.cosim.realtime import RealTimePacer, realtime_scheduling
 from kneecosim.hil_channels import ACTUATOR_CHANNELS
 from kneecosim.hil_emulator import HILEmulator
 from kneecosim.models.gait_reference import knee_trajectory
@@ -721,13 +721,15 @@ def test_pacer_keeps_1khz_on_this_machine() -> None:
     for _ in range(3):
         load = _descheduled_share(steps, step_s)
         pacer = RealTimePacer(step_s)
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            busy = time.perf_counter() + 1e-4  # 0.1 ms of work per step
-            while time.perf_counter() < busy:
-                pass
-            pacer.wait_next()
-        elapsed = time.perf_counter() - t0
+        # as a paced Execution runs it: under real-time scheduling where the OS grants it
+        with realtime_scheduling():
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                busy = time.perf_counter() + 1e-4  # 0.1 ms of work per step
+                while time.perf_counter() < busy:
+                    pass
+                pacer.wait_next()
+            elapsed = time.perf_counter() - t0
         s = pacer.stats
         print(f"\npacer 1 kHz x {steps}: {elapsed:.4f} s wall, {s.overruns} overruns ({s.overrun_rate:.2%}), "
               f"max lateness {s.max_lateness_s * 1e3:.2f} ms; the machine took the CPU in {load:.2%} of 1 ms "
@@ -747,13 +749,14 @@ def test_hil_paced_in_real_time(actuator_fmu: Path, reference: np.ndarray) -> No
         pacer = RealTimePacer(H)
         try:
             adapter.setup(0.0, {})
-            pacer.reset()
-            t0 = time.perf_counter()
-            y = np.empty(n)
-            for k in range(n):
-                y[k] = _drive(adapter, 1, start=k)[0, 0]
-                pacer.wait_next()
-            elapsed = time.perf_counter() - t0
+            with realtime_scheduling():  # as a paced Execution runs (the emulator's thread asks for it itself)
+                pacer.reset()
+                t0 = time.perf_counter()
+                y = np.empty(n)
+                for k in range(n):
+                    y[k] = _drive(adapter, 1, start=k)[0, 0]
+                    pacer.wait_next()
+                elapsed = time.perf_counter() - t0
             c = adapter.drain(0.02)
         finally:
             adapter.close()
@@ -785,3 +788,35 @@ def _no_leaked_threads() -> Iterator[None]:
     yield
     leaked = [t.name for t in threading.enumerate() if t.name not in before and t.name.startswith("hil-emulator")]
     assert not leaked, f"emulator threads still running: {leaked}"
+
+
+@pytest.mark.realtime
+def test_a_paced_execution_runs_under_realtime_scheduling_and_restores_the_policy() -> None:
+    """A paced run asks for SCHED_FIFO (granted here when the process may, as root or with CAP_SYS_NICE) and gives
+    the thread its former policy back after; an unpaced run never changes it."""
+    import os
+
+    from kneecosim.cosim.master import Execution
+    from kneecosim.cosim.python_component import FunctionComponent
+    from kneecosim.cosim.system import System
+
+    def execution(paced: bool) -> Execution:
+        system = System(base_step=0.001)
+        system.add(FunctionComponent("clock", lambda t, _h, _u: (t,), inputs=(), outputs=("t",)))
+        return Execution(system, real_time_factor=1.0 if paced else None)
+
+    before = os.sched_getscheduler(0)
+    seen: list[int] = []
+    ex = execution(paced=True)
+    ex.add_observer(lambda _k, _t, _v: seen.append(os.sched_getscheduler(0)))
+    ex.initialize()
+    ex.run_until(0.05)
+    assert isinstance(ex.realtime_scheduled, bool)
+    assert (os.SCHED_FIFO in seen) == ex.realtime_scheduled  # the observers ran in the paced loop's thread
+    assert os.sched_getscheduler(0) == before
+    free = execution(paced=False)
+    free.add_observer(lambda _k, _t, _v: seen.append(os.sched_getscheduler(0)))
+    free.initialize()
+    n = len(seen)
+    free.run_until(0.05)
+    assert free.realtime_scheduled is None and set(seen[n:]) == {before}
