@@ -18,11 +18,12 @@ hardware adapters add ``udp``) to a constructor, see :func:`register_source`.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import math
 import os
 import tomllib
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -221,6 +222,20 @@ def step_multiple(name: str, step: float, base_step: float) -> int:
     return int(n)
 
 
+
+@contextlib.contextmanager
+def closed_on_failure(built: list[Component]) -> Iterator[list[Component]]:
+    """Close every component of ``built`` (filled inside the block) if the block fails, then re-raise: a system that
+    cannot be completed leaves no FMU instance or extraction folder behind. A close error is swallowed, since the
+    build's own error is the one to report. On success they stay open (the system owns them)."""
+    try:
+        yield built
+    except BaseException:
+        for comp in built:
+            with contextlib.suppress(Exception):
+                comp.close()
+        raise
+
 class System:
     """Components (in stepping order), connections and constant inputs. Times in seconds."""
 
@@ -400,7 +415,7 @@ class System:
             raise SystemConfigError("[components] must hold at least one [components.NAME] table")
         kinds = source_kinds()
         built: list[Component] = []
-        try:
+        with closed_on_failure(built):
             for name, spec in comps.items():
                 if not isinstance(spec, Mapping):
                     raise SystemConfigError(f"[components.{name}] must be a table")
@@ -434,13 +449,6 @@ class System:
                     system.connect((c["from"], c["to"]))
                 else:
                     system.connect(c)
-        except BaseException:
-            for comp in built:
-                try:
-                    comp.close()
-                except Exception:  # the configuration error is the one to report
-                    pass
-            raise
         return system
 
 

@@ -14,7 +14,7 @@ from kneecosim import signals as S
 from kneecosim.cosim.component import Component
 from kneecosim.cosim.hardware import is_hardware, make_adapter
 from kneecosim.cosim.python_component import FunctionComponent
-from kneecosim.cosim.system import System, make_component
+from kneecosim.cosim.system import System, closed_on_failure, make_component
 from kneecosim.models.phases import STF, SWE
 from kneecosim.tuner.fsm import ProsthesisController
 from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
@@ -100,7 +100,7 @@ def build_prosthesis_system(
     controller = controller or ProsthesisController(S.CONTROLLER)
     made: list[Component] = []  # components made here, closed if the system cannot be completed
     command = S.CONTROLLER_TORQUE_COMMAND
-    try:
+    with closed_on_failure(made):  # e.g. the actuator's extraction folder when the walker's FMU is missing
         system.add(controller, step=controller_step)
         if torque_limit is not None:
             system.add(torque_limiter(torque_limit), step=controller_step)
@@ -134,13 +134,6 @@ def build_prosthesis_system(
             system.connect(*INTACT_OBSERVER_CONNECTIONS)
         for sensor in sensors:
             system.connect(*sensor.connections)
-    except BaseException:
-        for comp in made:  # e.g. the actuator's extraction folder when the walker's FMU is missing
-            try:
-                comp.close()
-            except Exception:  # the build error is the one to report
-                pass
-        raise
     return system
 
 

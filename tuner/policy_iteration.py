@@ -469,8 +469,7 @@ def normal_equations(
     Without ``constant`` the offset's row and column are dropped.
     """
     if method == "model":
-        A = sums.zz @ expected_successor(sums, gain, gamma, state_matrix, model).T
-        b = sums.zc.copy()
+        A, b = _model_system(sums, expected_successor(sums, gain, gamma, state_matrix, model))
     else:
         Nm = _successor(policy_map(gain))
         if method == "lstd":
@@ -483,6 +482,12 @@ def normal_equations(
     if not constant:
         A, b = A[:-1, :-1], b[:-1]
     return A, b
+
+
+def _model_system(sums: Sums, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The model evaluation's ``(A, b) = (zz Kᵀ, zc)`` for the expected successor features ``K`` (docs §3): the
+    one place both :func:`normal_equations` and :func:`solve_q` form it."""
+    return sums.zz @ K.T, sums.zc.copy()
 
 
 def solve_q(
@@ -502,7 +507,7 @@ def solve_q(
         if model is None:
             model = transition_model(sums, state_matrix)
         K = expected_successor(sums, gain, gamma, model=model)
-        A, b = sums.zz @ K.T, sums.zc.copy()
+        A, b = _model_system(sums, K)
         XX = np.einsum("ij,jk,ik->i", K, sums.zz, K)  # Σ (Kζ)_i²
     else:
         A, b = normal_equations(sums, gain, gamma, method, True)
