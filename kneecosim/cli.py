@@ -50,18 +50,12 @@ def _cmd_walk(args: argparse.Namespace) -> int:
         raise ValueError(f"--grf-threshold {args.grf_threshold} must be a finite force >= 0 N")
     from kneecosim.cosim.hardware import DeviceUnavailable, link_thresholds
     from kneecosim.files import ensure_folder
-    from kneecosim.models.subjects import load_subject, subject_walker
-    from kneecosim.prosthesis_system import DEFAULT_WALKER, TORQUE_LIMIT, check_fmus, fmu_files
+    from kneecosim.prosthesis_system import TORQUE_LIMIT, check_fmus, fmu_files, subject_walker_parameters
 
     thresholds = link_thresholds(args)
     # every input read and checked before the output folder is made
     impedance = ImpedanceTable.load(Path(args.impedance)) if args.impedance else None
-    # the walker: the option, else the subject's declared one; the subject: the option, else the walker's nominal
-    # (the 5-segment walker's nominal subject, the 7-segment walker's FMU defaults); a subject of another walker
-    # than the option's is refused by load_subject, naming both
-    args.walker = args.walker or (subject_walker(args.subject) if args.subject else None) or DEFAULT_WALKER
-    subject = args.subject if args.subject is not None else ("nominal" if args.walker == "walker" else None)
-    walker = load_subject(subject, args.walker) if subject is not None else {}
+    args.walker, walker = subject_walker_parameters(args.subject, args.walker)
     actuator = None if args.actuator == NO_ACTUATOR else args.actuator
     fmus = fmu_files(Path(args.fmus), actuator, args.walker)
     check_fmus(fmus)

@@ -181,6 +181,18 @@ def walker_model(walker: str = DEFAULT_WALKER) -> WalkerModel:
     return models[check_walker(walker)]
 
 
+def subject_walker_parameters(subject: str | None, walker: str | None) -> tuple[str, dict[str, float]]:
+    """The walker and its FMU parameters for a command's ``--subject`` and ``--walker``: the walker is the option,
+    else the subject's declared one, else :data:`DEFAULT_WALKER`; the subject is the option, else the walker's
+    nominal (the 5-segment walker's ``nominal`` subject, the 7-segment walker's FMU defaults). A subject of another
+    walker than the option's is refused (:func:`~kneecosim.models.subjects.load_subject` names both)."""
+    from kneecosim.models.subjects import load_subject, subject_walker
+
+    name = check_walker(walker or (subject_walker(subject) if subject else None) or DEFAULT_WALKER)
+    subject = subject if subject is not None else ("nominal" if name == "walker" else None)
+    return name, (load_subject(subject, name) if subject is not None else {})
+
+
 def fmu_files(fmu_dir: Path, actuator: str | None = "actuator.fmu", walker: str = DEFAULT_WALKER) -> dict[str, Path]:
     """The FMU files the standard system loads: the ``walker``'s (a name of :data:`WALKERS`), and the actuator
     when it is an FMU (relative paths taken in ``fmu_dir``, as :func:`build_prosthesis_system` takes them), by

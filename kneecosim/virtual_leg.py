@@ -73,7 +73,11 @@ class VirtualLegServer:
 
     def __init__(self, fmu_dir: Path = DEFAULT_FMU_DIR, walker_parameters: Mapping[str, float] | None = None,
                  port: int = 0, *, host: str = "127.0.0.1", watchdog_s: float = 10.0, max_step_s: float = 1.0,
-                 actuator: str | None = "actuator.fmu") -> None:
+                 actuator: str | None = "actuator.fmu", walker: str = "walker") -> None:
+        from kneecosim.prosthesis_system import check_walker
+
+        self.walker = check_walker(walker)
+        """The walker FMU served (``<walker>.fmu``; :data:`~kneecosim.prosthesis_system.WALKERS`)."""
         if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
             raise ValueError(f"virtual-leg port = {port!r} must be an integer in 0..65535 (0: any free port)")
         for name, value in (("watchdog_s", watchdog_s), ("max_step_s", max_step_s)):
@@ -154,6 +158,7 @@ class VirtualLegServer:
         remote = FunctionComponent("controller", lambda _t, _h, _u: (torque[0],),
                                    inputs=("knee_angle", "knee_velocity", "grf_y"), outputs=("torque_command",))
         system = build_prosthesis_system(self.fmu_dir, remote, actuator=self.actuator, intact_observer=False,
+                                         walker=f"{self.walker}.fmu",
                                          walker_parameters=self.walker_parameters or None, controller_step=BASE_STEP)
         system.__enter__()
         self._system = system
@@ -280,27 +285,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, required=True, help="UDP port to listen on (0: any free port)")
     parser.add_argument("--host", default="127.0.0.1", help="IPv4 address to listen on (default: %(default)s)")
     parser.add_argument("--fmus", default=str(DEFAULT_FMU_DIR), help="folder holding the FMUs (default: %(default)s)")
-    parser.add_argument("--subject", default="nominal",
-                        help="virtual subject: a name of models/subjects or a subject file (.toml) "
-                             "(default: %(default)s)")
+    from kneecosim.prosthesis_system import DEFAULT_WALKER, WALKERS
+
+    parser.add_argument("--subject", help="virtual subject: a name of models/subjects or a subject file (.toml) "
+                                          "(default: nominal on walker, the FMU's defaults on walker_feet)")
+    parser.add_argument("--walker", choices=WALKERS,
+                        help="the walker FMU served; walker_feet: the 7-segment walker with feet "
+                             f"(default: the subject's, else {DEFAULT_WALKER})")
     parser.add_argument("--watchdog-s", type=float, default=10.0,
                         help="zero torque after this long without commands [s] (default: %(default)s)")
 
 
 def run(args: argparse.Namespace) -> int:
     """Serve until SIGINT/SIGTERM, then raise ``KeyboardInterrupt`` or :class:`kneecosim.stopping.Terminated`."""
-    from kneecosim.models.subjects import load_subject
-    from kneecosim.prosthesis_system import check_fmus, fmu_files
+    from kneecosim.prosthesis_system import check_fmus, fmu_files, subject_walker_parameters
 
-    walker = load_subject(args.subject)
-    check_fmus(fmu_files(Path(args.fmus)))
-    server = VirtualLegServer(Path(args.fmus), walker, args.port, host=args.host, watchdog_s=args.watchdog_s)
+    name, walker = subject_walker_parameters(args.subject, getattr(args, "walker", None))
+    check_fmus(fmu_files(Path(args.fmus), walker=name))
+    server = VirtualLegServer(Path(args.fmus), walker, args.port, host=args.host, watchdog_s=args.watchdog_s,
+                              walker=name)
     server.on_session = lambda session, addr: print(f"virtual-leg: session {session} from {addr[0]}:{addr[1]}",
                                                     flush=True)
 
     try:
         with signals_stop(server.request_stop, "virtual-leg"):
-            print(f"virtual-leg: subject {args.subject} on {server.address}", flush=True)
+            print(f"virtual-leg: subject {args.subject or 'nominal'} on {name} at {server.address}", flush=True)
             server.serve_forever()
             s = server.stats
             print(f"virtual-leg: stopped after {s.sessions} sessions, {s.commands} commands, {s.base_steps} base "

@@ -145,6 +145,38 @@ def test_the_virtual_leg_server_answers_each_command_with_sensors_then_a_reply(f
             thread.join(5)
 
 
+def test_the_virtual_leg_serves_the_walker_with_feet_and_an_amputee_subject(fmu_dir: Path) -> None:
+    """``walker="walker_feet"`` (``kneecosim virtual-leg --subject TF1`` picks it from the subject): the 7-segment
+    walker steps behind the protocol, its thigh channel is the residual thigh's; a 5-segment reading of TF1 is
+    refused, naming both walkers."""
+    from kneecosim.prosthesis_system import subject_walker_parameters
+
+    name, params = subject_walker_parameters("TF1", None)
+    assert name == "walker_feet" and params["hip_r_strength"] == pytest.approx(0.8)
+    with pytest.raises(ValueError, match="walker_feet"):
+        subject_walker_parameters("TF1", "walker")
+    with VirtualLegServer(fmu_dir, params, walker=name) as server:
+        thread = threading.Thread(target=server.serve_forever, daemon=True)
+        thread.start()
+        host, port = server.address.removeprefix("udp://").split(":")
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.settimeout(30.0)
+        try:
+            sock.connect((host, int(port)))
+            sock.send(hp.encode(hp.Hello(7, 0)))
+            assert isinstance(hp.decode(sock.recv(2048)), hp.Welcome)
+            sock.send(hp.encode(hp.Command(7, 1, 10_000, 0.0, 0.0, 0.0)))
+            sensors, reply = hp.decode(sock.recv(2048)), hp.decode(sock.recv(2048))
+            assert isinstance(sensors, hp.Sensors) and isinstance(reply, hp.Reply)
+            assert server._system.component("walker").path.name == "walker_feet.fmu"
+            channels = dict(zip([c[0] for c in SENSOR_CHANNELS], sensors.channels, strict=True))
+            assert channels["fallen"] == 0.0 and server.stats.base_steps == 10
+        finally:
+            sock.close()
+            server.request_stop()
+            thread.join(5)
+
+
 def test_a_master_that_does_not_know_sensors_packets_still_drives_the_virtual_leg(fmu_dir: Path) -> None:
     from kneecosim.cosim.hil import HILAdapter
     from kneecosim.hil_channels import ACTUATOR_CHANNELS
