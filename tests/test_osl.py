@@ -12,12 +12,14 @@ the same way, and fails naming the command if that does not work: these tests ne
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 import socket
 import subprocess
 import sys
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -110,71 +112,64 @@ def test_tune_no_compensation_belongs_to_the_simulation_protocol(tmp_path: Path)
 # ---------------------------------------------------------------------------------------- direction one
 
 
+@contextlib.contextmanager
+def _leg_session(server: VirtualLegServer, session: int) -> Iterator[socket.socket]:
+    """A socket with session ``session`` open on ``server`` (served on a thread): HELLO answered by WELCOME, then
+    5 s per reply; the socket closed and the server stopped after."""
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    host, port = server.address.removeprefix("udp://").split(":")
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.settimeout(30.0)  # the first HELLO builds the system
+    try:
+        sock.connect((host, int(port)))
+        sock.send(hp.encode(hp.Hello(session, 0)))
+        assert isinstance(hp.decode(sock.recv(2048)), hp.Welcome)
+        sock.settimeout(5.0)
+        yield sock
+    finally:
+        sock.close()
+        server.request_stop()
+        thread.join(5)
+
+
 def test_the_virtual_leg_server_answers_each_command_with_sensors_then_a_reply(fmu_dir: Path) -> None:
-    with VirtualLegServer(fmu_dir) as server:
-        thread = threading.Thread(target=server.serve_forever, daemon=True)
-        thread.start()
-        host, port = server.address.removeprefix("udp://").split(":")
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.settimeout(30.0)
-        try:
-            sock.connect((host, int(port)))
-            sock.send(hp.encode(hp.Hello(5, 0)))
-            assert isinstance(hp.decode(sock.recv(2048)), hp.Welcome)
-            sock.settimeout(5.0)
-            for seq, t_us in ((1, 10_000), (2, 20_000)):
-                sock.send(hp.encode(hp.Command(5, seq, t_us, 0.0, 0.0, 0.0)))
-                sensors, reply = hp.decode(sock.recv(2048)), hp.decode(sock.recv(2048))
-                assert isinstance(sensors, hp.Sensors) and isinstance(reply, hp.Reply)
-                assert sensors.seq == reply.seq == seq and sensors.device_time_us == reply.device_time_us == t_us
-            channels = dict(zip([c[0] for c in SENSOR_CHANNELS], sensors.channels, strict=True))
-            assert channels["loadcell_fz"] < -100 and channels["fallen"] == 0.0  # standing on the prosthesis: loaded
-            sock.send(hp.encode(hp.Command(5, 2, 30_000, 0.0, 0.0, 0.0)))  # a replayed seq is not stepped
-            sock.send(hp.encode(hp.Command(6, 3, 30_000, 0.0, 0.0, 0.0)))  # another session
-            error = hp.decode(sock.recv(2048))
-            assert isinstance(error, hp.Error) and error.code is hp.ErrorCode.NO_SESSION
-            assert server.stats.base_steps == 20 and server.stats.stale_commands == 1
-            sock.send(hp.encode(hp.Command(5, 4, 5_000_000, 0.0, 0.0, 0.0)))  # 5 s at once: beyond max_step_s
-            hp.decode_sensors(sock.recv(2048))
-            reply = hp.decode_reply(sock.recv(2048))
-            assert reply.status & hp.Status.FAULT and reply.status & hp.Status.SAFE_STOP
-            assert "more than max_step_s = 1 s" in server.fault_reason and server.stats.base_steps == 20
-        finally:
-            sock.close()
-            server.request_stop()
-            thread.join(5)
+    with VirtualLegServer(fmu_dir) as server, _leg_session(server, 5) as sock:
+        for seq, t_us in ((1, 10_000), (2, 20_000)):
+            sock.send(hp.encode(hp.Command(5, seq, t_us, 0.0, 0.0, 0.0)))
+            sensors, reply = hp.decode(sock.recv(2048)), hp.decode(sock.recv(2048))
+            assert isinstance(sensors, hp.Sensors) and isinstance(reply, hp.Reply)
+            assert sensors.seq == reply.seq == seq and sensors.device_time_us == reply.device_time_us == t_us
+        channels = dict(zip([c[0] for c in SENSOR_CHANNELS], sensors.channels, strict=True))
+        assert channels["loadcell_fz"] < -100 and channels["fallen"] == 0.0  # standing on the prosthesis: loaded
+        sock.send(hp.encode(hp.Command(5, 2, 30_000, 0.0, 0.0, 0.0)))  # a replayed seq is not stepped
+        sock.send(hp.encode(hp.Command(6, 3, 30_000, 0.0, 0.0, 0.0)))  # another session
+        error = hp.decode(sock.recv(2048))
+        assert isinstance(error, hp.Error) and error.code is hp.ErrorCode.NO_SESSION
+        assert server.stats.base_steps == 20 and server.stats.stale_commands == 1
+        sock.send(hp.encode(hp.Command(5, 4, 5_000_000, 0.0, 0.0, 0.0)))  # 5 s at once: beyond max_step_s
+        hp.decode_sensors(sock.recv(2048))
+        reply = hp.decode_reply(sock.recv(2048))
+        assert reply.status & hp.Status.FAULT and reply.status & hp.Status.SAFE_STOP
+        assert "more than max_step_s = 1 s" in server.fault_reason and server.stats.base_steps == 20
 
 
 def test_the_virtual_leg_serves_the_walker_with_feet_and_an_amputee_subject(fmu_dir: Path) -> None:
     """``walker="walker_feet"`` (``kneecosim virtual-leg --subject TF1`` picks it from the subject): the 7-segment
-    walker steps behind the protocol, its thigh channel is the residual thigh's; a 5-segment reading of TF1 is
-    refused, naming both walkers."""
+    walker's FMU steps behind the protocol; a 5-segment reading of TF1 is refused, naming both walkers."""
     from kneecosim.prosthesis_system import subject_walker_parameters
 
     name, params = subject_walker_parameters("TF1", None)
     assert name == "walker_feet" and params["hip_r_strength"] == pytest.approx(0.8)
     with pytest.raises(ValueError, match="walker_feet"):
         subject_walker_parameters("TF1", "walker")
-    with VirtualLegServer(fmu_dir, params, walker=name) as server:
-        thread = threading.Thread(target=server.serve_forever, daemon=True)
-        thread.start()
-        host, port = server.address.removeprefix("udp://").split(":")
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.settimeout(30.0)
-        try:
-            sock.connect((host, int(port)))
-            sock.send(hp.encode(hp.Hello(7, 0)))
-            assert isinstance(hp.decode(sock.recv(2048)), hp.Welcome)
-            sock.send(hp.encode(hp.Command(7, 1, 10_000, 0.0, 0.0, 0.0)))
-            sensors, reply = hp.decode(sock.recv(2048)), hp.decode(sock.recv(2048))
-            assert isinstance(sensors, hp.Sensors) and isinstance(reply, hp.Reply)
-            assert server._system.component("walker").path.name == "walker_feet.fmu"
-            channels = dict(zip([c[0] for c in SENSOR_CHANNELS], sensors.channels, strict=True))
-            assert channels["fallen"] == 0.0 and server.stats.base_steps == 10
-        finally:
-            sock.close()
-            server.request_stop()
-            thread.join(5)
+    with VirtualLegServer(fmu_dir, params, walker=name) as server, _leg_session(server, 7) as sock:
+        sock.send(hp.encode(hp.Command(7, 1, 10_000, 0.0, 0.0, 0.0)))
+        sensors, reply = hp.decode(sock.recv(2048)), hp.decode(sock.recv(2048))
+        assert isinstance(sensors, hp.Sensors) and isinstance(reply, hp.Reply)
+        assert server._system.component("walker").path.name == "walker_feet.fmu"
+        channels = dict(zip([c[0] for c in SENSOR_CHANNELS], sensors.channels, strict=True))
+        assert channels["fallen"] == 0.0 and server.stats.base_steps == 10
 
 
 def test_a_master_that_does_not_know_sensors_packets_still_drives_the_virtual_leg(fmu_dir: Path) -> None:
