@@ -33,7 +33,7 @@ from kneecosim.normative import (
 )
 from kneecosim.prosthesis_system import BASE_STEP, TORQUE_LIMIT, build_prosthesis_system
 from kneecosim.tools.cma import cma_search
-from kneecosim.trial import knee_cycles
+from kneecosim.trial import knee_cycles, perturbed_impedance
 from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
 from kneecosim.tuner.gait_events import stance_entries
 from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
@@ -255,13 +255,6 @@ def metrics(trial: Trial, skip: int = 3, thresholds: FSMThresholds | None = None
             ok = ok and 5.0 <= p[0] <= 25.0 and 40.0 <= p[2] <= 70.0 and p[1] < p[0] and p[3] < p[2]
         m.features_ok = bool(ok)
     return m
-
-
-def perturbed_impedance(seed: int, spread: float = 0.2, nominal: ImpedanceTable | None = None) -> ImpedanceTable:
-    """The nominal table with each of its 12 entries scaled by a factor uniform in ``[1 − spread, 1 + spread]``."""
-    nom = (nominal or nominal_impedance()).values
-    rng = np.random.default_rng(seed)
-    return ImpedanceTable(nom * rng.uniform(1 - spread, 1 + spread, size=nom.shape))
 
 
 def start_state(hip_r: float, knee_r: float, hip_l: float, knee_l: float, speed: float,
@@ -727,7 +720,7 @@ def main() -> None:  # noqa: D103
         return
     if args.mode == "walk":
         nominal = nominal_from_params(params, feet=feet)
-        imp = perturbed_impedance(args.seed, nominal=nominal) if args.seed is not None else nominal
+        imp = perturbed_impedance(args.seed, base=nominal) if args.seed is not None else nominal
         t0 = _time.perf_counter()
         tr = r.run(start | params, imp, cycles=args.cycles)
         print(json.dumps(metrics(tr).summary()), f"{_time.perf_counter() - t0:.2f} s")
