@@ -21,7 +21,6 @@ indices of :mod:`kneecosim.tuner.symmetry`, for a reward of one's own) and, at t
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +30,7 @@ import numpy as np
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.gym_registration import register_envs
 from kneecosim.prosthesis_system import DEFAULT_WALKER, check_walker, walker_model
-from kneecosim.trial import GaitCycles, Unpaired, WalkerFell, perturbed_impedance
+from kneecosim.trial import GaitCycles, Unpaired, WalkerFell, perturbed_impedance, scaled_by
 from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.spaces import action_space, observation_space
 from kneecosim.tuner.symmetry import symmetry_row
@@ -60,9 +59,7 @@ class TuningEnv(gym.Env):
         """The walker FMU of the episodes (:data:`~kneecosim.prosthesis_system.WALKERS`): the ±``spread`` draw is
         around its nominal table, and the trust region is scaled by it, as in :func:`kneecosim.trial.run_trial`."""
         self._nominal = walker_model(walker).nominal
-        self.config = config or TuningConfig()
-        if self.config.scale_table is None:
-            self.config = dataclasses.replace(self.config, scale_table=tuple(map(tuple, self._nominal.values)))
+        self.config = scaled_by(config or TuningConfig(), self._nominal)
         self.walker_parameters = walker_parameters
         self.spread = spread
         self.intact = intact

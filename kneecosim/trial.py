@@ -63,6 +63,14 @@ first sample): with this margin (50 ms, more than ``PAIR_START_S`` and a tick) t
 to be kept or paired, so the features are bit-identical to those of the whole record."""
 
 
+def scaled_by(config: TuningConfig, nominal: ImpedanceTable) -> TuningConfig:
+    """``config`` with its exploration and trust region as fractions of ``nominal`` (the walker's table, SI), unless
+    it states a :attr:`~kneecosim.tuner.tuning.TuningConfig.scale_table` of its own."""
+    if config.scale_table is not None:
+        return config
+    return dataclasses.replace(config, scale_table=tuple(map(tuple, nominal.values)))
+
+
 def perturbed_impedance(seed: int, spread: float = 0.2, base: ImpedanceTable | None = None) -> ImpedanceTable:
     """Each of the 12 values drawn uniformly within ±``spread`` of ``base`` (default: the default walker's
     nominal, :attr:`~kneecosim.prosthesis_system.WalkerModel.nominal`)."""
@@ -371,8 +379,7 @@ def run_trial(
         raise ValueError(f"profile_every = {profile_every!r} must be a positive integer (updates)")
     cfg = config or TuningConfig()
     nominal = walker_model(walker).nominal
-    if cfg.scale_table is None:  # the trust region and exploration are fractions of this walker's nominal
-        cfg = dataclasses.replace(cfg, scale_table=tuple(map(tuple, nominal.values)))
+    cfg = scaled_by(cfg, nominal)
     table = initial or perturbed_impedance(seed, base=nominal)
     rng = np.random.default_rng(seed + 1_000_003)
     if rule is None:

@@ -61,13 +61,10 @@ def run(fmu_dir: Path, seed: int, walker: str, policy: Policy, thresholds: FSMTh
         trace: bool = False, params: dict[str, float] | None = None) -> tuple[dict, dict[str, np.ndarray] | None]:
     """One trial's summary row and (``trace``) its whole record, with the FSM's ``thresholds`` and walker FMU
     parameters ``params`` (SI; the initial table drawn, and the trust region scaled, about :func:`nominal_for`)."""
-    import dataclasses
-
-    from kneecosim.trial import perturbed_impedance
     from kneecosim.tuner.tuning import TuningConfig
 
     nominal = nominal_for(walker, params or {})
-    config = dataclasses.replace(TuningConfig(), scale_table=tuple(map(tuple, nominal.values)))
+    config = trial_module.scaled_by(TuningConfig(), nominal)
     saved = trial_module.ProsthesisController, trial_module.SIGNALS, trial_module.GaitCycles.close
     record: dict[str, np.ndarray] = {}
 
@@ -81,7 +78,7 @@ def run(fmu_dir: Path, seed: int, walker: str, policy: Policy, thresholds: FSMTh
             trial_module.SIGNALS = saved[1] + TRACE
             trial_module.GaitCycles.close = close
         result = trial_module.run_trial(fmu_dir, seed, policy=policy, walker=walker, config=config,
-                                        initial=perturbed_impedance(seed, base=nominal),
+                                        initial=trial_module.perturbed_impedance(seed, base=nominal),
                                         walker_parameters=params or None)
     finally:
         trial_module.ProsthesisController, trial_module.SIGNALS, trial_module.GaitCycles.close = saved
