@@ -167,13 +167,13 @@ def _default_dhdp_networks(fmu_dir: Path, policy: Path | None) -> Path:
 def _cmd_tune(args: argparse.Namespace) -> int:
     from kneecosim.batch import check_batch_fmus, run_batch, verbose_tuning_trial
     from kneecosim.batch_config import BatchConfig, load_batch_config
-    from kneecosim.prosthesis_system import DEFAULT_WALKER
+    from kneecosim.prosthesis_system import DEFAULT_WALKER, nominal_subject
     from kneecosim.report import cli_report
     from kneecosim.trial_store import batch_verdict, cause_line
 
     args.walker = getattr(args, "walker", None)
     if args.subject is None:  # the nominal subject is the 5-segment walker's; the 7-segment one's is its FMU's defaults
-        args.subject = "nominal" if (args.walker or DEFAULT_WALKER) == "walker" else None
+        args.subject = nominal_subject(args.walker or DEFAULT_WALKER)
     # an unknown subject, or one of another walker, is an error before any training session
     walker = BatchConfig(subject=args.subject, walker=args.walker).walker_name()
     if args.mode == "human" and walker != "walker":

@@ -181,6 +181,12 @@ def walker_model(walker: str = DEFAULT_WALKER) -> WalkerModel:
     return models[check_walker(walker)]
 
 
+def nominal_subject(walker: str) -> str | None:
+    """The subject a command walks on ``walker`` when none is named: the 5-segment walker's ``nominal`` subject;
+    None on the 7-segment walker, whose nominal is its FMU's defaults (it has no subject file of that name)."""
+    return "nominal" if check_walker(walker) == "walker" else None
+
+
 def subject_walker_parameters(subject: str | None, walker: str | None) -> tuple[str, dict[str, float]]:
     """The walker and its FMU parameters for a command's ``--subject`` and ``--walker``: the walker is the option,
     else the subject's declared one, else :data:`DEFAULT_WALKER`; the subject is the option, else the walker's
@@ -189,7 +195,7 @@ def subject_walker_parameters(subject: str | None, walker: str | None) -> tuple[
     from kneecosim.models.subjects import load_subject, subject_walker
 
     name = check_walker(walker or (subject_walker(subject) if subject else None) or DEFAULT_WALKER)
-    subject = subject if subject is not None else ("nominal" if name == "walker" else None)
+    subject = subject if subject is not None else nominal_subject(name)
     return name, (load_subject(subject, name) if subject is not None else {})
 
 
