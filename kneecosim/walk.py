@@ -9,6 +9,7 @@ normative measures (:mod:`kneecosim.normative`).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +32,7 @@ from kneecosim.prosthesis_system import (
     BASE_STEP,
     CONTROLLER_STEP,
     DEFAULT_WALKER,
+    WALKERS,
     build_prosthesis_system,
     walker_model,
 )
@@ -214,13 +216,20 @@ def symmetry_lines(gait: pd.DataFrame) -> list[str]:
     return lines
 
 
+@functools.lru_cache(maxsize=len(WALKERS))
+def _body_masses(walker: str) -> tuple[tuple[str, float], ...]:
+    """The committed ``walker``'s bodies and masses [kg], read from its ``.osim`` once (12 ms a read: a search
+    that weighs every walk would read it hundreds of times)."""
+    from kneecosim.models.osim import read_osim
+
+    return tuple((b.name, b.mass) for b in read_osim(walker_model(walker).osim).bodies)
+
+
 def walker_mass(walker_parameters: dict[str, float] | None = None, walker: str = DEFAULT_WALKER) -> float:
     """Total body mass [kg]: the committed ``walker``'s (its ``.osim``), with any body mass a subject's
     walker parameters set (``<body>_mass``) in place of the file's."""
-    from kneecosim.models.osim import read_osim
-
     params = walker_parameters or {}
-    return float(sum(params.get(f"{b.name}_mass", b.mass) for b in read_osim(walker_model(walker).osim).bodies))
+    return float(sum(params.get(f"{name}_mass", mass) for name, mass in _body_masses(walker)))
 
 
 def knee_profiles_figure(ts: pd.DataFrame, gait: pd.DataFrame) -> Figure:
