@@ -199,22 +199,29 @@ class CyclePair:
 
 
 class GaitCycles:
-    """The co-simulation of one trial, advanced one prosthesis gait cycle at a time."""
+    """The co-simulation of one trial, advanced one prosthesis gait cycle at a time.
+
+    ``thresholds``: the FSM's transition thresholds (default :class:`~kneecosim.tuner.fsm.FSMThresholds`), for the
+    prosthesis controller and so for its intact-leg observer, which takes the controller's
+    (:func:`~kneecosim.prosthesis_system.build_prosthesis_system`), and for the segmentation of both knees.
+    ``extra_signals``: signals (``component.variable``) recorded besides :data:`SIGNALS` and the intact
+    measurement's; they change no number of the trial, only what :meth:`record` holds."""
 
     def __init__(
         self, fmu_dir: Path, impedance: ImpedanceTable, *, actuator: str = "actuator.fmu",
         walker_parameters: dict[str, float] | None = None, max_cycle_s: float = 3.0,
         actuator_parameters: dict[str, float] | None = None, compensation: bool = True,
         intact: IntactMeasurement | None = None, walker: str = DEFAULT_WALKER,
+        thresholds: FSMThresholds | None = None, extra_signals: tuple[str, ...] = (),
     ) -> None:
         model = walker_model(walker)
         self.walker = walker
         self.intact = intact
-        self.signals = SIGNALS + (intact.signals if intact is not None else ())
+        self.signals = SIGNALS + (intact.signals if intact is not None else ()) + tuple(extra_signals)
         self.controller = ProsthesisController(
             S.CONTROLLER, impedance=impedance,
             compensation=ActuatorCompensation(actuator_parameters) if compensation else False,
-            initial_phase=model.initial_phase)
+            initial_phase=model.initial_phase, thresholds=thresholds)
         self.system = build_prosthesis_system(
             fmu_dir, self.controller, actuator=actuator, walker=model.fmu, walker_parameters=walker_parameters,
             actuator_parameters=actuator_parameters, sensors=intact.sensors() if intact is not None else ())
@@ -321,6 +328,11 @@ class GaitCycles:
             return None
         return hardware_record(self.adapter, self.execution.pacer)
 
+    def record(self) -> dict[str, np.ndarray]:
+        """Everything recorded so far: ``time`` [s] and each of :attr:`signals` (SI), one row per base step, copied
+        (still readable after :meth:`close`)."""
+        return {k: np.array(v) for k, v in self.recorder.since(0.0).items()}
+
     def close(self) -> None:
         self.system.close()
 
@@ -334,6 +346,9 @@ class TrialResult:
     profiles: list[dict] = field(default_factory=list)
     hardware: dict | None = None
     """With a hardware actuator: its packet counters, fault, and the real-time pacer's overruns."""
+    record: dict[str, np.ndarray] | None = None
+    """With ``extra_signals`` (:func:`run_trial`): the trial's whole record, :meth:`GaitCycles.record` (``{}`` when
+    the co-simulation could not be set up)."""
 
 
 def summarize(updates: pd.DataFrame, trial: int, seed: int, status: str, reason: str,
@@ -364,6 +379,7 @@ def run_trial(
     actuator_parameters: dict[str, float] | None = None, compensation: bool = True,
     actuator: str = "actuator.fmu", progress=None, rule: RuleFactory | None = None,
     intact: IntactMeasurement | None = None, profile_every: int = 5, walker: str = DEFAULT_WALKER,
+    thresholds: FSMThresholds | None = None, extra_signals: tuple[str, ...] = (),
 ) -> TrialResult:
     """One tuning trial on ``walker`` (:data:`~kneecosim.prosthesis_system.WALKERS`) from ``initial`` (default:
     the walker's nominal ±20 % drawn from ``seed``). Never raises for
@@ -374,7 +390,11 @@ def run_trial(
     :mod:`tuner.tuners`); None is the paper's policy iteration from ``policy``. Every rule runs in this
     same loop, with the same targets, trust region, bounds and convergence test.
     ``intact``: how the intact knee is measured (default: the simulation's FSM observer, see
-    :class:`GaitCycles`); ``profile_every``: keep both knees' profiles every that many updates."""
+    :class:`GaitCycles`); ``profile_every``: keep both knees' profiles every that many updates.
+    ``thresholds``: the FSM's thresholds for the prosthesis controller and its intact-leg observer (default
+    :class:`~kneecosim.tuner.fsm.FSMThresholds`); ``extra_signals``: signals recorded besides :data:`SIGNALS`,
+    handed back with the whole record as :attr:`TrialResult.record` (none: no record kept, ``record`` None).
+    The defaults give the paper's trial, bit for bit."""
     if isinstance(profile_every, bool) or not isinstance(profile_every, int) or profile_every < 1:
         raise ValueError(f"profile_every = {profile_every!r} must be a positive integer (updates)")
     cfg = config or TuningConfig()
@@ -394,7 +414,7 @@ def run_trial(
     try:
         cycles = GaitCycles(fmu_dir, tuner.impedance, actuator=actuator, walker_parameters=walker_parameters,
                             actuator_parameters=actuator_parameters, compensation=compensation, intact=intact,
-                            walker=walker)
+                            walker=walker, thresholds=thresholds, extra_signals=extra_signals)
         cycles.warm_up()
         while tuner.status.state == "running":
             try:
@@ -423,11 +443,12 @@ def run_trial(
             cycles.close()
         # after the close: the adapter's counters include its closing SAFE_STOP
         hardware = cycles.hardware_record() if cycles is not None else None
+    record = (cycles.record() if cycles is not None else {}) if extra_signals else None
     updates = with_symmetry(pd.DataFrame([r.__dict__ for r in tuner.records]), symmetry)
     gait_cycles = cycles.cycles if cycles is not None else 0
     summary = summarize(updates, trial, seed, status, reason,
                         tuner.status.updates_to_converge if status == "converged" else None, gait_cycles)
-    return TrialResult(updates=updates, summary=summary, profiles=profiles, hardware=hardware)
+    return TrialResult(updates=updates, summary=summary, profiles=profiles, hardware=hardware, record=record)
 
 
 def with_symmetry(updates: pd.DataFrame, symmetry: dict[int, dict[str, float]]) -> pd.DataFrame:

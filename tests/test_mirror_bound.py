@@ -49,29 +49,3 @@ def test_nominal_walk_on_the_feet_walker_gives_the_tuners_errors(fmu_dir):
     assert np.allclose(e.mean, np.mean(per, axis=0))
     # the measured finding (docs/walker-feet-study.md): the nominal's STF is short and its SWE long
     assert e.mean[0, 1] < -TOL[1] and e.mean[3, 1] > TOL[1]
-
-
-def test_trial_probe_sets_the_thresholds_traces_and_restores_the_trial_module(fmu_dir):
-    import kneecosim.trial as trial_module
-    from kneecosim.tools.trial_probe import TRACE, run
-    from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
-    from kneecosim.tuner.tuning import Policy
-
-    signals = trial_module.SIGNALS
-    seen = []
-    original = trial_module.GaitCycles.__init__
-
-    def spy(self, *args, **kwargs):
-        original(self, *args, **kwargs)
-        seen.append((self.controller.thresholds, self.system.component("intact_phase").thresholds))
-
-    trial_module.GaitCycles.__init__ = spy
-    try:
-        summary, record = run(fmu_dir, 0, "walker_feet", Policy(np.zeros((4, 3, 2))),
-                              FSMThresholds(grf_on=90.0, load_swing=60.0), trace=True)
-    finally:
-        trial_module.GaitCycles.__init__ = original
-    assert seen == [(FSMThresholds(90.0, 60.0), FSMThresholds(90.0, 60.0))]
-    assert summary["status"] in ("converged", "failed", "errored")
-    assert set(TRACE) <= set(record) and record["time"].size > 1000
-    assert trial_module.ProsthesisController is ProsthesisController and trial_module.SIGNALS == signals

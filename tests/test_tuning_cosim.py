@@ -8,9 +8,12 @@ import pandas as pd
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+from kneecosim import signals as S
 from kneecosim.env import TuningEnv
 from kneecosim.models.phases import PHASES
-from kneecosim.trial import run_trial
+from kneecosim.prosthesis_system import walker_model
+from kneecosim.trial import SIGNALS, GaitCycles, perturbed_impedance, run_trial
+from kneecosim.tuner.fsm import FSMThresholds
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS
 from kneecosim.tuner.tuning import Policy, TuningConfig
 
@@ -226,3 +229,38 @@ def test_the_environment_runs_on_the_walker_with_feet_as_the_trial_loop_does(fmu
     pd.testing.assert_frame_equal(episode, loop.updates[episode.columns].iloc[:len(episode)])
     with pytest.raises(ValueError, match="walker = 'feet' is not a walker FMU"):
         TuningEnv(fmu_dir, walker="feet")
+
+
+def _warm_up_record(fmu_dir, table, **options) -> dict[str, np.ndarray]:
+    gc = GaitCycles(fmu_dir, table, **options)
+    try:
+        if "thresholds" in options:
+            th = options["thresholds"]
+            assert gc.controller.thresholds == th and gc.system.component(S.INTACT_PHASE).thresholds == th
+        gc.warm_up(3)  # a trial's first three heel strikes: its warm-up and first cycle, before any update
+        return gc.record()
+    finally:
+        gc.close()
+
+
+def test_a_trials_thresholds_reach_both_fsms_and_its_extra_signals_are_recorded(fmu_dir, tmp_path):
+    th = FSMThresholds(grf_on=90.0, load_swing=60.0)
+    extra = (S.HIP_R, S.ACTUATOR_SATURATED)
+    table = perturbed_impedance(0, base=walker_model("walker").nominal)
+    warm = _warm_up_record(fmu_dir, table, thresholds=th, extra_signals=extra)
+    default = _warm_up_record(fmu_dir, table)
+    assert set(warm) == {"time", *SIGNALS, *extra} and set(default) == {"time", *SIGNALS}
+    n = min(warm["time"].size, default["time"].size)
+    for fsm in (S.CONTROLLER_PHASE, S.INTACT_PHASE_PHASE):  # the thresholds change where both FSMs switch
+        assert not np.array_equal(warm[fsm][:n], default[fsm][:n]), fsm
+    result = run_trial(fmu_dir, 0, policy=Policy.zero(), config=TuningConfig(window=2, required=2, max_updates=2),
+                       initial=table, thresholds=th, extra_signals=extra)
+    rec = result.record
+    assert set(rec) == set(warm) and rec["time"].size > warm["time"].size
+    for k, v in warm.items():  # the trial's own warm-up is that walk: the same FSMs, the same samples
+        np.testing.assert_array_equal(rec[k][:v.size], v, err_msg=k)
+    # without extra signals no record is kept; with them, a trial that cannot be set up hands back an empty one
+    missing = tmp_path / "no-fmus"
+    assert run_trial(missing, 0, policy=Policy.zero()).record is None
+    failed = run_trial(missing, 0, policy=Policy.zero(), extra_signals=extra)
+    assert failed.summary["status"] == "errored" and failed.record == {}

@@ -22,29 +22,17 @@ from pathlib import Path
 
 import numpy as np
 
-import kneecosim.trial as trial_module
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import WALKERS, walker_model
-from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
+from kneecosim.trial import perturbed_impedance, run_trial, scaled_by
+from kneecosim.tuner.fsm import FSMThresholds
 from kneecosim.tuner.impedance import ImpedanceTable
-from kneecosim.tuner.tuning import Policy
+from kneecosim.tuner.tuning import Policy, TuningConfig
 
 TRACE = ("walker.hip_r", "walker.hip_l", "walker.ankle_r", "walker.ankle_l", "walker.pelvis_ty",
          "walker.pelvis_tilt", "actuator.knee_torque", "actuator.saturated")
 """Signals a trace records besides the trial's own (:data:`kneecosim.trial.SIGNALS`)."""
-
-
-def _controller_with(thresholds: FSMThresholds) -> type[ProsthesisController]:
-    """The prosthesis controller class with ``thresholds`` for every controller a trial builds (the trial's
-    and its intact-leg observer, which takes the controller's)."""
-
-    class Controller(ProsthesisController):
-        def __init__(self, *args, **kwargs) -> None:
-            kwargs["thresholds"] = thresholds
-            super().__init__(*args, **kwargs)
-
-    return Controller
 
 
 def nominal_for(walker: str, params: dict[str, float]) -> ImpedanceTable:
@@ -61,28 +49,11 @@ def run(fmu_dir: Path, seed: int, walker: str, policy: Policy, thresholds: FSMTh
         trace: bool = False, params: dict[str, float] | None = None) -> tuple[dict, dict[str, np.ndarray] | None]:
     """One trial's summary row and (``trace``) its whole record, with the FSM's ``thresholds`` and walker FMU
     parameters ``params`` (SI; the initial table drawn, and the trust region scaled, about :func:`nominal_for`)."""
-    from kneecosim.tuner.tuning import TuningConfig
-
     nominal = nominal_for(walker, params or {})
-    config = trial_module.scaled_by(TuningConfig(), nominal)
-    saved = trial_module.ProsthesisController, trial_module.SIGNALS, trial_module.GaitCycles.close
-    record: dict[str, np.ndarray] = {}
-
-    def close(self: trial_module.GaitCycles) -> None:
-        record.update({k: np.array(v) for k, v in self.recorder.since(0.0).items()})
-        saved[2](self)
-
-    try:
-        trial_module.ProsthesisController = _controller_with(thresholds)
-        if trace:
-            trial_module.SIGNALS = saved[1] + TRACE
-            trial_module.GaitCycles.close = close
-        result = trial_module.run_trial(fmu_dir, seed, policy=policy, walker=walker, config=config,
-                                        initial=trial_module.perturbed_impedance(seed, base=nominal),
-                                        walker_parameters=params or None)
-    finally:
-        trial_module.ProsthesisController, trial_module.SIGNALS, trial_module.GaitCycles.close = saved
-    return result.summary, (record if trace else None)
+    result = run_trial(fmu_dir, seed, policy=policy, walker=walker, config=scaled_by(TuningConfig(), nominal),
+                       initial=perturbed_impedance(seed, base=nominal), walker_parameters=params or None,
+                       thresholds=thresholds, extra_signals=TRACE if trace else ())
+    return result.summary, result.record
 
 
 def print_trace(r: dict[str, np.ndarray], t0: float, t1: float) -> None:
