@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kneecosim import signals as S
 from kneecosim.cosim.fmu_component import FMUComponent
 from kneecosim.cosim.master import Execution
 from kneecosim.cosim.python_component import FunctionComponent
@@ -22,6 +23,12 @@ from kneecosim.cosim.recorder import Recorder
 from kneecosim.cosim.system import System
 from kneecosim.models.gait_reference import knee_trajectory
 from kneecosim.prosthesis_system import BASE_STEP
+
+_GAIT = "gait"
+"""The normative gait player driving the actuator (a component of this run's own system only)."""
+_GAIT_OUTPUTS = (S.KNEE_ANGLE, S.KNEE_ANGULAR_VELOCITY, "torque")
+"""The player's outputs: the normative knee angle [rad] and velocity [rad/s], the scaled knee moment [N·m]."""
+_GAIT_TORQUE = S.signal(_GAIT, _GAIT_OUTPUTS[2])
 
 
 @dataclass(frozen=True)
@@ -101,12 +108,12 @@ def run_actuator_trajectory(
         return np.array([k.angle[0], k.velocity[0], k.torque[0] * scale(t + h)])
 
     system = System(BASE_STEP)
-    system.add(FunctionComponent("gait", player, inputs=(), outputs=("knee_angle", "knee_velocity", "torque")))
-    system.add(FMUComponent(fmu, "actuator"))
+    system.add(FunctionComponent(_GAIT, player, inputs=(), outputs=_GAIT_OUTPUTS))
+    system.add(FMUComponent(fmu, S.ACTUATOR))
     system.connect(
-        "gait.knee_angle -> actuator.knee_angle",
-        "gait.knee_velocity -> actuator.knee_velocity",
-        "gait.torque -> actuator.torque_command",
+        S.connection(S.signal(_GAIT, S.KNEE_ANGLE), S.ACTUATOR_KNEE_ANGLE),
+        S.connection(S.signal(_GAIT, S.KNEE_ANGULAR_VELOCITY), S.ACTUATOR_KNEE_VELOCITY),
+        S.connection(_GAIT_TORQUE, S.ACTUATOR_TORQUE_COMMAND),
     )
     duration = cycles * cycle_duration
     recorder = Recorder(capacity=int(duration / BASE_STEP) + 2)
@@ -119,17 +126,17 @@ def run_actuator_trajectory(
     out = recorder.write_parquet(Path(out_dir) / "timeseries.parquet")
     # Skip the first cycle: the current loop and the acceleration filter start from rest.
     steady = df[df["time"] >= cycle_duration]
-    cmd, got = steady["gait.torque"].to_numpy(), steady["actuator.knee_torque"].to_numpy()
+    cmd, got = steady[_GAIT_TORQUE].to_numpy(), steady[S.ACTUATOR_KNEE_TORQUE].to_numpy()
     return ActuatorRunSummary(
         cycles=cycles,
         duration_s=duration,
         torque_rms_error=float(np.sqrt(np.mean((got - cmd) ** 2))),
         torque_peak_command=float(np.max(np.abs(cmd))),
         torque_peak_delivered=float(np.max(np.abs(got))),
-        current_peak=float(np.max(np.abs(steady["actuator.motor_current"]))),
-        voltage_peak=float(np.max(np.abs(steady["actuator.motor_voltage"]))),
-        motor_speed_peak=float(np.max(np.abs(steady["actuator.motor_speed"]))),
-        saturated_fraction=float(np.mean(steady["actuator.saturated"] > 0.5)),
+        current_peak=float(np.max(np.abs(steady[S.ACTUATOR_MOTOR_CURRENT]))),
+        voltage_peak=float(np.max(np.abs(steady[S.ACTUATOR_MOTOR_VOLTAGE]))),
+        motor_speed_peak=float(np.max(np.abs(steady[S.ACTUATOR_MOTOR_SPEED]))),
+        saturated_fraction=float(np.mean(steady[S.ACTUATOR_SATURATED] > 0.5)),
         timeseries=out,
     )
 

@@ -36,8 +36,8 @@ TORQUE_LIMIT = 500.0
 
 CONTROLLER_CONNECTIONS = S.fsm_connections(S.CONTROLLER, S.PROSTHESIS_SIDE)
 ACTUATOR_CONNECTIONS = (
-    S.connection(S.KNEE_R, S.signal(S.ACTUATOR, "knee_angle")),
-    S.connection(S.KNEE_R_U, S.signal(S.ACTUATOR, "knee_velocity")),
+    S.connection(S.KNEE_R, S.ACTUATOR_KNEE_ANGLE),
+    S.connection(S.KNEE_R_U, S.ACTUATOR_KNEE_VELOCITY),
     S.connection(S.ACTUATOR_KNEE_TORQUE, S.PROSTHESIS_KNEE_TORQUE),
 )
 CONNECTIONS = (*CONTROLLER_CONNECTIONS, S.connection(S.CONTROLLER_TORQUE_COMMAND, S.ACTUATOR_TORQUE_COMMAND),
@@ -104,7 +104,7 @@ def build_prosthesis_system(
         system.add(controller, step=controller_step)
         if torque_limit is not None:
             system.add(torque_limiter(torque_limit), step=controller_step)
-            system.connect(S.connection(S.CONTROLLER_TORQUE_COMMAND, S.signal(S.TORQUE_LIMITER, "torque_command")))
+            system.connect(S.connection(S.CONTROLLER_TORQUE_COMMAND, S.signal(S.TORQUE_LIMITER, S.TORQUE_COMMAND)))
             command = S.LIMITED_TORQUE
         if intact_observer:
             system.add(ProsthesisController(S.INTACT_PHASE, thresholds=controller.thresholds, compensation=False),

@@ -46,6 +46,10 @@ FOOT_X = "foot_{side}_x"
 """Horizontal position [m] of a leg's foot."""
 HIP = "hip_{side}"
 """Hip angle [rad] of a leg."""
+HIP_VELOCITY = "hip_{side}_u"
+"""Hip angular velocity [rad/s] of a leg."""
+ANKLE = "ankle_{side}"
+"""Ankle angle [rad] of a leg (the walker with feet; the 5-segment walker's is 0)."""
 
 
 def leg(output: str, side: str) -> str:
@@ -64,27 +68,47 @@ GRF_R_Y, GRF_L_Y = leg(GRF_Y, "r"), leg(GRF_Y, "l")
 GRF_R_X, GRF_L_X = leg(GRF_X, "r"), leg(GRF_X, "l")
 FOOT_R_X, FOOT_L_X = leg(FOOT_X, "r"), leg(FOOT_X, "l")
 HIP_R, HIP_L = leg(HIP, "r"), leg(HIP, "l")
+HIP_R_U = leg(HIP_VELOCITY, "r")
+ANKLE_R, ANKLE_L = leg(ANKLE, "r"), leg(ANKLE, "l")
 PELVIS_TX, PELVIS_TY, PELVIS_TX_U = walker("pelvis_tx"), walker("pelvis_ty"), walker("pelvis_tx_u")
+PELVIS_TILT = walker("pelvis_tilt")
+"""Trunk (pelvis) pitch [rad]."""
 FALLEN = walker("fallen")
 STANCE_PEAK_L = walker("stance_peak_l")
 ADAPT_THETA_E = walker("adapt_theta_e")
 PROSTHESIS_KNEE_TORQUE = walker("prosthesis_knee_torque")
 """The walker's input: the torque on the prosthesis knee [N·m]."""
 
+KNEE_ANGLE, KNEE_ANGULAR_VELOCITY, LOAD = "knee_angle", "knee_velocity", "grf_y"
+"""An FSM's (the controller's and the intact observer's) inputs [rad, rad/s, N]; the actuator's knee inputs are
+the first two."""
+FSM_INPUTS = (KNEE_ANGLE, KNEE_ANGULAR_VELOCITY, LOAD)
+"""The prosthesis controller's inputs, in its order."""
+TORQUE_COMMAND = "torque_command"
+"""The controller's output and the actuator's (and the torque limiter's) input [N·m]."""
+
 CONTROLLER_PHASE = phase(CONTROLLER)
 INTACT_PHASE_PHASE = phase(INTACT_PHASE)
-CONTROLLER_TORQUE_COMMAND = signal(CONTROLLER, "torque_command")
+CONTROLLER_TORQUE_COMMAND = signal(CONTROLLER, TORQUE_COMMAND)
 LIMITED_TORQUE = signal(TORQUE_LIMITER, "torque")
 
 ACTUATOR_KNEE_TORQUE = signal(ACTUATOR, "knee_torque")
-ACTUATOR_TORQUE_COMMAND = signal(ACTUATOR, "torque_command")
+ACTUATOR_TORQUE_COMMAND = signal(ACTUATOR, TORQUE_COMMAND)
+ACTUATOR_KNEE_ANGLE = signal(ACTUATOR, KNEE_ANGLE)
+ACTUATOR_KNEE_VELOCITY = signal(ACTUATOR, KNEE_ANGULAR_VELOCITY)
 ACTUATOR_MOTOR_CURRENT = signal(ACTUATOR, "motor_current")
 ACTUATOR_MOTOR_VOLTAGE = signal(ACTUATOR, "motor_voltage")
+ACTUATOR_MOTOR_SPEED = signal(ACTUATOR, "motor_speed")
+"""The motor's speed [rad/s]."""
+ACTUATOR_SCREW_FORCE = signal(ACTUATOR, "screw_force")
+"""The nut's force on the crank [N], positive pushing (lengthening the screw)."""
+ACTUATOR_MOMENT_ARM = signal(ACTUATOR, "moment_arm")
+"""The slider-crank's moment arm ds/dθ [m]."""
 ACTUATOR_SATURATED = signal(ACTUATOR, "saturated")
 
 
 def fsm_connections(fsm: str, side: str) -> tuple[str, str, str]:
     """The inputs of the FSM component ``fsm`` (knee angle, knee velocity, load) wired from leg ``side``."""
-    return (connection(leg(KNEE, side), signal(fsm, "knee_angle")),
-            connection(leg(KNEE_VELOCITY, side), signal(fsm, "knee_velocity")),
-            connection(leg(GRF_Y, side), signal(fsm, "grf_y")))
+    return (connection(leg(KNEE, side), signal(fsm, KNEE_ANGLE)),
+            connection(leg(KNEE_VELOCITY, side), signal(fsm, KNEE_ANGULAR_VELOCITY)),
+            connection(leg(GRF_Y, side), signal(fsm, LOAD)))

@@ -27,26 +27,27 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from kneecosim import signals as S
 from kneecosim.cosim import hil_protocol as hp
 from kneecosim.cosim.component import ComponentError
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.stopping import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, signals_stop
 
 SENSOR_CHANNELS = (
-    ("loadcell_fz", "walker.grf_r_y", -1.0),
-    ("loadcell_fx", "walker.grf_r_x", 1.0),
-    ("intact_knee_angle", "walker.knee_l", 1.0),
-    ("intact_knee_velocity", "walker.knee_l_u", 1.0),
-    ("thigh_angle", "walker.hip_r", 1.0),
-    ("thigh_velocity", "walker.hip_r_u", 1.0),
-    ("intact_loadcell_fz", "walker.grf_l_y", -1.0),
-    ("fallen", "walker.fallen", 1.0),
+    ("loadcell_fz", S.GRF_R_Y, -1.0),
+    ("loadcell_fx", S.GRF_R_X, 1.0),
+    ("intact_knee_angle", S.KNEE_L, 1.0),
+    ("intact_knee_velocity", S.KNEE_L_U, 1.0),
+    ("thigh_angle", S.HIP_R, 1.0),
+    ("thigh_velocity", S.HIP_R_U, 1.0),
+    ("intact_loadcell_fz", S.GRF_L_Y, -1.0),
+    ("fallen", S.FALLEN, 1.0),
 )
 """The SENSORS channels of the virtual leg, in order: (name, the system's signal, sign). The load cells read the
 foot's ground force along the shank, negative in compression as an OSL's load cell reads body weight [N]; angles
 [rad] and velocities [rad/s] flexion positive; ``fallen`` 1 once the walker fell."""
-REPLY_SIGNALS = ("walker.knee_r", "walker.knee_r_u", "actuator.knee_torque", "actuator.motor_current",
-                 "actuator.motor_voltage", "actuator.motor_speed", "actuator.screw_force", "actuator.moment_arm")
+REPLY_SIGNALS = (S.KNEE_R, S.KNEE_R_U, S.ACTUATOR_KNEE_TORQUE, S.ACTUATOR_MOTOR_CURRENT, S.ACTUATOR_MOTOR_VOLTAGE,
+                 S.ACTUATOR_MOTOR_SPEED, S.ACTUATOR_SCREW_FORCE, S.ACTUATOR_MOMENT_ARM)
 """What a REPLY carries, in its field order: the prosthesis knee [rad, rad/s] and the actuator FMU's outputs."""
 BASE_STEP = 1e-3
 """The co-simulation's base step [s] (the prosthesis system's, checked when a system is built)."""
@@ -155,8 +156,8 @@ class VirtualLegServer:
         self._close_system()
         torque = self._torque
         torque[0] = 0.0
-        remote = FunctionComponent("controller", lambda _t, _h, _u: (torque[0],),
-                                   inputs=("knee_angle", "knee_velocity", "grf_y"), outputs=("torque_command",))
+        remote = FunctionComponent(S.CONTROLLER, lambda _t, _h, _u: (torque[0],),
+                                   inputs=S.FSM_INPUTS, outputs=(S.TORQUE_COMMAND,))
         system = build_prosthesis_system(self.fmu_dir, remote, actuator=self.actuator, intact_observer=False,
                                          walker=f"{self.walker}.fmu",
                                          walker_parameters=self.walker_parameters or None, controller_step=BASE_STEP)
@@ -166,7 +167,7 @@ class VirtualLegServer:
         self._execution.initialize()
         self._reply_index = [self._execution.index(s) for s in REPLY_SIGNALS]
         self._sensor_index = [(self._execution.index(s), sign) for _, s, sign in SENSOR_CHANNELS]
-        self._saturated = self._execution.index("actuator.saturated") if self.actuator else None
+        self._saturated = self._execution.index(S.ACTUATOR_SATURATED) if self.actuator else None
 
     # -- serving -----------------------------------------------------------------------------------
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kneecosim import signals as S
 from kneecosim.cosim.component import ComponentError
 from kneecosim.files import write_json_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
@@ -75,7 +76,7 @@ def mirror_errors(fmu_dir: Path, table: ImpedanceTable, walker: str, cycles: int
             errors.append(np.column_stack([dp, dd]))
         record = gc.recorder.since(t0)
         weight = walker_mass(walker_parameters, walker) * GRAVITY
-        peaks = (float(record["walker.grf_r_y"].max() / weight), float(record["walker.grf_l_y"].max() / weight))
+        peaks = (float(record[S.GRF_R_Y].max() / weight), float(record[S.GRF_L_Y].max() / weight))
         return MirrorErrors(np.mean(errors, axis=0) if errors else None, len(errors), peaks)
     except (WalkerFell, ComponentError):
         return MirrorErrors(None, 0)

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kneecosim import signals as S
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import WALKERS, walker_model
@@ -30,8 +31,8 @@ from kneecosim.tuner.fsm import FSMThresholds
 from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.tuning import Policy, TuningConfig
 
-TRACE = ("walker.hip_r", "walker.hip_l", "walker.ankle_r", "walker.ankle_l", "walker.pelvis_ty",
-         "walker.pelvis_tilt", "actuator.knee_torque", "actuator.saturated")
+TRACE = (S.HIP_R, S.HIP_L, S.ANKLE_R, S.ANKLE_L, S.PELVIS_TY, S.PELVIS_TILT, S.ACTUATOR_KNEE_TORQUE,
+         S.ACTUATOR_SATURATED)
 """Signals a trace records besides the trial's own (:data:`kneecosim.trial.SIGNALS`)."""
 
 
@@ -62,13 +63,13 @@ def print_trace(r: dict[str, np.ndarray], t0: float, t1: float) -> None:
     t = r["time"]
     for tt in np.arange(t0, t1, 0.05):
         i = min(int(np.searchsorted(t, tt)), len(t) - 1)
-        print(f"{t[i]:6.2f}  knee {d(r['walker.knee_r'][i]):6.1f} {d(r['walker.knee_l'][i]):6.1f}  "
-              f"hip {d(r['walker.hip_r'][i]):6.1f} {d(r['walker.hip_l'][i]):6.1f}  "
-              f"ankle {d(r['walker.ankle_r'][i]):6.1f} {d(r['walker.ankle_l'][i]):6.1f}  "
-              f"grf {r['walker.grf_r_y'][i]:6.0f} {r['walker.grf_l_y'][i]:6.0f}  "
-              f"phase {r['controller.phase'][i]:.0f} {r['intact_phase.phase'][i]:.0f}  "
-              f"pelvis {r['walker.pelvis_ty'][i]:.3f} m, {d(r['walker.pelvis_tilt'][i]):6.1f}  "
-              f"torque {r['actuator.knee_torque'][i]:7.1f} sat {r['actuator.saturated'][i]:.0f}")
+        print(f"{t[i]:6.2f}  knee {d(r[S.KNEE_R][i]):6.1f} {d(r[S.KNEE_L][i]):6.1f}  "
+              f"hip {d(r[S.HIP_R][i]):6.1f} {d(r[S.HIP_L][i]):6.1f}  "
+              f"ankle {d(r[S.ANKLE_R][i]):6.1f} {d(r[S.ANKLE_L][i]):6.1f}  "
+              f"grf {r[S.GRF_R_Y][i]:6.0f} {r[S.GRF_L_Y][i]:6.0f}  "
+              f"phase {r[S.CONTROLLER_PHASE][i]:.0f} {r[S.INTACT_PHASE_PHASE][i]:.0f}  "
+              f"pelvis {r[S.PELVIS_TY][i]:.3f} m, {d(r[S.PELVIS_TILT][i]):6.1f}  "
+              f"torque {r[S.ACTUATOR_KNEE_TORQUE][i]:7.1f} sat {r[S.ACTUATOR_SATURATED][i]:.0f}")
 
 
 def table_with(nominal: ImpedanceTable, settings: list[str]) -> ImpedanceTable:
