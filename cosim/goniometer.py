@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from kneecosim.checks import check_int, check_number
 from kneecosim.cosim.python_component import PythonComponent
 
 
@@ -29,22 +30,11 @@ class GoniometerSettings:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        def number(name: str) -> float:
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise ValueError(f"goniometer {name} = {v!r} must be a finite number")
-            return float(v)
-
-        if not (0.0 < number("sample_rate_hz") <= 10_000.0):
-            raise ValueError(f"goniometer sample_rate_hz = {self.sample_rate_hz!r} must be in (0, 10000] Hz")
-        if number("noise_sd_deg") < 0:
-            raise ValueError(f"goniometer noise_sd_deg = {self.noise_sd_deg!r} must be >= 0")
-        if abs(number("offset_deg")) > 30.0:
-            raise ValueError(f"goniometer offset_deg = {self.offset_deg!r} must be within ±30 deg")
-        if not (0.0 <= number("quantization_deg") <= 10.0):
-            raise ValueError(f"goniometer quantization_deg = {self.quantization_deg!r} must be in [0, 10] deg")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer) or self.seed < 0:
-            raise ValueError(f"goniometer seed = {self.seed!r} must be an integer >= 0")
+        check_number("goniometer sample_rate_hz", self.sample_rate_hz, 0.0, 10_000.0, low_open=True, unit="Hz")
+        check_number("goniometer noise_sd_deg", self.noise_sd_deg, 0.0, unit="deg")
+        check_number("goniometer offset_deg", self.offset_deg, -30.0, 30.0, unit="deg")
+        check_number("goniometer quantization_deg", self.quantization_deg, 0.0, 10.0, unit="deg")
+        check_int("goniometer seed", self.seed, 0)
 
     @property
     def period_s(self) -> float:

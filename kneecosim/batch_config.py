@@ -20,7 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from kneecosim.bounds import MAX_TRIALS, check_int, check_seed
+from kneecosim.bounds import MAX_TRIALS, check_seed
+from kneecosim.checks import check_choice, check_int, check_number
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.prosthesis_system import DEFAULT_WALKER, WALKERS, walker_model
 from kneecosim.trial import perturbed_impedance
@@ -77,13 +78,12 @@ def check_tuning_values(values: Mapping[str, Any], source: str) -> None:
             continue
         if not ok:
             raise ValueError(f"{source}: tuning {key} = {value!r} must be {want}")
-        lo, hi = _TUNING_RANGES.get(key, (-math.inf, math.inf))
-        if key in _TUNING_RANGES and not lo <= value <= hi:
-            raise ValueError(f"{source}: tuning {key} = {value!r} must be in [{lo:g}, {hi:g}]")
+        if key in _TUNING_RANGES:
+            check_number(f"{source}: tuning {key}", value, *_TUNING_RANGES[key])
 
 
 def _positive_int(name: str, value: Any, minimum: int = 1, maximum: int | float = math.inf) -> int:
-    return check_int(f"batch config {name} =", value, minimum, maximum)
+    return check_int(f"batch config {name}", value, minimum, maximum)
 
 
 def _parameter_pairs(key: str, params: Any) -> tuple[tuple[str, float], ...]:
@@ -96,8 +96,7 @@ def _parameter_pairs(key: str, params: Any) -> tuple[tuple[str, float], ...]:
     for name, value in pairs:
         if not isinstance(name, str) or not name:
             raise ValueError(f"batch config {key}: name {name!r} must be a non-empty string")
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise ValueError(f"batch config {key}[{name!r}] = {value!r} must be a finite number")
+        check_number(f"batch config {key}[{name!r}]", value)
     return tuple((k, float(v)) for k, v in pairs)
 
 
@@ -135,11 +134,8 @@ class BatchConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "trials", _positive_int("trials", self.trials, maximum=MAX_TRIALS))
-        object.__setattr__(self, "seed", check_seed("batch config seed =", self.seed, self.trials, "trials ="))
-        spread = self.spread
-        if isinstance(spread, bool) or not isinstance(spread, int | float) or not (0.0 <= spread < 1.0):
-            raise ValueError(f"batch config spread = {spread!r} must be a number in [0, 1)")
-        object.__setattr__(self, "spread", float(spread))
+        object.__setattr__(self, "seed", check_seed("batch config seed", self.seed, self.trials, "trials"))
+        object.__setattr__(self, "spread", check_number("batch config spread", self.spread, 0.0, 1.0, high_open=True))
         if not isinstance(self.tuning, TuningConfig):
             raise ValueError(f"batch config tuning = {self.tuning!r} must be a TuningConfig")
         check_tuning_values(dataclasses.asdict(self.tuning), "batch config")
@@ -151,9 +147,8 @@ class BatchConfig:
             raise ValueError(f"batch config compensation = {self.compensation!r} must be true or false")
         for key in ("walker_parameters", "actuator_parameters"):
             object.__setattr__(self, key, _parameter_pairs(key, getattr(self, key)))
-        if self.walker is not None and (not isinstance(self.walker, str) or self.walker not in WALKERS):
-            raise ValueError(f"batch config walker = {self.walker!r} must be one of {', '.join(WALKERS)} (the walker "
-                             "FMU the prosthesis is put on)")
+        if self.walker is not None:
+            check_choice("batch config walker", self.walker, WALKERS, hint="the walker FMU the prosthesis is put on")
         if self.subject is not None:
             if not isinstance(self.subject, str):
                 raise ValueError(f"batch config subject = {self.subject!r} must be a subject name (models/subjects) "

@@ -4,13 +4,13 @@ so ``kneecosim --help`` answers at once."""
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from kneecosim import bounds
+from kneecosim.checks import check_int, check_number
 from kneecosim.files import EXIT_BUSY, FolderBusy
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.stopping import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, sigterm_raises
@@ -46,8 +46,7 @@ def _cmd_walk(args: argparse.Namespace) -> int:
     from kneecosim.tuner.impedance import ImpedanceTable
     from kneecosim.walk import walk, write_walk
 
-    if not (math.isfinite(args.grf_threshold) and args.grf_threshold >= 0):
-        raise ValueError(f"--grf-threshold {args.grf_threshold} must be a finite force >= 0 N")
+    check_number("--grf-threshold", args.grf_threshold, 0.0, what="a finite force", unit="N")
     from kneecosim.cosim.hardware import DeviceUnavailable, link_thresholds
     from kneecosim.files import ensure_folder
     from kneecosim.prosthesis_system import TORQUE_LIMIT, check_fmus, fmu_files, subject_walker_parameters
@@ -539,7 +538,7 @@ def check_options(args: argparse.Namespace) -> None:
     values = vars(args)
     for dest, (low, high) in OPTION_BOUNDS.items():
         if values.get(dest) is not None:
-            bounds.check_int(_option(dest), values[dest], low, high)
+            check_int(_option(dest), values[dest], low, high)
     if "max_held_fraction" in values:  # the degraded-bench thresholds of the commands that take them
         from kneecosim.cosim.hardware import link_thresholds
 

@@ -21,7 +21,8 @@ import pandas as pd
 
 from kneecosim.batch import check_batch_fmus, run_batch, tuning_trial
 from kneecosim.batch_config import BatchConfig, TrialSpec
-from kneecosim.bounds import MAX_TRIALS, check_int, check_seed
+from kneecosim.bounds import MAX_TRIALS, check_seed
+from kneecosim.checks import check_choice, check_int
 from kneecosim.files import locked_folder, save_figure, write_parquet_atomic, write_text_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
@@ -86,8 +87,7 @@ class ComparisonConfig:
     base: BatchConfig = field(default_factory=BatchConfig)
 
     def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ValueError(f"comparison mode = {self.mode!r} must be one of {list(MODES)}")
+        check_choice("comparison mode", self.mode, MODES)
         if self.mode == "human" and self.tuning == TuningConfig():
             from kneecosim.human_mode import HUMAN_TUNING
 
@@ -106,8 +106,8 @@ class ComparisonConfig:
         for s in self.subjects:
             # a clear error naming the subjects there are, or the subject's walker when it is not the base's
             dataclasses.replace(self.base, subject=s)
-        check_int("comparison seeds (trials per subject) =", self.seeds, 1, MAX_TRIALS)
-        check_seed("comparison seed =", self.seed, self.seeds, "seeds =")
+        check_int("comparison seeds (trials per subject)", self.seeds, 1, MAX_TRIALS)
+        check_seed("comparison seed", self.seed, self.seeds, "seeds")
         if self.policy is not None and not Path(self.policy).is_file():
             raise FileNotFoundError(f"policy file {self.policy} does not exist (make it: `kneecosim train-policy`)")
         self.batch(self.subjects[0])  # the batch settings' own checks (spread, tuning)

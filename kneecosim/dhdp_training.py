@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kneecosim.checks import check_int, check_number
 from kneecosim.models.subjects import TRAINING_SUBJECT, training_subject
 from kneecosim.trial import TrialResult, run_trial
 from kneecosim.tuner.dhdp import DHDPConfig, DHDPNetworks, DHDPRule, behaviour_clone, init_params
@@ -65,12 +66,9 @@ class PretrainingConfig:
     """Initial impedances within ± this fraction of nominal, as in the evaluation."""
 
     def __post_init__(self) -> None:
-        for name, least in (("critic_trials", 0), ("trials", 0), ("seed", 0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < least:
-                raise ValueError(f"dHDP pretraining {name} = {v!r} must be an integer >= {least}")
-        if not (0.0 <= self.spread < 1.0):
-            raise ValueError(f"dHDP pretraining spread = {self.spread!r} must be in [0, 1)")
+        for name in ("critic_trials", "trials", "seed"):
+            check_int(f"dHDP pretraining {name}", getattr(self, name), 0)
+        check_number("dHDP pretraining spread", self.spread, 0.0, 1.0, high_open=True)
 
 
 def initial_networks(policy: Policy, tuning: TuningConfig, dhdp: DHDPConfig,

@@ -27,6 +27,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from kneecosim.checks import check_number
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.gym_registration import register_envs
 from kneecosim.prosthesis_system import DEFAULT_WALKER, check_walker, walker_model
@@ -52,8 +53,7 @@ class TuningEnv(gym.Env):
     def __init__(self, fmu_dir: Path | str = DEFAULT_FMU_DIR, config: TuningConfig | None = None,
                  walker_parameters: dict[str, float] | None = None, spread: float = 0.2, *,
                  intact=None, walker: str = DEFAULT_WALKER) -> None:
-        if not (0.0 <= spread < 1.0):
-            raise ValueError(f"TuningEnv spread = {spread!r} must be in [0, 1)")
+        check_number("TuningEnv spread", spread, 0.0, 1.0, high_open=True)
         self.fmu_dir = Path(fmu_dir)
         self.walker = check_walker(walker)
         """The walker FMU of the episodes (:data:`~kneecosim.prosthesis_system.WALKERS`): the ±``spread`` draw is

@@ -14,6 +14,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
+from kneecosim.checks import check_choice
 from kneecosim.fmus.build import SpecFactory, build_all
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 
@@ -59,8 +60,7 @@ def register_model(name: str, spec: SpecFactory, description: str, *, kind: str,
     build checks it). A name already registered is a :class:`ValueError` unless ``replace``."""
     if not (isinstance(name, str) and name and all(c.isalnum() or c == "_" for c in name)):
         raise ValueError(f"model name {name!r} must be letters, digits and '_' (the FMU file's name)")
-    if kind not in KINDS:
-        raise ValueError(f"model {name!r}: kind = {kind!r} must be one of {list(KINDS)}")
+    check_choice(f"model {name!r}: kind", kind, KINDS)
     if not callable(spec):
         raise ValueError(f"model {name!r}: spec {spec!r} must be callable () -> ModelSpec")
     if not isinstance(description, str) or not description.strip():

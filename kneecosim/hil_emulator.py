@@ -42,6 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kneecosim.checks import check_int, check_number
 from kneecosim.cosim.component import ComponentError
 from kneecosim.cosim.hil_protocol import (
     VERSION,
@@ -105,20 +106,6 @@ class EmulatorStats:
     """Times the device latched FAULT (model failure, non-finite output, controller time jump)."""
 
 
-def _check_fraction(what: str, value: float) -> float:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and 0.0 <= value < 1.0):
-        raise ValueError(f"HILEmulator {what} = {value!r} must be a probability in [0, 1)")
-    return float(value)
-
-
-def _check_nonneg(what: str, value: float, positive: bool = False) -> float:
-    ok = isinstance(value, (int, float)) and math.isfinite(value) and (value > 0 if positive else value >= 0)
-    if not ok:
-        raise ValueError(f"HILEmulator {what} = {value!r} must be a {'positive' if positive else 'non-negative'} "
-                         "finite number")
-    return float(value)
-
-
 def _check_host(host: str) -> str:
     if host == "localhost":  # as the adapter takes it (docs/hil-protocol.md, section 1): loopback, not resolved
         return "127.0.0.1"
@@ -146,16 +133,16 @@ class HILEmulator:
                  loss: float = 0.0, delay_ms: float = 0.0, jitter_ms: float = 0.0, duplicate: float = 0.0,
                  seed: int | None = None, watchdog_s: float = 0.05, parameters: Mapping[str, float] | None = None,
                  max_step_s: float = 1.0) -> None:
-        if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
-            raise ValueError(f"HILEmulator port = {port!r} must be an integer in 0..65535 (0: any free port)")
+        check_int("HILEmulator port", port, 0, 65535, hint="0: any free port")
         self.host = _check_host(host)
         self._requested_port = port
-        self.loss = _check_fraction("loss", loss)
-        self.duplicate = _check_fraction("duplicate", duplicate)
-        self.delay_s = _check_nonneg("delay_ms", delay_ms) / 1e3
-        self.jitter_s = _check_nonneg("jitter_ms", jitter_ms) / 1e3
-        self.watchdog_s = _check_nonneg("watchdog_s", watchdog_s, positive=True)
-        self.max_step_s = _check_nonneg("max_step_s", max_step_s, positive=True)
+        for what, value in (("loss", loss), ("duplicate", duplicate)):
+            check_number(f"HILEmulator {what}", value, 0.0, 1.0, high_open=True, what="a probability")
+        self.loss, self.duplicate = float(loss), float(duplicate)
+        self.delay_s = check_number("HILEmulator delay_ms", delay_ms, 0.0, unit="ms") / 1e3
+        self.jitter_s = check_number("HILEmulator jitter_ms", jitter_ms, 0.0, unit="ms") / 1e3
+        self.watchdog_s = check_number("HILEmulator watchdog_s", watchdog_s, 0.0, low_open=True, unit="s")
+        self.max_step_s = check_number("HILEmulator max_step_s", max_step_s, 0.0, low_open=True, unit="s")
         if not 1e-4 <= self.watchdog_s <= 4294.0:
             raise ValueError(f"HILEmulator watchdog_s = {watchdog_s!r} must be in 1e-4..4294 s (sent as u32 µs)")
         self._rng = random.Random(seed)

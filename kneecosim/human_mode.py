@@ -18,6 +18,7 @@ import numpy as np
 from kneecosim import signals as S
 from kneecosim.batch import print_update
 from kneecosim.batch_config import TrialSpec
+from kneecosim.checks import check_number
 from kneecosim.cosim.goniometer import Goniometer, GoniometerSettings, samples
 from kneecosim.prosthesis_system import Sensor
 from kneecosim.trial import TrialResult, run_trial
@@ -65,8 +66,7 @@ def treadmill_parameters(speed: float, fmu_parameters: Collection[str]) -> dict[
 
     An FMU without :data:`TREADMILL_PARAMETER` can only walk overground: a belt speed above 0 asked of
     it is a :class:`ValueError` saying so."""
-    if isinstance(speed, bool) or not isinstance(speed, int | float) or not (math.isfinite(speed) and speed >= 0):
-        raise ValueError(f"treadmill speed = {speed!r} must be a finite number >= 0 m/s (0: overground)")
+    check_number("treadmill speed", speed, 0.0, unit="m/s", hint="0: overground")
     if TREADMILL_PARAMETER in fmu_parameters:
         return {TREADMILL_PARAMETER: float(speed)}
     if speed > 0:
@@ -96,11 +96,8 @@ class HumanProtocol:
         if not isinstance(self.goniometer, GoniometerSettings):
             raise ValueError(f"human protocol goniometer = {self.goniometer!r} must be GoniometerSettings")
         treadmill_parameters(self.treadmill_speed, {TREADMILL_PARAMETER})  # the speed's own check
-        if isinstance(self.spread, bool) or not isinstance(self.spread, int | float) or not 0 <= self.spread < 1:
-            raise ValueError(f"human protocol spread = {self.spread!r} must be a number in [0, 1)")
-        s = self.smoothing_s
-        if isinstance(s, bool) or not isinstance(s, int | float) or not (math.isfinite(s) and 0 <= s <= 0.2):
-            raise ValueError(f"human protocol smoothing_s = {s!r} must be a number in [0, 0.2] s")
+        check_number("human protocol spread", self.spread, 0.0, 1.0, high_open=True)
+        check_number("human protocol smoothing_s", self.smoothing_s, 0.0, 0.2, unit="s")
         th = self.start_ste_theta_e_deg
         lo, hi = (math.degrees(b[1, 2]) for b in (DEFAULT_BOUNDS.lower, DEFAULT_BOUNDS.upper))
         if th is not None and (isinstance(th, bool) or not isinstance(th, int | float) or not lo <= th <= hi):

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from kneecosim.checks import check_int
 from kneecosim.files import read_json, save_figure, write_text_atomic
 from kneecosim.first_last import WINDOW, first_last, rms
 from kneecosim.human_mode import PROTOCOL_FILE
@@ -56,8 +57,7 @@ def profile_blocks(profiles: list[dict], block: int = PROFILE_BLOCK,
     """Profiles averaged over consecutive blocks of ``block`` updates: ``((first k, last k) in the block,
     prosthesis [deg], intact [deg])``, in order of k. A block holds the profiles whose ``k // block`` is
     equal (the last one may hold fewer)."""
-    if isinstance(block, bool) or not isinstance(block, int) or block < 1:
-        raise ValueError(f"profile block = {block!r} must be a positive integer (updates)")
+    check_int("profile block", block, 1, hint="updates")
     groups: dict[int, list[dict]] = {}
     for p in sorted(profiles, key=lambda p: p["k"]):
         groups.setdefault(int(p["k"]) // block, []).append(p)

@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from kneecosim import signals as S
+from kneecosim.checks import check_int, check_number
 from kneecosim.cosim.component import ComponentError
 from kneecosim.cosim.hardware import DeviceUnavailable, HardwareAdapter, hardware_record, is_hardware
 from kneecosim.cosim.master import Execution, NativeStop
@@ -74,8 +75,7 @@ def scaled_by(config: TuningConfig, nominal: ImpedanceTable) -> TuningConfig:
 def perturbed_impedance(seed: int, spread: float = 0.2, base: ImpedanceTable | None = None) -> ImpedanceTable:
     """Each of the 12 values drawn uniformly within ±``spread`` of ``base`` (default: the default walker's
     nominal, :attr:`~kneecosim.prosthesis_system.WalkerModel.nominal`)."""
-    if not (0.0 <= spread < 1.0):
-        raise ValueError(f"impedance spread {spread} must be in [0, 1)")
+    check_number("impedance spread", spread, 0.0, 1.0, high_open=True)
     base = base or walker_model(DEFAULT_WALKER).nominal
     rng = np.random.default_rng(seed)
     return ImpedanceTable(base.values * rng.uniform(1.0 - spread, 1.0 + spread, base.values.shape))
@@ -395,8 +395,7 @@ def run_trial(
     :class:`~kneecosim.tuner.fsm.FSMThresholds`); ``extra_signals``: signals recorded besides :data:`SIGNALS`,
     handed back with the whole record as :attr:`TrialResult.record` (none: no record kept, ``record`` None).
     The defaults give the paper's trial, bit for bit."""
-    if isinstance(profile_every, bool) or not isinstance(profile_every, int) or profile_every < 1:
-        raise ValueError(f"profile_every = {profile_every!r} must be a positive integer (updates)")
+    check_int("profile_every", profile_every, 1, hint="updates")
     cfg = config or TuningConfig()
     nominal = walker_model(walker).nominal
     cfg = scaled_by(cfg, nominal)

@@ -18,7 +18,6 @@ zero torque (WATCHDOG, SAFE_STOP), as a device's is.
 from __future__ import annotations
 
 import argparse
-import math
 import select
 import socket
 import sys
@@ -28,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from kneecosim import signals as S
+from kneecosim.checks import check_int, check_number
 from kneecosim.cosim import hil_protocol as hp
 from kneecosim.cosim.component import ComponentError
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
@@ -79,11 +79,9 @@ class VirtualLegServer:
 
         self.walker = check_walker(walker)
         """The walker FMU served (``<walker>.fmu``; :data:`~kneecosim.prosthesis_system.WALKERS`)."""
-        if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
-            raise ValueError(f"virtual-leg port = {port!r} must be an integer in 0..65535 (0: any free port)")
+        check_int("virtual-leg port", port, 0, 65535, hint="0: any free port")
         for name, value in (("watchdog_s", watchdog_s), ("max_step_s", max_step_s)):
-            if not (isinstance(value, int | float) and math.isfinite(value) and 1e-3 <= value <= 4294.0):
-                raise ValueError(f"virtual-leg {name} = {value!r} must be a time in 0.001..4294 s")
+            check_number(f"virtual-leg {name}", value, 1e-3, 4294.0, what="a time", unit="s")
         self.fmu_dir = Path(fmu_dir)
         self.walker_parameters = dict(walker_parameters or {})
         self.actuator = actuator

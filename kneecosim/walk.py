@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 
 from kneecosim import signals as S
+from kneecosim.checks import check_number
 from kneecosim.cosim.hardware import LinkThresholds, hardware_record, is_hardware
 from kneecosim.cosim.master import Execution
 from kneecosim.cosim.recorder import Recorder
@@ -141,8 +142,7 @@ def walk(
     Ctrl-C or SIGTERM ends the walk where it is: the result keeps what was walked, with ``interrupted`` set."""
     if cycles < 1:
         raise ValueError(f"cycles = {cycles} must be at least 1")
-    if not (math.isfinite(grf_threshold) and grf_threshold >= 0):
-        raise ValueError(f"grf_threshold = {grf_threshold} must be a finite force >= 0 N")
+    check_number("grf_threshold", grf_threshold, 0.0, what="a finite force", unit="N")
     model = walker_model(walker)
     controller = ProsthesisController(S.CONTROLLER, impedance=impedance or model.nominal,
                                       compensation=compensation, initial_phase=model.initial_phase)

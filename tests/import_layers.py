@@ -20,7 +20,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("foundation", ("kneecosim", "kneecosim.files", "kneecosim.stopping", "kneecosim.bounds",
+    ("foundation", ("kneecosim", "kneecosim.files", "kneecosim.stopping", "kneecosim.checks", "kneecosim.bounds",
                     "kneecosim.gym_registration")),
     ("fmus", ("kneecosim.fmus.*",)),
     ("models", ("kneecosim.models.*",)),

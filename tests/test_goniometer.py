@@ -77,7 +77,7 @@ def test_same_seed_same_samples_and_setup_restarts_the_noise():
 
 @pytest.mark.parametrize("field, value, allowed", [
     ("sample_rate_hz", 0.0, "(0, 10000]"), ("noise_sd_deg", -0.1, ">= 0"), ("offset_deg", float("nan"), "finite"),
-    ("quantization_deg", 20.0, "[0, 10]"), ("seed", -1, ">= 0"), ("offset_deg", 45.0, "±30"),
+    ("quantization_deg", 20.0, "[0, 10]"), ("seed", -1, ">= 0"), ("offset_deg", 45.0, "[-30, 30] deg"),
 ])
 def test_bad_settings_are_errors_naming_the_setting(field, value, allowed):
     with pytest.raises(ValueError, match=rf"goniometer {field} = .*{allowed.replace('(', '.').replace('[', '.')}"):

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from kneecosim.checks import check_int, check_number
 from kneecosim.files import read_json, write_json_atomic
 from kneecosim.models.phases import PHASES
 from kneecosim.tuner.impedance import ImpedanceTable
@@ -54,20 +55,14 @@ class DHDPConfig:
 
     def __post_init__(self) -> None:
         for name, least in (("hidden", 1), ("critic_iterations", 1), ("actor_iterations", 0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < least:
-                raise ValueError(f"dHDP config {name} = {v!r} must be an integer >= {least}")
-        if not (0 < self.alpha <= 1):
-            raise ValueError(f"dHDP config alpha = {self.alpha!r} must be in (0, 1]")
+            check_int(f"dHDP config {name}", getattr(self, name), least)
+        check_number("dHDP config alpha", self.alpha, 0.0, 1.0, low_open=True)
         for name in ("lr_critic", "lr_actor", "init_scale", "actor_output_scale"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"dHDP config {name} = {v!r} must be a positive number")
+            check_number(f"dHDP config {name}", getattr(self, name), 0.0, low_open=True)
         if len(self.state_scale) != 2 or not all(math.isfinite(s) and s > 0 for s in self.state_scale):
             raise ValueError(f"dHDP config state_scale = {self.state_scale!r} must be two positive numbers")
         object.__setattr__(self, "state_scale", tuple(float(s) for s in self.state_scale))
-        if not (0 <= self.peak_weight <= 1):
-            raise ValueError(f"dHDP config peak_weight = {self.peak_weight!r} must be in [0, 1]")
+        check_number("dHDP config peak_weight", self.peak_weight, 0.0, 1.0)
 
 
 # ------------------------------------------------------------------------------------- the maths

@@ -25,6 +25,7 @@ from typing import TypeVar
 
 import numpy as np
 
+from kneecosim.checks import check_number
 from kneecosim.models.phases import STE, STF, SWE, SWF
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable, nominal_impedance
 
@@ -41,10 +42,8 @@ class FSMThresholds:
     t_min_phase: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("grf_on", "load_swing", "knee_vel_threshold", "t_min_phase"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0):
-                raise ValueError(f"FSM threshold {name} = {v!r} must be a finite number >= 0")
+        for name, unit in (("grf_on", "N"), ("load_swing", "N"), ("knee_vel_threshold", "rad/s"), ("t_min_phase", "s")):
+            check_number(f"FSM threshold {name}", getattr(self, name), 0.0, unit=unit)
         if self.load_swing >= self.grf_on:
             raise ValueError(
                 f"FSM thresholds: load_swing ({self.load_swing} N) must be below grf_on ({self.grf_on} N) "
@@ -90,8 +89,7 @@ class ActuatorCompensation:
 
         from kneecosim.models.actuator import ActuatorParams, numeric_params, reflected_friction, reflected_inertia
 
-        if not 0.0 < filter_gain <= 1.0:
-            raise ValueError(f"compensation filter_gain = {filter_gain} must be in (0, 1]")
+        check_number("compensation filter_gain", filter_gain, 0.0, 1.0, low_open=True)
         # The actuator's own parameters where a study changes them (the FMU's other parameters,
         # such as the current-loop gains, do not enter the losses).
         fields = {f.name for f in dataclasses.fields(ActuatorParams)}

@@ -6,11 +6,11 @@ The rules and their gains: ``docs/tuners.md``, "Hand tuning".
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from kneecosim.checks import check_choice, check_number
 from kneecosim.models.phases import PHASES
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable, nominal_impedance
 from kneecosim.tuner.tuning import N_ACTION, Transition, TuningConfig
@@ -32,11 +32,8 @@ class HandTuningConfig:
 
     def __post_init__(self) -> None:
         for name in ("g_peak", "g_duration", "g_stiffness"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"hand tuning {name} = {v!r} must be a positive number")
-        if isinstance(self.phases_per_visit, bool) or self.phases_per_visit not in (1, 2, 3, 4):
-            raise ValueError(f"hand tuning phases_per_visit = {self.phases_per_visit!r} must be 1, 2, 3 or 4")
+            check_number(f"hand tuning {name}", getattr(self, name), 0.0, low_open=True)
+        check_choice("hand tuning phases_per_visit", self.phases_per_visit, (1, 2, 3, 4))
 
 
 def _change(p: int, feature: int, x: np.ndarray, rules: HandTuningConfig, k_nominal: np.ndarray) -> np.ndarray:

@@ -32,6 +32,7 @@ from typing import Protocol
 
 import numpy as np
 
+from kneecosim.checks import check_int, check_number
 from kneecosim.files import read_json, write_json_atomic
 from kneecosim.models.phases import PHASES
 from kneecosim.tuner.features import CycleFeatures, TargetFilter, feature_errors
@@ -89,29 +90,19 @@ class TuningConfig:
     (:class:`~kneecosim.tuner.features.TargetFilter`'s ``peak_threshold_deg``; 0: the target is the average)."""
 
     def __post_init__(self) -> None:
-        for name in ("tol_peak_deg", "tol_duration_pct", "failure_peak_deg", "failure_duration_pct"):
-            _check_number(name, getattr(self, name), positive=True)
+        for name in ("tol_peak_deg", "tol_duration_pct", "failure_peak_deg", "failure_duration_pct", "min_samples"):
+            check_number(f"tuning config {name}", getattr(self, name), 0.0, low_open=True)
         for name in ("window", "required", "max_updates", "cycles_per_update", "target_window"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"tuning config {name} = {v!r} must be a positive integer")
+            check_int(f"tuning config {name}", getattr(self, name), 1)
         if not isinstance(self.learn, bool):
             raise ValueError(f"tuning config learn = {self.learn!r} must be true or false")
         if not (1 <= self.required <= self.window):
             raise ValueError(f"tuning config required = {self.required} must be between 1 and window = {self.window}")
         if self.max_updates < self.window:
             raise ValueError(f"tuning config max_updates = {self.max_updates} must be at least window = {self.window}")
-        _check_number("target_peak_threshold_deg", self.target_peak_threshold_deg)
-        if self.target_peak_threshold_deg < 0:
-            raise ValueError(f"tuning config target_peak_threshold_deg = {self.target_peak_threshold_deg!r} "
-                             "must be a finite number >= 0")
-        _check_number("gamma", self.gamma)
-        if not (0 < self.gamma <= 1):
-            raise ValueError(f"tuning config gamma = {self.gamma} must be in (0, 1]")
-        _check_number("forgetting", self.forgetting)
-        if not (0 < self.forgetting <= 1):
-            raise ValueError(f"tuning config forgetting = {self.forgetting} must be in (0, 1]")
-        _check_number("min_samples", self.min_samples, positive=True)
+        check_number("tuning config target_peak_threshold_deg", self.target_peak_threshold_deg, 0.0)
+        for name in ("gamma", "forgetting"):
+            check_number(f"tuning config {name}", getattr(self, name), 0.0, 1.0, low_open=True)
         if self.forgetting < 1 and self.min_samples > 1 / (1 - self.forgetting):
             raise ValueError(f"tuning config min_samples = {self.min_samples} exceeds the memory 1/(1 - forgetting) = "
                              f"{1 / (1 - self.forgetting):.3g} of forgetting = {self.forgetting}")
@@ -119,10 +110,8 @@ class TuningConfig:
             v = getattr(self, name)
             if isinstance(v, str) or not hasattr(v, "__len__") or len(v) != n:
                 raise ValueError(f"tuning config {name} = {v!r} must be {n} finite numbers >= 0")
-            for x in v:
-                _check_number(name, x, what=f"{n} finite numbers >= 0", value=v)
-                if x < 0:
-                    raise ValueError(f"tuning config {name} = {v!r} must be {n} finite numbers >= 0")
+            for i, x in enumerate(v):
+                check_number(f"tuning config {name}[{i}]", x, 0.0, hint=f"{name} is {n} finite numbers >= 0")
             object.__setattr__(self, name, tuple(float(x) for x in v))
         if self.scale_table is not None:
             object.__setattr__(self, "scale_table", _scale_table(self.scale_table))
@@ -140,16 +129,6 @@ def _scale_table(table: object) -> tuple[tuple[float, float, float], ...]:
         raise ValueError(f"tuning config scale_table = {table!r} must be 4 rows (STF, STE, SWF, SWE) of K, B, "
                          "theta_e: finite numbers, K and B non-zero")
     return tuple(tuple(float(x) for x in row) for row in a)
-
-
-def _check_number(name: str, v: object, *, positive: bool = False, what: str = "", value: object = None) -> None:
-    """A finite real number (not a bool), else a ValueError naming the tuning key and its value."""
-    ok = not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
-    if ok and positive:
-        ok = v > 0
-    if not ok:
-        what = what or ("a positive number" if positive else "a finite number")
-        raise ValueError(f"tuning config {name} = {value if value is not None else v!r} must be {what}")
 
 
 POLICY_FORMAT = "kneecosim-policy"
