@@ -31,7 +31,7 @@ from kneecosim.cosim.hardware import is_hardware
 from kneecosim.cosim.resumable import record_identity, run_resumable, scan
 from kneecosim.files import locked_folder, write_json_atomic, write_parquet_atomic
 from kneecosim.models.phases import PHASES
-from kneecosim.prosthesis_system import WALKERS, walker_model
+from kneecosim.prosthesis_system import walker_model, walkers
 from kneecosim.trial import TrialResult, run_trial
 from kneecosim.trial_store import (
     CONFIG_FILE,
@@ -128,7 +128,7 @@ def resolve(config: BatchConfig) -> ResolvedBatch:
     if not is_hardware(actuator):
         p = Path(actuator)
         # in the bundle, files are by name: an actuator named like a walker FMU would take a walker's place
-        walker_files = sorted(f"{w}.fmu" for w in WALKERS)
+        walker_files = sorted(f"{w}.fmu" for w in walkers())
         if p.name in walker_files:
             raise ValueError(f"batch config actuator = {actuator!r} must not be named like a walker FMU "
                              f"({', '.join(walker_files)})")

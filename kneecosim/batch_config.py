@@ -23,7 +23,7 @@ import numpy as np
 from kneecosim.bounds import MAX_TRIALS, check_seed
 from kneecosim.checks import check_choice, check_int, check_number
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
-from kneecosim.prosthesis_system import DEFAULT_WALKER, WALKERS, walker_model
+from kneecosim.prosthesis_system import DEFAULT_WALKER, walker_model, walkers
 from kneecosim.trial import perturbed_impedance
 from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.tuning import Policy, TuningConfig
@@ -108,7 +108,7 @@ class BatchConfig:
     (``subject``, a name of :mod:`kneecosim.models.subjects`, whose walker parameters ``walker_parameters`` (FMU
     parameter name → value, SI) extend or override); the actuator (an FMU file name relative to
     ``fmu_dir``, an absolute path, or ``udp://host:port``); the walker the prosthesis is put on (``walker``, a
-    name of :data:`~kneecosim.prosthesis_system.WALKERS`; unset: the subject's, else
+    name of :func:`~kneecosim.prosthesis_system.walkers`; unset: the subject's, else
     :data:`~kneecosim.prosthesis_system.DEFAULT_WALKER`; :meth:`walker_name`)."""
 
     trials: int = 30
@@ -128,7 +128,7 @@ class BatchConfig:
     compensation: bool = True
     """Whether the prosthesis controller feeds forward its actuator's inertia and friction."""
     walker: str | None = None
-    """The walker FMU (``<walker>.fmu``) of the trials, a name of :data:`~kneecosim.prosthesis_system.WALKERS`;
+    """The walker FMU (``<walker>.fmu``) of the trials, a name of :func:`~kneecosim.prosthesis_system.walkers`;
     None: the subject's declared walker, else :data:`~kneecosim.prosthesis_system.DEFAULT_WALKER`. A subject of
     another walker is an error (its body and controller are another FMU's parameters)."""
 
@@ -148,7 +148,7 @@ class BatchConfig:
         for key in ("walker_parameters", "actuator_parameters"):
             object.__setattr__(self, key, _parameter_pairs(key, getattr(self, key)))
         if self.walker is not None:
-            check_choice("batch config walker", self.walker, WALKERS, hint="the walker FMU the prosthesis is put on")
+            check_choice("batch config walker", self.walker, walkers(), hint="the walker FMU the prosthesis is put on")
         if self.subject is not None:
             if not isinstance(self.subject, str):
                 raise ValueError(f"batch config subject = {self.subject!r} must be a subject name (models/subjects) "
@@ -173,7 +173,7 @@ class BatchConfig:
         from kneecosim.models.subjects import subject_names, subject_walker
 
         declared = subject_walker(self.subject)
-        if self.walker is not None and declared in WALKERS and declared != self.walker:
+        if self.walker is not None and declared in walkers() and declared != self.walker:
             raise ValueError(f"batch config subject = {self.subject!r} is a subject of walker {declared!r}, not of "
                              f"walker = {self.walker!r}: set walker = {declared!r} (or leave it unset), or choose a "
                              f"subject of {self.walker!r} ({', '.join(subject_names(self.walker))})")
@@ -187,7 +187,7 @@ class BatchConfig:
             from kneecosim.models.subjects import subject_walker
 
             declared = subject_walker(self.subject)
-            if declared in WALKERS:
+            if declared in walkers():
                 return declared
         return DEFAULT_WALKER
 
@@ -299,7 +299,7 @@ class TrialSpec:
     actuator_parameters: tuple[tuple[str, float], ...] = ()
     compensation: bool = True
     walker: str = DEFAULT_WALKER
-    """The walker FMU the trial runs on (:data:`~kneecosim.prosthesis_system.WALKERS`); ``<walker>.fmu`` is in the
+    """The walker FMU the trial runs on (:func:`~kneecosim.prosthesis_system.walkers`); ``<walker>.fmu`` is in the
     worker's FMU folder under that name."""
 
     @property

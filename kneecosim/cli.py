@@ -328,9 +328,9 @@ def add_report_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
 def add_walker_argument(parser: argparse.ArgumentParser) -> None:
     """``--walker``, of the commands that run trials (batch, tune, compare, train-policy): unset, the config
     file's, else the subject's, else the default walker (:meth:`kneecosim.batch_config.BatchConfig.walker_name`)."""
-    from kneecosim.prosthesis_system import DEFAULT_WALKER, WALKERS
+    from kneecosim.prosthesis_system import DEFAULT_WALKER, walkers
 
-    parser.add_argument("--walker", choices=WALKERS,
+    parser.add_argument("--walker", choices=walkers(),
                         help="the walker FMU the prosthesis is put on; walker_feet: the 7-segment walker with feet "
                              f"(default: the config file's, else the subject's, else {DEFAULT_WALKER})")
 
@@ -415,7 +415,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     the other commands (and ``--help``) start without importing the whole simulation stack."""
     from kneecosim.cosim.hardware import add_link_arguments
     from kneecosim.fmu_models import models, models_help
-    from kneecosim.prosthesis_system import DEFAULT_WALKER, WALKERS
+    from kneecosim.prosthesis_system import DEFAULT_WALKER, walkers
 
     parser = argparse.ArgumentParser(
         prog="kneecosim",
@@ -448,7 +448,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--impedance", help="impedance table JSON (phases STF..SWE with K, B, theta_e_deg)")
     p.add_argument("--subject", help="virtual subject: a name of models/subjects or a subject file's path (.toml) "
                                      "(default: nominal on walker, the FMU's defaults on walker_feet)")
-    p.add_argument("--walker", choices=WALKERS,
+    p.add_argument("--walker", choices=walkers(),
                    help="the walker FMU the prosthesis is put on; walker_feet: the 7-segment walker with feet "
                         f"(default: the subject's, else {DEFAULT_WALKER})")
     p.add_argument("--treadmill-speed", type=float, help="walk on a treadmill belt at this speed [m/s] (default: "
@@ -471,7 +471,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
                         "cycles, 2° and 3 %%, goniometer on the intact knee, treadmill) (default: %(default)s)")
     p.add_argument("--subject", help="virtual subject: a name of models/subjects or a subject file's path (.toml) "
                                      "(default: nominal on walker, the FMU's defaults on walker_feet)")
-    p.add_argument("--walker", choices=WALKERS,
+    p.add_argument("--walker", choices=walkers(),
                    help="the walker FMU the prosthesis is put on; walker_feet: the 7-segment walker with feet "
                         f"(default: the subject's, else {DEFAULT_WALKER})")
     p.add_argument("--treadmill-speed", type=float,
@@ -495,7 +495,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, help="local worker processes for the walks and trials (default: one "
                    "per core; the policy is the same for any number)")
     p.add_argument("--fmus", default=str(DEFAULT_FMU_DIR), help="folder holding the FMUs (default: %(default)s)")
-    p.add_argument("--walker", default=DEFAULT_WALKER, choices=WALKERS,
+    p.add_argument("--walker", default=DEFAULT_WALKER, choices=walkers(),
                    help="the walker FMU of the session; walker is trained on the training subject, walker_feet on "
                         "its FMU's defaults (default: %(default)s)")
     p.set_defaults(func=_cmd_train_policy)

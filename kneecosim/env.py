@@ -56,7 +56,7 @@ class TuningEnv(gym.Env):
         check_number("TuningEnv spread", spread, 0.0, 1.0, high_open=True)
         self.fmu_dir = Path(fmu_dir)
         self.walker = check_walker(walker)
-        """The walker FMU of the episodes (:data:`~kneecosim.prosthesis_system.WALKERS`): the ±``spread`` draw is
+        """The walker FMU of the episodes (:func:`~kneecosim.prosthesis_system.walkers`): the ±``spread`` draw is
         around its nominal table, and the trust region is scaled by it, as in :func:`kneecosim.trial.run_trial`."""
         self._nominal = walker_model(walker).nominal
         self.config = scaled_by(config or TuningConfig(), self._nominal)

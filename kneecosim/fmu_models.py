@@ -5,7 +5,10 @@ FMU folder.
 A new actuator FMU is one module (e.g. ``models/my_actuator.py`` with an ``fmu_spec()`` returning a
 :class:`~kneecosim.fmus.spec.ModelSpec` named ``my_actuator``, with the actuator's inputs and outputs,
 :mod:`kneecosim.signals`) plus one :func:`register_actuator` call; ``kneecosim build`` then builds
-``my_actuator.fmu`` and ``kneecosim build --help`` lists it, and ``--actuator my_actuator.fmu`` runs it.
+``my_actuator.fmu`` and ``kneecosim build --help`` lists it, and ``--actuator my_actuator.fmu`` runs it. A walker
+is one :func:`register_walker` call, with what the prosthesis system takes of it besides its FMU (its body, its
+human, where the controller starts): it is then a walker everywhere (:func:`kneecosim.prosthesis_system.walkers`,
+every ``--walker``).
 """
 
 from __future__ import annotations
@@ -13,29 +16,63 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-from kneecosim.checks import check_choice
-from kneecosim.fmus.build import SpecFactory, build_all
+from kneecosim.checks import check_choice, check_int
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
+from kneecosim.models.phases import STF, SWE
+
+if TYPE_CHECKING:  # the FMU pipeline (and CasADi) is imported when something is built, not to read the registry
+    from kneecosim.fmus.build import SpecFactory
 
 KINDS = ("actuator", "walker")
 """What a registered model is in the prosthesis system: the prosthesis's actuator, or a walker (body and human)."""
 
 
 @dataclass(frozen=True)
+class WalkerParts:
+    """What the prosthesis system takes of a walker besides its FMU, each a ``"package.module:attribute"`` path read
+    when first asked for (:func:`import_attribute`; the models are not imported to read the registry)."""
+
+    osim: str
+    """Its body's ``.osim`` file (a :class:`~pathlib.Path`): the masses that forces are measured in."""
+    human: str
+    """Its human controller's parameters (a tuple of :class:`~kneecosim.models.human_controller.Param`), whose
+    intact knee's rows are the prosthesis's nominal table."""
+    initial_phase: int
+    """The prosthesis controller's phase at the start (0..3, :data:`~kneecosim.models.phases.PHASES`)."""
+
+    def __post_init__(self) -> None:
+        for name in ("osim", "human"):
+            value = getattr(self, name)
+            if not isinstance(value, str) or not all(value.partition(":")[::2]):
+                raise ValueError(f"walker {name} = {value!r} must be a 'package.module:attribute' path")
+        check_int("walker initial_phase", self.initial_phase, 0, 3, hint="STF, STE, SWF, SWE")
+
+
+@dataclass(frozen=True)
 class FMUModel:
     """A registered model: its FMU ``name`` (the FMU is ``<name>.fmu``, and the spec must be named so), its spec
-    factory, its ``kind`` (:data:`KINDS`) and a one-line ``description``."""
+    factory, its ``kind`` (:data:`KINDS`), a one-line ``description`` and, for a walker, its :class:`WalkerParts`."""
 
     name: str
     spec: SpecFactory
     kind: str
     description: str
+    walker: WalkerParts | None = None
 
 
 _REGISTRY: dict[str, FMUModel] = {}
 MODELS: dict[str, SpecFactory] = {}
 """The models built into FMUs, by FMU name: the registry's spec factories (kept in step with it)."""
+
+
+def import_attribute(path: str) -> Any:
+    """The attribute named by ``"package.module:attribute"``, its module imported now."""
+    import importlib
+
+    module, _, attr = path.partition(":")
+    return getattr(importlib.import_module(module), attr)
 
 
 def lazy_spec(path: str) -> SpecFactory:
@@ -46,18 +83,18 @@ def lazy_spec(path: str) -> SpecFactory:
         raise ValueError(f"spec path {path!r} must be 'package.module:function'")
 
     def factory() -> object:
-        import importlib
-
-        return getattr(importlib.import_module(module), attr)()
+        return import_attribute(path)()
 
     factory.__qualname__ = factory.__name__ = path
     return factory
 
 
-def register_model(name: str, spec: SpecFactory, description: str, *, kind: str, replace: bool = False) -> FMUModel:
+def register_model(name: str, spec: SpecFactory, description: str, *, kind: str, replace: bool = False,
+                   walker: WalkerParts | None = None) -> FMUModel:
     """Register model ``name`` (letters, digits and ``_``: the FMU's file name without ``.fmu``) of ``kind``
     (:data:`KINDS`), its :class:`~kneecosim.fmus.spec.ModelSpec` made by ``spec()`` (a spec named ``name``: the
-    build checks it). A name already registered is a :class:`ValueError` unless ``replace``."""
+    build checks it); a walker with its ``walker`` parts (:func:`register_walker`), only a walker with them. A name
+    already registered is a :class:`ValueError` unless ``replace``."""
     if not (isinstance(name, str) and name and all(c.isalnum() or c == "_" for c in name)):
         raise ValueError(f"model name {name!r} must be letters, digits and '_' (the FMU file's name)")
     check_choice(f"model {name!r}: kind", kind, KINDS)
@@ -65,9 +102,12 @@ def register_model(name: str, spec: SpecFactory, description: str, *, kind: str,
         raise ValueError(f"model {name!r}: spec {spec!r} must be callable () -> ModelSpec")
     if not isinstance(description, str) or not description.strip():
         raise ValueError(f"model {name!r} needs a one-line description")
+    if (kind == "walker") != isinstance(walker, WalkerParts):
+        raise ValueError(f"model {name!r}: a walker needs its WalkerParts (register_walker), and only a walker has "
+                         f"them; got kind = {kind!r}, walker = {walker!r}")
     if name in _REGISTRY and not replace:
         raise ValueError(f"model {name!r} is already registered (replace=True to replace it)")
-    entry = FMUModel(name, spec, kind, description.strip())
+    entry = FMUModel(name, spec, kind, description.strip(), walker)
     _REGISTRY[name] = entry
     MODELS[name] = spec
     return entry
@@ -78,6 +118,16 @@ def register_actuator(name: str, spec: SpecFactory, description: str, *, replace
     [N·m], ``knee_angle`` [rad], ``knee_velocity`` [rad/s]; output ``knee_torque`` [N·m] at least
     (:data:`kneecosim.prosthesis_system.ACTUATOR_CONNECTIONS`)."""
     return register_model(name, spec, description, kind="actuator", replace=replace)
+
+
+def register_walker(name: str, spec: SpecFactory, description: str, *, osim: str, human: str, initial_phase: int,
+                    replace: bool = False) -> FMUModel:
+    """Register a walker FMU model (:func:`register_model` of kind ``walker``) with its :class:`WalkerParts`:
+    ``osim`` and ``human`` as ``"package.module:attribute"`` paths, ``initial_phase`` the controller's first phase.
+    Its FMU's inputs and outputs are the walker's of :mod:`kneecosim.signals` (``prosthesis_knee_torque`` in;
+    knees, hips, feet, forces, pelvis and ``fallen`` out)."""
+    return register_model(name, spec, description, kind="walker", replace=replace,
+                          walker=WalkerParts(osim, human, initial_phase))
 
 
 def unregister_model(name: str) -> None:
@@ -96,6 +146,11 @@ def actuators() -> dict[str, FMUModel]:
     return models("actuator")
 
 
+def walkers() -> dict[str, FMUModel]:
+    """The registered walker models by name, in registration order (their FMUs: ``<name>.fmu``)."""
+    return models("walker")
+
+
 def models_help() -> str:
     """The registered models as ``name (kind: description)``, semicolon-separated: for ``--help``."""
     return "; ".join(f"{m.name} ({m.kind}: {m.description})" for m in _REGISTRY.values())
@@ -104,12 +159,20 @@ def models_help() -> str:
 def build_fmus(out_dir: Path | str = DEFAULT_FMU_DIR, names: Iterable[str] | None = None) -> dict[str, Path]:
     """Build (or take from cache) the registered models' FMUs, or only ``names``, into ``out_dir``: name -> FMU
     path."""
+    from kneecosim.fmus.build import build_all
+
     return build_all(Path(out_dir), MODELS, names)
 
 
 register_actuator("actuator", lazy_spec("kneecosim.models.actuator:fmu_spec"),
                   "the knee's ball-screw actuator with its current loop")
-register_model("walker", lazy_spec("kneecosim.models.walker:fmu_spec"), "the 5-segment walker and its human",
-               kind="walker")
-register_model("walker_feet", lazy_spec("kneecosim.models.walker:fmu_spec_feet"),
-               "the 7-segment walker with feet and its human", kind="walker")
+# The 5-segment walker's walks have always started the controller in SWE, and their results are kept; the
+# 7-segment walker's FMU starts at the prosthesis heel strike (its default state is a limit cycle's,
+# human_phase_r_0 = STF), so its controller starts there, as the gait search's walks start it: without an actuator
+# the walk is the gait search's, to the last bit of its measures.
+register_walker("walker", lazy_spec("kneecosim.models.walker:fmu_spec"), "the 5-segment walker and its human",
+                osim="kneecosim.models.multibody:WALKER_OSIM", human="kneecosim.models.human_controller:PARAMETERS",
+                initial_phase=SWE)
+register_walker("walker_feet", lazy_spec("kneecosim.models.walker:fmu_spec_feet"),
+                "the 7-segment walker with feet and its human", osim="kneecosim.models.walker:FEET_OSIM",
+                human="kneecosim.models.human_controller:FEET_PARAMETERS", initial_phase=STF)

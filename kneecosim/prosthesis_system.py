@@ -15,7 +15,8 @@ from kneecosim.cosim.component import Component
 from kneecosim.cosim.hardware import is_hardware, make_adapter
 from kneecosim.cosim.python_component import FunctionComponent
 from kneecosim.cosim.system import System, closed_on_failure, make_component
-from kneecosim.models.phases import STF, SWE
+from kneecosim.fmu_models import import_attribute
+from kneecosim.fmu_models import walkers as registered_walkers
 from kneecosim.tuner.fsm import ProsthesisController
 from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
 
@@ -26,9 +27,6 @@ BASE_STEP = 1e-3
 """Communication step of the walker and the actuator [s] (1 kHz)."""
 CONTROLLER_STEP = 1e-2
 """Step of the prosthesis controller [s] (the paper's 100 Hz)."""
-WALKERS = ("walker", "walker_feet")
-"""The walker FMUs (``<name>.fmu``) the prosthesis can be put on: the 5-segment walker, and the 7-segment one
-with feet (``docs/architecture.md``, "The walker")."""
 DEFAULT_WALKER = "walker"
 """The walker unless told: the study's 5-segment walker (issue #18 switches it to ``walker_feet``)."""
 TORQUE_LIMIT = 500.0
@@ -137,32 +135,40 @@ def build_prosthesis_system(
     return system
 
 
+def walkers() -> tuple[str, ...]:
+    """The walker FMUs (``<name>.fmu``) the prosthesis can be put on: the walker models registered in
+    :mod:`kneecosim.fmu_models` (:func:`~kneecosim.fmu_models.register_walker`), in registration order: the
+    5-segment walker, and the 7-segment one with feet (``docs/architecture.md``, "The walker")."""
+    return tuple(registered_walkers())
+
+
 def check_walker(walker: str) -> str:
-    """``walker`` if it names a walker FMU of :data:`WALKERS`; else a ``ValueError`` naming it and the allowed."""
-    if walker not in WALKERS:
-        raise ValueError(f"walker = {walker!r} is not a walker FMU; allowed: {', '.join(WALKERS)}")
+    """``walker`` if it names a walker FMU of :func:`walkers`; else a ``ValueError`` naming it and the allowed."""
+    names = walkers()
+    if walker not in names:
+        raise ValueError(f"walker = {walker!r} is not a walker FMU; allowed: {', '.join(names)}")
     return walker
 
 
 @dataclass(frozen=True)
 class WalkerModel:
-    """What a walk takes of a walker besides its FMU: its body, its human and where its controller starts."""
+    """What a walk takes of a walker besides its FMU: its body, its human and where its controller starts (its
+    registration's :class:`~kneecosim.fmu_models.WalkerParts`, read)."""
 
+    name: str
+    """Its registered name (:func:`walkers`)."""
     osim: Path
     """The body's ``.osim`` (its masses are the body weight the forces are measured in)."""
     human: tuple[Param, ...]
     """Its human controller's parameters, whose intact knee's rows are the prosthesis's nominal table."""
     initial_phase: int
-    """The prosthesis controller's phase at the start. The 7-segment walker's FMU starts at the prosthesis heel
-    strike (its default state is a limit cycle's, ``human_phase_r_0`` = STF), so its controller starts there, as
-    the gait search's walks start it: without an actuator the walk is the gait search's, to the last bit of its
-    measures. The 5-segment walker's walks have always started the controller in SWE, and their results are
-    kept."""
+    """The prosthesis controller's phase at the start (why each walker's is what it is: its registration in
+    :mod:`kneecosim.fmu_models`)."""
 
     @property
     def fmu(self) -> str:
         """Its FMU's file name in the FMU folder."""
-        return f"{self.osim.stem}.fmu"
+        return f"{self.name}.fmu"
 
     @property
     def nominal(self) -> ImpedanceTable:
@@ -171,14 +177,12 @@ class WalkerModel:
 
 
 def walker_model(walker: str = DEFAULT_WALKER) -> WalkerModel:
-    """The :class:`WalkerModel` of ``walker`` (a name of :data:`~kneecosim.prosthesis_system.WALKERS`)."""
-    from kneecosim.models.human_controller import FEET_PARAMETERS, PARAMETERS
-    from kneecosim.models.multibody import WALKER_OSIM
-    from kneecosim.models.walker import FEET_OSIM
-
-    models = {"walker": WalkerModel(WALKER_OSIM, PARAMETERS, SWE),
-              "walker_feet": WalkerModel(FEET_OSIM, FEET_PARAMETERS, STF)}
-    return models[check_walker(walker)]
+    """The :class:`WalkerModel` of ``walker`` (a name of :func:`walkers`): its registered parts, their modules
+    imported now."""
+    parts = registered_walkers()[check_walker(walker)].walker
+    assert parts is not None  # register_model gives every walker its parts
+    return WalkerModel(walker, Path(import_attribute(parts.osim)), tuple(import_attribute(parts.human)),
+                       parts.initial_phase)
 
 
 def nominal_subject(walker: str) -> str | None:
@@ -200,7 +204,7 @@ def subject_walker_parameters(subject: str | None, walker: str | None) -> tuple[
 
 
 def fmu_files(fmu_dir: Path, actuator: str | None = "actuator.fmu", walker: str = DEFAULT_WALKER) -> dict[str, Path]:
-    """The FMU files the standard system loads: the ``walker``'s (a name of :data:`WALKERS`), and the actuator
+    """The FMU files the standard system loads: the ``walker``'s (a name of :func:`walkers`), and the actuator
     when it is an FMU (relative paths taken in ``fmu_dir``, as :func:`build_prosthesis_system` takes them), by
     file name."""
     name = f"{check_walker(walker)}.fmu"

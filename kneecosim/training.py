@@ -138,7 +138,7 @@ class WalkFeatures:
     walker_parameters: dict[str, float] | None = None
     against_intact: bool = False
     walker: str = DEFAULT_WALKER
-    """The walker FMU walked (:data:`~kneecosim.prosthesis_system.WALKERS`)."""
+    """The walker FMU walked (:func:`~kneecosim.prosthesis_system.walkers`)."""
 
     def __call__(self, table: ImpedanceTable) -> np.ndarray:
         from kneecosim.trial import GaitCycles

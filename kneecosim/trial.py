@@ -381,7 +381,7 @@ def run_trial(
     intact: IntactMeasurement | None = None, profile_every: int = 5, walker: str = DEFAULT_WALKER,
     thresholds: FSMThresholds | None = None, extra_signals: tuple[str, ...] = (),
 ) -> TrialResult:
-    """One tuning trial on ``walker`` (:data:`~kneecosim.prosthesis_system.WALKERS`) from ``initial`` (default:
+    """One tuning trial on ``walker`` (:func:`~kneecosim.prosthesis_system.walkers`) from ``initial`` (default:
     the walker's nominal ±20 % drawn from ``seed``). Never raises for
     a failing trial: a fall ends it ``failed``, a hardware fault ``faulted`` (with the adapter's reason)
     and a co-simulation error ``errored``, each with its reason.

@@ -78,7 +78,7 @@ class VirtualLegServer:
         from kneecosim.prosthesis_system import check_walker
 
         self.walker = check_walker(walker)
-        """The walker FMU served (``<walker>.fmu``; :data:`~kneecosim.prosthesis_system.WALKERS`)."""
+        """The walker FMU served (``<walker>.fmu``; :func:`~kneecosim.prosthesis_system.walkers`)."""
         check_int("virtual-leg port", port, 0, 65535, hint="0: any free port")
         for name, value in (("watchdog_s", watchdog_s), ("max_step_s", max_step_s)):
             check_number(f"virtual-leg {name}", value, 1e-3, 4294.0, what="a time", unit="s")
@@ -284,11 +284,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, required=True, help="UDP port to listen on (0: any free port)")
     parser.add_argument("--host", default="127.0.0.1", help="IPv4 address to listen on (default: %(default)s)")
     parser.add_argument("--fmus", default=str(DEFAULT_FMU_DIR), help="folder holding the FMUs (default: %(default)s)")
-    from kneecosim.prosthesis_system import DEFAULT_WALKER, WALKERS
+    from kneecosim.prosthesis_system import DEFAULT_WALKER, walkers
 
     parser.add_argument("--subject", help="virtual subject: a name of models/subjects or a subject file (.toml) "
                                           "(default: nominal on walker, the FMU's defaults on walker_feet)")
-    parser.add_argument("--walker", choices=WALKERS,
+    parser.add_argument("--walker", choices=walkers(),
                         help="the walker FMU served; walker_feet: the 7-segment walker with feet "
                              f"(default: the subject's, else {DEFAULT_WALKER})")
     parser.add_argument("--watchdog-s", type=float, default=10.0,

@@ -33,7 +33,6 @@ from kneecosim.prosthesis_system import (
     BASE_STEP,
     CONTROLLER_STEP,
     DEFAULT_WALKER,
-    WALKERS,
     build_prosthesis_system,
     walker_model,
 )
@@ -135,7 +134,7 @@ def walk(
     ``grf_threshold``: the vertical foot force [N] that dates the gait events of the symmetry columns;
     ``link_thresholds``: below them a hardware walk is told degraded (``hardware["degraded"]``);
     ``walker``: the walker FMU (``<walker>.fmu`` in ``fmu_dir``, one of
-    :data:`~kneecosim.prosthesis_system.WALKERS`); without ``impedance``, the prosthesis's table is the walker's
+    :func:`~kneecosim.prosthesis_system.walkers`); without ``impedance``, the prosthesis's table is the walker's
     nominal one (its human's intact knee's, :class:`WalkerModel`), and its controller starts where the walker's
     model says.
 
@@ -216,7 +215,7 @@ def symmetry_lines(gait: pd.DataFrame) -> list[str]:
     return lines
 
 
-@functools.lru_cache(maxsize=len(WALKERS))
+@functools.cache  # one entry a walker
 def _body_masses(walker: str) -> tuple[tuple[str, float], ...]:
     """The committed ``walker``'s bodies and masses [kg], read from its ``.osim`` once (12 ms a read: a search
     that weighs every walk would read it hundreds of times)."""

@@ -18,7 +18,7 @@ from kneecosim.batch_config import CONFIG_KEYS, BatchConfig, TrialSpec, load_bat
 from kneecosim.cosim.resumable import record_identity
 from kneecosim.models.phases import PHASES
 from kneecosim.models.subjects import load_subject
-from kneecosim.prosthesis_system import WALKERS, walker_model
+from kneecosim.prosthesis_system import walker_model, walkers
 from kneecosim.trial import TrialResult, perturbed_impedance, summarize
 from kneecosim.trial_store import CONFIG_FILE, STATUSES
 from kneecosim.tuner.tuning import TuningConfig
@@ -60,7 +60,7 @@ def test_walker_key_in_a_config_file(tmp_path: Path) -> None:
         load_batch_config(path)
     text = str(exc.value)
     # the file, the key, its value and the allowed names
-    assert str(path) in text and "walker = 'feet'" in text and all(w in text for w in WALKERS)
+    assert str(path) in text and "walker = 'feet'" in text and all(w in text for w in walkers())
     json_path = tmp_path / "study.json"
     json_path.write_text(json.dumps({"walker": 3}))
     with pytest.raises(ValueError, match=r"walker = 3 must be one of walker, walker_feet"):

@@ -25,7 +25,15 @@ from kneecosim.cosim.hardware import (
 )
 from kneecosim.cosim.python_component import FunctionComponent, PythonComponent
 from kneecosim.cosim.system import register_source, source_kinds
-from kneecosim.fmu_models import actuators, build_fmus, models, register_actuator, unregister_model
+from kneecosim.fmu_models import (
+    actuators,
+    build_fmus,
+    lazy_spec,
+    models,
+    register_actuator,
+    register_walker,
+    unregister_model,
+)
 from kneecosim.models import actuator as actuator_model
 from kneecosim.models.subjects import read_subject
 from kneecosim.trial import run_trial
@@ -111,6 +119,30 @@ def test_a_toy_actuator_registered_is_listed_and_built(tmp_path, capsys):
     finally:
         unregister_model("toy_actuator")
     assert "toy_actuator" not in models()
+
+
+def test_a_toy_walker_registered_is_a_walker_everywhere(capsys):
+    from kneecosim.batch_config import BatchConfig
+    from kneecosim.models.phases import SWE
+    from kneecosim.prosthesis_system import check_walker, walker_model, walkers
+
+    register_walker("toy_walker", lazy_spec("kneecosim.models.walker:fmu_spec"), "the 5-segment walker renamed",
+                    osim="kneecosim.models.multibody:WALKER_OSIM", human="kneecosim.models.human_controller:PARAMETERS",
+                    initial_phase=SWE)
+    try:
+        assert walkers() == ("walker", "walker_feet", "toy_walker") and check_walker("toy_walker") == "toy_walker"
+        toy, walker = walker_model("toy_walker"), walker_model("walker")
+        assert toy.fmu == "toy_walker.fmu" and toy.osim == walker.osim and toy.initial_phase == SWE
+        np.testing.assert_array_equal(toy.nominal.values, walker.nominal.values)
+        assert BatchConfig(walker="toy_walker").walker_name() == "toy_walker"
+        with pytest.raises(SystemExit):
+            main(["walk", "--help"])
+        assert "toy_walker" in capsys.readouterr().out  # --walker's choices
+    finally:
+        unregister_model("toy_walker")
+    assert "toy_walker" not in walkers()
+    with pytest.raises(ValueError, match="walker = 'toy_walker' is not a walker FMU; allowed: walker, walker_feet"):
+        check_walker("toy_walker")
 
 
 def test_a_toy_hardware_source_registered_carries_the_walk(fmu_dir):
@@ -225,6 +257,12 @@ def test_registering_bad_entries_is_a_clear_error():
         from kneecosim.fmu_models import register_model
 
         register_model("toy", actuator_model.fmu_spec, "x", kind="motor")
+    with pytest.raises(ValueError, match="a walker needs its WalkerParts"):
+        register_model("toy", actuator_model.fmu_spec, "x", kind="walker")
+    with pytest.raises(ValueError, match=r"walker initial_phase = 4 must be an integer in \[0, 3\]"):
+        register_walker("toy", actuator_model.fmu_spec, "x", osim="a:b", human="c:d", initial_phase=4)
+    with pytest.raises(ValueError, match="walker osim = 'nowhere' must be a 'package.module:attribute' path"):
+        register_walker("toy", actuator_model.fmu_spec, "x", osim="nowhere", human="c:d", initial_phase=0)
     assert "toy" not in tuners() and "toy" not in models()
 
 

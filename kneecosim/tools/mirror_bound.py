@@ -23,7 +23,7 @@ from kneecosim.cosim.component import ComponentError
 from kneecosim.files import write_json_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
-from kneecosim.prosthesis_system import WALKERS, walker_model
+from kneecosim.prosthesis_system import walker_model, walkers
 from kneecosim.tools.cma import cma_search
 from kneecosim.trial import GaitCycles, WalkerFell
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceTable
@@ -93,7 +93,7 @@ def score(errors: MirrorErrors, tolerance: np.ndarray, min_cycles: int = 3) -> f
 
 def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap = argparse.ArgumentParser(prog="python -m kneecosim.tools.mirror_bound", description=__doc__.split("\n")[0])
-    ap.add_argument("--walker", choices=WALKERS, default="walker_feet")
+    ap.add_argument("--walker", choices=walkers(), default="walker_feet")
     ap.add_argument("--iterations", type=int, default=40)
     ap.add_argument("--popsize", type=int, default=10)
     ap.add_argument("--sigma", type=float, default=0.15)

@@ -25,7 +25,7 @@ import numpy as np
 from kneecosim import signals as S
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
-from kneecosim.prosthesis_system import WALKERS, walker_model
+from kneecosim.prosthesis_system import walker_model, walkers
 from kneecosim.trial import perturbed_impedance, run_trial, scaled_by
 from kneecosim.tuner.fsm import FSMThresholds
 from kneecosim.tuner.impedance import ImpedanceTable
@@ -91,7 +91,7 @@ def table_with(nominal: ImpedanceTable, settings: list[str]) -> ImpedanceTable:
 def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap = argparse.ArgumentParser(prog="python -m kneecosim.tools.trial_probe", description=__doc__.split("\n")[0])
     ap.add_argument("view", choices=("outcomes", "trace", "fixed"))
-    ap.add_argument("--walker", choices=WALKERS, default="walker_feet")
+    ap.add_argument("--walker", choices=walkers(), default="walker_feet")
     ap.add_argument("--seeds", default="0,1,2,3", help="outcomes: comma-separated trial seeds")
     ap.add_argument("--seed", type=int, default=0, help="trace: the trial's seed")
     ap.add_argument("--from", dest="t0", type=float, default=0.0, help="trace: from [s]")
