@@ -1,4 +1,4 @@
-"""The one check of a configuration value: a number in a range, an integer in a range, one of a set of choices.
+"""The one check of a configuration value: a number (or a few) in a range, an integer in a range, one of some choices.
 
 Every setting is checked once, where it comes in (a dataclass's ``__post_init__``, a constructor, a command's
 option), and a bad one is a :class:`ValueError` that names the setting, its value and what is allowed, always in
@@ -39,29 +39,66 @@ def _message(name: str, value: Any, allowed: str, hint: str) -> str:
     return f"{setting(name, value)} must be {allowed}" + (f" ({hint})" if hint else "")
 
 
+def _is_finite(value: Any) -> bool:
+    return not isinstance(value, bool) and isinstance(value, numbers.Real) and math.isfinite(value)
+
+
+def _within(value: Any, low: float, high: float, low_open: bool, high_open: bool) -> bool:
+    return _is_finite(value) and (value > low if low_open else value >= low) and \
+        (value < high if high_open else value <= high)
+
+
+def _allowed(low: float, high: float, low_open: bool, high_open: bool, unit: str, what: str | None,
+             finite: bool) -> str:
+    """What a number must be, in words (see :func:`check_number`); ``finite``: whether the value is a finite number
+    (only then is ``what`` said: a value that is not a number is told that it must be a finite one)."""
+    positive = low == 0 and low_open and high == math.inf
+    interval = "" if positive else _interval(low, high, low_open, high_open)
+    if not finite:
+        noun = "a finite positive number" if positive else "a finite number"
+    elif what is not None:
+        noun = what
+    else:
+        noun = "a positive number" if positive else "a number" if interval.startswith("in ") else "a finite number"
+    return " ".join(p for p in (noun, interval, unit) if p)
+
+
 def check_number(name: str, value: Any, low: float = -math.inf, high: float = math.inf, *, low_open: bool = False,
-                 high_open: bool = False, unit: str = "", what: str = "", hint: str = "") -> float:
+                 high_open: bool = False, unit: str = "", what: str | None = None, hint: str = "") -> float:
     """``value`` as a ``float`` if it is a finite real number (not a bool) within ``low`` .. ``high`` (each end
     closed unless ``low_open``/``high_open``); else a :class:`ValueError` naming ``name``, the value and the range.
 
-    ``unit`` (e.g. ``"s"``, ``"N"``) follows the range; ``what`` names the kind of number (default ``a positive
-    number`` above an open 0, ``a number`` between two bounds for a finite number out of them, else ``a finite
-    number``); ``hint`` is added in parentheses (what a special value means, e.g. ``0: overground``)."""
-    finite = not isinstance(value, bool) and isinstance(value, numbers.Real) and math.isfinite(value)
-    if not (finite and (value > low if low_open else value >= low) and (value < high if high_open else value <= high)):
-        positive = low == 0 and low_open and high == math.inf
-        interval = "" if positive else _interval(low, high, low_open, high_open)
-        noun = what or ("a positive number" if positive else "a number" if finite and interval.startswith("in ")
-                        else "a finite number")
-        raise ValueError(_message(name, value, " ".join(p for p in (noun, interval, unit) if p), hint))
+    ``unit`` (e.g. ``"s"``, ``"N"``) follows the range; ``what`` names the kind of number a finite value out of the
+    range is told to be (default ``a positive number`` above an open 0, ``a number`` between two bounds, else ``a
+    finite number``; ``""``: none, ``must be in (0, 1]``), a value that is not a finite number is told ``a finite
+    number``; ``hint`` is added in parentheses (what a special value means, e.g. ``0: overground``)."""
+    if not _within(value, low, high, low_open, high_open):
+        raise ValueError(_message(name, value, _allowed(low, high, low_open, high_open, unit, what, _is_finite(value)),
+                                  hint))
     return float(value)
+
+
+def check_numbers(name: str, values: Any, count: int, low: float = -math.inf, high: float = math.inf, *,
+                  low_open: bool = False, high_open: bool = False, unit: str = "") -> tuple[float, ...]:
+    """``values`` as a tuple of ``count`` floats if it is a sequence (not a string) of that many numbers each as
+    :func:`check_number` takes them; else a :class:`ValueError` naming ``name``, the whole value, what each must
+    be and the first item that is not."""
+    each = _allowed(low, high, low_open, high_open, unit, None, False).removeprefix("a ")
+    allowed = f"{count} {each.replace('number', 'numbers', 1)}"
+    if isinstance(values, str) or not hasattr(values, "__len__") or len(values) != count:
+        raise ValueError(_message(name, values, allowed, ""))
+    for i, x in enumerate(values):
+        if not _within(x, low, high, low_open, high_open):
+            raise ValueError(_message(name, values, allowed, f"item {i} = {x!r} is not"))
+    return tuple(float(x) for x in values)
 
 
 def check_int(name: str, value: Any, low: int, high: int | float = math.inf, *, hint: str = "") -> int:
     """``value`` as an ``int`` if it is an integer (not a bool) in ``[low, high]``; else a :class:`ValueError`
     naming ``name`` (an option such as ``--trials``, or a file's key), the value and the range."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not low <= value <= high:
-        allowed = f"an integer >= {low}" if high == math.inf else f"an integer in [{low}, {high}]"
+        allowed = ("a positive integer" if low == 1 else f"an integer >= {low}") if high == math.inf else \
+            f"an integer in [{low}, {high}]"
         raise ValueError(_message(name, value, allowed, hint))
     return int(value)
 

@@ -4,11 +4,12 @@ its value and what is allowed, in the same words wherever a setting is checked."
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
 
-from kneecosim.checks import check_choice, check_int, check_number, setting
+from kneecosim.checks import check_choice, check_int, check_number, check_numbers, setting
 
 
 def test_a_number_within_its_range_is_taken_as_a_float():
@@ -28,6 +29,9 @@ def test_a_number_within_its_range_is_taken_as_a_float():
     (True, -math.inf, math.inf, {}, "a finite number"),  # a bool is not a number here
     ("1", 0.0, 2.0, {}, "a finite number in [0, 2]"),
     (2.0, 0.0, 1.0, {"what": "a probability", "hint": "0: never"}, "a probability in [0, 1] (0: never)"),
+    (math.nan, 0.0, 1.0, {"what": "a probability"}, "a finite number in [0, 1]"),  # what it is not, first
+    (2.0, 0.0, 1.0, {"what": ""}, "in [0, 1]"),
+    (math.nan, 0.0, math.inf, {"low_open": True}, "a finite positive number"),
 ])
 def test_a_bad_number_is_an_error_naming_the_setting_its_value_and_the_range(value, low, high, options, allowed):
     with pytest.raises(ValueError) as e:
@@ -35,8 +39,19 @@ def test_a_bad_number_is_an_error_naming_the_setting_its_value_and_the_range(val
     assert str(e.value) == f"owner x = {value!r} must be {allowed}"
 
 
+def test_a_few_numbers_are_named_whole_with_the_item_that_is_not_one():
+    assert check_numbers("Rx", [1, 2.5], 2, 0.0) == (1.0, 2.5)
+    with pytest.raises(ValueError, match=r"^Rx = \(1.0, nan\) must be 2 finite numbers >= 0 \(item 1 = nan is not\)$"):
+        check_numbers("Rx", (1.0, math.nan), 2, 0.0)
+    for bad in ("ab", (1.0,), 3.0):
+        with pytest.raises(ValueError, match=rf"^Rx = {re.escape(repr(bad))} must be 2 finite numbers >= 0$"):
+            check_numbers("Rx", bad, 2, 0.0)
+
+
 def test_integers_and_options():
     assert check_int("n", np.int64(3), 1, 10) == 3 and type(check_int("n", np.int64(3), 1)) is int
+    with pytest.raises(ValueError, match=r"^n = 0 must be a positive integer$"):
+        check_int("n", 0, 1)
     for bad in (0, 11, 2.0, True):
         with pytest.raises(ValueError, match=rf"^n = {bad!r} must be an integer in \[1, 10\]$"):
             check_int("n", bad, 1, 10)

@@ -32,7 +32,7 @@ from typing import Protocol
 
 import numpy as np
 
-from kneecosim.checks import check_int, check_number
+from kneecosim.checks import check_int, check_number, check_numbers
 from kneecosim.files import read_json, write_json_atomic
 from kneecosim.models.phases import PHASES
 from kneecosim.tuner.features import CycleFeatures, TargetFilter, feature_errors
@@ -102,17 +102,12 @@ class TuningConfig:
             raise ValueError(f"tuning config max_updates = {self.max_updates} must be at least window = {self.window}")
         check_number("tuning config target_peak_threshold_deg", self.target_peak_threshold_deg, 0.0)
         for name in ("gamma", "forgetting"):
-            check_number(f"tuning config {name}", getattr(self, name), 0.0, 1.0, low_open=True)
+            check_number(f"tuning config {name}", getattr(self, name), 0.0, 1.0, low_open=True, what="")
         if self.forgetting < 1 and self.min_samples > 1 / (1 - self.forgetting):
             raise ValueError(f"tuning config min_samples = {self.min_samples} exceeds the memory 1/(1 - forgetting) = "
                              f"{1 / (1 - self.forgetting):.3g} of forgetting = {self.forgetting}")
         for name, n in (("Rx", N_STATE), ("Ru", N_ACTION), ("exploration", N_ACTION), ("max_step", N_ACTION)):
-            v = getattr(self, name)
-            if isinstance(v, str) or not hasattr(v, "__len__") or len(v) != n:
-                raise ValueError(f"tuning config {name} = {v!r} must be {n} finite numbers >= 0")
-            for i, x in enumerate(v):
-                check_number(f"tuning config {name}[{i}]", x, 0.0, hint=f"{name} is {n} finite numbers >= 0")
-            object.__setattr__(self, name, tuple(float(x) for x in v))
+            object.__setattr__(self, name, check_numbers(f"tuning config {name}", getattr(self, name), n, 0.0))
         if self.scale_table is not None:
             object.__setattr__(self, "scale_table", _scale_table(self.scale_table))
         if not all(x > 0 for x in self.Rx + self.Ru):
