@@ -39,6 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from kneecosim.checks import check_int
 from kneecosim.files import mark_owned, write_folder_atomic
 
 CONNECT_TIMEOUT_S = 4.0
@@ -168,9 +169,7 @@ class LocalExecutor:
     def __init__(self, workers: int | None = None, *, start_method: str = "spawn", keep_pool: bool = False) -> None:
         if workers is None:
             workers = os.cpu_count() or 1
-        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-            raise ValueError(f"workers = {workers!r} must be a positive integer (or None: one per core)")
-        self.workers = workers
+        self.workers = check_int("workers", workers, 1, hint="or None: one per core")
         self._context = multiprocessing.get_context(start_method)
         self._keep = keep_pool
         self._pool: ProcessPoolExecutor | None = None
@@ -322,9 +321,7 @@ def make_executor(workers: int | None = None, scheduler: str | None = None) -> L
 
 def check_workers(workers: Any) -> int:
     """``workers`` if it is a positive integer (not a bool); else a :class:`ValueError` naming it."""
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers = {workers!r} must be a positive integer")
-    return workers
+    return check_int("workers", workers, 1)
 
 
 def map_jobs(fn: Callable[[Path, Any], Any], args: Sequence[Any], fmu_dir: Path, fmu_names: Sequence[str],

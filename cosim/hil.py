@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from kneecosim.checks import check_int, check_number
 from kneecosim.cosim.component import ComponentError, DeviceUnavailable, SystemConfigError
 from kneecosim.cosim.hil_protocol import (
     COMMAND_FIELDS,
@@ -197,12 +198,6 @@ def parse_udp_address(address: str) -> UDPAddress:
     return UDPAddress(str(ip), int(port_text))
 
 
-def _positive(what: str, value: float) -> float:
-    if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0):
-        raise ValueError(f"HILAdapter {what} = {value!r} must be a positive number of seconds")
-    return float(value)
-
-
 class HILAdapter:
     """A UDP device speaking the HIL protocol, as a component (:class:`kneecosim.cosim.hardware.HardwareAdapter`).
 
@@ -242,14 +237,11 @@ class HILAdapter:
         self._held, self._faulted_at, self._round_trip = n, n + 1, n + 2
         self._reply = np.zeros(len(sources))
         self.address = parse_udp_address(address)
-        self.deadline_s = _positive("deadline_s", deadline_s)
-        self.handshake_timeout_s = _positive("handshake_timeout_s", handshake_timeout_s)
-        if isinstance(max_hold_steps, bool) or not isinstance(max_hold_steps, int) or max_hold_steps < 0:
-            raise ValueError(f"HILAdapter max_hold_steps = {max_hold_steps!r} must be a non-negative integer")
-        self.max_hold_steps = max_hold_steps
-        if isinstance(local_port, bool) or not isinstance(local_port, int) or not 0 <= local_port <= 65535:
-            raise ValueError(f"HILAdapter local_port = {local_port!r} must be an integer in 0..65535 (0: any)")
-        self.local_port = local_port
+        self.deadline_s = check_number("HILAdapter deadline_s", deadline_s, 0.0, low_open=True, unit="s")
+        self.handshake_timeout_s = check_number("HILAdapter handshake_timeout_s", handshake_timeout_s, 0.0,
+                                                low_open=True, unit="s")
+        self.max_hold_steps = check_int("HILAdapter max_hold_steps", max_hold_steps, 0)
+        self.local_port = check_int("HILAdapter local_port", local_port, 0, 65535, hint="0: any")
         self._device = (self.address.host, self.address.port)
         self._sock: socket.socket | None = None
         self._session: int | None = None

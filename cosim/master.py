@@ -15,6 +15,7 @@ from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
 
+from kneecosim.checks import check_choice, check_int, check_number
 from kneecosim.cosim.native_loop import (
     END,
     ERROR,
@@ -156,12 +157,10 @@ class Execution:
         pacer: RealTimePacer | None = None,
         native_loop: bool | None = None,
     ) -> None:
-        if algorithm not in ("gauss-seidel", "jacobi"):
-            raise ValueError(f"algorithm {algorithm!r} is not one of 'gauss-seidel', 'jacobi'")
-        if not math.isfinite(start_time):
-            raise ValueError(f"start_time {start_time!r} must be finite")
-        if real_time_factor is not None and not (real_time_factor > 0 and math.isfinite(real_time_factor)):
-            raise ValueError(f"real_time_factor {real_time_factor!r} must be a positive number or None")
+        check_choice("algorithm", algorithm, ("gauss-seidel", "jacobi"))
+        check_number("start_time", start_time, unit="s")
+        if real_time_factor is not None:
+            check_number("real_time_factor", real_time_factor, 0.0, low_open=True, hint="or None: as fast as it goes")
         if not system.members:
             raise SystemConfigError("the system has no components")
         self.system = system
@@ -318,8 +317,7 @@ class Execution:
         """Call ``observer`` at ``t0`` and after every ``every``-th base step (default: its ``every``
         attribute, else 1). ``observer`` is an :class:`Observer` or a function ``(step, t, values)``."""
         n = every if every is not None else getattr(observer, "every", 1)
-        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-            raise ValueError(f"observer {observer!r}: every = {n!r} must be a positive integer")
+        check_int(f"observer {observer!r}: every", n, 1, hint="base steps")
         if hasattr(observer, "observe"):
             if hasattr(observer, "attach"):
                 observer.attach(self)

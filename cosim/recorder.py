@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
+from kneecosim.checks import check_int
 from kneecosim.files import write_parquet_atomic
 
 if TYPE_CHECKING:
@@ -35,10 +36,8 @@ class Recorder:
     """
 
     def __init__(self, signals: Sequence[str] | None = None, *, decimation: int = 1, capacity: int = 1024) -> None:
-        if isinstance(decimation, bool) or not isinstance(decimation, int) or decimation < 1:
-            raise ValueError(f"Recorder decimation {decimation!r} must be a positive integer")
-        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
-            raise ValueError(f"Recorder capacity {capacity!r} must be a positive integer")
+        check_int("Recorder decimation", decimation, 1, hint="base steps")
+        check_int("Recorder capacity", capacity, 1, hint="rows")
         if signals is not None:
             signals = list(signals)
             dup = sorted({s for s in signals if signals.count(s) > 1})
