@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 import scipy.linalg
 
+from kneecosim.checks import check_number
 from kneecosim.cosim.executors import LocalExecutor, check_workers, map_jobs
 from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import DEFAULT_WALKER, walker_model
@@ -108,10 +109,8 @@ def gauss_newton_policy(J: np.ndarray, alpha: float = 0.5, scale: np.ndarray | N
     J = np.asarray(J, dtype=float)
     if J.shape != (4, 2, 3) or not np.all(np.isfinite(J)):
         raise ValueError(f"sensitivity J must be a finite (4, 2, 3) array, got shape {J.shape}")
-    if not (0 < alpha <= 1):
-        raise ValueError(f"alpha = {alpha} must be in (0, 1]")
-    if not (damping >= 0 and np.isfinite(damping)):
-        raise ValueError(f"damping = {damping} must be a finite number >= 0")
+    check_number("alpha", alpha, 0.0, 1.0, low_open=True, what="")
+    check_number("damping", damping, 0.0)
     if scale is None:
         nominal = nominal_impedance().values
         scale = np.column_stack([0.1 * np.abs(nominal[:, 0]), 0.1 * np.abs(nominal[:, 1]), np.full(4, 2.0)])

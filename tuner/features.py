@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from kneecosim.checks import check_number
 from kneecosim.tuner.gait_events import (
     DEFAULT_MIN_SPELL_S,
     PAIR_TOLERANCE,
@@ -85,9 +86,7 @@ def _check_signals(
 
 def _smooth(t: np.ndarray, a: np.ndarray, smoothing_s: float) -> np.ndarray:
     """Centred moving average over ``smoothing_s`` [s] (odd number of samples, shortened at the ends)."""
-    smoothing_s = float(smoothing_s)
-    if not (np.isfinite(smoothing_s) and smoothing_s >= 0):
-        raise ValueError(f"smoothing_s = {smoothing_s} must be finite and >= 0")
+    smoothing_s = check_number("smoothing_s", float(smoothing_s), 0.0, unit="s")
     if smoothing_s == 0:  # no window (half = 0 below): skip the median, a sort of the whole record
         return a
     half = int(round(0.5 * smoothing_s / float(np.median(np.diff(t)))))
@@ -199,8 +198,7 @@ def intact_features(
         raise ValueError("heel_strike_times contains non-finite values (NaN or inf)")
     if np.any(np.diff(hs) <= 0):
         raise ValueError(f"heel_strike_times must be strictly increasing, got {hs}")
-    if not (math.isfinite(prominence_deg) and prominence_deg > 0):
-        raise ValueError(f"prominence_deg = {prominence_deg!r} must be a positive number of degrees")
+    check_number("prominence_deg", prominence_deg, 0.0, low_open=True, unit="deg")
     deg = np.rad2deg(_smooth(t, a, smoothing_s))
     toe = None if toe_off_times is None else np.asarray(toe_off_times, dtype=float)
     cycles = []
@@ -248,9 +246,7 @@ def heel_strike_times(
 
 def _crossing_times(t: np.ndarray, f: np.ndarray, threshold: float, min_spell_s: float
                     ) -> tuple[np.ndarray, np.ndarray]:
-    threshold = float(threshold)
-    if not np.isfinite(threshold):
-        raise ValueError(f"threshold = {threshold} must be finite")
+    threshold = check_number("threshold", float(threshold), unit="N")
     strikes, offs = contact_events(t, f, threshold, min_spell_s)
 
     def crossing(j: np.ndarray) -> np.ndarray:  # between the sample before each event and the event's
@@ -272,9 +268,7 @@ def pair_cycles(
     cycle whose start is nearest to ``start − duration / 2`` of the prosthesis cycle, if within
     ``tolerance`` × the prosthesis cycle duration; prosthesis cycles without such a partner are left out.
     """
-    tolerance = float(tolerance)
-    if not (0.0 < tolerance <= 0.5):
-        raise ValueError(f"tolerance = {tolerance} must be in (0, 0.5] (fraction of a gait cycle)")
+    tolerance = check_number("tolerance", float(tolerance), 0.0, 0.5, low_open=True, hint="fraction of a gait cycle")
     starts = np.array([c.start_s for c in intact])
     pairs = []
     for c in prosthesis:
@@ -305,12 +299,8 @@ class TargetFilter:
     def __init__(self, window: int = 10, peak_threshold_deg: float = 1.5, duration_threshold: float = 0.01):
         if isinstance(window, bool) or int(window) != window or window < 1:
             raise ValueError(f"window = {window} must be a positive integer")
-        if not (np.isfinite(peak_threshold_deg) and peak_threshold_deg >= 0):
-            raise ValueError(f"peak_threshold_deg = {peak_threshold_deg} must be finite and >= 0")
-        if not (np.isfinite(duration_threshold) and 0 <= duration_threshold < 1):
-            raise ValueError(
-                f"duration_threshold = {duration_threshold} must be in [0, 1) (a fraction of the cycle)"
-            )
+        check_number("peak_threshold_deg", peak_threshold_deg, 0.0, unit="deg")
+        check_number("duration_threshold", duration_threshold, 0.0, 1.0, high_open=True, hint="a fraction of the cycle")
         self.window = int(window)
         self.peak_threshold_deg = float(peak_threshold_deg)
         self.duration_threshold = float(duration_threshold)

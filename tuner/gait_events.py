@@ -10,11 +10,12 @@ neighbours first. From the events of both legs, :func:`bilateral_strides` makes 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+from kneecosim.checks import check_number
 
 DEFAULT_THRESHOLD_N = 20.0
 """Vertical force [N] above which a foot counts as on the ground (a force plate's usual 10–20 N; about
@@ -82,10 +83,8 @@ def contact_events(time: ArrayLike, force: ArrayLike, threshold_n: float = DEFAU
         raise ValueError("leg_events: time must be strictly increasing")
     if not np.isfinite(f).all():
         raise ValueError("leg_events: grf_y must be finite")
-    if not (math.isfinite(threshold_n) and threshold_n >= 0):
-        raise ValueError(f"gait event threshold_n = {threshold_n} must be a finite force >= 0 N")
-    if not (math.isfinite(min_spell_s) and min_spell_s >= 0):
-        raise ValueError(f"gait event min_spell_s = {min_spell_s} must be a finite time >= 0 s")
+    check_number("gait event threshold_n", threshold_n, 0.0, what="a finite force", unit="N")
+    check_number("gait event min_spell_s", min_spell_s, 0.0, what="a finite time", unit="s")
     if t.size < 2:
         return np.array([], dtype=int), np.array([], dtype=int)
     loaded = f > threshold_n

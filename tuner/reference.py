@@ -14,6 +14,8 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
 
+from kneecosim.checks import check_number
+
 
 def optimal_gains(J: ArrayLike, Rx: ArrayLike, Ru: ArrayLike, gamma: float) -> np.ndarray:
     """Per-phase optimal gains (4, 3, 2), ``u = G x``, for sensitivities ``J`` (4, 2, 3) [deg and % per
@@ -21,8 +23,7 @@ def optimal_gains(J: ArrayLike, Rx: ArrayLike, Ru: ArrayLike, gamma: float) -> n
     J = np.asarray(J, dtype=float)
     if J.ndim != 3 or J.shape[1:] != (2, 3) or not np.all(np.isfinite(J)):
         raise ValueError(f"sensitivities J must be a finite (phases, 2, 3) array, got shape {J.shape}")
-    if not (0 < gamma <= 1):
-        raise ValueError(f"gamma = {gamma} must be in (0, 1]")
+    check_number("gamma", gamma, 0.0, 1.0, low_open=True, what="")
     Q, R = np.diag(np.asarray(Rx, dtype=float)), np.diag(np.asarray(Ru, dtype=float))
     s = np.sqrt(gamma)
     out = []
