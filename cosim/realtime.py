@@ -15,12 +15,11 @@ schedule is re-anchored at the current time and :attr:`RealTimePacer.resyncs` co
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-
-from kneecosim.checks import check_number
 
 REALTIME_PRIORITY = 10
 """The SCHED_FIFO priority a paced loop asks for (Linux's 1-99): above every normal process, below the kernel's
@@ -78,9 +77,12 @@ class RealTimePacer:
 
     def __init__(self, step_s: float, *, spin_s: float = 2e-4, resync_s: float = 0.1,
                  clock: Callable[[], float] = time.perf_counter, sleep: Callable[[float], None] = time.sleep) -> None:
+        # checked here, not with kneecosim.checks: the Open Source Leg side loads this file by path, without kneecosim
         for what, value in (("step_s", step_s), ("resync_s", resync_s)):
-            check_number(f"RealTimePacer {what}", value, 0.0, low_open=True, unit="s")
-        check_number("RealTimePacer spin_s", spin_s, 0.0, step_s, unit="s", hint="at most step_s")
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"RealTimePacer {what} = {value!r} must be a positive number of seconds")
+        if not (isinstance(spin_s, (int, float)) and math.isfinite(spin_s) and 0 <= spin_s <= step_s):
+            raise ValueError(f"RealTimePacer spin_s = {spin_s!r} must be in 0..step_s ({step_s}) seconds")
         self.step_s = float(step_s)
         self.spin_s = float(spin_s)
         self.resync_s = float(resync_s)
