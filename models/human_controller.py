@@ -364,7 +364,26 @@ FEET_EXTRA_PARAMETERS: tuple[Param, ...] = (
     # The prosthesis side's hip: a transfemoral residual limb's hip muscles are weaker (atrophy, shorter lever).
     Param("hip_r_strength", 1.0, 0.1, 1.0, "1",
           "prosthesis-side (right) hip torque limit as a fraction of hip_torque_max (residual-limb weakness)"),
+    # The residual hip's own swing strategy and the prosthetic foot's heel (docs/walker-feet-study.md, the landing).
+    Param("hip_r_swing_offset", 0.0, -0.5, 0.5, "rad",
+          "added to the prosthesis side's (right) swing hip target in SWF and SWE (its own placement)"),
+    Param("hip_r_swe_offset", 0.0, -0.5, 0.5, "rad",
+          "added to the prosthesis side's swing hip target in SWE only (late-swing retraction of the residual limb)"),
+    Param("prosthesis_heel_K", 0.0, 0.0, 3000.0, "N.m/rad",
+          "prosthetic foot stiffness added in plantarflexion past its neutral angle (the heel's cushion)"),
+    # The human's own timing adapts (docs/human-controller.md, "Timing that adapts"); 0: fixed, as before.
+    Param("track_adapt", 0.0, 0.0, 1.0, "1", "how far the intact clock's period follows the intact leg's last "
+          "stride (0: track_period always; 1: the last stride's duration)"),
+    Param("timing_rate", 0.0, 0.0, 2.0, "rad",
+          "residual hip's late-swing target change per prosthesis heel strike per unit of step-timing error"),
+    Param("timing_target", 0.5, 0.3, 0.7, "1",
+          "where in the intact leg's stride the residual hip aims the prosthesis heel strike (0.5: symmetric)"),
+    Param("timing_max", 0.15, 0.0, 0.5, "rad", "largest offset the timing adaptation gives the residual hip"),
 )
+
+FEET_STATE_NAMES = ("intact_period", "hip_r_timing")
+"""The 7-segment human's discrete states after :data:`CONTROLLER_STATE_NAMES`: the intact leg's last stride
+duration [s] and the residual hip's adapted late-swing target offset [rad]."""
 
 _FEET_DEFAULTS = {
     # The normative gait search's result (kneecosim.tools.gait_search --walker walker_feet --track --actuator,
@@ -446,25 +465,27 @@ def _window(phi, start: float, end: float) -> ca.SX:
     return ca.if_else(inside, ca.sin(ca.pi * (phi - start) / (end - start)) ** 2, 0)
 
 
-def _intact_clock(ts_l, ts_r, p) -> ca.SX:
+def _intact_clock(ts_l, ts_r, p, period=None) -> ca.SX:
     """The intact leg's gait phase φ in [0, 1]: its time since its own heel strike over ``track_period``, waiting at
     ``track_wait`` until the prosthesis foot has struck (``ts_r`` < ``ts_l``: the right leg struck since), then
     running on from there (``track_wait`` + ``ts_r``/period when that is the later). People's pre-swing and
     push-off happen in double support; a clock that ran on would flex the intact knee under a body whose other
     foot is still in the air (docs/walker-feet-study.md, mechanism 2). Continuous in time: at the other heel strike
     the cap is ``track_wait``, which φ has reached only if it waited there."""
-    own = ts_l / p["track_period"]
-    cap = ca.if_else(ts_r < ts_l, p["track_wait"] + ts_r / p["track_period"], p["track_wait"])
+    period = p["track_period"] if period is None else period
+    own = ts_l / period
+    cap = ca.if_else(ts_r < ts_l, p["track_wait"] + ts_r / period, p["track_wait"])
     return ca.fmin(ca.fmin(own, cap), 1.0)
 
 
-def _tracking(phi, stance, angle, speed, offset, p, joint: str) -> ca.SX:
+def _tracking(phi, stance, angle, speed, offset, p, joint: str, period=None) -> ca.SX:
     """Tracking torque [N·m] of an intact joint (``joint``: knee or ankle) towards its normative curve
     played on the clock: PD about the curve (its stance or swing stiffness) plus the normative moment fed
     forward (the knee's always, the ankle's in stance only: a swinging foot carries no load)."""
     ref, dref = normative_expr(joint, phi)
     k = ca.if_else(stance, p[f"{joint}_track_K_stance"], p[f"{joint}_track_K_swing"])
-    pd = k * (ref + offset - angle) + p[f"{joint}_track_B"] * (dref / p["track_period"] - speed)
+    period = p["track_period"] if period is None else period
+    pd = k * (ref + offset - angle) + p[f"{joint}_track_B"] * (dref / period - speed)
     moment, _ = normative_expr(f"{joint}_moment", phi)
     # Winter's moments are extensor (knee) and plantarflexor (ankle) positive: both oppose the walker's
     # positive flexion and dorsiflexion.
@@ -494,20 +515,34 @@ def controller_step_feet(
     - Intact ankle: :func:`_intact_ankle`. Prosthetic ankle: a passive spring-damper.
     """
     ev = _events(cstate, right, left, pelvis_x, pelvis_u, p, h)
-    phi = _intact_clock(ev.ts_l, ev.ts_r, p)
+    intact_period, hip_r_timing = cstate[N_CONTROLLER_STATES], cstate[N_CONTROLLER_STATES + 1]
+    # Timing that adapts: at an intact heel strike (its timer restarts) the stride just ended is the new period,
+    # once a whole stride has been seen; at a prosthesis heel strike the residual hip moves its late-swing target
+    # against the step-timing error, where in the intact stride that strike came against timing_target.
+    strike_l, strike_r = ev.ts_l == 0, ev.ts_r == 0
+    whole = cstate[CONTROLLER_STATE_NAMES.index("strides")] >= 1
+    period_next = ca.if_else(ca.logic_and(strike_l, whole), cstate[CONTROLLER_STATE_NAMES.index("t_strike_l")] + h,
+                             intact_period)
+    timing_error = ev.ts_l / intact_period - p["timing_target"]
+    timing_next = ca.if_else(strike_r, ca.fmin(ca.fmax(hip_r_timing - p["timing_rate"] * timing_error,
+                                                       -p["timing_max"]), p["timing_max"]), hip_r_timing)
+    period = p["track_period"] + p["track_adapt"] * (period_next - p["track_period"])
+    phi = _intact_clock(ev.ts_l, ev.ts_r, p, period)
     torques, holds = [], []
     for new, trail, leg, ref in ((ev.new_r, ev.trail_r, right, ev.foot_ref_r),
                                  (ev.new_l, ev.trail_l, left, ev.foot_ref_l)):
         thigh, thigh_u = trunk + leg.hip, trunk_u + leg.hip_u
         placement = ev.noise_hip + p["c_d"] * (pelvis_x - ref) + p["c_v"] * ev.speed_err
         theta_d = p["hip_swing_theta_d0"] + placement + ca.if_else(new == 2, p["hip_swf_offset"], 0)
+        if leg is right:
+            theta_d = theta_d + p["hip_r_swing_offset"] + ca.if_else(new == 3, p["hip_r_swe_offset"] + timing_next, 0)
         swing = _servo(thigh, thigh_u, theta_d, p["hip_swing_K"], p["hip_swing_B"])
         if leg is left:
             # The intact hip may play the normative hip curve on its clock, as the thigh's absolute angle:
             # people's pelvis pitches a few degrees only, so the published hip angle is nearly the thigh's.
             hip_ref, dhip_ref = normative_expr("hip", phi)
             track = -(p["hip_swing_K"] * (thigh - hip_ref - placement)
-                      + p["hip_swing_B"] * (thigh_u - dhip_ref / p["track_period"]))
+                      + p["hip_swing_B"] * (thigh_u - dhip_ref / period))
             swing = (1 - p["hip_l_track"]) * swing + p["hip_l_track"] * track
         pre = _servo(thigh, thigh_u, p["hip_preswing_theta"], p["hip_preswing_K"], p["hip_preswing_B"])
         hold = ca.logic_and(new <= 1, ca.logic_not(trail))
@@ -538,11 +573,13 @@ def controller_step_feet(
     stance_l = ev.new_l <= 1
     knee_offset = (ev.knee_offsets["STF"] * _window(phi, 0.0, 0.4)
                    + ev.knee_offsets["SWF"] * _window(phi, 0.5, 0.95))
-    track_knee = _tracking(phi, stance_l, left.knee, left.knee_u, knee_offset, p, "knee")
-    track_ankle = _tracking(phi, stance_l, left.ankle, left.ankle_u, 0, p, "ankle")
+    track_knee = _tracking(phi, stance_l, left.knee, left.knee_u, knee_offset, p, "knee", period)
+    track_ankle = _tracking(phi, stance_l, left.ankle, left.ankle_u, 0, p, "ankle", period)
     tau_knee_l = _sat((1 - p["knee_l_track"]) * tau_knee_l + p["knee_l_track"] * track_knee, p["knee_torque_max"])
     tau_ankle_l = _sat((1 - p["ankle_l_track"]) * tau_ankle_l + p["ankle_l_track"] * track_ankle,
                        p["ankle_torque_max"])
-    tau_ankle_r = _servo(right.ankle, right.ankle_u, p["prosthesis_ankle_theta_e"], p["prosthesis_ankle_K"],
-                         p["prosthesis_ankle_B"])
-    return ca.vertcat(*ev.state), ca.vertcat(tau_hip_r, tau_hip_l, tau_knee_l, tau_ankle_l, tau_ankle_r)
+    tau_ankle_r = (_servo(right.ankle, right.ankle_u, p["prosthesis_ankle_theta_e"], p["prosthesis_ankle_K"],
+                          p["prosthesis_ankle_B"])
+                   - p["prosthesis_heel_K"] * ca.fmin(0.0, right.ankle - p["prosthesis_ankle_theta_e"]))
+    return (ca.vertcat(*ev.state, period_next, timing_next),
+            ca.vertcat(tau_hip_r, tau_hip_l, tau_knee_l, tau_ankle_l, tau_ankle_r))

@@ -33,6 +33,7 @@ from kneecosim.models.build_walker_osim import FEET_OSIM_PATH
 from kneecosim.models.human_controller import (
     CONTROLLER_STATE_NAMES,
     FEET_PARAMETERS,
+    FEET_STATE_NAMES,
     PARAMETERS,
     LegSignals,
     Param,
@@ -211,6 +212,14 @@ def output_variables(eq: BodyEquations) -> tuple[Variable, ...]:
     return tuple(out)
 
 
+FEET_OUTPUTS = (
+    Variable("intact_period", "output", "s", "the intact leg's last stride duration (its clock's period with "
+             "track_adapt = 1)"),
+    Variable("hip_r_timing", "output", "rad", "the residual hip's adapted late-swing target offset"),
+)
+"""The 7-segment walker's outputs after :func:`output_variables`: its human's timing states."""
+
+
 def _foot_x(eq: BodyEquations, q: ca.SX, qd: ca.SX, body: ca.SX) -> tuple[ca.SX, ca.SX]:
     centre, _ = eq.spheres(q, qd, body)
     sides = eq.body.sphere_sides
@@ -253,20 +262,21 @@ def _walker_spec(feet: bool, feet_step: tuple[float, int, str] | None = None) ->
     n = b.n_q
     inputs = (Variable("prosthesis_knee_torque", "input", "N.m",
                        "torque the prosthesis applies to knee_r, flexion positive", 0.0, -500.0, 500.0),)
-    outputs = output_variables(eq)
+    outputs = output_variables(eq) + (FEET_OUTPUTS if feet else ())
     if feet:
         params = parameter_variables(eq, FEET_PARAMETERS, _FEET_DEFAULT_START, _FEET_CONTROLS)
     else:
         params = parameter_variables(eq)
     pnames = [v.name for v in params]
 
-    x = ca.SX.sym("x", 2 * n + len(CONTROLLER_STATE_NAMES) + 1)
+    cnames = CONTROLLER_STATE_NAMES + (FEET_STATE_NAMES if feet else ())
+    x = ca.SX.sym("x", 2 * n + len(cnames) + 1)
     u = ca.SX.sym("u", 1)
     p = ca.SX.sym("p", len(params))
     h = ca.SX.sym("h")
     pd = {name: p[i] for i, name in enumerate(pnames)}
     q, qd = x[:n], x[n:2 * n]
-    cstate = x[2 * n:2 * n + len(CONTROLLER_STATE_NAMES)]
+    cstate = x[2 * n:2 * n + len(cnames)]
     fallen = x[-1]
 
     body = ca.vertcat(*[pd[name] for name in eq.parameter_names])
@@ -328,6 +338,8 @@ def _walker_spec(feet: bool, feet_step: tuple[float, int, str] | None = None) ->
         pd["noise_seed"], 0, 0, 0, 0,
         # stance-flexion peaks (running, last) and the adaptation start at zero
         0, 0, 0, 0, 0, 0,
+        # the 7-segment human's timing: the intact clock's own period, no residual-hip offset yet
+        *((pd["track_period"], 0) if feet else ()),
         0,
     )
     init = ca.Function("init", [p], [x0])
@@ -336,13 +348,14 @@ def _walker_spec(feet: bool, feet_step: tuple[float, int, str] | None = None) ->
     coord = {c: (locked[c] if c in locked else q[i(c)]) for c in b.all_coordinate_names}
     speed = {c: (0 if c in locked else qd[i(c)]) for c in b.all_coordinate_names}
     y = [coord[c] for c in b.all_coordinate_names] + [speed[c] for c in b.all_coordinate_names]
-    c = {name: cstate[k] for k, name in enumerate(CONTROLLER_STATE_NAMES)}
+    c = {name: cstate[k] for k, name in enumerate(cnames)}
     y += [grf[k] for k in range(4)] + [foot_r_x, foot_l_x, cstate[0], cstate[1], fallen]
     y += [c["last_peak_r"], c["last_peak_l"], c["adapt_theta_e"], c["strides"]]
+    if feet:
+        y += [c[name] for name in FEET_STATE_NAMES]
     output = ca.Function("output", [x, u, p], [ca.cse(ca.vertcat(*y))])
 
-    state_names = tuple(b.coordinate_names) + tuple(f"{c}_u" for c in b.coordinate_names) + tuple(
-        CONTROLLER_STATE_NAMES) + ("fallen",)
+    state_names = tuple(b.coordinate_names) + tuple(f"{c}_u" for c in b.coordinate_names) + cnames + ("fallen",)
     sources = (str(osim), __file__, str(WALKER_OSIM.with_name("human_controller.py")),
                str(WALKER_OSIM.with_name("multibody.py")), str(WALKER_OSIM.with_name("osim.py")))
     if feet_step is not None:

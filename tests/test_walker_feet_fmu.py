@@ -16,6 +16,7 @@ from test_walker_model import feet_drop_start
 from kneecosim.models.human_controller import (
     CONTROLLER_STATE_NAMES,
     FEET_PARAMETERS,
+    FEET_STATE_NAMES,
     PARAMETERS,
     LegSignals,
     controller_step_feet,
@@ -106,17 +107,26 @@ def _leg(hip=0.0, hip_u=0.0, knee=0.0, knee_u=0.0, grf=0.0, foot_x=0.0, ankle=0.
                       ankle_u=ankle_u)
 
 
+def _step(phase_r: float, phase_l: float, right: LegSignals, left: LegSignals, trunk: float = 0.0,
+          trunk_u: float = 0.0, since_strike: tuple[float, float] = (0.0, 0.5), state: dict | None = None,
+          **over: float) -> tuple[dict[str, float], np.ndarray]:
+    """The controller's next state (by name) and [hip_r, hip_l, knee_l, ankle_l, ankle_r] [N·m] after one 0.2 ms
+    step from the given phases (each long enough in its phase that no knee-motion transition is blocked);
+    ``state`` overrides other states."""
+    p = DEFAULTS | over
+    x = dict.fromkeys(CONTROLLER_STATE_NAMES, 0.0) | {
+        "phase_r": phase_r, "phase_l": phase_l, "t_phase_r": 0.2, "t_phase_l": 0.2,
+        "t_strike_r": since_strike[0], "t_strike_l": since_strike[1], "rng": 1.0,
+        "intact_period": p["track_period"], "hip_r_timing": 0.0} | (state or {})
+    names = CONTROLLER_STATE_NAMES + FEET_STATE_NAMES
+    nxt, tau = controller_step_feet(ca.DM([x[n] for n in names]), right, left, trunk, trunk_u, 0.0, 1.0, p, 2e-4)
+    return dict(zip(names, np.asarray(ca.DM(nxt)).ravel(), strict=True)), np.asarray(ca.DM(tau)).ravel()
+
+
 def _torques(phase_r: float, phase_l: float, right: LegSignals, left: LegSignals, trunk: float = 0.0,
              trunk_u: float = 0.0, since_strike: tuple[float, float] = (0.0, 0.5), **over: float) -> np.ndarray:
-    """[hip_r, hip_l, knee_l, ankle_l, ankle_r] [N·m] after one 0.2 ms step from the given phases (each
-    long enough in its phase that no knee-motion transition is blocked)."""
-    state = dict.fromkeys(CONTROLLER_STATE_NAMES, 0.0) | {
-        "phase_r": phase_r, "phase_l": phase_l, "t_phase_r": 0.2, "t_phase_l": 0.2,
-        "t_strike_r": since_strike[0], "t_strike_l": since_strike[1], "rng": 1.0}
-    p = DEFAULTS | over
-    _, tau = controller_step_feet(ca.DM([state[n] for n in CONTROLLER_STATE_NAMES]), right, left, trunk, trunk_u,
-                                  0.0, 1.0, p, 2e-4)
-    return np.asarray(ca.DM(tau)).ravel()
+    """[hip_r, hip_l, knee_l, ankle_l, ankle_r] [N·m] after one 0.2 ms step (:func:`_step`)."""
+    return _step(phase_r, phase_l, right, left, trunk, trunk_u, since_strike, **over)[1]
 
 
 def test_single_stance_hip_holds_the_trunk_and_cancels_the_swing_hip():
@@ -275,6 +285,77 @@ def test_prosthetic_foot_is_a_passive_spring_damper_in_every_phase():
         tau = _torques(phase, 1, _leg(ankle=0.15, ankle_u=-0.5, grf=500.0 if phase <= 1 else 0.0),
                        _leg(grf=500.0))[4]
         assert tau == pytest.approx(-(k * (0.15 - p["prosthesis_ankle_theta_e"]) + b * -0.5))
+
+
+def test_prosthetic_heel_adds_stiffness_in_plantarflexion_only():
+    """The heel's cushion acts past the foot's neutral angle in plantarflexion, never in dorsiflexion."""
+    p = DEFAULTS
+    k, b = p["prosthesis_ankle_K"], p["prosthesis_ankle_B"]
+    for ankle in (-0.12, 0.1):
+        leg = _leg(ankle=ankle, ankle_u=0.4, grf=500.0)
+        plain = _torques(0, 1, leg, _leg(grf=500.0))[4]
+        heel = _torques(0, 1, leg, _leg(grf=500.0), prosthesis_heel_K=800.0)[4]
+        assert plain == pytest.approx(-(k * ankle + b * 0.4))
+        assert heel - plain == pytest.approx(800.0 * 0.12 if ankle < 0 else 0.0, abs=1e-12)
+
+
+def test_residual_hip_offsets_move_only_the_prosthesis_sides_swing_target():
+    """``hip_r_swing_offset`` moves the right swing hip's target in SWF and SWE, ``hip_r_swe_offset`` in SWE only;
+    the intact (left) hip is untouched."""
+    K = DEFAULTS["hip_swing_K"]
+    left = _leg(grf=700.0)
+    for phase_r, whole, late in ((2, 0.05, 0.0), (3, 0.05, 0.05)):
+        # near each phase's target, so that the torque stays below its limit
+        right = _leg(hip=1.1 if phase_r == 2 else 0.45, knee=0.6 if phase_r == 2 else 0.2,
+                     knee_u=1.0 if phase_r == 2 else -1.0)
+        base = _torques(phase_r, 1, right, left, since_strike=(0.4, 0.3))
+        moved = _torques(phase_r, 1, right, left, since_strike=(0.4, 0.3), hip_r_swing_offset=0.05,
+                         hip_r_swe_offset=0.05)
+        # a higher target flexes the swing hip by K per radian; the stance hip cancels it on the trunk
+        assert moved[0] - base[0] == pytest.approx(K * (whole + late), rel=1e-9), phase_r
+        assert moved[0] + moved[1] == pytest.approx(base[0] + base[1], rel=1e-9)
+
+
+def test_intact_period_is_the_last_whole_stride_and_the_clock_follows_it_by_track_adapt():
+    """At an intact heel strike the stride just ended becomes ``intact_period``, once a whole stride has been seen
+    (the first is partial: it began before the start); ``track_adapt`` moves the clock's period towards it."""
+    swinging, striking = _leg(knee=0.05, knee_u=-1.0), _leg(grf=700.0, knee=0.05)
+    first, _ = _step(0, 3, _leg(grf=700.0), striking, since_strike=(0.3, 1.1), state={"strides": 0})
+    assert first["t_strike_l"] == 0.0 and first["intact_period"] == DEFAULTS["track_period"]
+    later, _ = _step(0, 3, _leg(grf=700.0), striking, since_strike=(0.3, 1.1), state={"strides": 3})
+    assert later["intact_period"] == pytest.approx(1.1 + 2e-4)
+    assert _step(1, 3, _leg(grf=700.0), swinging, since_strike=(0.3, 1.1))[0]["intact_period"] == \
+        DEFAULTS["track_period"]
+    # the clock: the same knee tracking torque (without its damping) at t on a period P as at t·T/P on the period T
+    over = {"knee_l_track": 1.0, "track_adapt": 1.0, "track_period": 1.2, "knee_track_B": 0.0}  # B·dref/period differs
+    left = _leg(grf=700.0, knee=0.2)
+    slow = _step(3, 1, _leg(), left, since_strike=(0.4, 0.5), state={"intact_period": 1.5}, **over)[1]
+    same = _step(3, 1, _leg(), left, since_strike=(0.4, 0.5 * 1.2 / 1.5 + 2e-4 * (1.2 / 1.5 - 1)),
+                 **(over | {"track_adapt": 0.0}))[1]
+    assert slow[2] == pytest.approx(same[2], rel=1e-6, abs=1e-6)
+
+
+def test_residual_hip_timing_adapts_at_prosthesis_heel_strikes_against_the_step_timing_error():
+    """At a prosthesis heel strike ``hip_r_timing`` moves by −timing_rate·(t_l/period − timing_target), t_l the
+    time since the intact heel strike, within ±timing_max; it acts on the right swing target in SWE only."""
+    over = {"timing_rate": 0.5, "timing_target": 0.5}
+    period = DEFAULTS["track_period"]
+    late = 0.6 * period  # the prosthesis strikes at 60 % of the intact stride: too late
+    nxt, _ = _step(3, 1, _leg(grf=700.0), _leg(grf=700.0), since_strike=(0.5, late), **over)
+    assert nxt["t_strike_r"] == 0.0
+    assert nxt["hip_r_timing"] == pytest.approx(-0.5 * ((late + 2e-4) / period - 0.5))
+    clipped, _ = _step(3, 1, _leg(grf=700.0), _leg(grf=700.0), since_strike=(0.5, late),
+                       state={"hip_r_timing": -0.14}, **over)
+    assert clipped["hip_r_timing"] == pytest.approx(-DEFAULTS["timing_max"])
+    # no strike: unchanged; rate 0 (the default): never moves
+    assert _step(3, 1, _leg(), _leg(grf=700.0), since_strike=(0.5, late), state={"hip_r_timing": 0.05},
+                 **over)[0]["hip_r_timing"] == 0.05
+    assert _step(3, 1, _leg(grf=700.0), _leg(grf=700.0), since_strike=(0.5, late))[0]["hip_r_timing"] == 0.0
+    # in SWE the offset moves the right swing target (K per radian); the stance hip cancels it on the trunk
+    right = _leg(hip=0.45, knee=0.2, knee_u=-1.0)
+    base = _torques(3, 1, right, _leg(grf=700.0), since_strike=(0.4, 0.3))
+    moved = _step(3, 1, right, _leg(grf=700.0), since_strike=(0.4, 0.3), state={"hip_r_timing": 0.03})[1]
+    assert moved[0] - base[0] == pytest.approx(DEFAULTS["hip_swing_K"] * 0.03, rel=1e-9)
 
 
 def test_bare_body_on_a_treadmill_is_the_overground_walk_moved_back(feet_fmu: Path):

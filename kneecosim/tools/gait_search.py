@@ -14,6 +14,7 @@ import time as _time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,6 +38,9 @@ from kneecosim.trial import knee_cycles, perturbed_impedance
 from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
 from kneecosim.tuner.gait_events import stance_entries
 from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
+
+if TYPE_CHECKING:
+    from kneecosim.tools.mirror_bound import MirrorErrors
 
 BODY_WEIGHT = 73.0 * 9.81
 """Body weight [N] of the walker in ``walker.osim`` (73 kg)."""
@@ -562,6 +566,35 @@ ROBUST_SEARCH_SPACE: dict[str, tuple[float, float]] = {
 pre-swing, the trunk's lean and the intact clock's wait (``docs/walker-feet-study.md``)."""
 
 
+LANDING_SEARCH_SPACE: dict[str, tuple[float, float]] = {
+    **ROBUST_SEARCH_SPACE,
+    "hip_r_swing_offset": (-0.2, 0.2),
+    "hip_r_swe_offset": (-0.2, 0.2),
+    "prosthesis_ankle_K": (150.0, 800.0),
+    "prosthesis_ankle_B": (0.0, 10.0),
+    "prosthesis_heel_K": (0.0, 1500.0),
+}
+"""What ``--mirror --landing`` searches: ``ROBUST_SEARCH_SPACE`` and the prosthesis side's own levers on its
+landing, the residual hip's swing target and late-swing retraction and the prosthetic foot's stiffness, damping
+and heel (``docs/walker-feet-study.md``)."""
+
+LANDING_PEAK_BW = 1.5
+"""Prosthesis-foot vertical force [body weights] above which ``--landing`` charges the landing."""
+DURATION_SLACK_PCT = 1.0
+"""Nominal-table duration error [% of the cycle] beyond which ``--landing`` charges a phase's duration: the tuner
+can move the peaks but barely the durations (``docs/walker-feet-study.md``), so they must start near the target."""
+
+
+def landing_cost(e: MirrorErrors) -> float:
+    """``--landing``'s terms on the prosthesis's nominal walk ``e`` (:func:`nominal_mirror_errors`): 3 per body
+    weight of prosthesis landing force above :data:`LANDING_PEAK_BW`, and the squared duration errors beyond
+    :data:`DURATION_SLACK_PCT` [%²]; 30 for a fall."""
+    if e.mean is None or e.cycles < 3:
+        return 30.0
+    excess = np.maximum(np.abs(e.mean[:, 1]) - DURATION_SLACK_PCT, 0.0)
+    return min(3.0 * max(e.peak_grf_bw[0] - LANDING_PEAK_BW, 0.0) + float(np.sum(excess ** 2)), 30.0)
+
+
 def tuning_walk_falls(runner: GaitRunner, params: dict[str, float], nominal: ImpedanceTable,
                       seeds: tuple[int, ...] = (0, 1), t_end: float = 30.0, spread: float = 0.2) -> float:
     """How much of ``t_end`` [s] the walker fails to walk, summed over ``seeds``, when the prosthesis's table
@@ -590,15 +623,21 @@ def tuning_walk_falls(runner: GaitRunner, params: dict[str, float], nominal: Imp
     return lost
 
 
-def mirror_cost(fmu_dir: Path, params: dict[str, float]) -> float:
-    """The prosthesis's mirror score on its nominal table for ``params`` (:func:`kneecosim.tools.mirror_bound.score`
-    in tolerance units, capped at 30: a fall)."""
-    from kneecosim.tools.mirror_bound import mirror_errors, score
+def nominal_mirror_errors(fmu_dir: Path, params: dict[str, float]) -> MirrorErrors:
+    """The prosthesis's mirror errors on its nominal table for ``params``, over 4 cycles."""
+    from kneecosim.tools.mirror_bound import mirror_errors
+
+    return mirror_errors(fmu_dir, nominal_from_params(params, feet=True), "walker_feet", cycles=4,
+                         walker_parameters=params)
+
+
+def mirror_cost(e: MirrorErrors) -> float:
+    """The mirror score of a nominal walk ``e`` (:func:`kneecosim.tools.mirror_bound.score` in tolerance units,
+    capped at 30: a fall)."""
+    from kneecosim.tools.mirror_bound import score
     from kneecosim.tuner.tuning import TuningConfig
 
     cfg = TuningConfig()
-    e = mirror_errors(fmu_dir, nominal_from_params(params, feet=True), "walker_feet", cycles=4,
-                      walker_parameters=params)
     return min(score(e, np.array([cfg.tol_peak_deg, cfg.tol_duration_pct])), 30.0)
 
 
@@ -686,6 +725,9 @@ def main() -> None:  # noqa: D103
     ap.add_argument("--mirror", action="store_true",
                     help="walker_feet: search ROBUST_SEARCH_SPACE, adding the prosthesis's mirror score (4·log(1 + s)) "
                          "and the walks lost while its table moves as a tuner's (20 per whole walk) to the cost")
+    ap.add_argument("--landing", action="store_true",
+                    help="with --mirror: search LANDING_SEARCH_SPACE and add the prosthesis's landing force and its "
+                         "nominal duration errors (landing_cost)")
     ap.add_argument("--track", action="store_true",
                     help="walker_feet: search the normative tracking law too (TRACK_SEARCH_SPACE)")
     args = ap.parse_args()
@@ -737,7 +779,10 @@ def main() -> None:  # noqa: D103
     targets = REFINED_TARGETS if args.refine else GaitTargets()
     if args.mirror and not feet:
         raise SystemExit("--mirror is for --walker walker_feet")
-    space = ((ROBUST_SEARCH_SPACE if args.mirror else TRACK_SEARCH_SPACE if args.track else FEET_SEARCH_SPACE)
+    if args.landing and not args.mirror:
+        raise SystemExit("--landing goes with --mirror")
+    mirror_space = LANDING_SEARCH_SPACE if args.landing else ROBUST_SEARCH_SPACE
+    space = ((mirror_space if args.mirror else TRACK_SEARCH_SPACE if args.track else FEET_SEARCH_SPACE)
              if feet else SEARCH_SPACE)
     unknown = [k for k in args.fix if k not in space]
     if unknown:
@@ -754,8 +799,10 @@ def main() -> None:  # noqa: D103
         cost = evaluate(r, st | p, seeds, args.t_end, args.spread, targets, score=score).cost
         if args.mirror:
             nominal = nominal_from_params(p, feet=True)
-            cost += 4.0 * math.log1p(mirror_cost(Path(args.fmu_dir), st | p)) + \
-                20.0 * tuning_walk_falls(r, st | p, nominal)
+            e = nominal_mirror_errors(Path(args.fmu_dir), st | p)
+            cost += 4.0 * math.log1p(mirror_cost(e)) + 20.0 * tuning_walk_falls(r, st | p, nominal)
+            if args.landing:
+                cost += landing_cost(e)
         return cost
 
     x0 = to_unit(params, space, feet=feet)

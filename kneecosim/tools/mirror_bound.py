@@ -25,6 +25,7 @@ from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import WALKERS, walker_model
 from kneecosim.tools.cma import cma_search
 from kneecosim.trial import GaitCycles, WalkerFell
+from kneecosim.tuner.gait_events import contact_events
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceTable
 from kneecosim.tuner.tuning import TuningConfig
 from kneecosim.walk import GRAVITY, walker_mass
@@ -43,6 +44,9 @@ class MirrorErrors:
     cycles: int
     peak_grf_bw: tuple[float, float] = (math.nan, math.nan)
     """The largest vertical force on the prosthesis and the intact foot over the walk after warm-up [body weights]."""
+    strike_phase: float = math.nan
+    """Where in the intact leg's stride the prosthesis heel strikes, mean over the walk [fraction of the stride, 0.5:
+    symmetric step timing]."""
 
 
 def table_at(x: np.ndarray, nominal: ImpedanceTable) -> ImpedanceTable:
@@ -76,11 +80,25 @@ def mirror_errors(fmu_dir: Path, table: ImpedanceTable, walker: str, cycles: int
         record = gc.recorder.since(t0)
         weight = walker_mass(walker_parameters, walker) * GRAVITY
         peaks = (float(record["walker.grf_r_y"].max() / weight), float(record["walker.grf_l_y"].max() / weight))
-        return MirrorErrors(np.mean(errors, axis=0) if errors else None, len(errors), peaks)
+        return MirrorErrors(np.mean(errors, axis=0) if errors else None, len(errors), peaks, strike_phase(record))
     except (WalkerFell, ComponentError):
         return MirrorErrors(None, 0)
     finally:
         gc.close()
+
+
+def strike_phase(record: dict[str, np.ndarray]) -> float:
+    """Mean fraction of the intact leg's stride (heel strike to heel strike, by :func:`contact_events` on its load)
+    at which the prosthesis heel strikes, over a walk's record; NaN without a whole intact stride around one."""
+    t = record["time"]
+    right = t[contact_events(t, record["walker.grf_r_y"])[0]]
+    left = t[contact_events(t, record["walker.grf_l_y"])[0]]
+    phases = []
+    for s in right:
+        k = np.searchsorted(left, s)
+        if 0 < k < len(left):
+            phases.append((s - left[k - 1]) / (left[k] - left[k - 1]))
+    return float(np.mean(phases)) if phases else math.nan
 
 
 def score(errors: MirrorErrors, tolerance: np.ndarray, min_cycles: int = 3) -> float:

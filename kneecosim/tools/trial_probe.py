@@ -145,7 +145,8 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
             print("fell (or the co-simulation refused a step) within 8 cycles")
             return
         print(f"largest vertical force: prosthesis {e.peak_grf_bw[0]:.2f} BW, intact {e.peak_grf_bw[1]:.2f} BW "
-              f"({e.cycles} paired cycles)")
+              f"({e.cycles} paired cycles); the prosthesis heel strikes at {100 * e.strike_phase:.1f} % of the intact "
+              f"stride")
         for k, ph in enumerate(PHASES):
             print(f"  {ph}  ΔP {e.mean[k, 0]:+6.2f}°  ΔD {e.mean[k, 1]:+6.2f} %")
         return
