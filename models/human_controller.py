@@ -371,6 +371,8 @@ FEET_EXTRA_PARAMETERS: tuple[Param, ...] = (
           "added to the prosthesis side's swing hip target in SWE only (late-swing retraction of the residual limb)"),
     Param("prosthesis_heel_K", 0.0, 0.0, 3000.0, "N.m/rad",
           "prosthetic foot stiffness added in plantarflexion past its neutral angle (the heel's cushion)"),
+    Param("hip_r_pulloff_K", 0.0, 0.0, 1000.0, "N.m/rad",
+          "stiffness added to the prosthesis side's pre-swing hip servo (the residual hip flexors' pull-off)"),
     # The human's own timing adapts (docs/human-controller.md, "Timing that adapts"); 0: fixed, as before.
     Param("track_adapt", 0.0, 0.0, 1.0, "1", "how far the intact clock's period follows the intact leg's last "
           "stride (0: track_period always; 1: the last stride's duration)"),
@@ -544,7 +546,8 @@ def controller_step_feet(
             track = -(p["hip_swing_K"] * (thigh - hip_ref - placement)
                       + p["hip_swing_B"] * (thigh_u - dhip_ref / period))
             swing = (1 - p["hip_l_track"]) * swing + p["hip_l_track"] * track
-        pre = _servo(thigh, thigh_u, p["hip_preswing_theta"], p["hip_preswing_K"], p["hip_preswing_B"])
+        k_pre = p["hip_preswing_K"] + (p["hip_r_pulloff_K"] if leg is right else 0)
+        pre = _servo(thigh, thigh_u, p["hip_preswing_theta"], k_pre, p["hip_preswing_B"])
         hold = ca.logic_and(new <= 1, ca.logic_not(trail))
         torques.append(ca.if_else(new <= 1, pre, swing))
         holds.append(hold)
