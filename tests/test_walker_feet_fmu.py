@@ -316,6 +316,21 @@ def test_residual_hip_offsets_move_only_the_prosthesis_sides_swing_target():
         assert moved[0] + moved[1] == pytest.approx(base[0] + base[1], rel=1e-9)
 
 
+def test_residual_hip_pulloff_stiffens_only_the_trailing_prosthesis_sides_pre_swing():
+    """``hip_r_pulloff_K`` adds to the right leg's pre-swing servo when it trails; the left's is unchanged."""
+    p = DEFAULTS
+    k = 120.0
+    # right trailing (struck earlier), left just struck
+    right, left = _leg(hip=-0.2, grf=400.0, foot_x=-0.3), _leg(hip=0.3, grf=400.0, foot_x=0.3)
+    base = _torques(1, 0, right, left, since_strike=(0.6, 0.01))
+    pulled = _torques(1, 0, right, left, since_strike=(0.6, 0.01), hip_r_pulloff_K=k)
+    assert pulled[0] - base[0] == pytest.approx(-k * (-0.2 - p["hip_preswing_theta"]))
+    # left trailing: the pull-off is the prosthesis side's own
+    right, left = _leg(hip=0.3, grf=400.0, foot_x=0.3), _leg(hip=-0.2, grf=400.0, foot_x=-0.3)
+    assert _torques(0, 1, right, left, since_strike=(0.01, 0.6), hip_r_pulloff_K=k)[1] == \
+        pytest.approx(_torques(0, 1, right, left, since_strike=(0.01, 0.6))[1])
+
+
 def test_intact_period_is_the_last_whole_stride_and_the_clock_follows_it_by_track_adapt():
     """At an intact heel strike the stride just ended becomes ``intact_period``, once a whole stride has been seen
     (the first is partial: it began before the start); ``track_adapt`` moves the clock's period towards it."""
