@@ -381,6 +381,8 @@ FEET_EXTRA_PARAMETERS: tuple[Param, ...] = (
     Param("timing_target", 0.5, 0.3, 0.7, "1",
           "where in the intact leg's stride the residual hip aims the prosthesis heel strike (0.5: symmetric)"),
     Param("timing_max", 0.15, 0.0, 0.5, "rad", "largest offset the timing adaptation gives the residual hip"),
+    Param("track_anchor", 0.0, 0.0, 1.0, "1", "weight of the intact clock anchored to the prosthesis heel strike "
+          "(0: its own clock only; 1: pre-swing and swing last (1 − timing_target) of its period from that strike)"),
 )
 
 FEET_STATE_NAMES = ("intact_period", "hip_r_timing")
@@ -480,6 +482,26 @@ def _intact_clock(ts_l, ts_r, p, period=None) -> ca.SX:
     return ca.fmin(ca.fmin(own, cap), 1.0)
 
 
+def _anchored_clock(ts_l, ts_r, p, period) -> tuple[ca.SX, ca.SX]:
+    """The intact clock :func:`_intact_clock` blended by ``track_anchor`` with one whose second part is anchored to
+    the prosthesis heel strike: from there it runs from its value at that strike to 1 over
+    ``(1 − timing_target)·period``, so the intact leg's pre-swing and swing last what the other half of a symmetric
+    stride would, whenever the prosthesis struck (a clock reset by the other foot's contact, as the phase resetting
+    of pattern-generator models). Returns φ and the period its rate corresponds to [s] (``period`` while
+    ``track_anchor`` = 0)."""
+    phi_wait = _intact_clock(ts_l, ts_r, p, period)
+    struck = ts_r < ts_l
+    phi_hs = ca.fmin((ts_l - ts_r) / period, 1.0)
+    rest = (1 - p["timing_target"]) * period
+    anchored = ca.if_else(struck, phi_hs + (1 - phi_hs) * ca.fmin(ts_r / rest, 1.0), ca.fmin(ts_l / period, 1.0))
+    rate_anchored = ca.if_else(struck, ca.if_else(ts_r < rest, (1 - phi_hs) / rest, 0),
+                               ca.if_else(ts_l < period, 1 / period, 0))
+    a = p["track_anchor"]
+    phi = (1 - a) * phi_wait + a * anchored
+    rate = (1 - a) / period + a * rate_anchored
+    return phi, ca.if_else(a == 0, period, 1 / ca.fmax(rate, 1e-3))
+
+
 def _tracking(phi, stance, angle, speed, offset, p, joint: str, period=None) -> ca.SX:
     """Tracking torque [N·m] of an intact joint (``joint``: knee or ankle) towards its normative curve
     played on the clock: PD about the curve (its stance or swing stiffness) plus the normative moment fed
@@ -529,7 +551,7 @@ def controller_step_feet(
     timing_next = ca.if_else(strike_r, ca.fmin(ca.fmax(hip_r_timing - p["timing_rate"] * timing_error,
                                                        -p["timing_max"]), p["timing_max"]), hip_r_timing)
     period = p["track_period"] + p["track_adapt"] * (period_next - p["track_period"])
-    phi = _intact_clock(ev.ts_l, ev.ts_r, p, period)
+    phi, period = _anchored_clock(ev.ts_l, ev.ts_r, p, period)
     torques, holds = [], []
     for new, trail, leg, ref in ((ev.new_r, ev.trail_r, right, ev.foot_ref_r),
                                  (ev.new_l, ev.trail_l, left, ev.foot_ref_l)):

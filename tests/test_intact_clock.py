@@ -36,3 +36,32 @@ def test_the_clock_waits_for_the_other_strike_and_runs_on_from_it_continuously()
     assert phis[3] == pytest.approx(wait) and phis[-1] == pytest.approx(wait + 399 * h / PERIOD)
     # an early prosthesis strike (before the wait): the intact clock is its own
     assert clock(0.4, 0.1, wait) == pytest.approx(0.4 / PERIOD)
+
+
+def anchored(ts_l: float, ts_r: float, anchor: float, target: float = 0.5) -> tuple[float, float]:
+    from kneecosim.models.human_controller import _anchored_clock
+
+    p = {"track_period": ca.DM(PERIOD), "track_wait": ca.DM(1.0), "track_anchor": ca.DM(anchor),
+         "timing_target": ca.DM(target)}
+    phi, period = _anchored_clock(ca.DM(ts_l), ca.DM(ts_r), p, ca.DM(PERIOD))
+    return float(ca.DM(phi)), float(ca.DM(period))
+
+
+def test_unanchored_clock_is_the_intact_clock_and_its_period():
+    for ts_l, ts_r in ((0.3, 0.9), (0.8, 0.1), (1.5, 0.7)):
+        assert anchored(ts_l, ts_r, 0.0) == (clock(ts_l, ts_r, 1.0), PERIOD)
+
+
+def test_anchored_clock_runs_from_the_prosthesis_strike_to_the_end_over_the_other_half():
+    """Fully anchored: from the prosthesis strike at ts_l = 0.72 s (φ = 0.6) the clock runs linearly to 1 over
+    (1 − 0.5)·1.2 s, continuously at the strike, at the rate 0.4 / 0.6 s (a period of 1.5 s)."""
+    t_strike = 0.72
+    assert anchored(t_strike, 0.0, 1.0)[0] == pytest.approx(0.6)
+    assert anchored(t_strike + 0.3, 0.3, 1.0) == pytest.approx((0.8, 1.5))
+    assert anchored(t_strike + 0.6, 0.6, 1.0)[0] == pytest.approx(1.0)
+    assert anchored(t_strike + 2.0, 2.0, 1.0)[0] == pytest.approx(1.0)
+    # before the prosthesis strikes (it last struck before the intact leg) the clock is the intact leg's own
+    assert anchored(0.3, 0.9, 1.0) == pytest.approx((0.3 / PERIOD, PERIOD))
+    # half anchored: the mean of the two clocks
+    own = clock(t_strike + 0.3, 0.3, 1.0)
+    assert anchored(t_strike + 0.3, 0.3, 0.5)[0] == pytest.approx(0.5 * (own + 0.8))
