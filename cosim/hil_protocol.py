@@ -1,13 +1,14 @@
 """The hardware-in-the-loop wire protocol: fixed little-endian packets over UDP (``docs/hil-protocol.md``).
 
-Six packet types share a 4-byte header (magic ``b"KC"``, version, type) and end with a CRC-32 of
+Seven packet types share a 4-byte header (magic ``b"KC"``, version, type) and end with a CRC-32 of
 everything before it (``zlib.crc32``, the CRC of Ethernet and zip). The master sends ``HELLO`` and then
 one ``COMMAND`` per actuator step; the device answers ``WELCOME`` and one ``REPLY`` per command, or
 ``ERROR`` when it cannot serve a packet. A device with more sensors than a reply carries (the virtual leg of
-``docs/osl.md``) sends a ``SENSORS`` packet of the same command just before each ``REPLY``; a master that has no
-use for it counts it as unexpected. Every encoder and decoder here is a pure function; a decoder
-raises a subclass of :class:`ProtocolError` (and nothing else) for any byte string that is not a valid
-packet, so callers can drop and count bad input with one ``except``.
+``docs/osl.md``) sends a ``SENSORS`` packet of the same command just before each ``REPLY``, and a device with
+something to tell about the session (the virtual leg: its walker's nominal impedance and body mass) an ``INFO``
+packet just before each ``WELCOME``; a master that has no use for either counts it as unexpected. Every encoder
+and decoder here is a pure function; a decoder raises a subclass of :class:`ProtocolError` (and nothing else)
+for any byte string that is not a valid packet, so callers can drop and count bad input with one ``except``.
 
 Physical values travel as float32 (an embedded controller's FPU is single precision; 24 bits are far
 below any sensor's resolution), times as unsigned microseconds (integer arithmetic on the device,
@@ -54,6 +55,7 @@ class PacketType(IntEnum):
     WELCOME = 4
     ERROR = 5
     SENSORS = 6
+    INFO = 7
 
 
 class Mode(IntEnum):
@@ -303,7 +305,31 @@ class Sensors:
         object.__setattr__(self, "channels", tuple(float(v) for v in channels))
 
 
-Packet = Command | Reply | Hello | Welcome | Error | Sensors
+INFO_VALUES = 16
+"""How many values an :class:`Info` packet carries."""
+
+
+@dataclass(frozen=True)
+class Info:
+    """Device → master, just before the WELCOME to ``session`` (and before each WELCOME to a HELLO retry):
+    ``values``, sixteen numbers about the session (SI, float32 on the wire) whose meaning the device documents
+    (the virtual leg's: ``docs/osl.md``). A handshake packet, so its version byte is :data:`HANDSHAKE_VERSION`;
+    optional: a device with nothing to tell never sends it, and a master without use for it drops it."""
+
+    session: int
+    values: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        _check_uint("Info", "session", self.session, _U32_MAX)
+        values = tuple(self.values)
+        if len(values) != INFO_VALUES:
+            raise ValueError(f"Info.values has {len(values)} values; it must have {INFO_VALUES}")
+        for i, value in enumerate(values):
+            _check_f32("Info", f"values[{i}]", value)
+        object.__setattr__(self, "values", tuple(float(v) for v in values))
+
+
+Packet = Command | Reply | Hello | Welcome | Error | Sensors | Info
 
 # body layouts (after the header, before the CRC); padding bytes are zero and checked
 _BODY = {
@@ -313,17 +339,18 @@ _BODY = {
     PacketType.WELCOME: struct.Struct("<IQBBHI"),
     PacketType.ERROR: struct.Struct("<IIBBBs"),
     PacketType.SENSORS: struct.Struct(f"<IIQ{SENSOR_CHANNELS}f4s"),
+    PacketType.INFO: struct.Struct(f"<I{INFO_VALUES}f4s"),
 }
 _TYPE_OF = {Command: PacketType.COMMAND, Reply: PacketType.REPLY, Hello: PacketType.HELLO,
-            Welcome: PacketType.WELCOME, Error: PacketType.ERROR, Sensors: PacketType.SENSORS}
+            Welcome: PacketType.WELCOME, Error: PacketType.ERROR, Sensors: PacketType.SENSORS, Info: PacketType.INFO}
 _CLASS_OF = {v: k for k, v in _TYPE_OF.items()}
 _VERSION_OF = {PacketType.COMMAND: VERSION, PacketType.REPLY: VERSION, PacketType.HELLO: HANDSHAKE_VERSION,
                PacketType.WELCOME: HANDSHAKE_VERSION, PacketType.ERROR: HANDSHAKE_VERSION,
-               PacketType.SENSORS: VERSION}
+               PacketType.SENSORS: VERSION, PacketType.INFO: HANDSHAKE_VERSION}
 
 PACKET_SIZE = {t: _HEADER.size + s.size + _CRC.size for t, s in _BODY.items()}
 """Total bytes of each packet type (header + body + CRC): COMMAND 40, REPLY 60, HELLO 24, WELCOME 28, ERROR 20,
-SENSORS 60."""
+SENSORS 60, INFO 80."""
 MAX_PACKET_SIZE = max(PACKET_SIZE.values())
 
 
@@ -343,6 +370,8 @@ def _fields_of(packet: Packet) -> tuple:
         return (p.session, p.device_time_us, p.version, p.max_version, 0, p.watchdog_us)
     if t is PacketType.SENSORS:
         return (p.session, p.seq, p.device_time_us, *p.channels, b"\0" * 4)
+    if t is PacketType.INFO:
+        return (p.session, *p.values, b"\0" * 4)
     return (p.session, p.seq, int(p.code), p.min_version, p.max_version, b"\0")
 
 
@@ -439,6 +468,8 @@ def decode(data: bytes) -> Packet:
             raise FieldError(f"{ptype.name} packet has non-zero padding {pad!r}")
     if ptype is PacketType.SENSORS:
         values = [*values[:3], tuple(values[3:])]
+    elif ptype is PacketType.INFO:
+        values = [values[0], tuple(values[1:])]
     try:
         return _CLASS_OF[ptype](*values)
     except ValueError as e:
@@ -480,6 +511,11 @@ def decode_error(data: bytes) -> Error:
 def decode_sensors(data: bytes) -> Sensors:
     """Decode a SENSORS (:class:`PacketTypeError` if the bytes are another valid packet)."""
     return _decode_as(Sensors, data)  # type: ignore[return-value]
+
+
+def decode_info(data: bytes) -> Info:
+    """Decode an INFO (:class:`PacketTypeError` if the bytes are another valid packet)."""
+    return _decode_as(Info, data)  # type: ignore[return-value]
 
 
 # ------------------------------------------------------------------------------------------ helpers

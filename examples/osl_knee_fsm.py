@@ -30,73 +30,59 @@ from opensourceleg.control.fsm import State, StateMachine
 from opensourceleg.robots.osl import OpenSourceLeg
 from opensourceleg.utilities import SoftRealtimeLoop
 
-from kneecosim_osl.virtual_leg import virtual_osl
+from kneecosim_osl.virtual_leg import SubjectInfo, virtual_osl
 
 ROOT = Path(__file__).resolve().parents[1]
 FREQUENCY = 200  # Hz: the controller's loop and the actuator's update rate
 
 # ------------- FSM PARAMETERS ---------------- #
-# Impedances per state: stiffness K [N·m/rad], damping B [N·m·s/rad], equilibrium THETA [deg]. These are the
-# virtual subject's own intact-knee values (kneecosim's nominal impedance), so that the prosthesis can mirror it.
-BODY_WEIGHT = 75.0 * 9.81  # N, the nominal subject
+# The impedance of each state, stiffness K [N·m/rad], damping B [N·m·s/rad], equilibrium θe [rad], is the subject's
+# nominal: the served walker's intact knee's own impedances, so that the prosthesis can mirror it. The virtual leg
+# tells it, with the body mass, when the session opens (`osl.knee.subject`), so this script holds no walker's
+# numbers (on a real leg a clinician's starting values would stand there). Each state is one phase of that table.
+STATE_PHASES = {"e_stance": "STF",  # STATE 1: EARLY STANCE (loading response, stance flexion)
+                "l_stance": "STE",  # STATE 2: LATE STANCE (stance extension)
+                "e_swing": "SWF",  # STATE 3: EARLY SWING (swing flexion)
+                "l_swing": "SWE"}  # STATE 4: LATE SWING (swing extension)
 
-# STATE 1: EARLY STANCE (loading response, stance flexion)
-KNEE_K_ESTANCE, KNEE_B_ESTANCE, KNEE_THETA_ESTANCE = 900.0, 11.1, 16.7
-# STATE 2: LATE STANCE (stance extension)
-KNEE_K_LSTANCE, KNEE_B_LSTANCE, KNEE_THETA_LSTANCE = 700.0, 7.08, 12.4
-# STATE 3: EARLY SWING (swing flexion)
-KNEE_K_ESWING, KNEE_B_ESWING, KNEE_THETA_ESWING = 100.0, 9.84, 52.4
-# STATE 4: LATE SWING (swing extension)
-KNEE_K_LSWING, KNEE_B_LSWING, KNEE_THETA_LSWING = 90.4, 12.5, 2.2
-
-# Transitions: the load cell reads the body's weight negative (compression), as an OSL's does.
-LOAD_ESWING = -25.0  # N: above it (less compression) the foot is off the ground: swing begins
-LOAD_ESTANCE = -60.0  # N: below it the foot is loaded again: heel strike
+# Transitions: the load cell reads the body's weight negative (compression), as an OSL's does. Its thresholds are
+# fractions of the subject's body weight, so that one script serves a light and a heavy subject.
+LOAD_ESWING = -0.035  # × body weight: above it (less compression) the foot is off the ground: swing begins
+LOAD_ESTANCE = -0.08  # × body weight: below it the foot is loaded again: heel strike
 KNEE_VELOCITY_EXTENDING = -0.1  # rad/s: the knee has begun to extend
 MIN_TIME_IN_STATE = 0.05  # s
 
 
-def estance_to_lstance(osl: OpenSourceLeg) -> bool:
-    """Early to late stance: the knee extends (its stance-flexion peak is past)."""
-    return osl.knee.output_velocity < KNEE_VELOCITY_EXTENDING
+def create_fsm(subject: SubjectInfo) -> StateMachine:
+    """The four states, each carrying its impedance from ``subject``'s nominal table, and the transitions between
+    them (their criteria read the leg that `fsm.update(osl=...)` passes; the load thresholds scale with
+    ``subject.body_weight`` [N])."""
+    unloaded, loaded = LOAD_ESWING * subject.body_weight, LOAD_ESTANCE * subject.body_weight
 
+    def extending(osl: OpenSourceLeg) -> bool:
+        """Early to late stance, early to late swing: the knee extends (its flexion peak is past)."""
+        return osl.knee.output_velocity < KNEE_VELOCITY_EXTENDING
 
-def lstance_to_eswing(osl: OpenSourceLeg) -> bool:
-    """Late stance to early swing: the foot unloads (toe-off)."""
-    return osl.loadcell.fz > LOAD_ESWING
+    def toe_off(osl: OpenSourceLeg) -> bool:
+        """Stance to early swing: the foot unloads (a stance that unloads before it extends goes straight there)."""
+        return osl.loadcell.fz > unloaded
 
+    def heel_strike(osl: OpenSourceLeg) -> bool:
+        """Late swing to early stance: the foot loads."""
+        return osl.loadcell.fz < loaded
 
-def estance_to_eswing(osl: OpenSourceLeg) -> bool:
-    """A stance that unloads before it extends goes straight to swing."""
-    return osl.loadcell.fz > LOAD_ESWING
-
-
-def eswing_to_lswing(osl: OpenSourceLeg) -> bool:
-    """Early to late swing: the knee extends (its swing-flexion peak is past)."""
-    return osl.knee.output_velocity < KNEE_VELOCITY_EXTENDING
-
-
-def lswing_to_estance(osl: OpenSourceLeg) -> bool:
-    """Late swing to early stance: heel strike."""
-    return osl.loadcell.fz < LOAD_ESTANCE
-
-
-def create_fsm() -> StateMachine:
-    """The four states, each carrying its impedance, and the transitions between them (their criteria read the
-    leg that `fsm.update(osl=...)` passes)."""
-    e_stance = State("e_stance", minimum_time_in_state=MIN_TIME_IN_STATE, knee_k=KNEE_K_ESTANCE,
-                     knee_b=KNEE_B_ESTANCE, knee_theta=KNEE_THETA_ESTANCE)
-    l_stance = State("l_stance", knee_k=KNEE_K_LSTANCE, knee_b=KNEE_B_LSTANCE, knee_theta=KNEE_THETA_LSTANCE)
-    e_swing = State("e_swing", minimum_time_in_state=MIN_TIME_IN_STATE, knee_k=KNEE_K_ESWING,
-                    knee_b=KNEE_B_ESWING, knee_theta=KNEE_THETA_ESWING)
-    l_swing = State("l_swing", minimum_time_in_state=MIN_TIME_IN_STATE, knee_k=KNEE_K_LSWING,
-                    knee_b=KNEE_B_LSWING, knee_theta=KNEE_THETA_LSWING)
-    fsm = StateMachine(states=[e_stance, l_stance, e_swing, l_swing], initial_state_name="e_stance")
-    fsm.add_transition(e_stance, e_swing, "toe_off_early", criteria=estance_to_eswing)
-    fsm.add_transition(e_stance, l_stance, "stance_extension", criteria=estance_to_lstance)
-    fsm.add_transition(l_stance, e_swing, "toe_off", criteria=lstance_to_eswing)
-    fsm.add_transition(e_swing, l_swing, "swing_extension", criteria=eswing_to_lswing)
-    fsm.add_transition(l_swing, e_stance, "heel_strike", criteria=lswing_to_estance)
+    states = {}
+    for name, phase in STATE_PHASES.items():
+        k, b, theta = subject.nominal[phase]
+        minimum = 0.0 if name == "l_stance" else MIN_TIME_IN_STATE
+        states[name] = State(name, minimum_time_in_state=minimum, knee_k=k, knee_b=b, knee_theta=theta)
+    e_stance, l_stance, e_swing, l_swing = states.values()
+    fsm = StateMachine(states=list(states.values()), initial_state_name="e_stance")
+    fsm.add_transition(e_stance, e_swing, "toe_off_early", criteria=toe_off)
+    fsm.add_transition(e_stance, l_stance, "stance_extension", criteria=extending)
+    fsm.add_transition(l_stance, e_swing, "toe_off", criteria=toe_off)
+    fsm.add_transition(e_swing, l_swing, "swing_extension", criteria=extending)
+    fsm.add_transition(l_swing, e_stance, "heel_strike", criteria=heel_strike)
     return fsm
 
 
@@ -124,15 +110,37 @@ def profiles(t: np.ndarray, angle: np.ndarray, strikes: list[float], n: int = 10
     return np.array(rows)
 
 
-def heel_strikes(t: np.ndarray, fz: np.ndarray, threshold: float = LOAD_ESTANCE) -> list[float]:
+def heel_strikes(t: np.ndarray, fz: np.ndarray, threshold: float) -> list[float]:
     """Times [s] at which a load cell's reading falls through ``threshold`` [N] (the foot loads)."""
     loaded = fz < threshold
     return [float(t[i]) for i in np.flatnonzero(loaded[1:] & ~loaded[:-1]) + 1]
 
 
-def write_figure(out: Path, t: np.ndarray, knee: np.ndarray, intact: np.ndarray, fz: np.ndarray,
-                 intact_fz: np.ndarray) -> Path:
-    """Both knees [deg] over the normalised gait cycle (mean ± SD of the complete cycles, after the first)."""
+def knee_profiles(t: np.ndarray, knee: np.ndarray, intact: np.ndarray, fz: np.ndarray, intact_fz: np.ndarray,
+                  threshold: float) -> dict[str, np.ndarray]:
+    """Both knees [deg] over the normalised gait cycle, each from its own foot's heel strike (its load cell through
+    ``threshold`` [N]): ``{"prosthesis": cycles × 101, "intact": ...}``, the complete cycles after the first (which
+    starts from standing)."""
+    return {side: profiles(t, angle, heel_strikes(t, load, threshold))[1:]
+            for side, angle, load in (("prosthesis", knee, fz), ("intact", intact, intact_fz))}
+
+
+def compare_profiles(p: dict[str, np.ndarray]) -> dict[str, float | int | None]:
+    """The prosthesis knee against the intact knee [deg]: cycles of each, their mean swing peaks, and the RMS and
+    largest difference of their mean profiles over the cycle (None without a complete cycle of each)."""
+    out: dict[str, float | int | None] = {"prosthesis_cycles": len(p["prosthesis"]), "intact_cycles": len(p["intact"])}
+    if not (len(p["prosthesis"]) and len(p["intact"])):
+        return out | dict.fromkeys(("knee_swing_peak_deg", "intact_swing_peak_deg", "profile_rms_deg",
+                                    "profile_max_deg"))
+    difference = p["prosthesis"].mean(axis=0) - p["intact"].mean(axis=0)
+    return out | {"knee_swing_peak_deg": float(p["prosthesis"].max(axis=1).mean()),
+                  "intact_swing_peak_deg": float(p["intact"].max(axis=1).mean()),
+                  "profile_rms_deg": float(np.sqrt(np.mean(difference**2))),
+                  "profile_max_deg": float(np.abs(difference).max())}
+
+
+def write_figure(out: Path, p: dict[str, np.ndarray], subject: str) -> Path:
+    """Both knees [deg] over the normalised gait cycle (mean ± SD of :func:`knee_profiles`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -140,17 +148,15 @@ def write_figure(out: Path, t: np.ndarray, knee: np.ndarray, intact: np.ndarray,
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     pct = np.linspace(0, 100, 101)
-    for label, angle, load, color in (("prosthesis (OSL controller)", knee, fz, "C0"),
-                                      ("intact knee", intact, intact_fz, "C1")):
-        p = profiles(t, angle, heel_strikes(t, load))[1:]  # the first cycle starts from standing
-        if len(p):
-            m, s = p.mean(axis=0), p.std(axis=0)
-            ax.plot(pct, m, color=color, label=f"{label}, {len(p)} cycles")
+    for label, side, color in (("prosthesis (OSL controller)", "prosthesis", "C0"), ("intact knee", "intact", "C1")):
+        if len(p[side]):
+            m, s = p[side].mean(axis=0), p[side].std(axis=0)
+            ax.plot(pct, m, color=color, label=f"{label}, {len(p[side])} cycles")
             ax.fill_between(pct, m - s, m + s, color=color, alpha=0.25)
     ax.set_xlabel("gait cycle [%] (from each knee's own heel strike)")
     ax.set_ylabel("knee flexion [deg]")
     ax.legend()
-    ax.set_title("Four-state OSL impedance controller on kneecosim's virtual subject")
+    ax.set_title(f"Four-state OSL impedance controller on kneecosim's subject {subject}")
     fig.tight_layout()
     path = out / "knee_profiles.png"
     fig.savefig(path, dpi=120)
@@ -180,11 +186,12 @@ def main(argv: list[str] | None = None) -> int:
         # The one line that differs from a controller for the real leg, which would build its OpenSourceLeg from a
         # DephyActuator, the joint encoder and the load cell.
         osl = virtual_osl(address, frequency=FREQUENCY, realtime=args.realtime)
-        fsm = create_fsm()
         clock = SoftRealtimeLoop(dt=1.0 / FREQUENCY, report=False)
         rows: list[tuple[float, str, float, float, float, float]] = []
         strikes, fallen = 0, False
         with osl:
+            subject = osl.knee.subject  # the served walker's nominal impedances and the body mass (the leg's INFO)
+            fsm = create_fsm(subject)
             osl.update()
             osl.knee.set_control_mode(mode=CONTROL_MODES.IMPEDANCE)
             fsm.start()
@@ -194,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
                 fsm.update(osl=osl)
                 state = fsm.current_state
                 osl.knee.set_output_impedance(k=state.knee_k, b=state.knee_b)
-                osl.knee.set_output_position(value=np.deg2rad(state.knee_theta))
+                osl.knee.set_output_position(value=state.knee_theta)
                 rows.append((t, state.name, np.rad2deg(osl.knee.output_position),
                              np.rad2deg(osl.sensors["intact_knee"].position), osl.loadcell.fz,
                              osl.sensors["intact_loadcell"].fz))
@@ -214,11 +221,14 @@ def main(argv: list[str] | None = None) -> int:
         w.writerow(["time_s", "state", "knee_deg", "intact_knee_deg", "loadcell_fz_n", "intact_loadcell_fz_n"])
         w.writerows(rows)
     data = np.array([(r[0], r[2], r[3], r[4], r[5]) for r in rows])
-    figure = write_figure(args.out, *data.T)
+    p = knee_profiles(*data.T, threshold=LOAD_ESTANCE * subject.body_weight)
+    figure = write_figure(args.out, p, args.subject)
     cycles = min(strikes, args.cycles)
-    summary = {"subject": args.subject, "cycles": cycles, "fallen": bool(fallen), "simulated_s": float(data[-1, 0]),
-               "lock_step": not args.realtime, "knee_peak_deg": float(data[:, 1].max()),
-               "intact_knee_peak_deg": float(data[:, 2].max())}
+    summary = {"subject": args.subject, "walker_segments": subject.walker_segments, "body_mass_kg": subject.body_mass,
+               "nominal": subject.nominal, "cycles": cycles, "fallen": bool(fallen),
+               "simulated_s": float(data[-1, 0]), "lock_step": not args.realtime,
+               "knee_peak_deg": float(data[:, 1].max()), "intact_knee_peak_deg": float(data[:, 2].max()),
+               **compare_profiles(p)}
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"osl_knee_fsm: {cycles} gait cycles of subject {args.subject} in {summary['simulated_s']:.2f} s "
           f"({'fell' if fallen else 'no fall'}); {figure}")

@@ -10,7 +10,9 @@ prosthesis knee's angle and velocity, the actuator's torque, current, voltage, s
 The co-simulation's clock is the commands' time and nothing else, so a run is lock-step and deterministic however
 fast or slowly the controller runs; pacing to the wall clock is the controller's choice (``docs/osl.md``).
 
-A HELLO builds a fresh system (a new subject walk from the start); a session's commands are stepped in order
+A HELLO builds a fresh system (a new subject walk from the start) and is answered by an INFO packet (what a
+controller needs to know of the subject before it walks: the served walker's nominal impedance table and the
+subject's body mass; values in :data:`INFO_CHANNELS`) and the WELCOME; a session's commands are stepped in order
 (stale ones dropped). The watchdog (wall clock, ``watchdog_s``): a session silent for that long is latched to
 zero torque (WATCHDOG, SAFE_STOP), as a device's is.
 """
@@ -48,10 +50,32 @@ foot's ground force along the shank, negative in compression as an OSL's load ce
 REPLY_SIGNALS = ("walker.knee_r", "walker.knee_r_u", "actuator.knee_torque", "actuator.motor_current",
                  "actuator.motor_voltage", "actuator.motor_speed", "actuator.screw_force", "actuator.moment_arm")
 """What a REPLY carries, in its field order: the prosthesis knee [rad, rad/s] and the actuator FMU's outputs."""
+_PHASES, _COLUMNS = ("STF", "STE", "SWF", "SWE"), ("K", "B", "theta_e")  # an ImpedanceTable's rows and columns
+INFO_CHANNELS = (*(f"nominal_{column}_{phase}" for phase in _PHASES for column in _COLUMNS),
+                 "body_mass", "walker_segments", "reserved_0", "reserved_1")
+"""The INFO values of the virtual leg, in order: the served walker's nominal impedance table (its human's intact
+knee, :attr:`~kneecosim.prosthesis_system.WalkerModel.nominal`; per phase STF, STE, SWF, SWE: K [N·m/rad], B
+[N·m·s/rad], θe [rad]), the subject's body mass [kg] (:func:`kneecosim.walk.walker_mass`), the walker's segment
+count (5 ``walker``, 7 ``walker_feet``), and two zeros kept for later values."""
+WALKER_SEGMENTS = {"walker": 5, "walker_feet": 7}
 BASE_STEP = 1e-3
 """The co-simulation's base step [s] (the prosthesis system's, checked when a system is built)."""
 _STEP_US = round(BASE_STEP * 1e6)
 _RECV_BYTES = 2048
+
+
+def session_info(walker: str, walker_parameters: Mapping[str, float] | None = None) -> tuple[float, ...]:
+    """The INFO values (:data:`INFO_CHANNELS`) of a session on ``walker`` with a subject's ``walker_parameters``."""
+    from kneecosim.prosthesis_system import check_walker, walker_model
+    from kneecosim.tuner.impedance import COLUMNS, PHASES
+    from kneecosim.walk import walker_mass
+
+    assert (tuple(PHASES), tuple(COLUMNS)) == (_PHASES, _COLUMNS), (PHASES, COLUMNS)  # the wire order is fixed
+    table = walker_model(check_walker(walker)).nominal.values  # rows STF, STE, SWF, SWE; columns K, B, theta_e
+    values = (*(float(v) for v in table.ravel()), walker_mass(dict(walker_parameters or {}), walker),
+              float(WALKER_SEGMENTS[walker]), 0.0, 0.0)
+    assert len(values) == len(INFO_CHANNELS) == hp.INFO_VALUES, (len(values), len(INFO_CHANNELS))
+    return values
 
 
 @dataclass(frozen=True)
@@ -85,6 +109,8 @@ class VirtualLegServer:
                 raise ValueError(f"virtual-leg {name} = {value!r} must be a time in 0.001..4294 s")
         self.fmu_dir = Path(fmu_dir)
         self.walker_parameters = dict(walker_parameters or {})
+        self.info = session_info(self.walker, self.walker_parameters)
+        """The values of the INFO packet sent before each WELCOME (:data:`INFO_CHANNELS`)."""
         self.actuator = actuator
         self.watchdog_s = float(watchdog_s)
         self.max_step_s = float(max_step_s)
@@ -224,6 +250,8 @@ class VirtualLegServer:
             self._counts["sessions"] += 1
             if self.on_session is not None:
                 self.on_session(hello.session, addr)
+        # INFO first, so that a master holds it when the WELCOME arrives (a HELLO retry gets both again)
+        self._send(hp.Info(hello.session, self.info), addr)
         self._send(hp.Welcome(hello.session, self._start_us + self._steps * _STEP_US, hp.VERSION, hp.VERSION,
                               round(self.watchdog_s * 1e6)), addr)
 

@@ -20,6 +20,7 @@ from kneecosim.cosim.hil_protocol import (
     ErrorCode,
     FieldError,
     Hello,
+    Info,
     MagicError,
     Mode,
     PacketLengthError,
@@ -53,6 +54,7 @@ def _samples() -> list[hp.Packet]:
         Error(99, 12, ErrorCode.NO_SESSION),
         Error(0, 0, ErrorCode.UNSUPPORTED_VERSION, 2, 5),
         Sensors(7, 42, 1_000, (*F32, -1.0, 2.0)),
+        Info(7, (*F32, *F32[::-1], -1.0, 2.0, 0.5, 0.0)),
     ]
 
 
@@ -63,16 +65,18 @@ def test_round_trip_every_packet_type(packet: hp.Packet) -> None:
     assert data[:2] == MAGIC
     assert decode(data) == packet
     typed_decode = {Command: hp.decode_command, Reply: hp.decode_reply, Hello: hp.decode_hello,
-                    Welcome: hp.decode_welcome, Error: hp.decode_error, Sensors: hp.decode_sensors}[type(packet)]
+                    Welcome: hp.decode_welcome, Error: hp.decode_error, Sensors: hp.decode_sensors,
+                    Info: hp.decode_info}[type(packet)]
     typed_encode = {Command: hp.encode_command, Reply: hp.encode_reply, Hello: hp.encode_hello,
-                    Welcome: hp.encode_welcome, Error: hp.encode_error, Sensors: hp.encode}[type(packet)]
+                    Welcome: hp.encode_welcome, Error: hp.encode_error, Sensors: hp.encode,
+                    Info: hp.encode}[type(packet)]
     assert typed_encode(packet) == data
     assert typed_decode(data) == packet
 
 
 def test_documented_sizes_and_crc() -> None:
     assert {t.name: n for t, n in PACKET_SIZE.items()} == \
-        {"COMMAND": 40, "REPLY": 60, "HELLO": 24, "WELCOME": 28, "ERROR": 20, "SENSORS": 60}
+        {"COMMAND": 40, "REPLY": 60, "HELLO": 24, "WELCOME": 28, "ERROR": 20, "SENSORS": 60, "INFO": 80}
     assert zlib.crc32(b"123456789") == 0xCBF43926  # the check value the document gives implementers
     # the layouts docs/hil-protocol.md gives, field by field, so a C implementation written from it interoperates
     layouts = [
@@ -85,6 +89,8 @@ def test_documented_sizes_and_crc() -> None:
         (Error(9, 5, ErrorCode.NO_SESSION, 1, 3), struct.pack("<2sBBIIBBBx", b"KC", 1, 5, 9, 5, 2, 1, 3)),
         (Sensors(9, 5, 7_000, (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 0.25)),
          struct.pack("<2sBBIIQ8f4x", b"KC", 1, 6, 9, 5, 7_000, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 0.25)),
+        (Info(9, tuple(float(i) / 4 for i in range(16))),
+         struct.pack("<2sBBI16f4x", b"KC", 1, 7, 9, *(float(i) / 4 for i in range(16)))),
     ]
     for packet, body in layouts:
         assert encode(packet) == body + struct.pack("<I", zlib.crc32(body)), type(packet).__name__

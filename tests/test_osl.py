@@ -114,8 +114,9 @@ def test_tune_no_compensation_belongs_to_the_simulation_protocol(tmp_path: Path)
 
 @contextlib.contextmanager
 def _leg_session(server: VirtualLegServer, session: int) -> Iterator[socket.socket]:
-    """A socket with session ``session`` open on ``server`` (served on a thread): HELLO answered by WELCOME, then
-    5 s per reply; the socket closed and the server stopped after."""
+    """A socket with session ``session`` open on ``server`` (served on a thread): HELLO answered by INFO then
+    WELCOME (the INFO's values as :attr:`VirtualLegServer.info`), then 5 s per reply; the socket closed and the
+    server stopped after."""
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     host, port = server.address.removeprefix("udp://").split(":")
@@ -124,6 +125,8 @@ def _leg_session(server: VirtualLegServer, session: int) -> Iterator[socket.sock
     try:
         sock.connect((host, int(port)))
         sock.send(hp.encode(hp.Hello(session, 0)))
+        info = hp.decode_info(sock.recv(2048))
+        assert info.session == session and info.values == pytest.approx(server.info, rel=1e-6)
         assert isinstance(hp.decode(sock.recv(2048)), hp.Welcome)
         sock.settimeout(5.0)
         yield sock
@@ -156,8 +159,10 @@ def test_the_virtual_leg_server_answers_each_command_with_sensors_then_a_reply(f
 
 def test_the_virtual_leg_serves_the_walker_with_feet_and_an_amputee_subject(fmu_dir: Path) -> None:
     """``walker="walker_feet"`` (``kneecosim virtual-leg --subject TF1`` picks it from the subject): the 7-segment
-    walker's FMU steps behind the protocol; a 5-segment reading of TF1 is refused, naming both walkers."""
-    from kneecosim.prosthesis_system import subject_walker_parameters
+    walker's FMU steps behind the protocol; a 5-segment reading of TF1 is refused, naming both walkers. The session's
+    INFO tells the 7-segment walker's nominal table (not the 5-segment one's) and TF1's 80 kg."""
+    from kneecosim.prosthesis_system import subject_walker_parameters, walker_model
+    from kneecosim.virtual_leg import INFO_CHANNELS
 
     name, params = subject_walker_parameters("TF1", None)
     assert name == "walker_feet" and params["hip_r_strength"] == pytest.approx(0.8)
@@ -170,6 +175,12 @@ def test_the_virtual_leg_serves_the_walker_with_feet_and_an_amputee_subject(fmu_
         assert server._system.component("walker").path.name == "walker_feet.fmu"
         channels = dict(zip([c[0] for c in SENSOR_CHANNELS], sensors.channels, strict=True))
         assert channels["fallen"] == 0.0 and server.stats.base_steps == 10
+    info = dict(zip(INFO_CHANNELS, server.info, strict=True))  # what _leg_session saw on the wire
+    feet, five = walker_model("walker_feet").nominal, walker_model("walker").nominal
+    assert [info[f"nominal_{c}_{ph}"] for ph in ("STF", "STE", "SWF", "SWE") for c in ("K", "B", "theta_e")] == \
+        pytest.approx(feet.values.ravel().tolist())
+    assert info["nominal_K_SWF"] == pytest.approx(14.36, abs=0.01) and five.K[2] == 100.0
+    assert info["body_mass"] == pytest.approx(80.0) and info["walker_segments"] == 7
 
 
 def test_a_master_that_does_not_know_sensors_packets_still_drives_the_virtual_leg(fmu_dir: Path) -> None:
@@ -188,7 +199,8 @@ def test_a_master_that_does_not_know_sensors_packets_still_drives_the_virtual_le
                 adapter.step(k * 1e-3, 1e-3)
             counters = adapter.drain(0.1)
             assert counters.answered == 10 and not adapter.faulted
-            assert counters.unexpected >= 10  # the SENSORS packets (and WELCOMEs to HELLO retries), dropped
+            # the SENSORS packets, the INFO before the WELCOME (and both again for HELLO retries), dropped
+            assert counters.unexpected >= 11
         finally:
             adapter.close()
             server.request_stop()
@@ -240,6 +252,29 @@ def test_the_sdk_example_walks_the_virtual_subject_and_lock_step_is_deterministi
     knee, intact = np.array([float(r[2]) for r in rows]), np.array([float(r[3]) for r in rows])
     assert 45 < knee.max() < 70 and 45 < intact.max() < 70  # both knees swing like knees
     assert {r[1] for r in rows} == {"e_stance", "l_stance", "e_swing", "l_swing"}
+    # the walker's nominal table mirrors the intact knee (measured: swing peaks 57.1° and 57.3°, mean profiles 4.2°
+    # RMS apart over 9 cycles of 10; 2 cycles of 3 here)
+    assert summary["walker_segments"] == 5 and summary["body_mass_kg"] == pytest.approx(73.0)
+    assert abs(summary["knee_swing_peak_deg"] - summary["intact_swing_peak_deg"]) < 3.0
+    assert summary["profile_rms_deg"] < 6.0
+
+
+def test_the_sdk_example_walks_an_amputee_subject_with_its_walkers_nominal(osl_python: Path, fmu_dir: Path,
+                                                                          tmp_path: Path) -> None:
+    """TF1 (the 7-segment walker, 80 kg): the example takes the impedances and the load thresholds' body weight from
+    the virtual leg's INFO. With the 5-segment walker's table hard-coded (SWF K 100 N·m/rad against this walker's 14)
+    it fell in its third cycle."""
+    out = _example(osl_python, tmp_path / "tf1", "--cycles", "10", "--subject", "TF1")
+    assert out.returncode == 0, out.stdout + out.stderr
+    summary = json.loads((tmp_path / "tf1" / "summary.json").read_text())
+    assert summary["cycles"] == 10 and not summary["fallen"]
+    assert summary["walker_segments"] == 7 and summary["body_mass_kg"] == pytest.approx(80.0)
+    assert summary["nominal"]["SWF"][0] == pytest.approx(14.36, abs=0.01)
+    # measured: the prosthesis swings to 67.8°, the intact knee to 57.5° (mean profiles 7.0° RMS apart, at most
+    # 12.7°): the walker's nominal is not TF1's own intact knee (its subject scales that), so they differ more
+    assert 45 < summary["intact_swing_peak_deg"] < 70 and 45 < summary["knee_swing_peak_deg"] < 75
+    assert abs(summary["knee_swing_peak_deg"] - summary["intact_swing_peak_deg"]) < 15.0
+    assert summary["profile_rms_deg"] < 10.0 and summary["prosthesis_cycles"] == summary["intact_cycles"] == 9
 
 
 @pytest.mark.acceptance

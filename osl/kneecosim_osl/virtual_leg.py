@@ -39,6 +39,14 @@ from kneecosim_osl.protocol import hil_protocol as hp
 CHANNELS = ("loadcell_fz", "loadcell_fx", "intact_knee_angle", "intact_knee_velocity", "thigh_angle",
             "thigh_velocity", "intact_loadcell_fz", "fallen")
 """The virtual leg's SENSORS channels (kneecosim/virtual_leg.py, SENSOR_CHANNELS; docs/osl.md)."""
+PHASES = ("STF", "STE", "SWF", "SWE")
+"""The gait phases of a nominal impedance table, in the INFO packet's order: stance flexion and extension, swing
+flexion and extension."""
+INFO_CHANNELS = (*(f"nominal_{column}_{phase}" for phase in PHASES for column in ("K", "B", "theta_e")),
+                 "body_mass", "walker_segments", "reserved_0", "reserved_1")
+"""The virtual leg's INFO values (kneecosim/virtual_leg.py, INFO_CHANNELS; docs/osl.md)."""
+GRAVITY = 9.81
+"""[m/s²], to turn the body mass into the body weight a load cell reads."""
 BASE_STEP_US = 1000
 """The co-simulation steps in whole milliseconds; an actuator's period must be a multiple."""
 # A Dephy ActPack's constants, so that currents and impedance gains convert as on the OSL's own actuator.
@@ -63,6 +71,33 @@ class Measurement:
     motor_speed: float
     status: int
     channels: dict[str, float]
+
+
+@dataclass(frozen=True)
+class SubjectInfo:
+    """What the virtual leg tells of its subject when a session opens (its INFO packet): ``nominal``, the served
+    walker's nominal knee impedance per phase of :data:`PHASES` as ``(K [N·m/rad], B [N·m·s/rad], θe [rad])`` (its
+    intact knee's, which a prosthesis can mirror), ``body_mass`` [kg] and the walker's ``walker_segments`` (5: the
+    walker without feet, 7: with feet)."""
+
+    nominal: dict[str, tuple[float, float, float]]
+    body_mass: float
+    walker_segments: int
+
+    @property
+    def body_weight(self) -> float:
+        """[N]: what a load cell under the subject's foot reads in quiet standing on it."""
+        return self.body_mass * GRAVITY
+
+    @classmethod
+    def from_values(cls, values: tuple[float, ...]) -> SubjectInfo:
+        """From the sixteen values of an INFO packet (:data:`INFO_CHANNELS`)."""
+        v = dict(zip(INFO_CHANNELS, values, strict=True))
+        nominal = {ph: (v[f"nominal_K_{ph}"], v[f"nominal_B_{ph}"], v[f"nominal_theta_e_{ph}"]) for ph in PHASES}
+        if not v["body_mass"] > 0 or v["walker_segments"] not in (5.0, 7.0):
+            raise LegLinkError(f"virtual leg INFO: body_mass = {v['body_mass']!r} kg must be > 0 and walker_segments "
+                               f"= {v['walker_segments']!r} must be 5 or 7; is the server kneecosim virtual-leg?")
+        return cls(nominal, v["body_mass"], int(v["walker_segments"]))
 
 
 class SimulatedClock:
@@ -114,21 +149,37 @@ class LegLink:
         self._session = 0
         self._seq = 0
         self.time_us = 0
+        self.info: SubjectInfo | None = None
+        """The session's INFO (None until :meth:`open`, or if the server sent none)."""
 
-    def open(self) -> None:
-        """HELLO/WELCOME: a fresh walk of the virtual subject from its start."""
+    def open(self, welcomes_without_info: int = 3) -> None:
+        """HELLO/WELCOME: a fresh walk of the virtual subject from its start. The server sends its INFO just
+        before the WELCOME; a WELCOME without it (the INFO lost) is answered by a HELLO retry, which the server
+        answers with both again without restarting the walk, up to ``welcomes_without_info`` times (then
+        :attr:`info` stays None: a server that sends none)."""
         if self._sock is None:
             self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self._sock.bind(("127.0.0.1" if self._server[0].startswith("127.") else "0.0.0.0", 0))
         self._session, self._seq, self.time_us = secrets.randbits(32) or 1, 0, 0
+        self.info = None
         hello = hp.encode(hp.Hello(self._session, 0))
         deadline = time.monotonic() + max(self.timeout_s, 30.0)  # the server builds the system (FMUs) first
+        bare = 0  # WELCOMEs that came without an INFO
+
+        def handshake(p: Any) -> bool:
+            return isinstance(p, hp.Welcome | hp.Error | hp.Info) and p.session == self._session
+
         while time.monotonic() < deadline:
             self._sock.sendto(hello, self._server)
-            packet = self._receive(min(deadline, time.monotonic() + 2.0), lambda p: isinstance(p, hp.Welcome | hp.Error)
-                                   and p.session == self._session)
+            packet = self._receive(min(deadline, time.monotonic() + 2.0), handshake)
+            while isinstance(packet, hp.Info):  # just before its WELCOME
+                self.info = SubjectInfo.from_values(packet.values)
+                packet = self._receive(min(deadline, time.monotonic() + 2.0), handshake)
             if isinstance(packet, hp.Welcome):
-                return
+                bare += self.info is None
+                if self.info is not None or bare > welcomes_without_info:
+                    return
+                continue
             if isinstance(packet, hp.Error):
                 raise LegLinkError(f"virtual leg {self.address} refused the session: {packet.code.name}")
         raise LegLinkError(f"no WELCOME from the virtual leg at {self.address}; is `kneecosim virtual-leg --port "
@@ -228,6 +279,16 @@ class VirtualLeg:
         if self.opened:
             self.link.close()
             self.opened = False
+
+    @property
+    def info(self) -> SubjectInfo:
+        """The subject's INFO of the current session (the served walker's nominal table, the body mass)."""
+        if not self.opened:
+            raise LegLinkError("virtual leg: subject read before the OpenSourceLeg was started")
+        if self.link.info is None:
+            raise LegLinkError(f"the virtual leg at {self.link.address} sent no INFO packet with its WELCOME (the "
+                               "subject's nominal impedance and body mass); kneecosim virtual-leg sends one")
+        return self.link.info
 
     def value(self, name: str) -> float:
         if self.latest is None:
@@ -382,6 +443,12 @@ class VirtualActuator(ActuatorBase):
     @property
     def winding_temperature(self) -> float:
         return 25.0
+
+    @property
+    def subject(self) -> SubjectInfo:
+        """What the virtual leg told of its subject at the start (kneecosim's addition: a real leg's controller is
+        given its user's body mass and a clinician's starting impedances): :class:`SubjectInfo`."""
+        return self._leg.info
 
     @property
     def fallen(self) -> bool:
