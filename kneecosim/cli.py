@@ -513,6 +513,13 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     virtual_leg.add_arguments(p)
     p.set_defaults(func=virtual_leg.run)
 
+    from kneecosim import osl_bench
+
+    p = sub.add_parser("osl-bench", help="an Open Source Leg actuator behind the hardware-in-the-loop protocol, run "
+                                         "in .venv-osl (docs/osl.md)")
+    osl_bench.add_arguments(p)
+    p.set_defaults(func=osl_bench.run)
+
     chosen = next((a for a in (argv if argv is not None else sys.argv[1:]) if not a.startswith("-")), None)
     for name, helptext, func in (
         ("batch", "N tuning trials (the paper's simulation study) into a batch folder; resumes", _cmd_batch),

@@ -297,6 +297,50 @@ def test_the_sdk_example_paced_to_the_wall_clock(osl_python: Path, fmu_dir: Path
 # ---------------------------------------------------------------------------------------- direction two
 
 
+def test_kneecosim_osl_bench_runs_the_bench_in_the_osl_environment(osl_python: Path, tmp_path: Path) -> None:
+    """``kneecosim osl-bench`` (in ``.venv``) starts ``kneecosim_osl.bench`` with ``.venv-osl``'s Python, forwarding
+    its options: the bench announces itself, answers the handshake with the forwarded watchdog and a command with
+    its reply; SIGTERM reaches it through the command, which exits 143 once the bench has stopped (its port free)."""
+    proc = subprocess.Popen([sys.executable, "-m", "kneecosim.cli", "osl-bench", "--actuator", "simulated", "--port",
+                             "0", "--watchdog-ms", "1500", "--max-torque", "5"], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        found = re.search(r"udp://127\.0\.0\.1:(\d+)", line)
+        assert found and "simulated actuator" in line and "max torque 5 N·m" in line, line
+        port = int(found.group(1))
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.settimeout(10.0)
+            sock.connect(("127.0.0.1", port))
+            sock.send(hp.encode(hp.Hello(11, 0)))
+            welcome = hp.decode_welcome(sock.recv(2048))
+            assert welcome.session == 11 and welcome.watchdog_us == 1_500_000
+            sock.send(hp.encode(hp.Command(11, 1, 1_000, 10.0, 0.0, 0.0)))
+            reply = hp.decode_reply(sock.recv(2048))
+            assert reply.seq == 1 and reply.status & hp.Status.SATURATED  # 10 N·m clipped to the forwarded 5
+        proc.terminate()
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 143, stderr
+    assert "osl-bench: stopped after 1 commands" in stdout and "Traceback" not in stderr
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as free:
+        free.bind(("127.0.0.1", port))  # the bench process is gone: its port is free again
+
+
+def test_kneecosim_osl_bench_names_a_missing_osl_environment(tmp_path: Path) -> None:
+    missing = tmp_path / "no-venv" / "bin" / "python"
+    out = subprocess.run([sys.executable, "-m", "kneecosim.cli", "osl-bench", "--port", "0", "--osl-python",
+                          str(missing)], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    last = out.stderr.strip().splitlines()[-1]
+    assert last.startswith("kneecosim osl-bench: error: the OSL environment's Python") and str(missing) in last
+    assert "`make osl` creates" in last and ".venv-osl" in last
+
+
 @pytest.mark.realtime  # the watchdog is wall-clock time
 def test_the_bench_zeroes_its_actuator_on_lost_commands_and_keeps_the_sdks_limits(osl_python: Path,
                                                                                 tmp_path: Path) -> None:
