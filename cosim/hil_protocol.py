@@ -150,6 +150,18 @@ def _check_f32(owner: str, name: str, value: object) -> None:
         raise ValueError(f"{owner}.{name} = {value!r} must be a finite number within the float32 range")
 
 
+def _set_f32_tuple(obj: object, name: str, count: int) -> None:
+    """Check that field ``name`` of the frozen ``obj`` holds ``count`` float32-range finite numbers; store them as a
+    tuple of floats."""
+    owner = type(obj).__name__
+    values = tuple(getattr(obj, name))
+    if len(values) != count:
+        raise ValueError(f"{owner}.{name} has {len(values)} values; it must have {count}")
+    for i, value in enumerate(values):
+        _check_f32(owner, f"{name}[{i}]", value)
+    object.__setattr__(obj, name, tuple(float(v) for v in values))
+
+
 def _validate(obj: object, uints: dict[str, int]) -> None:
     owner = type(obj).__name__
     for f in fields(obj):  # type: ignore[arg-type]
@@ -297,12 +309,7 @@ class Sensors:
     def __post_init__(self) -> None:
         for name, limit in (("session", _U32_MAX), ("seq", _U32_MAX), ("device_time_us", _U64_MAX)):
             _check_uint("Sensors", name, getattr(self, name), limit)
-        channels = tuple(self.channels)
-        if len(channels) != SENSOR_CHANNELS:
-            raise ValueError(f"Sensors.channels has {len(channels)} values; it must have {SENSOR_CHANNELS}")
-        for i, value in enumerate(channels):
-            _check_f32("Sensors", f"channels[{i}]", value)
-        object.__setattr__(self, "channels", tuple(float(v) for v in channels))
+        _set_f32_tuple(self, "channels", SENSOR_CHANNELS)
 
 
 INFO_VALUES = 16
@@ -321,12 +328,7 @@ class Info:
 
     def __post_init__(self) -> None:
         _check_uint("Info", "session", self.session, _U32_MAX)
-        values = tuple(self.values)
-        if len(values) != INFO_VALUES:
-            raise ValueError(f"Info.values has {len(values)} values; it must have {INFO_VALUES}")
-        for i, value in enumerate(values):
-            _check_f32("Info", f"values[{i}]", value)
-        object.__setattr__(self, "values", tuple(float(v) for v in values))
+        _set_f32_tuple(self, "values", INFO_VALUES)
 
 
 Packet = Command | Reply | Hello | Welcome | Error | Sensors | Info

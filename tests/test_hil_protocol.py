@@ -224,3 +224,12 @@ def test_sensors_needs_eight_finite_channels() -> None:
         Sensors(1, 1, 0, (0.0,) * 7)
     with pytest.raises(ValueError, match=r"Sensors.channels\[2\] = nan must be a finite number"):
         Sensors(1, 1, 0, (0.0, 0.0, float("nan"), 0.0, 0.0, 0.0, 0.0, 0.0))
+
+
+def test_an_info_packet_needs_sixteen_finite_values() -> None:
+    with pytest.raises(ValueError, match=r"Info.values has 3 values; it must have 16"):
+        Info(1, (1.0, 2.0, 3.0))
+    with pytest.raises(ValueError, match=r"Info.values\[15\] = inf"):
+        Info(1, (*[0.0] * 15, float("inf")))
+    with pytest.raises(FieldError, match="INFO packet has non-zero padding"):
+        decode(_with_crc(encode(Info(1, (0.0,) * 16))[:-5] + b"\x01"))
