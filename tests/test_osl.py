@@ -341,6 +341,33 @@ def test_kneecosim_osl_bench_names_a_missing_osl_environment(tmp_path: Path) -> 
     assert "`make osl` creates" in last and ".venv-osl" in last
 
 
+def test_the_osl_sides_paced_loops_ask_for_sched_fifo_and_restore_the_policy_they_found(osl_python: Path,
+                                                                                       tmp_path: Path) -> None:
+    """``kneecosim_osl.realtime`` is kneecosim's ``cosim/realtime.py`` loaded into ``.venv-osl``: SCHED_FIFO where
+    the OS grants it (here root: granted), and each block gives back the policy it found, a nested block the outer
+    block's FIFO priority rather than the normal policy. The bench's serving thread and a paced virtual leg's thread
+    run under it; a lock-step leg's does not (``tests/osl_realtime_probe.py``, inside the OSL process)."""
+    import os
+
+    out = subprocess.run([str(osl_python), str(ROOT / "tests" / "osl_realtime_probe.py")], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    probe = json.loads(out.stdout)
+    fifo, normal = [os.SCHED_FIFO], probe["nested"]["before"]
+    n = probe["nested"]
+    granted = n["granted"] == [True, True]
+    if os.geteuid() == 0 and sys.platform == "linux":
+        assert granted, n  # root may: the helper must not fail to ask
+    assert n["outer"] == (fifo + [5] if granted else normal) and n["inner"] == (fifo + [10] if granted else normal)
+    assert n["after_inner"] == n["outer"] and n["after_outer"] == normal  # each restores what it found
+    b = probe["bench"]
+    assert b["granted"] is granted and b["serving"] == (fifo + [10] if granted else normal) and b["after"] == normal
+    paced, lock_step = probe["leg"]["paced"], probe["leg"]["lock_step"]
+    assert paced["granted"] is granted and paced["open"] == (fifo + [10] if granted else normal)
+    assert paced["closed"] == normal
+    assert lock_step == {"open": normal, "granted": None, "closed": normal}
+
+
 @pytest.mark.realtime  # the watchdog is wall-clock time
 def test_the_bench_zeroes_its_actuator_on_lost_commands_and_keeps_the_sdks_limits(osl_python: Path,
                                                                                 tmp_path: Path) -> None:

@@ -8,7 +8,8 @@
   udp://...`` tunes on an Open Source Leg.
 - :mod:`kneecosim_osl.simulated`: a test double of an actuator's physics behind the SDK's ``ActuatorBase``.
 
-Nothing here imports kneecosim's numpy-2 packages: the only shared code is the wire protocol
-(:mod:`kneecosim_osl.protocol`, kneecosim's ``cosim/hil_protocol.py``, standard library only). Why the split:
-``docs/osl.md``.
+Nothing here imports kneecosim's numpy-2 packages: the only shared code is two standard-library-only modules of
+kneecosim's ``cosim/``, loaded from their files (:mod:`kneecosim_osl.shared`): the wire protocol
+(:mod:`kneecosim_osl.protocol`) and the real-time scheduling of paced loops (:mod:`kneecosim_osl.realtime`). Why
+the split: ``docs/osl.md``.
 """

@@ -40,6 +40,7 @@ from typing import Any
 from opensourceleg.actuators.base import CONTROL_MODES, ActuatorBase
 
 from kneecosim_osl.protocol import hil_protocol as hp
+from kneecosim_osl.realtime import realtime_scheduling
 
 MA_TO_A = 1e-3
 MV_TO_V = 1e-3
@@ -109,6 +110,8 @@ class OSLBench:
         """Why the bench last latched FAULT (None if it has not)."""
         self._session: int | None = None
         self._client: tuple[str, int] | None = None
+        self.realtime_scheduled: bool | None = None
+        """Whether :meth:`serve_forever` ran under SCHED_FIFO (None before it ran)."""
         self._reset_session()
 
     # -- seen from outside -------------------------------------------------------------------------
@@ -153,7 +156,15 @@ class OSLBench:
             self._sock.close()
 
     def serve_forever(self, poll_s: float = 0.005) -> None:
-        """Serve until :meth:`request_stop`; the watchdog is checked at least every ``poll_s`` [s]."""
+        """Serve until :meth:`request_stop`; the watchdog is checked at least every ``poll_s`` [s]. In the calling
+        thread, under real-time scheduling where the OS grants it (:mod:`kneecosim_osl.realtime`, recorded in
+        :attr:`realtime_scheduled`): a device answers within its master's 2 ms deadline, and the normal scheduler
+        may wake a sleeping thread milliseconds late."""
+        with realtime_scheduling() as granted:
+            self.realtime_scheduled = granted
+            self._serve(poll_s)
+
+    def _serve(self, poll_s: float) -> None:
         while not self._stop:
             wait = poll_s
             if self._armed and not self._latched & hp.Status.WATCHDOG:
@@ -390,7 +401,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"osl-bench: error: stopping the actuator failed: {type(e).__name__}: {e}", file=sys.stderr)
             code = 1
     s = bench.stats
-    log(f"osl-bench: stopped after {s.commands} commands, {s.watchdog_trips} watchdog trips, {s.faults} faults")
+    scheduling = {True: "SCHED_FIFO", False: "normal scheduling (SCHED_FIFO not permitted)", None: "not served"}
+    log(f"osl-bench: stopped after {s.commands} commands, {s.watchdog_trips} watchdog trips, {s.faults} faults "
+        f"({scheduling[bench.realtime_scheduled]})")
     return 128 + stopped_by[0] if stopped_by and not code else code
 
 

@@ -16,6 +16,7 @@ the walk.
 
 from __future__ import annotations
 
+import contextlib
 import ipaddress
 import math
 import secrets
@@ -35,6 +36,7 @@ from opensourceleg.actuators.base import (
 from opensourceleg.sensors.base import EncoderBase, LoadcellBase
 
 from kneecosim_osl.protocol import hil_protocol as hp
+from kneecosim_osl.realtime import realtime_scheduling
 
 CHANNELS = ("loadcell_fz", "loadcell_fx", "intact_knee_angle", "intact_knee_velocity", "thigh_angle",
             "thigh_velocity", "intact_loadcell_fz", "fallen")
@@ -249,16 +251,30 @@ class LegLink:
 
 
 class VirtualLeg:
-    """What the actuator and the sensors share: the link, the latest measurement, and the clock."""
+    """What the actuator and the sensors share: the link, the latest measurement, and the clock.
+
+    ``clock`` None: the controller is paced to the wall clock (``realtime``); then, from :meth:`open` to
+    :meth:`close`, the thread that opened the leg (the controller's loop) runs under real-time scheduling where the
+    OS grants it (:mod:`kneecosim_osl.realtime`; :attr:`realtime_scheduled`), as kneecosim's paced loops do. A
+    lock-step leg is not paced, and a loop that never sleeps is no business of SCHED_FIFO."""
 
     def __init__(self, link: LegLink, clock: SimulatedClock | None) -> None:
         self.link, self.clock = link, clock
         self.latest: Measurement | None = None
         self.opened = False
+        self.realtime_scheduled: bool | None = None
+        """Whether the paced leg's thread ran under SCHED_FIFO (None: lock-step, or not opened)."""
+        self._scheduling = contextlib.ExitStack()
 
     def open(self) -> None:
         if not self.opened:
-            self.link.open()
+            if self.clock is None:
+                self.realtime_scheduled = self._scheduling.enter_context(realtime_scheduling())
+            try:
+                self.link.open()
+            except BaseException:
+                self._scheduling.close()  # the previous policy back
+                raise
             self.opened = True
             self.latest = self.link.exchange(0.0, 0)  # the walker's state at t = 0, nothing stepped
             if self.clock is not None:
@@ -277,8 +293,11 @@ class VirtualLeg:
 
     def close(self) -> None:
         if self.opened:
-            self.link.close()
-            self.opened = False
+            try:
+                self.link.close()
+            finally:
+                self.opened = False
+                self._scheduling.close()  # the thread's previous policy back
 
     @property
     def info(self) -> SubjectInfo:
@@ -449,6 +468,11 @@ class VirtualActuator(ActuatorBase):
         """What the virtual leg told of its subject at the start (kneecosim's addition: a real leg's controller is
         given its user's body mass and a clinician's starting impedances): :class:`SubjectInfo`."""
         return self._leg.info
+
+    @property
+    def realtime_scheduled(self) -> bool | None:
+        """Whether a paced leg's controller thread runs under SCHED_FIFO (None: lock-step, or not started)."""
+        return self._leg.realtime_scheduled
 
     @property
     def fallen(self) -> bool:
