@@ -9,6 +9,9 @@ whose transitions read the load cell and the knee encoder, a ``SoftRealtimeLoop`
 (``set_output_impedance``, ``set_output_position``). On a real leg the leg would be built from a ``DephyActuator``
 and the OSL's sensors; here one line builds it from kneecosim's virtual leg (:func:`kneecosim_osl.virtual_leg.
 virtual_osl`), served by ``kneecosim virtual-leg`` (started by this script unless ``--leg`` names a running one).
+The impedances and the body weight come from the leg when it starts (``osl.knee.subject``, the server's INFO
+packet), so the same script walks the 5-segment walker's subjects and the amputees of the 7-segment walker
+(``--subject TF1``).
 
 Writes ``knee_angles.csv`` (time [s], state, both knees [deg], the load cell [N]), ``summary.json`` and
 ``knee_profiles.png`` (the prosthesis knee against the intact knee over the normalised gait cycle).
