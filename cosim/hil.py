@@ -47,6 +47,7 @@ from kneecosim.cosim.hil_protocol import (
     Error,
     ErrorCode,
     Hello,
+    Info,
     Mode,
     Packet,
     ProtocolError,
@@ -195,6 +196,38 @@ def parse_udp_address(address: str) -> UDPAddress:
         raise ValueError(f"HIL address {address!r}: host {host!r} must be one device's unicast IPv4 address "
                          "(not 0.0.0.0, broadcast or multicast)")
     return UDPAddress(str(ip), int(port_text))
+
+
+def device_info(address: str, timeout_s: float = 1.0) -> tuple[float, ...] | None:
+    """The INFO values the device at ``address`` (``udp://HOST:PORT``) sends with its WELCOME
+    (``docs/hil-protocol.md``, INFO), or None if it sends none (the emulator) or does not answer within
+    ``timeout_s`` [s] (the trial's own handshake then reports it). It opens a session of its own with no command,
+    which the device's next HELLO replaces (nothing is driven: a device delivers zero torque before its first
+    command)."""
+    device = parse_udp_address(address)
+    session = secrets.randbits(32) or 1
+    info: tuple[float, ...] | None = None
+    deadline = time.monotonic() + _positive("device_info timeout_s", timeout_s)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1" if device.is_loopback else "0.0.0.0", 0))
+        sock.sendto(encode(Hello(session, 0)), (device.host, device.port))
+        while (remaining := deadline - time.monotonic()) > 0:
+            sock.settimeout(remaining)
+            try:
+                data, addr = sock.recvfrom(_RECV_BYTES)
+            except (TimeoutError, OSError):  # nothing in time, or an ICMP error: no device there
+                return info
+            try:
+                packet = decode(data)
+            except ProtocolError:
+                continue
+            if addr[:2] != (device.host, device.port) or getattr(packet, "session", None) != session:
+                continue
+            if isinstance(packet, Info):
+                info = packet.values
+            elif isinstance(packet, Welcome | Error):  # the INFO comes before its WELCOME, or never
+                return info
+    return info
 
 
 def _positive(what: str, value: float) -> float:

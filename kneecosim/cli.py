@@ -193,6 +193,9 @@ def _cmd_tune(args: argparse.Namespace) -> int:
                                subject=args.subject, compensation=False if args.no_compensation else None,
                                walker=args.walker)
     check_batch_fmus(config)
+    from kneecosim.osl_bench import check_compensation
+
+    check_compensation(config.actuator, config.compensation, "kneecosim tune --no-compensation")
     summary = run_batch(Path(args.out), config, workers=1, trial_fn=verbose_tuning_trial, progress=False,
                         wait=args.wait)
     row = summary.iloc[0]
@@ -372,6 +375,9 @@ def cli_batch(args: argparse.Namespace, *, trial_fn: TrialFn | None = None, poli
         config = dataclasses.replace(config, policy=None)
     if trial_fn is None:  # the real trials load the FMUs: a broken one is found now, by its name, not in each trial
         check_batch_fmus(config)
+        from kneecosim.osl_bench import check_compensation
+
+        check_compensation(config.actuator, config.compensation, "compensation = false in the batch configuration")
     summary = run_batch(Path(args.out), config, workers=getattr(args, "workers", None),
                         scheduler=getattr(args, "scheduler", None), trial_fn=trial_fn,
                         progress=not getattr(args, "quiet", False), wait=getattr(args, "wait", False))

@@ -5,6 +5,11 @@ environment: this command starts ``python -m kneecosim_osl.bench`` with the OSL 
 ``make osl``) as a child process, forwards its options, and lets it print to this command's output. The process
 boundary is the HIL protocol (``docs/osl.md``), as when the bench is started by hand; nothing of the OSL side is
 imported here. SIGTERM and Ctrl-C are passed on, so that the bench zeroes its actuator before this command ends.
+
+:func:`check_compensation` is what ``tune`` and ``batch`` ask before a trial on a ``udp://`` actuator: a bench says
+in its INFO packet that it is an OSL actuator, whose inertia is not the actuator FMU's that the controller's
+compensation feeds forward, and the command refuses with that mismatch named instead of running a trial that fails
+at its first update.
 """
 
 from __future__ import annotations
@@ -85,3 +90,43 @@ def run(args: argparse.Namespace) -> int:
             proc.kill()  # it did not stop: the device's own watchdog is what is left
             proc.wait()
         raise
+
+
+BENCH_INFO_CHANNELS = ("gear_ratio", "output_inertia", "max_torque", "frequency",
+                       *(f"reserved_{i}" for i in range(11)), "layout")
+"""The INFO values the OSL bench sends before its WELCOME (``osl/kneecosim_osl/bench.py``, ``INFO_CHANNELS``;
+``docs/osl.md``): gear ratio, the output inertia its actuator declares [kg·m²] (0: none), torque limit [N·m],
+update rate [Hz], zeros, and :data:`BENCH_LAYOUT`."""
+BENCH_LAYOUT = 2.0
+"""The bench's INFO layout (its last value; the virtual leg's is 1)."""
+
+
+def _fmu_reflected_inertia(theta: float) -> float:
+    """The actuator FMU's motor and transmission inertia seen at the knee at flexion ``theta`` [rad], [kg·m²]: what
+    the controller's compensation feeds forward (:class:`kneecosim.tuner.fsm.ActuatorCompensation`)."""
+    from kneecosim.models.actuator import ActuatorParams, numeric_params, reflected_inertia
+
+    return float(reflected_inertia(theta, numeric_params(ActuatorParams())))
+
+
+def check_compensation(actuator: object, compensation: bool, remedy: str) -> None:
+    """Before a trial whose controller compensates the actuator FMU's inertia and friction on the hardware
+    ``actuator`` (``udp://HOST:PORT``): a ``ValueError`` naming the mismatch if that device says it is an Open Source
+    Leg actuator (its INFO of :data:`BENCH_LAYOUT`), whose physics is not the FMU's; ``remedy`` says how to run
+    without compensation. Nothing is asked of an FMU, a device that sends no INFO (the emulator) or none that
+    answers (the trial's own handshake reports that)."""
+    if not compensation or not isinstance(actuator, str) or not actuator.lower().startswith("udp://"):
+        return
+    from kneecosim.cosim.hil import device_info
+
+    values = device_info(actuator)
+    if values is None or values[-1] != BENCH_LAYOUT:
+        return
+    info = dict(zip(BENCH_INFO_CHANNELS, values, strict=True))
+    declared = (f"output inertia {info['output_inertia']:.3g} kg·m²" if info["output_inertia"] > 0 else
+                "no inertia declared, as the SDK's actuators declare none")
+    raise ValueError(f"the actuator at {actuator} is an Open Source Leg actuator (kneecosim osl-bench: gear ratio "
+                     f"{info['gear_ratio']:g}, {declared}), but the controller's compensation feeds forward the "
+                     f"actuator FMU's reflected inertia ({_fmu_reflected_inertia(0.0):.3g} kg·m² straight, "
+                     f"{_fmu_reflected_inertia(1.0):.3g} at 1 rad of flexion) and friction, which that actuator does "
+                     f"not have: the trial would fail at its first update; run without it: {remedy}")

@@ -52,11 +52,14 @@ REPLY_SIGNALS = ("walker.knee_r", "walker.knee_r_u", "actuator.knee_torque", "ac
 """What a REPLY carries, in its field order: the prosthesis knee [rad, rad/s] and the actuator FMU's outputs."""
 _PHASES, _COLUMNS = ("STF", "STE", "SWF", "SWE"), ("K", "B", "theta_e")  # an ImpedanceTable's rows and columns
 INFO_CHANNELS = (*(f"nominal_{column}_{phase}" for phase in _PHASES for column in _COLUMNS),
-                 "body_mass", "walker_segments", "reserved_0", "reserved_1")
+                 "body_mass", "walker_segments", "reserved", "layout")
 """The INFO values of the virtual leg, in order: the served walker's nominal impedance table (its human's intact
 knee, :attr:`~kneecosim.prosthesis_system.WalkerModel.nominal`; per phase STF, STE, SWF, SWE: K [N·m/rad], B
 [N·m·s/rad], θe [rad]), the subject's body mass [kg] (:func:`kneecosim.walk.walker_mass`), the walker's segment
-count (5 ``walker``, 7 ``walker_feet``), and two zeros kept for later values."""
+count (5 ``walker``, 7 ``walker_feet``), a zero kept for a later value, and :data:`INFO_LAYOUT`."""
+INFO_LAYOUT = 1.0
+"""The last INFO value: which device's layout the values are (1: the virtual leg's subject; the OSL bench's actuator
+is 2), so that a master never reads one device's values as another's."""
 WALKER_SEGMENTS = {"walker": 5, "walker_feet": 7}
 BASE_STEP = 1e-3
 """The co-simulation's base step [s] (the prosthesis system's, checked when a system is built)."""
@@ -73,7 +76,7 @@ def session_info(walker: str, walker_parameters: Mapping[str, float] | None = No
     assert (tuple(PHASES), tuple(COLUMNS)) == (_PHASES, _COLUMNS), (PHASES, COLUMNS)  # the wire order is fixed
     table = walker_model(check_walker(walker)).nominal.values  # rows STF, STE, SWF, SWE; columns K, B, theta_e
     values = (*(float(v) for v in table.ravel()), walker_mass(dict(walker_parameters or {}), walker),
-              float(WALKER_SEGMENTS[walker]), 0.0, 0.0)
+              float(WALKER_SEGMENTS[walker]), 0.0, INFO_LAYOUT)
     assert len(values) == len(INFO_CHANNELS) == hp.INFO_VALUES, (len(values), len(INFO_CHANNELS))
     return values
 

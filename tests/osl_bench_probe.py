@@ -42,6 +42,7 @@ def serve(actuator: SimulatedActuator) -> tuple[OSLBench, threading.Thread, sock
     sock.settimeout(1.0)
     sock.connect(("127.0.0.1", bench.port))
     sock.send(hp.encode(hp.Hello(7, 0)))
+    assert isinstance(hp.decode(sock.recv(2048)), hp.Info)  # the bench's INFO comes just before its WELCOME
     assert isinstance(hp.decode(sock.recv(2048)), hp.Welcome)
     return bench, thread, sock
 

@@ -74,9 +74,12 @@ class Bench:
         return out
 
 
-def _tune(fmu_dir: Path, address: str, cwd: Path, impedance: Path) -> subprocess.Popen:
+def _tune(fmu_dir: Path, address: str, cwd: Path, impedance: Path, *extra: str) -> subprocess.Popen:
+    """``kneecosim tune`` on the bench at ``address``, without the actuator FMU's compensation (an OSL's actuator is
+    another) unless ``extra`` says otherwise."""
     return subprocess.Popen([sys.executable, "-m", "kneecosim.cli", "tune", "--actuator", address, "--policy", "zero",
-                             "--initial-impedance", str(impedance), "--fmus", str(fmu_dir), "--out", "t"], cwd=cwd,
+                             "--initial-impedance", str(impedance), "--fmus", str(fmu_dir), "--out", "t",
+                             *(extra or ("--no-compensation",))], cwd=cwd,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -181,6 +184,29 @@ def test_the_virtual_leg_serves_the_walker_with_feet_and_an_amputee_subject(fmu_
         pytest.approx(feet.values.ravel().tolist())
     assert info["nominal_K_SWF"] == pytest.approx(14.36, abs=0.01) and five.K[2] == 100.0
     assert info["body_mass"] == pytest.approx(80.0) and info["walker_segments"] == 7
+
+
+def test_device_info_reads_a_devices_info_and_none_where_there_is_none(fmu_dir: Path) -> None:
+    """``kneecosim.cosim.hil.device_info``, what ``tune`` asks before a trial on hardware: the virtual leg's INFO
+    values; None from a port where nothing answers, within the timeout."""
+    import time
+
+    from kneecosim.cosim.hil import device_info
+
+    with VirtualLegServer(fmu_dir) as server:
+        thread = threading.Thread(target=server.serve_forever, daemon=True)
+        thread.start()
+        try:
+            values = device_info(server.address, timeout_s=30.0)  # the first HELLO builds the system
+        finally:
+            server.request_stop()
+            thread.join(5)
+    assert values == pytest.approx(server.info, rel=1e-6) and values[-1] == 1.0  # the virtual leg's layout
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:
+        silent.bind(("127.0.0.1", 0))
+        start = time.monotonic()
+        assert device_info(f"udp://127.0.0.1:{silent.getsockname()[1]}", timeout_s=0.3) is None
+        assert 0.25 < time.monotonic() - start < 2.0
 
 
 def test_a_master_that_does_not_know_sensors_packets_still_drives_the_virtual_leg(fmu_dir: Path) -> None:
@@ -314,6 +340,9 @@ def test_kneecosim_osl_bench_runs_the_bench_in_the_osl_environment(osl_python: P
             sock.settimeout(10.0)
             sock.connect(("127.0.0.1", port))
             sock.send(hp.encode(hp.Hello(11, 0)))
+            info = hp.decode_info(sock.recv(2048))  # the bench's INFO (docs/osl.md), forwarded options in it
+            assert info.session == 11 and info.values[-1] == 2  # the bench's layout
+            assert info.values[:4] == pytest.approx((41.5, 0.05, 5.0, 1000.0))  # gear, inertia, max torque, rate
             welcome = hp.decode_welcome(sock.recv(2048))
             assert welcome.session == 11 and welcome.watchdog_us == 1_500_000
             sock.send(hp.encode(hp.Command(11, 1, 1_000, 10.0, 0.0, 0.0)))
@@ -386,6 +415,26 @@ def test_the_bench_zeroes_its_actuator_on_lost_commands_and_keeps_the_sdks_limit
     assert all(s == 0 for s in th["statuses"][:4])
     assert all(s & hp.Status.FAULT for s in th["statuses"][4:]) and th["torque_after"] == 0.0
     assert "ThermalLimitException" in th["reason"]
+
+
+def test_tune_with_compensation_on_the_osl_bench_names_the_mismatch(osl_python: Path, fmu_dir: Path, tmp_path: Path,
+                                                                     nominal_file: Path) -> None:
+    """The bench's INFO says it is an OSL actuator; ``tune`` (compensation on) refuses before a trial, naming the
+    actuator FMU's reflected inertia the compensation would feed forward and ``--no-compensation``, where it used to
+    run a trial that failed at its first update. Nothing was commanded: the bench saw a session, no command."""
+    bench = Bench(osl_python, tmp_path)
+    try:
+        proc = _tune(fmu_dir, bench.address, tmp_path, nominal_file, "--seed", "0")  # compensation on
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        log = bench.stop()
+    assert proc.returncode == 2 and "Traceback" not in stderr, stderr
+    last = stderr.strip().splitlines()[-1]
+    assert last.startswith(f"kneecosim tune: error: the actuator at {bench.address} is an Open Source Leg actuator")
+    assert "gear ratio 41.5, output inertia 0.05 kg·m²" in last and "actuator FMU's reflected inertia (0.0795" in last
+    assert last.endswith("run without it: kneecosim tune --no-compensation")
+    assert not (tmp_path / "t" / "summary.parquet").exists()
+    assert "stopped after 0 commands" in log
 
 
 @pytest.mark.timeout(180)

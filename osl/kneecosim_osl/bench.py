@@ -17,6 +17,10 @@ Safety, both the SDK's and the project's:
   without a valid command commands zero torque and latches WATCHDOG and SAFE_STOP until the next HELLO; so does
   a SAFE_STOP command. Between HELLO and the first command the actuator gets zero torque.
 
+Each WELCOME comes just after an INFO packet (:data:`INFO_CHANNELS`): the bench says it is an OSL actuator, with
+its gear ratio and declared inertia, so that ``kneecosim tune`` does not feed forward the actuator FMU's inertia on
+it (``docs/osl.md``, "Compensation").
+
 On hardware ``--actuator dephy`` builds the SDK's ``DephyActuator`` (``--device /dev/ttyACM0``, ``--gear-ratio``);
 ``--actuator simulated`` drives :class:`kneecosim_osl.simulated.SimulatedActuator`, a model of the physics behind
 the same SDK base class (the tests, a dry run).
@@ -42,6 +46,15 @@ from opensourceleg.actuators.base import CONTROL_MODES, ActuatorBase
 from kneecosim_osl.protocol import hil_protocol as hp
 from kneecosim_osl.realtime import realtime_scheduling
 
+INFO_CHANNELS = ("gear_ratio", "output_inertia", "max_torque", "frequency", *(f"reserved_{i}" for i in range(11)),
+                 "layout")
+"""The bench's INFO values, sent just before each WELCOME (``docs/osl.md``): the actuator's gear ratio, its output
+inertia [kg·m²] as the actuator declares it (``output_inertia``; 0 where it declares none, as the SDK's Dephy driver),
+the torque limit [N·m], the update rate [Hz], zeros kept for later values, and :data:`INFO_LAYOUT`. A master can
+tell from it that the device is an OSL actuator, not kneecosim's actuator FMU (whose inertia its controller's
+compensation feeds forward)."""
+INFO_LAYOUT = 2.0
+"""The bench's INFO ``layout`` (its last value; the virtual leg's is 1)."""
 MA_TO_A = 1e-3
 MV_TO_V = 1e-3
 _LATCHES = hp.Status.SAFE_STOP | hp.Status.WATCHDOG | hp.Status.FAULT
@@ -221,8 +234,19 @@ class OSLBench:
     def _device_time_us(self) -> int:
         return self._start_us + int((time.monotonic() - self._opened_at) * 1e6)
 
-    def _welcome(self, session: int) -> hp.Welcome:
-        return hp.Welcome(session, self._device_time_us(), hp.VERSION, hp.VERSION, int(self.watchdog_s * 1e6))
+    def info_values(self) -> tuple[float, ...]:
+        """The values of the bench's INFO packet (:data:`INFO_CHANNELS`)."""
+        a = self.actuator
+        inertia = float(getattr(a, "output_inertia", 0.0) or 0.0)  # an SDK actuator declares none
+        values = (float(a.gear_ratio), inertia, self.max_torque, float(a.frequency), *[0.0] * 11, INFO_LAYOUT)
+        assert len(values) == len(INFO_CHANNELS) == hp.INFO_VALUES
+        return values
+
+    def _send_welcome(self, session: int, addr: tuple[str, int]) -> None:
+        # the INFO just before the WELCOME, so that a master holds it when the WELCOME arrives
+        self._send(hp.Info(session, self.info_values()), addr)
+        self._send(hp.Welcome(session, self._device_time_us(), hp.VERSION, hp.VERSION, int(self.watchdog_s * 1e6)),
+                   addr)
 
     def _on_hello(self, hello: hp.Hello, addr: tuple[str, int]) -> None:
         if not hello.min_version <= hp.VERSION <= hello.max_version:
@@ -230,7 +254,7 @@ class OSLBench:
             self._counts["errors_sent"] += 1
             return
         if hello.session == self._session and addr == self._client:  # a retry: answer, do not reset the trial
-            self._send(self._welcome(hello.session), addr)
+            self._send_welcome(hello.session, addr)
             return
         self._session, self._client = hello.session, addr
         self._reset_session()
@@ -238,7 +262,7 @@ class OSLBench:
         self.fault_reason = None
         self._counts["hellos"] += 1
         self._command_torque(0.0)  # not armed yet: zero torque until the first command
-        self._send(self._welcome(hello.session), addr)
+        self._send_welcome(hello.session, addr)
         self._log(f"osl-bench: session {hello.session} from {addr[0]}:{addr[1]}")
 
     def _on_command(self, cmd: hp.Command, addr: tuple[str, int]) -> None:

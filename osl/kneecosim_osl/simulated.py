@@ -72,6 +72,11 @@ class SimulatedActuator(ActuatorBase):
         """Model steps taken (one per :meth:`update`)."""
 
     @property
+    def output_inertia(self) -> float:
+        """The output joint's inertia [kg·m²], which the bench declares in its INFO."""
+        return self._inertia
+
+    @property
     def _CONTROL_MODE_CONFIGS(self) -> CONTROL_MODE_CONFIGS:  # noqa: N802 - the SDK's name
         return _CONFIGS
 

@@ -45,8 +45,10 @@ PHASES = ("STF", "STE", "SWF", "SWE")
 """The gait phases of a nominal impedance table, in the INFO packet's order: stance flexion and extension, swing
 flexion and extension."""
 INFO_CHANNELS = (*(f"nominal_{column}_{phase}" for phase in PHASES for column in ("K", "B", "theta_e")),
-                 "body_mass", "walker_segments", "reserved_0", "reserved_1")
+                 "body_mass", "walker_segments", "reserved", "layout")
 """The virtual leg's INFO values (kneecosim/virtual_leg.py, INFO_CHANNELS; docs/osl.md)."""
+INFO_LAYOUT = 1.0
+"""The virtual leg's INFO ``layout`` (its last value; the OSL bench's is 2)."""
 GRAVITY = 9.81
 """[m/s²], to turn the body mass into the body weight a load cell reads."""
 BASE_STEP_US = 1000
@@ -95,6 +97,9 @@ class SubjectInfo:
     def from_values(cls, values: tuple[float, ...]) -> SubjectInfo:
         """From the sixteen values of an INFO packet (:data:`INFO_CHANNELS`)."""
         v = dict(zip(INFO_CHANNELS, values, strict=True))
+        if v["layout"] != INFO_LAYOUT:
+            raise LegLinkError(f"virtual leg INFO of layout {v['layout']!r}, not the virtual leg's {INFO_LAYOUT:g}: "
+                               "the address is another device (an OSL bench's layout is 2)")
         nominal = {ph: (v[f"nominal_K_{ph}"], v[f"nominal_B_{ph}"], v[f"nominal_theta_e_{ph}"]) for ph in PHASES}
         if not v["body_mass"] > 0 or v["walker_segments"] not in (5.0, 7.0):
             raise LegLinkError(f"virtual leg INFO: body_mass = {v['body_mass']!r} kg must be > 0 and walker_segments "
