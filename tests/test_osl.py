@@ -437,6 +437,26 @@ def test_tune_with_compensation_on_the_osl_bench_names_the_mismatch(osl_python: 
     assert "stopped after 0 commands" in log
 
 
+def test_a_batch_with_compensation_on_the_osl_bench_names_the_mismatch(osl_python: Path, fmu_dir: Path,
+                                                                       tmp_path: Path) -> None:
+    """``kneecosim batch`` whose configuration puts the trials on the bench with compensation on: refused before
+    its first trial, the remedy named as a batch configuration's."""
+    bench = Bench(osl_python, tmp_path)
+    try:
+        config = tmp_path / "osl.toml"
+        config.write_text(f'actuator = "{bench.address}"\ntrials = 1\n')
+        out = subprocess.run([sys.executable, "-m", "kneecosim.cli", "batch", "--config", str(config), "--policy",
+                              "zero", "--fmus", str(fmu_dir), "--out", "b", "--quiet"], cwd=tmp_path,
+                             capture_output=True, text=True, timeout=120)
+    finally:
+        log = bench.stop()
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    last = out.stderr.strip().splitlines()[-1]
+    assert last.startswith("kneecosim batch: error: the actuator at") and "Open Source Leg actuator" in last
+    assert last.endswith("run without it: compensation = false in the batch configuration")
+    assert "stopped after 0 commands" in log
+
+
 @pytest.mark.timeout(180)
 @pytest.mark.acceptance  # a whole tuning trial (paced to the wall clock) with its report: the slow tier
 def test_tune_against_the_osl_bench_runs_a_trial_end_to_end(osl_python: Path, fmu_dir: Path, tmp_path: Path,
