@@ -77,11 +77,13 @@ notebooks: fmus $(POLICY)
 test: fmus osl
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -n auto --dist loadfile -m "not realtime and not acceptance"
-	$(BIN)/python -m pytest -m realtime
+	$(BIN)/python -m pytest -m "realtime and not acceptance"
 
 # What CI runs: `make test`, then the acceptance tier on every core (none of its tests is paced to the wall clock).
+# The acceptance tier likewise: its paced tests (a whole trial on the OSL bench) alone, after the rest in parallel.
 check: test
-	$(BIN)/python -m pytest -n auto --dist loadfile -m acceptance
+	$(BIN)/python -m pytest -n auto --dist loadfile -m "acceptance and not realtime"
+	$(BIN)/python -m pytest -m "acceptance and realtime"
 
 lint: setup
 	$(BIN)/ruff check .

@@ -458,7 +458,8 @@ def test_a_batch_with_compensation_on_the_osl_bench_names_the_mismatch(osl_pytho
 
 
 @pytest.mark.timeout(180)
-@pytest.mark.acceptance  # a whole tuning trial (paced to the wall clock) with its report: the slow tier
+@pytest.mark.realtime  # paced to the wall clock against a 50 ms watchdog: alone on the cores (`make check`)
+@pytest.mark.acceptance  # a whole tuning trial with its report: the slow tier
 def test_tune_against_the_osl_bench_runs_a_trial_end_to_end(osl_python: Path, fmu_dir: Path, tmp_path: Path,
                                                             nominal_file: Path) -> None:
     from kneecosim.trial_store import read_trial, trial_path
