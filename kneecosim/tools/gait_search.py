@@ -580,6 +580,10 @@ and heel (``docs/walker-feet-study.md``)."""
 
 LANDING_PEAK_BW = 1.5
 """Prosthesis-foot vertical force [body weights] above which ``--landing`` charges the landing."""
+DURATION_WEIGHT = 4.0
+"""``--landing``'s weight of the squared duration errors beyond :data:`DURATION_SLACK_PCT` [per %²]: the tuner cannot
+repair them, so they count more than the peaks, which it can (the first candidate, ``docs/gait-search-landing.json``,
+was searched with 1)."""
 DURATION_SLACK_PCT = 1.0
 """Nominal-table duration error [% of the cycle] beyond which ``--landing`` charges a phase's duration: the tuner
 can move the peaks but barely the durations (``docs/walker-feet-study.md``), so they must start near the target."""
@@ -587,12 +591,12 @@ can move the peaks but barely the durations (``docs/walker-feet-study.md``), so 
 
 def landing_cost(e: MirrorErrors) -> float:
     """``--landing``'s terms on the prosthesis's nominal walk ``e`` (:func:`nominal_mirror_errors`): 3 per body
-    weight of prosthesis landing force above :data:`LANDING_PEAK_BW`, and the squared duration errors beyond
-    :data:`DURATION_SLACK_PCT` [%²]; 30 for a fall."""
+    weight of prosthesis landing force above :data:`LANDING_PEAK_BW`, and :data:`DURATION_WEIGHT` per %² of the
+    squared duration errors beyond :data:`DURATION_SLACK_PCT`; 30 for a fall."""
     if e.mean is None or e.cycles < 3:
         return 30.0
     excess = np.maximum(np.abs(e.mean[:, 1]) - DURATION_SLACK_PCT, 0.0)
-    return min(3.0 * max(e.peak_grf_bw[0] - LANDING_PEAK_BW, 0.0) + float(np.sum(excess ** 2)), 30.0)
+    return min(3.0 * max(e.peak_grf_bw[0] - LANDING_PEAK_BW, 0.0) + DURATION_WEIGHT * float(np.sum(excess ** 2)), 30.0)
 
 
 def tuning_walk_falls(runner: GaitRunner, params: dict[str, float], nominal: ImpedanceTable,
