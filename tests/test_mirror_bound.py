@@ -7,7 +7,15 @@ import numpy as np
 import pytest
 
 from kneecosim.prosthesis_system import walker_model
-from kneecosim.tools.mirror_bound import FACTOR, THETA_SPAN_DEG, MirrorErrors, mirror_errors, score, table_at
+from kneecosim.tools.mirror_bound import (
+    FACTOR,
+    THETA_SPAN_DEG,
+    MirrorErrors,
+    mirror_errors,
+    score,
+    strike_phase,
+    table_at,
+)
 from kneecosim.trial import GaitCycles
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS
 
@@ -30,6 +38,21 @@ def test_score_counts_falls_and_short_walks_as_failures():
     assert score(MirrorErrors(np.zeros((4, 2)), 2), TOL) == 1e3
     e = np.tile([1.5, 2.0], (4, 1))
     assert score(MirrorErrors(e, 4), TOL) == pytest.approx(1.0)
+
+
+def test_strike_phase_is_where_the_prosthesis_strikes_in_the_intact_stride():
+    """Intact strikes every 1.2 s from 0.1 s, prosthesis strikes 0.66 s after each (55 %), loads as square waves:
+    the mean phase is 0.55; strikes without a whole intact stride around them do not count."""
+    t = np.arange(0, 6.0, 1e-3)
+
+    def load(first: float) -> np.ndarray:
+        phase = np.mod(t - first, 1.2)
+        return np.where((t >= first) & (phase < 0.7), 700.0, 0.0)
+
+    record = {"time": t, "walker.grf_l_y": load(0.1), "walker.grf_r_y": load(0.76)}
+    assert strike_phase(record) == pytest.approx(0.55, abs=2e-3)
+    # a prosthesis strike before the first intact one, or no intact stride at all: nothing to place
+    assert np.isnan(strike_phase({"time": t, "walker.grf_l_y": np.zeros_like(t), "walker.grf_r_y": load(0.76)}))
 
 
 def test_nominal_walk_on_the_feet_walker_gives_the_tuners_errors(fmu_dir):
