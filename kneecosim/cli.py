@@ -192,6 +192,9 @@ def _cmd_tune(args: argparse.Namespace) -> int:
                                subject=args.subject, compensation=False if args.no_compensation else None,
                                walker=args.walker)
     check_batch_fmus(config)
+    from kneecosim.osl_bench import check_compensation
+
+    check_compensation(config.actuator, config.compensation, "kneecosim tune --no-compensation")
     summary = run_batch(Path(args.out), config, workers=1, trial_fn=verbose_tuning_trial, progress=False,
                         wait=args.wait)
     row = summary.iloc[0]
@@ -371,6 +374,9 @@ def cli_batch(args: argparse.Namespace, *, trial_fn: TrialFn | None = None, poli
         config = dataclasses.replace(config, policy=None)
     if trial_fn is None:  # the real trials load the FMUs: a broken one is found now, by its name, not in each trial
         check_batch_fmus(config)
+        from kneecosim.osl_bench import check_compensation
+
+        check_compensation(config.actuator, config.compensation, "compensation = false in the batch configuration")
     summary = run_batch(Path(args.out), config, workers=getattr(args, "workers", None),
                         scheduler=getattr(args, "scheduler", None), trial_fn=trial_fn,
                         progress=not getattr(args, "quiet", False), wait=getattr(args, "wait", False))
@@ -511,6 +517,13 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p = sub.add_parser("virtual-leg", help="serve the walker co-simulation as an Open Source Leg knee (docs/osl.md)")
     virtual_leg.add_arguments(p)
     p.set_defaults(func=virtual_leg.run)
+
+    from kneecosim import osl_bench
+
+    p = sub.add_parser("osl-bench", help="an Open Source Leg actuator behind the hardware-in-the-loop protocol, run "
+                                         "in .venv-osl (docs/osl.md)")
+    osl_bench.add_arguments(p)
+    p.set_defaults(func=osl_bench.run)
 
     chosen = next((a for a in (argv if argv is not None else sys.argv[1:]) if not a.startswith("-")), None)
     for name, helptext, func in (

@@ -74,9 +74,12 @@ class Bench:
         return out
 
 
-def _tune(fmu_dir: Path, address: str, cwd: Path, impedance: Path) -> subprocess.Popen:
+def _tune(fmu_dir: Path, address: str, cwd: Path, impedance: Path, *extra: str) -> subprocess.Popen:
+    """``kneecosim tune`` on the bench at ``address``, without the actuator FMU's compensation (an OSL's actuator is
+    another) unless ``extra`` says otherwise."""
     return subprocess.Popen([sys.executable, "-m", "kneecosim.cli", "tune", "--actuator", address, "--policy", "zero",
-                             "--initial-impedance", str(impedance), "--fmus", str(fmu_dir), "--out", "t"], cwd=cwd,
+                             "--initial-impedance", str(impedance), "--fmus", str(fmu_dir), "--out", "t",
+                             *(extra or ("--no-compensation",))], cwd=cwd,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -114,8 +117,9 @@ def test_tune_no_compensation_belongs_to_the_simulation_protocol(tmp_path: Path)
 
 @contextlib.contextmanager
 def _leg_session(server: VirtualLegServer, session: int) -> Iterator[socket.socket]:
-    """A socket with session ``session`` open on ``server`` (served on a thread): HELLO answered by WELCOME, then
-    5 s per reply; the socket closed and the server stopped after."""
+    """A socket with session ``session`` open on ``server`` (served on a thread): HELLO answered by INFO then
+    WELCOME (the INFO's values as :attr:`VirtualLegServer.info`), then 5 s per reply; the socket closed and the
+    server stopped after."""
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     host, port = server.address.removeprefix("udp://").split(":")
@@ -124,6 +128,8 @@ def _leg_session(server: VirtualLegServer, session: int) -> Iterator[socket.sock
     try:
         sock.connect((host, int(port)))
         sock.send(hp.encode(hp.Hello(session, 0)))
+        info = hp.decode_info(sock.recv(2048))
+        assert info.session == session and info.values == pytest.approx(server.info, rel=1e-6)
         assert isinstance(hp.decode(sock.recv(2048)), hp.Welcome)
         sock.settimeout(5.0)
         yield sock
@@ -156,8 +162,10 @@ def test_the_virtual_leg_server_answers_each_command_with_sensors_then_a_reply(f
 
 def test_the_virtual_leg_serves_the_walker_with_feet_and_an_amputee_subject(fmu_dir: Path) -> None:
     """``walker="walker_feet"`` (``kneecosim virtual-leg --subject TF1`` picks it from the subject): the 7-segment
-    walker's FMU steps behind the protocol; a 5-segment reading of TF1 is refused, naming both walkers."""
-    from kneecosim.prosthesis_system import subject_walker_parameters
+    walker's FMU steps behind the protocol; a 5-segment reading of TF1 is refused, naming both walkers. The session's
+    INFO tells the 7-segment walker's nominal table (not the 5-segment one's) and TF1's 80 kg."""
+    from kneecosim.prosthesis_system import subject_walker_parameters, walker_model
+    from kneecosim.virtual_leg import INFO_CHANNELS
 
     name, params = subject_walker_parameters("TF1", None)
     assert name == "walker_feet" and params["hip_r_strength"] == pytest.approx(0.8)
@@ -170,6 +178,35 @@ def test_the_virtual_leg_serves_the_walker_with_feet_and_an_amputee_subject(fmu_
         assert server._system.component("walker").path.name == "walker_feet.fmu"
         channels = dict(zip([c[0] for c in SENSOR_CHANNELS], sensors.channels, strict=True))
         assert channels["fallen"] == 0.0 and server.stats.base_steps == 10
+    info = dict(zip(INFO_CHANNELS, server.info, strict=True))  # what _leg_session saw on the wire
+    feet, five = walker_model("walker_feet").nominal, walker_model("walker").nominal
+    assert [info[f"nominal_{c}_{ph}"] for ph in ("STF", "STE", "SWF", "SWE") for c in ("K", "B", "theta_e")] == \
+        pytest.approx(feet.values.ravel().tolist())
+    assert info["nominal_K_SWF"] == pytest.approx(14.36, abs=0.01) and five.K[2] == 100.0
+    assert info["body_mass"] == pytest.approx(80.0) and info["walker_segments"] == 7
+
+
+def test_device_info_reads_a_devices_info_and_none_where_there_is_none(fmu_dir: Path) -> None:
+    """``kneecosim.cosim.hil.device_info``, what ``tune`` asks before a trial on hardware: the virtual leg's INFO
+    values; None from a port where nothing answers, within the timeout."""
+    import time
+
+    from kneecosim.cosim.hil import device_info
+
+    with VirtualLegServer(fmu_dir) as server:
+        thread = threading.Thread(target=server.serve_forever, daemon=True)
+        thread.start()
+        try:
+            values = device_info(server.address, timeout_s=30.0)  # the first HELLO builds the system
+        finally:
+            server.request_stop()
+            thread.join(5)
+    assert values == pytest.approx(server.info, rel=1e-6) and values[-1] == 1.0  # the virtual leg's layout
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:
+        silent.bind(("127.0.0.1", 0))
+        start = time.monotonic()
+        assert device_info(f"udp://127.0.0.1:{silent.getsockname()[1]}", timeout_s=0.3) is None
+        assert 0.25 < time.monotonic() - start < 2.0
 
 
 def test_a_master_that_does_not_know_sensors_packets_still_drives_the_virtual_leg(fmu_dir: Path) -> None:
@@ -188,7 +225,8 @@ def test_a_master_that_does_not_know_sensors_packets_still_drives_the_virtual_le
                 adapter.step(k * 1e-3, 1e-3)
             counters = adapter.drain(0.1)
             assert counters.answered == 10 and not adapter.faulted
-            assert counters.unexpected >= 10  # the SENSORS packets (and WELCOMEs to HELLO retries), dropped
+            # the SENSORS packets, the INFO before the WELCOME (and both again for HELLO retries), dropped
+            assert counters.unexpected >= 11
         finally:
             adapter.close()
             server.request_stop()
@@ -240,6 +278,29 @@ def test_the_sdk_example_walks_the_virtual_subject_and_lock_step_is_deterministi
     knee, intact = np.array([float(r[2]) for r in rows]), np.array([float(r[3]) for r in rows])
     assert 45 < knee.max() < 70 and 45 < intact.max() < 70  # both knees swing like knees
     assert {r[1] for r in rows} == {"e_stance", "l_stance", "e_swing", "l_swing"}
+    # the walker's nominal table mirrors the intact knee (measured: swing peaks 57.1° and 57.3°, mean profiles 4.2°
+    # RMS apart over 9 cycles of 10; 2 cycles of 3 here)
+    assert summary["walker_segments"] == 5 and summary["body_mass_kg"] == pytest.approx(73.0)
+    assert abs(summary["knee_swing_peak_deg"] - summary["intact_swing_peak_deg"]) < 3.0
+    assert summary["profile_rms_deg"] < 6.0
+
+
+def test_the_sdk_example_walks_an_amputee_subject_with_its_walkers_nominal(osl_python: Path, fmu_dir: Path,
+                                                                          tmp_path: Path) -> None:
+    """TF1 (the 7-segment walker, 80 kg): the example takes the impedances and the load thresholds' body weight from
+    the virtual leg's INFO. With the 5-segment walker's table hard-coded (SWF K 100 N·m/rad against this walker's 14)
+    it fell in its third cycle."""
+    out = _example(osl_python, tmp_path / "tf1", "--cycles", "10", "--subject", "TF1")
+    assert out.returncode == 0, out.stdout + out.stderr
+    summary = json.loads((tmp_path / "tf1" / "summary.json").read_text())
+    assert summary["cycles"] == 10 and not summary["fallen"]
+    assert summary["walker_segments"] == 7 and summary["body_mass_kg"] == pytest.approx(80.0)
+    assert summary["nominal"]["SWF"][0] == pytest.approx(14.36, abs=0.01)
+    # measured: the prosthesis swings to 67.8°, the intact knee to 57.5° (mean profiles 7.0° RMS apart, at most
+    # 12.7°): the walker's nominal is not TF1's own intact knee (its subject scales that), so they differ more
+    assert 45 < summary["intact_swing_peak_deg"] < 70 and 45 < summary["knee_swing_peak_deg"] < 75
+    assert abs(summary["knee_swing_peak_deg"] - summary["intact_swing_peak_deg"]) < 15.0
+    assert summary["profile_rms_deg"] < 10.0 and summary["prosthesis_cycles"] == summary["intact_cycles"] == 9
 
 
 @pytest.mark.acceptance
@@ -262,6 +323,80 @@ def test_the_sdk_example_paced_to_the_wall_clock(osl_python: Path, fmu_dir: Path
 # ---------------------------------------------------------------------------------------- direction two
 
 
+def test_kneecosim_osl_bench_runs_the_bench_in_the_osl_environment(osl_python: Path, tmp_path: Path) -> None:
+    """``kneecosim osl-bench`` (in ``.venv``) starts ``kneecosim_osl.bench`` with ``.venv-osl``'s Python, forwarding
+    its options: the bench announces itself, answers the handshake with the forwarded watchdog and a command with
+    its reply; SIGTERM reaches it through the command, which exits 143 once the bench has stopped (its port free)."""
+    proc = subprocess.Popen([sys.executable, "-m", "kneecosim.cli", "osl-bench", "--actuator", "simulated", "--port",
+                             "0", "--watchdog-ms", "1500", "--max-torque", "5"], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        found = re.search(r"udp://127\.0\.0\.1:(\d+)", line)
+        assert found and "simulated actuator" in line and "max torque 5 N·m" in line, line
+        port = int(found.group(1))
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.settimeout(10.0)
+            sock.connect(("127.0.0.1", port))
+            sock.send(hp.encode(hp.Hello(11, 0)))
+            info = hp.decode_info(sock.recv(2048))  # the bench's INFO (docs/osl.md), forwarded options in it
+            assert info.session == 11 and info.values[-1] == 2  # the bench's layout
+            assert info.values[:4] == pytest.approx((41.5, 0.05, 5.0, 1000.0))  # gear, inertia, max torque, rate
+            welcome = hp.decode_welcome(sock.recv(2048))
+            assert welcome.session == 11 and welcome.watchdog_us == 1_500_000
+            sock.send(hp.encode(hp.Command(11, 1, 1_000, 10.0, 0.0, 0.0)))
+            reply = hp.decode_reply(sock.recv(2048))
+            assert reply.seq == 1 and reply.status & hp.Status.SATURATED  # 10 N·m clipped to the forwarded 5
+        proc.terminate()
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 143, stderr
+    assert "osl-bench: stopped after 1 commands" in stdout and "Traceback" not in stderr
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as free:
+        free.bind(("127.0.0.1", port))  # the bench process is gone: its port is free again
+
+
+def test_kneecosim_osl_bench_names_a_missing_osl_environment(tmp_path: Path) -> None:
+    missing = tmp_path / "no-venv" / "bin" / "python"
+    out = subprocess.run([sys.executable, "-m", "kneecosim.cli", "osl-bench", "--port", "0", "--osl-python",
+                          str(missing)], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    last = out.stderr.strip().splitlines()[-1]
+    assert last.startswith("kneecosim osl-bench: error: the OSL environment's Python") and str(missing) in last
+    assert "`make osl` creates" in last and ".venv-osl" in last
+
+
+def test_the_osl_sides_paced_loops_ask_for_sched_fifo_and_restore_the_policy_they_found(osl_python: Path,
+                                                                                       tmp_path: Path) -> None:
+    """``kneecosim_osl.realtime`` is kneecosim's ``cosim/realtime.py`` loaded into ``.venv-osl``: SCHED_FIFO where
+    the OS grants it (here root: granted), and each block gives back the policy it found, a nested block the outer
+    block's FIFO priority rather than the normal policy. The bench's serving thread and a paced virtual leg's thread
+    run under it; a lock-step leg's does not (``tests/osl_realtime_probe.py``, inside the OSL process)."""
+    import os
+
+    out = subprocess.run([str(osl_python), str(ROOT / "tests" / "osl_realtime_probe.py")], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    probe = json.loads(out.stdout)
+    fifo, normal = [os.SCHED_FIFO], probe["nested"]["before"]
+    n = probe["nested"]
+    granted = n["granted"] == [True, True]
+    if os.geteuid() == 0 and sys.platform == "linux":
+        assert granted, n  # root may: the helper must not fail to ask
+    assert n["outer"] == (fifo + [5] if granted else normal) and n["inner"] == (fifo + [10] if granted else normal)
+    assert n["after_inner"] == n["outer"] and n["after_outer"] == normal  # each restores what it found
+    b = probe["bench"]
+    assert b["granted"] is granted and b["serving"] == (fifo + [10] if granted else normal) and b["after"] == normal
+    paced, lock_step = probe["leg"]["paced"], probe["leg"]["lock_step"]
+    assert paced["granted"] is granted and paced["open"] == (fifo + [10] if granted else normal)
+    assert paced["closed"] == normal
+    assert lock_step == {"open": normal, "granted": None, "closed": normal}
+
+
 @pytest.mark.realtime  # the watchdog is wall-clock time
 def test_the_bench_zeroes_its_actuator_on_lost_commands_and_keeps_the_sdks_limits(osl_python: Path,
                                                                                 tmp_path: Path) -> None:
@@ -282,8 +417,49 @@ def test_the_bench_zeroes_its_actuator_on_lost_commands_and_keeps_the_sdks_limit
     assert "ThermalLimitException" in th["reason"]
 
 
+def test_tune_with_compensation_on_the_osl_bench_names_the_mismatch(osl_python: Path, fmu_dir: Path, tmp_path: Path,
+                                                                     nominal_file: Path) -> None:
+    """The bench's INFO says it is an OSL actuator; ``tune`` (compensation on) refuses before a trial, naming the
+    actuator FMU's reflected inertia the compensation would feed forward and ``--no-compensation``, where it used to
+    run a trial that failed at its first update. Nothing was commanded: the bench saw a session, no command."""
+    bench = Bench(osl_python, tmp_path)
+    try:
+        proc = _tune(fmu_dir, bench.address, tmp_path, nominal_file, "--seed", "0")  # compensation on
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        log = bench.stop()
+    assert proc.returncode == 2 and "Traceback" not in stderr, stderr
+    last = stderr.strip().splitlines()[-1]
+    assert last.startswith(f"kneecosim tune: error: the actuator at {bench.address} is an Open Source Leg actuator")
+    assert "gear ratio 41.5, output inertia 0.05 kg·m²" in last and "actuator FMU's reflected inertia (0.0795" in last
+    assert last.endswith("run without it: kneecosim tune --no-compensation")
+    assert not (tmp_path / "t" / "summary.parquet").exists()
+    assert "stopped after 0 commands" in log
+
+
+def test_a_batch_with_compensation_on_the_osl_bench_names_the_mismatch(osl_python: Path, fmu_dir: Path,
+                                                                       tmp_path: Path) -> None:
+    """``kneecosim batch`` whose configuration puts the trials on the bench with compensation on: refused before
+    its first trial, the remedy named as a batch configuration's."""
+    bench = Bench(osl_python, tmp_path)
+    try:
+        config = tmp_path / "osl.toml"
+        config.write_text(f'actuator = "{bench.address}"\ntrials = 1\n')
+        out = subprocess.run([sys.executable, "-m", "kneecosim.cli", "batch", "--config", str(config), "--policy",
+                              "zero", "--fmus", str(fmu_dir), "--out", "b", "--quiet"], cwd=tmp_path,
+                             capture_output=True, text=True, timeout=120)
+    finally:
+        log = bench.stop()
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    last = out.stderr.strip().splitlines()[-1]
+    assert last.startswith("kneecosim batch: error: the actuator at") and "Open Source Leg actuator" in last
+    assert last.endswith("run without it: compensation = false in the batch configuration")
+    assert "stopped after 0 commands" in log
+
+
 @pytest.mark.timeout(180)
-@pytest.mark.acceptance  # a whole tuning trial (paced to the wall clock) with its report: the slow tier
+@pytest.mark.realtime  # paced to the wall clock against a 50 ms watchdog: alone on the cores (`make check`)
+@pytest.mark.acceptance  # a whole tuning trial with its report: the slow tier
 def test_tune_against_the_osl_bench_runs_a_trial_end_to_end(osl_python: Path, fmu_dir: Path, tmp_path: Path,
                                                             nominal_file: Path) -> None:
     from kneecosim.trial_store import read_trial, trial_path
