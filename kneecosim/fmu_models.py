@@ -41,6 +41,8 @@ class WalkerParts:
     intact knee's rows are the prosthesis's nominal table."""
     initial_phase: int
     """The prosthesis controller's phase at the start (0..3, :data:`~kneecosim.models.phases.PHASES`)."""
+    segments: int
+    """Its body's segments (5: pelvis, femurs, tibias; 7: with feet), as the virtual leg's INFO tells a controller."""
 
     def __post_init__(self) -> None:
         for name in ("osim", "human"):
@@ -48,6 +50,7 @@ class WalkerParts:
             if not isinstance(value, str) or not all(value.partition(":")[::2]):
                 raise ValueError(f"walker {name} = {value!r} must be a 'package.module:attribute' path")
         check_int("walker initial_phase", self.initial_phase, 0, 3, hint="STF, STE, SWF, SWE")
+        check_int("walker segments", self.segments, 1)
 
 
 @dataclass(frozen=True)
@@ -121,13 +124,14 @@ def register_actuator(name: str, spec: SpecFactory, description: str, *, replace
 
 
 def register_walker(name: str, spec: SpecFactory, description: str, *, osim: str, human: str, initial_phase: int,
-                    replace: bool = False) -> FMUModel:
+                    segments: int, replace: bool = False) -> FMUModel:
     """Register a walker FMU model (:func:`register_model` of kind ``walker``) with its :class:`WalkerParts`:
-    ``osim`` and ``human`` as ``"package.module:attribute"`` paths, ``initial_phase`` the controller's first phase.
+    ``osim`` and ``human`` as ``"package.module:attribute"`` paths, ``initial_phase`` the controller's first phase,
+    ``segments`` its body's.
     Its FMU's inputs and outputs are the walker's of :mod:`kneecosim.signals` (``prosthesis_knee_torque`` in;
     knees, hips, feet, forces, pelvis and ``fallen`` out)."""
     return register_model(name, spec, description, kind="walker", replace=replace,
-                          walker=WalkerParts(osim, human, initial_phase))
+                          walker=WalkerParts(osim, human, initial_phase, segments))
 
 
 def unregister_model(name: str) -> None:
@@ -172,7 +176,7 @@ register_actuator("actuator", lazy_spec("kneecosim.models.actuator:fmu_spec"),
 # the walk is the gait search's, to the last bit of its measures.
 register_walker("walker", lazy_spec("kneecosim.models.walker:fmu_spec"), "the 5-segment walker and its human",
                 osim="kneecosim.models.multibody:WALKER_OSIM", human="kneecosim.models.human_controller:PARAMETERS",
-                initial_phase=SWE)
+                initial_phase=SWE, segments=5)
 register_walker("walker_feet", lazy_spec("kneecosim.models.walker:fmu_spec_feet"),
                 "the 7-segment walker with feet and its human", osim="kneecosim.models.walker:FEET_OSIM",
-                human="kneecosim.models.human_controller:FEET_PARAMETERS", initial_phase=STF)
+                human="kneecosim.models.human_controller:FEET_PARAMETERS", initial_phase=STF, segments=7)

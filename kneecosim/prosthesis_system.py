@@ -164,6 +164,8 @@ class WalkerModel:
     initial_phase: int
     """The prosthesis controller's phase at the start (why each walker's is what it is: its registration in
     :mod:`kneecosim.fmu_models`)."""
+    segments: int
+    """Its body's segments (5, or 7 with feet)."""
 
     @property
     def fmu(self) -> str:
@@ -182,7 +184,7 @@ def walker_model(walker: str = DEFAULT_WALKER) -> WalkerModel:
     parts = registered_walkers()[check_walker(walker)].walker
     assert parts is not None  # register_model gives every walker its parts
     return WalkerModel(walker, Path(import_attribute(parts.osim)), tuple(import_attribute(parts.human)),
-                       parts.initial_phase)
+                       parts.initial_phase, parts.segments)
 
 
 def nominal_subject(walker: str) -> str | None:

@@ -61,7 +61,6 @@ count (5 ``walker``, 7 ``walker_feet``), a zero kept for a later value, and :dat
 INFO_LAYOUT = 1.0
 """The last INFO value: which device's layout the values are (1: the virtual leg's subject; the OSL bench's actuator
 is 2), so that a master never reads one device's values as another's."""
-WALKER_SEGMENTS = {"walker": 5, "walker_feet": 7}
 BASE_STEP = 1e-3
 """The co-simulation's base step [s] (the prosthesis system's, checked when a system is built)."""
 _STEP_US = round(BASE_STEP * 1e6)
@@ -75,9 +74,10 @@ def session_info(walker: str, walker_parameters: Mapping[str, float] | None = No
     from kneecosim.walk import walker_mass
 
     assert (tuple(PHASES), tuple(COLUMNS)) == (_PHASES, _COLUMNS), (PHASES, COLUMNS)  # the wire order is fixed
-    table = walker_model(check_walker(walker)).nominal.values  # rows STF, STE, SWF, SWE; columns K, B, theta_e
+    model = walker_model(check_walker(walker))
+    table = model.nominal.values  # rows STF, STE, SWF, SWE; columns K, B, theta_e
     values = (*(float(v) for v in table.ravel()), walker_mass(dict(walker_parameters or {}), walker),
-              float(WALKER_SEGMENTS[walker]), 0.0, INFO_LAYOUT)
+              float(model.segments), 0.0, INFO_LAYOUT)
     assert len(values) == len(INFO_CHANNELS) == hp.INFO_VALUES, (len(values), len(INFO_CHANNELS))
     return values
 

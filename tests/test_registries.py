@@ -128,11 +128,11 @@ def test_a_toy_walker_registered_is_a_walker_everywhere(capsys):
 
     register_walker("toy_walker", lazy_spec("kneecosim.models.walker:fmu_spec"), "the 5-segment walker renamed",
                     osim="kneecosim.models.multibody:WALKER_OSIM", human="kneecosim.models.human_controller:PARAMETERS",
-                    initial_phase=SWE)
+                    initial_phase=SWE, segments=5)
     try:
         assert walkers() == ("walker", "walker_feet", "toy_walker") and check_walker("toy_walker") == "toy_walker"
         toy, walker = walker_model("toy_walker"), walker_model("walker")
-        assert toy.fmu == "toy_walker.fmu" and toy.osim == walker.osim and toy.initial_phase == SWE
+        assert toy.fmu == "toy_walker.fmu" and toy.osim == walker.osim and (toy.initial_phase, toy.segments) == (SWE, 5)
         np.testing.assert_array_equal(toy.nominal.values, walker.nominal.values)
         assert BatchConfig(walker="toy_walker").walker_name() == "toy_walker"
         with pytest.raises(SystemExit):
@@ -260,9 +260,10 @@ def test_registering_bad_entries_is_a_clear_error():
     with pytest.raises(ValueError, match="a walker needs its WalkerParts"):
         register_model("toy", actuator_model.fmu_spec, "x", kind="walker")
     with pytest.raises(ValueError, match=r"walker initial_phase = 4 must be an integer in \[0, 3\]"):
-        register_walker("toy", actuator_model.fmu_spec, "x", osim="a:b", human="c:d", initial_phase=4)
+        register_walker("toy", actuator_model.fmu_spec, "x", osim="a:b", human="c:d", initial_phase=4, segments=5)
     with pytest.raises(ValueError, match="walker osim = 'nowhere' must be a 'package.module:attribute' path"):
-        register_walker("toy", actuator_model.fmu_spec, "x", osim="nowhere", human="c:d", initial_phase=0)
+        register_walker("toy", actuator_model.fmu_spec, "x", osim="nowhere", human="c:d", initial_phase=0,
+                        segments=5)
     assert "toy" not in tuners() and "toy" not in models()
 
 
