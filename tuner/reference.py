@@ -24,13 +24,32 @@ def optimal_gains(J: ArrayLike, Rx: ArrayLike, Ru: ArrayLike, gamma: float) -> n
     if not (0 < gamma <= 1):
         raise ValueError(f"gamma = {gamma} must be in (0, 1]")
     Q, R = np.diag(np.asarray(Rx, dtype=float)), np.diag(np.asarray(Ru, dtype=float))
+    return np.array([discounted_lqr(Jp, Q, R, gamma)[1] for Jp in J])
+
+
+def joint_optimal_gain(J: ArrayLike, Rx: ArrayLike, Ru: ArrayLike, gamma: float) -> np.ndarray:
+    """The joint optimal gain (12, 8), ``u = G x`` over all phases (phase-major: ``x = [ΔP, ΔD]`` of STF, STE,
+    SWF, SWE; ``u = [ΔK, ΔB, Δθe]`` of each), for the full sensitivity ``J`` (8, 12) [deg and % per N·m/rad,
+    N·m·s/rad, deg]: the per-phase weights ``Rx`` (2,) and ``Ru`` (3,) repeated on every phase, discount
+    ``gamma``. With a block-diagonal ``J`` it is :func:`optimal_gains`'s blocks."""
+    J = np.asarray(J, dtype=float)
+    if J.shape != (8, 12) or not np.all(np.isfinite(J)):
+        raise ValueError(f"joint sensitivity J must be a finite (8, 12) array, got shape {J.shape}")
+    if not (0 < gamma <= 1):
+        raise ValueError(f"gamma = {gamma} must be in (0, 1]")
+    Q = np.kron(np.eye(4), np.diag(np.asarray(Rx, dtype=float)))
+    R = np.kron(np.eye(4), np.diag(np.asarray(Ru, dtype=float)))
+    return discounted_lqr(J, Q, R, gamma)[1]
+
+
+def discounted_lqr(J: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(P, G)`` of ``x' = x + J u`` with stage cost ``xᵀQx + uᵀRu`` discounted by ``gamma``: the cost-to-go
+    ``V(x) = xᵀ P x`` of the optimum and its gain ``u = G x`` (python-control's ``dlqr(√γ I, √γ J, Q, R)`` with
+    the sign of the gain turned). The discount makes ``√γ I`` stable, so a solution exists for any ``J``."""
     s = np.sqrt(gamma)
-    out = []
-    for Jp in J:
-        A, B = s * np.eye(2), s * Jp
-        P = scipy.linalg.solve_discrete_are(A, B, Q, R)
-        out.append(-np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A))  # u = G x, dlqr's K with the sign turned
-    return np.array(out)
+    A, B = s * np.eye(J.shape[0]), s * J
+    P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    return P, -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
 
 
 def relative_distance(G: ArrayLike, G_ref: ArrayLike) -> np.ndarray:
