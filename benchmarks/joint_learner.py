@@ -13,25 +13,33 @@ and 80 updates at most. Rules:
   (the four diagonal blocks, what a per-phase policy can be at best);
 - *learning from zero*: certainty-equivalent LQR on a recursive least-squares estimate of the model (forgetting
   λ, from 20 effective samples on): per phase (each phase's 2 × 3 block from its own actions, as the tuner's
-  learner models it) against joint (the whole 8 × 12 from all 12 actions).
+  learner models it) against joint (the whole 8 × 12 from all 12 actions);
+- *the joint learner*: the tuner ``joint-learner`` itself (:class:`kneecosim.tuner.joint_learner.JointLearnerRule`,
+  its noise SD set to ``--noise``), from zero and with the true J as its prior.
 
-This is not the tuner (its Q-function learner would need 211 samples for a joint 20-dimensional quadratic);
-it asks whether the per-phase model, the coupling left out, is what keeps learning from zero from converging.
+Every rule is a :class:`~kneecosim.tuner.tuning.DecisionRule` driven by one loop (:func:`trial`), which
+``tests/test_joint_learner.py`` runs at a smaller size. The earlier learners are not the tuner (its Q-function
+learner would need 211 samples for a joint 20-dimensional quadratic); they ask whether the per-phase model, the
+coupling left out, is what keeps learning from zero from converging.
 """
 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 
 import control
 import numpy as np
 from coupling import full_sensitivity
 
-from kneecosim.tuner.impedance import nominal_impedance
-from kneecosim.tuner.tuning import TuningConfig, nominal_scale
+from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
+from kneecosim.tuner.joint_learner import JointLearnerRule, JointLearnerSettings
+from kneecosim.tuner.joint_model import JointPosterior, gaussian_prior
+from kneecosim.tuner.tuning import DecisionRule, Transition, TuningConfig, nominal_scale, trust_region
 
 CFG = TuningConfig()
-LIMIT = nominal_scale(CFG.max_step).reshape(-1)
+LIMIT = nominal_scale(CFG.max_step)
+NOMINAL_TABLE = ImpedanceTable(nominal_impedance().values)  # the rules here do not read the table
 EXPLORE = nominal_scale(CFG.exploration)
 RX, RU = np.diag(CFG.Rx), np.diag(CFG.Ru)
 MIN_SAMPLES = 20.0
@@ -50,52 +58,85 @@ def lqr_gain(B: np.ndarray, per_phase: bool) -> np.ndarray:
     return G
 
 
-def trial(J: np.ndarray, seed: int, noise: float, *, gain: np.ndarray | None = None,
-          per_phase: bool = True) -> int | None:
-    """Updates to converge (None: not within ``MAX_UPDATES``); ``gain`` given: frozen, else learned from zero."""
+class FrozenGain:
+    """A fixed joint gain ``u = G x`` (12, 8): the frozen optima."""
+
+    def __init__(self, gain: np.ndarray) -> None:
+        self.gain = gain
+
+    def decide(self, k: int, x: np.ndarray, impedance: object, previous: Transition | None) -> np.ndarray:
+        return (self.gain @ x.reshape(-1)).reshape(4, 3)
+
+
+class CertaintyEquivalentRLS:
+    """Certainty-equivalent LQR on a plain least-squares estimate (forgetting λ, from 20 effective samples on),
+    per phase or joint, with the tuner's offset dither while a phase is out of tolerance: the earlier rows."""
+
+    def __init__(self, rng: np.random.Generator, per_phase: bool) -> None:
+        self.rng, self.per_phase = rng, per_phase
+        self.G, self.offset = np.zeros((12, 8)), np.zeros(12)
+        self.S_uu, self.S_udx, self.n = np.zeros((12, 12)), np.zeros((12, 8)), 0.0
+
+    def decide(self, k: int, x: np.ndarray, impedance: object, previous: Transition | None) -> np.ndarray:
+        if previous is not None:
+            u, dx, lam = previous.u.reshape(-1), (x - previous.x).reshape(-1), CFG.forgetting
+            self.S_uu, self.S_udx = lam * self.S_uu + np.outer(u, u), lam * self.S_udx + np.outer(u, dx)
+            self.n = lam * self.n + 1.0
+            if self.n >= MIN_SAMPLES:
+                self.G = self._gain()
+        e = x
+        u = self.G @ x.reshape(-1)
+        outside = np.maximum(np.abs(e[:, 0]) / CFG.tol_peak_deg, np.abs(e[:, 1]) / CFG.tol_duration_pct) - 1.0
+        dither = (EXPLORE * np.clip(outside, 0.0, 1.0)[:, None] * self.rng.standard_normal((4, 3))).reshape(-1)
+        u = u + dither - self.offset
+        self.offset = dither
+        return u.reshape(4, 3)
+
+    def _gain(self) -> np.ndarray:
+        B = np.zeros((8, 12))
+        if self.per_phase:
+            for p in range(4):
+                sl = slice(3 * p, 3 * p + 3)
+                B[2 * p:2 * p + 2, sl] = np.linalg.solve(self.S_uu[sl, sl] + 1e-9 * np.eye(3),
+                                                         self.S_udx[sl, 2 * p:2 * p + 2]).T
+        else:
+            B = np.linalg.solve(self.S_uu + 1e-9 * np.eye(12), self.S_udx).T
+        try:
+            return lqr_gain(B, self.per_phase)
+        except (ValueError, np.linalg.LinAlgError, control.ControlArgument):
+            return self.G  # an estimate without a stabilising solution: keep the last gain
+
+
+def trial(J: np.ndarray, seed: int, noise: float, make_rule: Callable[[np.random.Generator], DecisionRule],
+          max_updates: int = MAX_UPDATES) -> int | None:
+    """Updates to converge (None: not within ``max_updates``) of the rule ``make_rule(rng)`` on the miniature:
+    the errors start at ``J`` times a ±20 % impedance draw of ``seed``, each update's proposal goes through the
+    tuner's trust region (:func:`~kneecosim.tuner.tuning.trust_region`), then ``x' = x + J u + w``, ``w`` of SD
+    ``noise``; the trial's generator draws the start, then per update the rule's draws and the noise."""
     rng = np.random.default_rng(seed)
     nominal = nominal_impedance().values
     start = nominal * rng.uniform(-0.2, 0.2, nominal.shape)
     start[:, 2] = np.degrees(start[:, 2])
     x = J @ start.reshape(-1)
-    G = np.zeros((12, 8)) if gain is None else gain
-    offset = np.zeros(12)
-    S_uu, S_udx, n = np.zeros((12, 12)), np.zeros((12, 8)), 0.0
+    rule = make_rule(rng)
+    previous: Transition | None = None
     within: list[bool] = []
-    for k in range(MAX_UPDATES):
+    for k in range(max_updates):
         e = x.reshape(4, 2)
         within.append(bool(np.all(np.abs(e[:, 0]) <= CFG.tol_peak_deg)
                            and np.all(np.abs(e[:, 1]) <= CFG.tol_duration_pct)))
         if len(within) >= CFG.window and sum(within[-CFG.window:]) >= CFG.required:
             return k
-        u = G @ x
-        if gain is None:
-            outside = np.maximum(np.abs(e[:, 0]) / CFG.tol_peak_deg, np.abs(e[:, 1]) / CFG.tol_duration_pct) - 1.0
-            dither = (EXPLORE * np.clip(outside, 0.0, 1.0)[:, None] * rng.standard_normal((4, 3))).reshape(-1)
-            u = u + dither - offset
-            offset = dither
-        for p in range(4):
-            sl = slice(3 * p, 3 * p + 3)
-            u[sl] /= max(1.0, float(np.max(np.abs(u[sl]) / LIMIT[sl])))
-        x_next = x + J @ u + noise * rng.standard_normal(8)
-        if gain is None:
-            lam = CFG.forgetting
-            S_uu, S_udx, n = lam * S_uu + np.outer(u, u), lam * S_udx + np.outer(u, x_next - x), lam * n + 1.0
-            if n >= MIN_SAMPLES:
-                B = np.zeros((8, 12))
-                if per_phase:
-                    for p in range(4):
-                        sl = slice(3 * p, 3 * p + 3)
-                        B[2 * p:2 * p + 2, sl] = np.linalg.solve(S_uu[sl, sl] + 1e-9 * np.eye(3),
-                                                                 S_udx[sl, 2 * p:2 * p + 2]).T
-                else:
-                    B = np.linalg.solve(S_uu + 1e-9 * np.eye(12), S_udx).T
-                try:
-                    G = lqr_gain(B, per_phase)
-                except (ValueError, np.linalg.LinAlgError, control.ControlArgument):
-                    pass  # an estimate without a stabilising solution: keep the last gain
+        u = trust_region(rule.decide(k, e.copy(), NOMINAL_TABLE, previous), LIMIT)
+        x_next = x + J @ u.reshape(-1) + noise * rng.standard_normal(8)
+        previous = Transition(e.copy(), u, np.zeros(4))  # the rules here do not read the cost
         x = x_next
     return None
+
+
+def true_prior(J: np.ndarray, relative_sd: float, noise: float) -> JointPosterior:
+    """The true ``J`` as the joint learner's prior, each entry's SD ``relative_sd`` of its size (+ 1e-3)."""
+    return gaussian_prior(J, relative_sd * np.abs(J) + 1e-3, np.full(8, noise))
 
 
 def row(name: str, results: list[int | None]) -> str:
@@ -118,10 +159,19 @@ def main() -> None:
     print("|---|---|---|---|")
     for name, per_phase in (("frozen joint optimum", False), ("frozen per-phase optimum", True)):
         G = lqr_gain(J, per_phase)
-        print(row(name, [trial(J, s, args.noise, gain=G) for s in seeds]))
+        print(row(name, [trial(J, s, args.noise, lambda rng, G=G: FrozenGain(G)) for s in seeds]))
     for name, per_phase in (("learned from zero, per-phase model", True),
                             ("learned from zero, joint 8 × 12 model", False)):
-        print(row(name, [trial(J, s, args.noise, per_phase=per_phase) for s in seeds]))
+        print(row(name, [trial(J, s, args.noise, lambda rng, p=per_phase: CertaintyEquivalentRLS(rng, p))
+                         for s in seeds]))
+    learner = JointLearnerSettings(noise_sd=(args.noise, args.noise))
+    print(row("joint learner (`joint-learner`) from zero",
+              [trial(J, s, args.noise, lambda rng: JointLearnerRule(CFG, rng, settings=learner)) for s in seeds]))
+    for sd in (0.05, 0.5):
+        prior = true_prior(J, sd, args.noise)
+        print(row(f"joint learner, the true J as prior (SD {sd:g} of each entry)",
+                  [trial(J, s, args.noise, lambda rng, p=prior: JointLearnerRule(CFG, rng, p, learner))
+                   for s in seeds]))
 
 
 if __name__ == "__main__":

@@ -47,6 +47,7 @@ from kneecosim.trial_store import (
     summary_frame,
 )
 from kneecosim.tuner.impedance import ImpedanceTable
+from kneecosim.tuner.joint_learner import joint_prior_from_extras
 from kneecosim.tuner.tuning import Policy, RuleFactory
 
 log = logging.getLogger("kneecosim.batch")
@@ -95,12 +96,15 @@ class ResolvedBatch:
     actuator: str
     """The actuator as the workers see it: an FMU name in the bundle, or a hardware setting (udp://host:port)."""
     initial: tuple | None = None
+    joint_prior: tuple | None = None
+    """The policy file's prior of the joint model (:attr:`~kneecosim.batch_config.TrialSpec.joint_prior`)."""
 
     def specs(self) -> list[TrialSpec]:
         c = self.config
         values, walker = c.walker_values(), c.walker_name()
         return [TrialSpec(i, c.seed + i, c.spread, c.tuning, self.policy_gains, values, self.actuator,
-                          self.initial, c.actuator_parameters, c.compensation, walker) for i in range(c.trials)]
+                          self.initial, c.actuator_parameters, c.compensation, walker, self.joint_prior)
+                for i in range(c.trials)]
 
     def record(self) -> dict:
         """The content of ``config.json``."""
@@ -122,6 +126,8 @@ def resolve(config: BatchConfig) -> ResolvedBatch:
     """Read the policy file and the FMUs named by ``config`` (clear errors when one is missing)."""
     policy = Policy.load(config.policy) if config.policy is not None else Policy(np.zeros((4, 3, 2)))
     gains = tuple(tuple(tuple(float(x) for x in row) for row in g) for g in policy.gains)
+    joint_prior = (joint_prior_from_extras(Policy.extras(config.policy), f"policy file {config.policy}")
+                   if config.policy is not None else None)
     walker_fmu = walker_model(config.walker_name()).fmu
     paths = {walker_fmu: config.fmu_dir / walker_fmu}  # the workers find it under its own name
     actuator = config.actuator
@@ -146,7 +152,7 @@ def resolve(config: BatchConfig) -> ResolvedBatch:
             log.warning("initial impedance file %s: clipped to the safe bounds: %s", config.initial_impedance,
                         "; ".join(bad))
         initial = tuple(tuple(float(x) for x in row) for row in table.values)
-    return ResolvedBatch(config, gains, FmuBundle.from_paths(paths), actuator, initial)
+    return ResolvedBatch(config, gains, FmuBundle.from_paths(paths), actuator, initial, joint_prior)
 
 
 def check_batch_fmus(config: BatchConfig) -> None:

@@ -306,6 +306,9 @@ class TrialSpec:
     walker: str = DEFAULT_WALKER
     """The walker FMU the trial runs on (:data:`~kneecosim.prosthesis_system.WALKERS`); ``<walker>.fmu`` is in the
     worker's FMU folder under that name."""
+    joint_prior: tuple | None = None
+    """The policy file's prior of the joint model, ``(J, sd)`` (8 × 12 each; the tuner ``joint-learner``'s,
+    :func:`kneecosim.tuner.joint_learner.joint_prior_from_extras`); None: the file has none, or no file."""
 
     @property
     def policy(self) -> Policy:

@@ -154,7 +154,7 @@ def comparison_trial(tuner: str, fmu_dir: Path, spec: TrialSpec, dhdp_networks: 
                      protocol=None) -> TrialResult:
     """The batch trial ``spec`` run by ``tuner`` (a module-level function: workers import it; the
     networks and the human protocol, if any, travel with it as data)."""
-    rule = rule_factory(tuner, spec.policy, dhdp_networks)
+    rule = rule_factory(tuner, spec.policy, dhdp_networks, spec.joint_prior)
     if protocol is None:
         return tuning_trial(fmu_dir, spec, rule=rule)
     from kneecosim.human_mode import human_trial

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kneecosim.tuner.impedance import ImpedanceTable
-from kneecosim.tuner.joint_model import JointPosterior, rls_update, vague_prior
+from kneecosim.tuner.joint_model import JointPosterior, gaussian_prior, rls_update, vague_prior
 from kneecosim.tuner.reference import discounted_lqr
 from kneecosim.tuner.tuning import N_ACTION, N_STATE, PhaseLearning, Transition, TuningConfig, nominal_scale
 
@@ -27,7 +27,7 @@ class JointLearnerSettings:
     (the SD of the response to such a step is then ``noise_sd / √target_samples``)."""
 
     noise_sd: tuple[float, float] = (0.3, 0.3)
-    target_samples: float = 8.0
+    target_samples: float = 1.0
 
     def __post_init__(self) -> None:
         sd = tuple(self.noise_sd) if hasattr(self.noise_sd, "__len__") else ()
@@ -107,3 +107,46 @@ class JointLearnerRule:
         self.learning = [PhaseLearning(self.gain[3 * p:3 * p + 3, 2 * p:2 * p + 2], updated, np.nan,
                                        self.posterior.samples) for p in range(4)]
         return u.reshape(4, N_ACTION)
+
+
+PRIOR_KEY = "joint_prior"
+"""Where a policy file holds the joint learner's prior: ``reference.joint_prior = {"sensitivity": J (8 × 12),
+"sd": its SD (8 × 12)}`` [deg and % per N·m/rad, N·m·s/rad, deg; rows phase-major ΔP, ΔD; columns phase-major
+ΔK, ΔB, Δθe]. A policy file without it gives no prior: the learner starts as from ``--policy zero``."""
+
+
+def joint_prior_from_extras(extras: dict, source: object = "policy file") -> tuple | None:
+    """The prior ``(J, sd)`` as nested tuples (plain data, for a trial's specification) from a policy file's extra
+    keys (:meth:`kneecosim.tuner.tuning.Policy.extras`), None when it has none; a malformed one is a
+    :class:`ValueError` naming ``source``, the key and what is allowed."""
+    reference = extras.get("reference") if isinstance(extras, dict) else None
+    if not isinstance(reference, dict) or PRIOR_KEY not in reference:
+        return None
+    data = reference[PRIOR_KEY]
+    if not isinstance(data, dict) or set(data) != {"sensitivity", "sd"}:
+        found = sorted(data) if isinstance(data, dict) else type(data).__name__
+        raise ValueError(f"{source}: reference.{PRIOR_KEY} must have the keys ['sd', 'sensitivity'], got {found}")
+    out = []
+    for key in ("sensitivity", "sd"):
+        try:
+            a = np.array(data[key], dtype=float)
+        except (TypeError, ValueError):
+            a = np.array([])
+        ok = a.shape == (8, 12) and np.isfinite(a).all() and (key != "sd" or (a > 0).all())
+        if not ok:
+            raise ValueError(f"{source}: reference.{PRIOR_KEY}.{key} must be 8 rows of 12 finite numbers"
+                             + (", all > 0" if key == "sd" else "") + f" (got shape {a.shape})")
+        out.append(tuple(tuple(float(v) for v in row) for row in a))
+    return tuple(out)
+
+
+def joint_learner_rule(config: TuningConfig, rng: np.random.Generator, joint_prior: tuple | None = None,
+                       settings: JointLearnerSettings | None = None) -> JointLearnerRule:
+    """The rule of the tuner ``joint-learner``: from the prior ``(J, sd)`` (:func:`joint_prior_from_extras`) if
+    given, else without one."""
+    settings = settings or JointLearnerSettings()
+    prior = None
+    if joint_prior is not None:
+        J0, sd = joint_prior
+        prior = gaussian_prior(J0, sd, np.tile(settings.noise_sd, 4))
+    return JointLearnerRule(config, rng, prior, settings)

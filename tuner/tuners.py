@@ -10,6 +10,8 @@ The built-ins register here, as any other tuner does (:func:`register_tuner`):
 - ``dhdp-scratch``: dHDP from random networks (the papers' start);
 - ``hand-tuning``: a clinician's proportional rules (:mod:`kneecosim.tuner.hand_tuning`);
 - ``linear-agent``: the transferred policy frozen, as a Gymnasium agent (:mod:`kneecosim.tuner.agents`);
+- ``joint-learner``: one model of all four phases learned online (:mod:`kneecosim.tuner.joint_learner`), from the
+  policy file's joint prior if it has one (not in a comparison's default: ``--tuners ...,joint-learner``);
 
 and ``agent:MODULE:ATTR`` names a user's Gymnasium agent (an object with ``predict`` or a callable) without
 registering it. :func:`tuners` lists what is registered (``kneecosim compare --help`` prints it).
@@ -30,6 +32,7 @@ import numpy as np
 from kneecosim.tuner.agents import AgentRule, LinearAgent, load_agent
 from kneecosim.tuner.dhdp import DHDPNetworks, DHDPRule
 from kneecosim.tuner.hand_tuning import HandTuningRule
+from kneecosim.tuner.joint_learner import joint_learner_rule
 from kneecosim.tuner.rules import PolicyIterationRule
 from kneecosim.tuner.tuning import DecisionRule, Policy, RuleFactory, TuningConfig
 
@@ -37,11 +40,14 @@ from kneecosim.tuner.tuning import DecisionRule, Policy, RuleFactory, TuningConf
 @dataclass(frozen=True)
 class TunerStart:
     """What a tuner may start from: ``policy``, the transferred initial policy (gains (4, 3, 2), see
-    :class:`~kneecosim.tuner.tuning.Policy`; zero gains without transfer), and ``dhdp_networks``, the
-    pretrained dHDP networks (None unless given; a tuner registered with ``needs_networks`` always gets them)."""
+    :class:`~kneecosim.tuner.tuning.Policy`; zero gains without transfer), ``dhdp_networks``, the
+    pretrained dHDP networks (None unless given; a tuner registered with ``needs_networks`` always gets them), and
+    ``joint_prior``, the policy file's prior of the joint model (``(J, sd)``, 8 × 12 each, as
+    :func:`kneecosim.tuner.joint_learner.joint_prior_from_extras` reads it; None: the file has none)."""
 
     policy: Policy
     dhdp_networks: DHDPNetworks | None = None
+    joint_prior: tuple | None = None
 
 
 TunerFactory = Callable[[TunerStart, TuningConfig, np.random.Generator], DecisionRule]
@@ -113,10 +119,11 @@ def check_tuner_name(name: str) -> str:
                      f"or {AGENT_PREFIX}MODULE:ATTR (a Gymnasium agent)")
 
 
-def rule_factory(name: str, policy: Policy, dhdp_networks: DHDPNetworks | None = None) -> RuleFactory:
+def rule_factory(name: str, policy: Policy, dhdp_networks: DHDPNetworks | None = None,
+                 joint_prior: tuple | None = None) -> RuleFactory:
     """The factory of tuner ``name``; ``policy`` is the transferred initial policy (used by
     ``policy-iteration`` and ``linear-agent``), ``dhdp_networks`` the pretrained networks (needed by
-    ``dhdp``)."""
+    ``dhdp``), ``joint_prior`` the joint model's prior (used by ``joint-learner``; :class:`TunerStart`)."""
     check_tuner_name(name)
     if name.startswith(AGENT_PREFIX):
         ref = name[len(AGENT_PREFIX):]
@@ -126,7 +133,7 @@ def rule_factory(name: str, policy: Policy, dhdp_networks: DHDPNetworks | None =
     if entry.needs_networks and dhdp_networks is None:
         raise ValueError(f"tuner {name!r} starts from pretrained networks, and none were given "
                          "(kneecosim compare --dhdp-networks FILE; `dhdp-scratch` starts from random ones)")
-    return partial(entry.factory, TunerStart(policy, dhdp_networks))
+    return partial(entry.factory, TunerStart(policy, dhdp_networks, joint_prior))
 
 
 def _policy_iteration(start: TunerStart, config: TuningConfig, rng: np.random.Generator) -> DecisionRule:
@@ -153,6 +160,10 @@ def _hand_tuning(start: TunerStart, config: TuningConfig, rng: np.random.Generat
     return HandTuningRule(config)
 
 
+def _joint_learner(start: TunerStart, config: TuningConfig, rng: np.random.Generator) -> DecisionRule:
+    return joint_learner_rule(config, rng, start.joint_prior)
+
+
 register_tuner("policy-iteration", _policy_iteration, "the paper's online policy iteration from the transferred policy")
 register_tuner("dhdp", _dhdp_pretrained, "dHDP from networks pretrained on the training subject", needs_networks=True)
 register_tuner("dhdp-scratch", _dhdp_scratch, "dHDP from random networks")
@@ -160,4 +171,7 @@ register_tuner("hand-tuning", _hand_tuning, "a clinician's proportional rules")
 register_tuner("linear-agent", _linear_agent, "the transferred policy frozen, as a Gymnasium agent")
 
 BUILT_IN = tuple(_TUNERS)
-"""The tuners this module registers: a comparison's default (``kneecosim compare`` without ``--tuners``)."""
+"""The tuners of a comparison's default (``kneecosim compare`` without ``--tuners``): the paper's and its baselines."""
+
+register_tuner("joint-learner", _joint_learner, "one model of all four phases learned online, cautious, exploring "
+               "what it does not know (from the policy file's joint prior, if any)")
