@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from kneecosim.batch_config import BatchConfig, TrialSpec, recorded_tuning
+from kneecosim.batch_config import DEFAULT_TUNER, BatchConfig, TrialSpec, recorded_tuning
 from kneecosim.cosim.executors import FmuBundle, Job
 from kneecosim.cosim.hardware import is_hardware
 from kneecosim.cosim.resumable import record_identity, run_resumable, scan
@@ -54,21 +54,24 @@ log = logging.getLogger("kneecosim.batch")
 
 # Settings that may differ between runs on one folder (they do not change any trial's numbers).
 NOT_IDENTITY = ("trials", "fmu_dir", "policy_file")
-IDENTITY_DEFAULTS = {"walker": "walker"}
+IDENTITY_DEFAULTS = {"walker": "walker", "tuner": DEFAULT_TUNER, "joint_prior": None}
 """The settings of ``config.json`` newer than some batch folders, with the value those folders ran with: every
 folder written before ``walker`` was recorded ran on the 5-segment walker (literally ``"walker"``, not
-:data:`DEFAULT_WALKER`, which may change), so it resumes as that walker's batch, its trial files still its own."""
+:data:`DEFAULT_WALKER`, which may change), so it resumes as that walker's batch, its trial files still its own.
+``tuner`` and ``joint_prior`` are recorded only when they are not these (the paper's tuner, no joint prior), so
+that a default batch's ``config.json`` is the same as before they existed."""
 
 
 
 def tuning_trial(fmu_dir: Path, spec: TrialSpec, *, rule: RuleFactory | None = None, progress=None) -> TrialResult:
     """The paper's trial (:func:`kneecosim.trial.run_trial`) for ``spec``: the default trial function.
-    ``rule``: another tuner's decision rule (:mod:`kneecosim.tuner.tuners`) in the same trial."""
+    ``rule``: another tuner's decision rule (:mod:`kneecosim.tuner.tuners`) in the same trial; None: the spec's
+    tuner's (:meth:`~kneecosim.batch_config.TrialSpec.rule`)."""
     return run_trial(fmu_dir, spec.seed, trial=spec.trial, policy=spec.policy, config=spec.tuning,
                      initial=spec.initial_impedance,
                      walker_parameters=dict(spec.walker_parameters) or None, actuator=spec.actuator,
                      actuator_parameters=dict(spec.actuator_parameters) or None, compensation=spec.compensation,
-                     rule=rule, progress=progress, walker=spec.walker)
+                     rule=rule if rule is not None else spec.rule(), progress=progress, walker=spec.walker)
 
 
 def print_update(tuner: Any) -> None:
@@ -103,7 +106,7 @@ class ResolvedBatch:
         c = self.config
         values, walker = c.walker_values(), c.walker_name()
         return [TrialSpec(i, c.seed + i, c.spread, c.tuning, self.policy_gains, values, self.actuator,
-                          self.initial, c.actuator_parameters, c.compensation, walker, self.joint_prior)
+                          self.initial, c.actuator_parameters, c.compensation, walker, self.joint_prior, c.tuner)
                 for i in range(c.trials)]
 
     def record(self) -> dict:
@@ -119,6 +122,9 @@ class ResolvedBatch:
             "actuator_parameters": dict(c.actuator_parameters), "compensation": c.compensation,
             "fmu_dir": str(c.fmu_dir.resolve()), "fmu_sha256": self.fmus.hashes(),
             "initial_impedance": self.initial,
+            # only when not the defaults (IDENTITY_DEFAULTS): a default batch's record is as it always was
+            **({"tuner": c.tuner} if c.tuner != DEFAULT_TUNER else {}),
+            **({"joint_prior": self.joint_prior} if self.joint_prior is not None else {}),
         })
 
 

@@ -25,10 +25,13 @@ from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.prosthesis_system import DEFAULT_WALKER, WALKERS, walker_model
 from kneecosim.trial import perturbed_impedance
 from kneecosim.tuner.impedance import ImpedanceTable
-from kneecosim.tuner.tuning import Policy, TuningConfig
+from kneecosim.tuner.tuners import check_tuner_name, needs_networks, rule_factory
+from kneecosim.tuner.tuning import Policy, RuleFactory, TuningConfig
 
 CONFIG_KEYS = ("trials", "seed", "spread", "tuning", "policy", "subject", "walker", "walker_parameters", "actuator",
-               "fmu_dir", "initial_impedance", "actuator_parameters", "compensation")
+               "fmu_dir", "initial_impedance", "actuator_parameters", "compensation", "tuner")
+DEFAULT_TUNER = "policy-iteration"
+"""The tuner of a batch that names none: the paper's policy iteration (:mod:`kneecosim.tuner.tuners`)."""
 TUNING_KEYS = tuple(f.name for f in dataclasses.fields(TuningConfig))
 ZERO_POLICY = "zero"
 """The reserved policy name: start from zero gains (no transfer), on the command line (``--policy zero``)
@@ -132,8 +135,16 @@ class BatchConfig:
     """The walker FMU (``<walker>.fmu``) of the trials, a name of :data:`~kneecosim.prosthesis_system.WALKERS`;
     None: the subject's declared walker, else :data:`~kneecosim.prosthesis_system.DEFAULT_WALKER`. A subject of
     another walker is an error (its body and controller are another FMU's parameters)."""
+    tuner: str = DEFAULT_TUNER
+    """The tuner of every trial, a name of :func:`kneecosim.tuner.tuners.tuners` (not one that needs pretrained
+    dHDP networks: those are compared with ``kneecosim compare --dhdp-networks``)."""
 
     def __post_init__(self) -> None:
+        check_tuner_name(self.tuner)
+        if needs_networks(self.tuner):
+            raise ValueError(f"batch config tuner = {self.tuner!r} starts from pretrained dHDP networks, which a batch "
+                             "does not take: compare it with `kneecosim compare --tuners "
+                             f"{self.tuner} --dhdp-networks FILE`")
         object.__setattr__(self, "trials", _positive_int("trials", self.trials, maximum=MAX_TRIALS))
         object.__setattr__(self, "seed", check_seed("batch config seed =", self.seed, self.trials, "trials ="))
         spread = self.spread
@@ -309,6 +320,15 @@ class TrialSpec:
     joint_prior: tuple | None = None
     """The policy file's prior of the joint model, ``(J, sd)`` (8 × 12 each; the tuner ``joint-learner``'s,
     :func:`kneecosim.tuner.joint_learner.joint_prior_from_extras`); None: the file has none, or no file."""
+    tuner: str = DEFAULT_TUNER
+    """The batch's tuner (:attr:`BatchConfig.tuner`)."""
+
+    def rule(self) -> RuleFactory | None:
+        """The decision rule's factory of :attr:`tuner` for this trial; None for the default tuner, which the trial
+        makes itself (:func:`kneecosim.trial.run_trial`'s policy iteration from :attr:`policy`)."""
+        if self.tuner == DEFAULT_TUNER:
+            return None
+        return rule_factory(self.tuner, self.policy, joint_prior=self.joint_prior)
 
     @property
     def policy(self) -> Policy:

@@ -191,7 +191,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     config = load_batch_config(None, trials=1, seed=args.seed, policy=policy, fmu_dir=args.fmus,
                                actuator=args.actuator, initial_impedance=args.initial_impedance,
                                subject=args.subject, compensation=False if args.no_compensation else None,
-                               walker=args.walker)
+                               walker=args.walker, tuner=args.tuner)
     check_batch_fmus(config)
     summary = run_batch(Path(args.out), config, workers=1, trial_fn=verbose_tuning_trial, progress=False,
                         wait=args.wait)
@@ -254,6 +254,16 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------------------- batch, compare, report
 
+def _add_tuner_argument(parser: argparse.ArgumentParser, default_from: str) -> None:
+    """``--tuner NAME``: the tuner of every trial (``kneecosim batch`` and ``tune``)."""
+    from kneecosim.batch_config import DEFAULT_TUNER
+    from kneecosim.tuner.tuners import needs_networks, tuners
+
+    names = [n for n in tuners() if not needs_networks(n)]
+    parser.add_argument("--tuner", help=f"the tuner of the trials: {', '.join(names)}, or agent:MODULE:ATTR "
+                                        f"(default: {default_from}{DEFAULT_TUNER}, the paper's)")
+
+
 def add_batch_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The options of ``kneecosim batch`` (see :func:`cli_batch`)."""
     from kneecosim.batch_config import CONFIG_KEYS
@@ -271,6 +281,7 @@ def add_batch_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     parser.add_argument("--fmus", help=f"folder holding the FMUs (default: the config file's, else {DEFAULT_FMU_DIR})")
     parser.add_argument("--subject", help="virtual subject: a name of models/subjects or a subject file's path "
                                           "(.toml) (default: the config file's, else the nominal walker)")
+    _add_tuner_argument(parser, "the config file's, else ")
     add_walker_argument(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_wait_argument(parser)
@@ -365,7 +376,7 @@ def cli_batch(args: argparse.Namespace, *, trial_fn: TrialFn | None = None, poli
                                seed=getattr(args, "seed", None),
                                policy=None if arg_policy == ZERO_POLICY else arg_policy,
                                fmu_dir=getattr(args, "fmus", None), subject=getattr(args, "subject", None),
-                               walker=getattr(args, "walker", None))
+                               walker=getattr(args, "walker", None), tuner=getattr(args, "tuner", None))
     if policy is not _FROM_ARGS:
         config = dataclasses.replace(config, policy=policy)
     elif arg_policy == ZERO_POLICY:
@@ -467,6 +478,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--initial-impedance", help="start from this impedance table (JSON) instead of a draw")
     p.add_argument("--policy", help=f"initial policy file, or 'zero' (a reserved word: zero gains, no transfer) "
                                     f"(default: {DEFAULT_POLICY}, trained first if missing)")
+    _add_tuner_argument(p, "")
     p.add_argument("--mode", choices=TUNE_MODES, default="sim",
                    help="sim: the paper's simulation protocol; human: its human-experiment protocol (update every 4 "
                         "cycles, 2° and 3 %%, goniometer on the intact knee, treadmill) (default: %(default)s)")

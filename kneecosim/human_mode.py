@@ -162,12 +162,13 @@ def human_trial(fmu_dir: Path, spec: TrialSpec, *, protocol: HumanProtocol, verb
                 rule: RuleFactory | None = None) -> TrialResult:
     """One human-mode trial for a :class:`kneecosim.batch_config.TrialSpec` (a batch's ``trial_fn`` when bound to
     ``protocol`` with :func:`functools.partial`): the goniometer's seed from the trial's, profiles every
-    update. ``rule``: another tuner's decision rule (:mod:`kneecosim.tuner.tuners`); None is policy iteration."""
+    update. ``rule``: another tuner's decision rule (:mod:`kneecosim.tuner.tuners`); None: the spec's tuner's
+    (:meth:`~kneecosim.batch_config.TrialSpec.rule`; policy iteration by default)."""
     gonio = dataclasses.replace(protocol.goniometer, seed=spec.seed + GONIOMETER_SEED_OFFSET)
     return run_trial(fmu_dir, spec.seed, trial=spec.trial, policy=spec.policy, config=spec.tuning,
                      initial=protocol.initial_impedance(spec),
                      walker_parameters=dict(spec.walker_parameters) or None,
                      actuator=spec.actuator, actuator_parameters=dict(spec.actuator_parameters) or None,
                      compensation=spec.compensation, progress=print_update if verbose else None,
-                     intact=GoniometerIntact(gonio, smoothing_s=protocol.smoothing_s), profile_every=1, rule=rule,
-                     walker=spec.walker)
+                     intact=GoniometerIntact(gonio, smoothing_s=protocol.smoothing_s), profile_every=1,
+                     rule=rule if rule is not None else spec.rule(), walker=spec.walker)
