@@ -1,6 +1,6 @@
 """Would a learner that sees every phase's action do better from zero? A known-answer test on the local model.
 
-Usage: ``python benchmarks/joint_learner.py [--seeds 30] [--noise 0.3]``
+Usage: ``python benchmarks/joint_learner.py [--seeds 30] [--first-seed 0] [--noise 0.3]``
 
 The plant is the walker's local model ``x' = x + J u + w``: J the full 8 × 12 error sensitivity measured by
 ``benchmarks/coupling.py`` on the training subject (errors [deg, % of cycle] per action unit), ``w`` white
@@ -149,12 +149,13 @@ def row(name: str, results: list[int | None]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=30, help="trials per rule (default: %(default)s)")
+    ap.add_argument("--first-seed", type=int, default=0, help="seed of the first trial (default: %(default)s)")
     ap.add_argument("--noise", type=float, default=0.3,
                     help="SD of every error's noise [deg or %%] (default: %(default)s)")
     args = ap.parse_args()
     J = full_sensitivity().reshape(8, 12)
-    seeds = range(args.seeds)
-    print(f"local model of the training subject, noise SD {args.noise:g}, seeds 0–{args.seeds - 1}\n")
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    print(f"local model of the training subject, noise SD {args.noise:g}, seeds {seeds[0]}–{seeds[-1]}\n")
     print(f"| rule | converged | updates, mean of converged | mean of all (failures = {MAX_UPDATES}) |")
     print("|---|---|---|---|")
     for name, per_phase in (("frozen joint optimum", False), ("frozen per-phase optimum", True)):

@@ -221,3 +221,26 @@ def test_joint_learner_runs_a_trial_through_the_tuners_loop(fmu_dir):
         p = ["STF", "STE", "SWF", "SWE"].index(r["phase"])
         assert abs(r["dK"]) <= limit[p, 0] + 1e-9 and abs(r["dB"]) <= limit[p, 1] + 1e-9
         assert abs(r["dtheta_e"]) <= limit[p, 2] + 1e-9
+
+
+def test_a_batch_runs_the_tuner_it_names_and_records_it_only_when_not_the_papers(fmu_dir, tmp_path):
+    from kneecosim.batch import resolve
+    from kneecosim.batch_config import BatchConfig
+
+    base = BatchConfig(trials=2, fmu_dir=fmu_dir)
+    record = resolve(base).record()
+    assert "tuner" not in record and "joint_prior" not in record  # a default batch's config.json as before
+    assert all(spec.rule() is None for spec in resolve(base).specs())  # the trial's own policy iteration
+    J = np.linspace(-1, 1, 96).reshape(8, 12)
+    path = tmp_path / "policy.json"
+    Policy.zero().save(path, reference={"joint_prior": {"sensitivity": J.tolist(), "sd": np.ones((8, 12)).tolist()}})
+    resolved = resolve(BatchConfig(trials=2, fmu_dir=fmu_dir, policy=path, tuner="joint-learner"))
+    record = resolved.record()
+    assert record["tuner"] == "joint-learner" and np.array_equal(record["joint_prior"][0], J)
+    rule = resolved.specs()[1].rule()(CFG, np.random.default_rng(0))
+    assert isinstance(rule, JointLearnerRule)
+    np.testing.assert_array_equal(rule.posterior.mean, J)
+    with pytest.raises(ValueError, match="tuner 'nope' is not known"):
+        BatchConfig(tuner="nope")
+    with pytest.raises(ValueError, match="tuner = 'dhdp' starts from pretrained dHDP networks"):
+        BatchConfig(tuner="dhdp")
