@@ -26,6 +26,7 @@ coupling left out, is what keeps learning from zero from converging.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from collections.abc import Callable
 
 import control
@@ -168,6 +169,9 @@ def main() -> None:
     learner = JointLearnerSettings(noise_sd=(args.noise, args.noise))
     print(row("joint learner (`joint-learner`) from zero",
               [trial(J, s, args.noise, lambda rng: JointLearnerRule(CFG, rng, settings=learner)) for s in seeds]))
+    certain = dataclasses.replace(learner, caution=0.0)
+    print(row("joint learner from zero, certainty-equivalent (caution 0)",
+              [trial(J, s, args.noise, lambda rng: JointLearnerRule(CFG, rng, settings=certain)) for s in seeds]))
     for sd in (0.05, 0.5):
         prior = true_prior(J, sd, args.noise)
         print(row(f"joint learner, the true J as prior (SD {sd:g} of each entry)",

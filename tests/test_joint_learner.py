@@ -101,6 +101,8 @@ def test_bad_priors_and_transitions_are_named():
         JointLearnerSettings(target_samples=-1)
     with pytest.raises(ValueError, match="noise_sd"):
         JointLearnerSettings(noise_sd=(0.3,))
+    with pytest.raises(ValueError, match=r"caution = 2 must be a number in \[0, 1\]"):
+        JointLearnerSettings(caution=2)
 
 
 def test_the_joint_gain_is_python_controls_dlqr_and_the_per_phase_one_on_a_block_diagonal_model():
@@ -135,6 +137,9 @@ def test_the_cautious_gain_is_the_optimum_when_sharp_and_minimises_the_expected_
     G_mc = -np.linalg.solve(R + CFG.gamma * EJPJ, CFG.gamma * EJ.T @ P)
     assert np.linalg.norm(G - G_mc) / np.linalg.norm(G) < 0.05
     assert np.linalg.norm(G) < 0.9 * np.linalg.norm(joint_optimal_gain(J, CFG.Rx, CFG.Ru, CFG.gamma))
+    # without caution the uncertainty is ignored: the certainty-equivalent optimum of the mean
+    np.testing.assert_allclose(cautious_gain(wide, Q, R, CFG.gamma, caution=0.0),
+                               joint_optimal_gain(J, CFG.Rx, CFG.Ru, CFG.gamma), rtol=1e-6, atol=1e-8)
     # an action nothing is known of is not used
     unknown = gaussian_prior(J, np.where(np.arange(12) == 4, 1e4, 1e-6)[None].repeat(8, 0), np.ones(8))
     assert np.abs(cautious_gain(unknown, Q, R, CFG.gamma)[4]).max() < 1e-6

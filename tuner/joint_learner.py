@@ -24,10 +24,13 @@ class JointLearnerSettings:
     ``noise_sd``: the SD of the cycle-to-cycle noise of a peak error [deg] and of a duration error [%], the
     weight of a transition against the prior. ``target_samples``: how well a direction of the actions must be
     known before exploring it stops: as well as ``target_samples`` exploration-sized steps along it would tell
-    (the SD of the response to such a step is then ``noise_sd / √target_samples``)."""
+    (the SD of the response to such a step is then ``noise_sd / √target_samples``). ``caution`` ∈ [0, 1]: the weight
+    of the model's uncertainty in the gain (:func:`cautious_gain`; 1: the expected cost's, 0: certainty
+    equivalence)."""
 
     noise_sd: tuple[float, float] = (0.3, 0.3)
     target_samples: float = 1.0
+    caution: float = 1.0
 
     def __post_init__(self) -> None:
         sd = tuple(self.noise_sd) if hasattr(self.noise_sd, "__len__") else ()
@@ -39,19 +42,24 @@ class JointLearnerSettings:
         t = self.target_samples
         if isinstance(t, bool) or not isinstance(t, int | float) or not (np.isfinite(t) and t > 0):
             raise ValueError(f"joint learner target_samples = {t!r} must be a positive number")
+        c = self.caution
+        if isinstance(c, bool) or not isinstance(c, int | float) or not (0 <= c <= 1):
+            raise ValueError(f"joint learner caution = {c!r} must be a number in [0, 1]")
 
 
-def cautious_gain(post: JointPosterior, Q: np.ndarray, R: np.ndarray, gamma: float) -> np.ndarray:
+def cautious_gain(post: JointPosterior, Q: np.ndarray, R: np.ndarray, gamma: float, caution: float = 1.0
+                  ) -> np.ndarray:
     """The gain (12, 8), ``u = G x``, that minimises the expected cost of one step over the posterior of ``J``
     with the certainty-equivalent cost-to-go after it: ``min_u xᵀQx + uᵀRu + γ E[(x + Ju)ᵀ P (x + Ju)]``,
     ``P`` the discounted Riccati solution of the posterior mean. As the rows of ``J`` are independent,
     ``E[Jᵀ P J] = J̄ᵀ P J̄ + Σ_i P_ii Σ_i``, so ``G = −(R + γ J̄ᵀPJ̄ + γ Σ_i P_ii Σ_i)⁻¹ γ J̄ᵀP``: the
     certainty-equivalent optimum (:func:`~kneecosim.tuner.reference.discounted_lqr`) when the posterior is
-    sharp, an action shrunk towards zero along the directions whose effect is uncertain."""
+    sharp, an action shrunk towards zero along the directions whose effect is uncertain. ``caution`` weighs the
+    uncertainty term (1: as derived; 0: the certainty-equivalent gain of the mean, which ignores it)."""
     P, _ = discounted_lqr(post.mean, Q, R, gamma)
-    caution = np.einsum("i,ijk->jk", np.diag(P), post.covariance())
+    uncertainty = np.einsum("i,ijk->jk", np.diag(P), post.covariance())
     J = post.mean
-    return -np.linalg.solve(R + gamma * (J.T @ P @ J + caution), gamma * J.T @ P)
+    return -np.linalg.solve(R + gamma * (J.T @ P @ J + caution * uncertainty), gamma * J.T @ P)
 
 
 def exploration_covariance(post: JointPosterior, scale: np.ndarray, target_samples: float) -> np.ndarray:
@@ -86,7 +94,7 @@ class JointLearnerRule:
         self._Q = np.kron(np.eye(4), np.diag(cfg.Rx))
         self._R = np.kron(np.eye(4), np.diag(cfg.Ru))
         self._offset = np.zeros(4 * N_ACTION)  # the exploration offset now in the impedance
-        self.gain = cautious_gain(self.posterior, self._Q, self._R, cfg.gamma)
+        self.gain = cautious_gain(self.posterior, self._Q, self._R, cfg.gamma, st.caution)
         self.learning: list[PhaseLearning] = []
 
     def decide(self, k: int, x: np.ndarray, impedance: ImpedanceTable, previous: Transition | None) -> np.ndarray:
@@ -96,7 +104,7 @@ class JointLearnerRule:
         if updated:
             self.posterior = rls_update(self.posterior, previous.u.reshape(-1), state - previous.x.reshape(-1),
                                         cfg.forgetting)
-            self.gain = cautious_gain(self.posterior, self._Q, self._R, cfg.gamma)
+            self.gain = cautious_gain(self.posterior, self._Q, self._R, cfg.gamma, self.settings.caution)
         u = self.gain @ state
         if cfg.learn:
             C = exploration_covariance(self.posterior, self._scale, self.settings.target_samples)
