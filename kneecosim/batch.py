@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from kneecosim.batch_config import BatchConfig, TrialSpec, recorded_tuning
+from kneecosim.batch_config import DEFAULT_TUNER, BatchConfig, TrialSpec, recorded_tuning
 from kneecosim.cosim.executors import FmuBundle, Job
 from kneecosim.cosim.hardware import is_hardware
 from kneecosim.cosim.resumable import record_identity, run_resumable, scan
@@ -47,27 +47,31 @@ from kneecosim.trial_store import (
     summary_frame,
 )
 from kneecosim.tuner.impedance import ImpedanceTable
+from kneecosim.tuner.joint_learner import joint_prior_from_extras
 from kneecosim.tuner.tuning import Policy, RuleFactory
 
 log = logging.getLogger("kneecosim.batch")
 
 # Settings that may differ between runs on one folder (they do not change any trial's numbers).
 NOT_IDENTITY = ("trials", "fmu_dir", "policy_file")
-IDENTITY_DEFAULTS = {"walker": "walker"}
+IDENTITY_DEFAULTS = {"walker": "walker", "tuner": DEFAULT_TUNER, "joint_prior": None}
 """The settings of ``config.json`` newer than some batch folders, with the value those folders ran with: every
 folder written before ``walker`` was recorded ran on the 5-segment walker (literally ``"walker"``, not
-:data:`DEFAULT_WALKER`, which may change), so it resumes as that walker's batch, its trial files still its own."""
+:data:`DEFAULT_WALKER`, which may change), so it resumes as that walker's batch, its trial files still its own.
+``tuner`` and ``joint_prior`` are recorded only when they are not these (the paper's tuner, no joint prior), so
+that a default batch's ``config.json`` is the same as before they existed."""
 
 
 
 def tuning_trial(fmu_dir: Path, spec: TrialSpec, *, rule: RuleFactory | None = None, progress=None) -> TrialResult:
     """The paper's trial (:func:`kneecosim.trial.run_trial`) for ``spec``: the default trial function.
-    ``rule``: another tuner's decision rule (:mod:`kneecosim.tuner.tuners`) in the same trial."""
+    ``rule``: another tuner's decision rule (:mod:`kneecosim.tuner.tuners`) in the same trial; None: the spec's
+    tuner's (:meth:`~kneecosim.batch_config.TrialSpec.rule`)."""
     return run_trial(fmu_dir, spec.seed, trial=spec.trial, policy=spec.policy, config=spec.tuning,
                      initial=spec.initial_impedance,
                      walker_parameters=dict(spec.walker_parameters) or None, actuator=spec.actuator,
                      actuator_parameters=dict(spec.actuator_parameters) or None, compensation=spec.compensation,
-                     rule=rule, progress=progress, walker=spec.walker)
+                     rule=rule if rule is not None else spec.rule(), progress=progress, walker=spec.walker)
 
 
 def print_update(tuner: Any) -> None:
@@ -95,12 +99,15 @@ class ResolvedBatch:
     actuator: str
     """The actuator as the workers see it: an FMU name in the bundle, or a hardware setting (udp://host:port)."""
     initial: tuple | None = None
+    joint_prior: tuple | None = None
+    """The policy file's prior of the joint model (:attr:`~kneecosim.batch_config.TrialSpec.joint_prior`)."""
 
     def specs(self) -> list[TrialSpec]:
         c = self.config
         values, walker = c.walker_values(), c.walker_name()
         return [TrialSpec(i, c.seed + i, c.spread, c.tuning, self.policy_gains, values, self.actuator,
-                          self.initial, c.actuator_parameters, c.compensation, walker) for i in range(c.trials)]
+                          self.initial, c.actuator_parameters, c.compensation, walker, self.joint_prior, c.tuner)
+                for i in range(c.trials)]
 
     def record(self) -> dict:
         """The content of ``config.json``."""
@@ -115,6 +122,9 @@ class ResolvedBatch:
             "actuator_parameters": dict(c.actuator_parameters), "compensation": c.compensation,
             "fmu_dir": str(c.fmu_dir.resolve()), "fmu_sha256": self.fmus.hashes(),
             "initial_impedance": self.initial,
+            # only when not the defaults (IDENTITY_DEFAULTS): a default batch's record is as it always was
+            **({"tuner": c.tuner} if c.tuner != DEFAULT_TUNER else {}),
+            **({"joint_prior": self.joint_prior} if self.joint_prior is not None else {}),
         })
 
 
@@ -122,6 +132,8 @@ def resolve(config: BatchConfig) -> ResolvedBatch:
     """Read the policy file and the FMUs named by ``config`` (clear errors when one is missing)."""
     policy = Policy.load(config.policy) if config.policy is not None else Policy(np.zeros((4, 3, 2)))
     gains = tuple(tuple(tuple(float(x) for x in row) for row in g) for g in policy.gains)
+    joint_prior = (joint_prior_from_extras(Policy.extras(config.policy), f"policy file {config.policy}")
+                   if config.policy is not None else None)
     walker_fmu = walker_model(config.walker_name()).fmu
     paths = {walker_fmu: config.fmu_dir / walker_fmu}  # the workers find it under its own name
     actuator = config.actuator
@@ -146,7 +158,7 @@ def resolve(config: BatchConfig) -> ResolvedBatch:
             log.warning("initial impedance file %s: clipped to the safe bounds: %s", config.initial_impedance,
                         "; ".join(bad))
         initial = tuple(tuple(float(x) for x in row) for row in table.values)
-    return ResolvedBatch(config, gains, FmuBundle.from_paths(paths), actuator, initial)
+    return ResolvedBatch(config, gains, FmuBundle.from_paths(paths), actuator, initial, joint_prior)
 
 
 def check_batch_fmus(config: BatchConfig) -> None:
