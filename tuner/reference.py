@@ -36,8 +36,7 @@ def joint_optimal_gain(J: ArrayLike, Rx: ArrayLike, Ru: ArrayLike, gamma: float)
     J = np.asarray(J, dtype=float)
     if J.shape != (8, 12) or not np.all(np.isfinite(J)):
         raise ValueError(f"joint sensitivity J must be a finite (8, 12) array, got shape {J.shape}")
-    if not (0 < gamma <= 1):
-        raise ValueError(f"gamma = {gamma} must be in (0, 1]")
+    check_number("gamma", gamma, 0.0, 1.0, low_open=True, what="")
     Q = np.kron(np.eye(4), np.diag(np.asarray(Rx, dtype=float)))
     R = np.kron(np.eye(4), np.diag(np.asarray(Ru, dtype=float)))
     return discounted_lqr(J, Q, R, gamma)[1]
