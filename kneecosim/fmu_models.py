@@ -24,6 +24,7 @@ from kneecosim.models.phases import STF, SWE
 
 if TYPE_CHECKING:  # the FMU pipeline (and CasADi) is imported when something is built, not to read the registry
     from kneecosim.fmus.build import SpecFactory
+    from kneecosim.tuner.fsm import ActuatorModel
 
 KINDS = ("actuator", "walker")
 """What a registered model is in the prosthesis system: the prosthesis's actuator, or a walker (body and human)."""
@@ -54,6 +55,24 @@ class WalkerParts:
 
 
 @dataclass(frozen=True)
+class ActuatorParts:
+    """What the prosthesis controller knows of a registered actuator (:func:`register_actuator`), each a
+    ``"package.module:attribute"`` path read when a controller is built, or None."""
+
+    losses: str | None
+    """``f(actuator_parameters) -> casadi.Function (theta, omega) -> (inertia, friction)``: what the compensation
+    feeds forward (None: nothing to compensate)."""
+    command_limit: str | None
+    """The torque command range [N·m] its FMU accepts (None: the bundled actuator's)."""
+
+    def __post_init__(self) -> None:
+        for name in ("losses", "command_limit"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, str) or not all(value.partition(":")[::2])):
+                raise ValueError(f"actuator {name} = {value!r} must be a 'package.module:attribute' path or None")
+
+
+@dataclass(frozen=True)
 class FMUModel:
     """A registered model: its FMU ``name`` (the FMU is ``<name>.fmu``, and the spec must be named so), its spec
     factory, its ``kind`` (:data:`KINDS`), a one-line ``description`` and, for a walker, its :class:`WalkerParts`."""
@@ -63,6 +82,7 @@ class FMUModel:
     kind: str
     description: str
     walker: WalkerParts | None = None
+    actuator: ActuatorParts | None = None
 
 
 _REGISTRY: dict[str, FMUModel] = {}
@@ -93,7 +113,7 @@ def lazy_spec(path: str) -> SpecFactory:
 
 
 def register_model(name: str, spec: SpecFactory, description: str, *, kind: str, replace: bool = False,
-                   walker: WalkerParts | None = None) -> FMUModel:
+                   walker: WalkerParts | None = None, actuator: ActuatorParts | None = None) -> FMUModel:
     """Register model ``name`` (letters, digits and ``_``: the FMU's file name without ``.fmu``) of ``kind``
     (:data:`KINDS`), its :class:`~kneecosim.fmus.spec.ModelSpec` made by ``spec()`` (a spec named ``name``: the
     build checks it); a walker with its ``walker`` parts (:func:`register_walker`), only a walker with them. A name
@@ -110,17 +130,41 @@ def register_model(name: str, spec: SpecFactory, description: str, *, kind: str,
                          f"them; got kind = {kind!r}, walker = {walker!r}")
     if name in _REGISTRY and not replace:
         raise ValueError(f"model {name!r} is already registered (replace=True to replace it)")
-    entry = FMUModel(name, spec, kind, description.strip(), walker)
+    if actuator is not None and kind != "actuator":
+        raise ValueError(f"model {name!r}: only an actuator has ActuatorParts; got kind = {kind!r}")
+    entry = FMUModel(name, spec, kind, description.strip(), walker, actuator)
     _REGISTRY[name] = entry
     MODELS[name] = spec
     return entry
 
 
-def register_actuator(name: str, spec: SpecFactory, description: str, *, replace: bool = False) -> FMUModel:
+def register_actuator(name: str, spec: SpecFactory, description: str, *, losses: str | None = None,
+                      command_limit: str | None = None, replace: bool = False) -> FMUModel:
     """Register an actuator FMU model (:func:`register_model` of kind ``actuator``): inputs ``torque_command``
     [N·m], ``knee_angle`` [rad], ``knee_velocity`` [rad/s]; output ``knee_torque`` [N·m] at least
-    (:data:`kneecosim.prosthesis_system.ACTUATOR_CONNECTIONS`)."""
-    return register_model(name, spec, description, kind="actuator", replace=replace)
+    (:data:`kneecosim.prosthesis_system.ACTUATOR_CONNECTIONS`). What the prosthesis controller knows of it
+    (:func:`actuator_model`), as ``"package.module:attribute"`` paths read when a controller is built: ``losses``,
+    ``f(actuator_parameters) -> casadi.Function (theta, omega) -> (inertia [kg·m²], friction [N·m])``, the losses its
+    compensation feeds forward, and ``command_limit``, the torque command range [N·m] its FMU accepts. Without
+    them the controller runs with its compensation off and the bundled actuator's command range."""
+    return register_model(name, spec, description, kind="actuator", replace=replace,
+                          actuator=ActuatorParts(losses, command_limit))
+
+
+def actuator_model(actuator: str) -> ActuatorModel:
+    """What the prosthesis controller knows of the actuator ``actuator`` (an FMU path or name; ``<name>.fmu`` of a
+    registered actuator is that registration's): its :class:`~kneecosim.tuner.fsm.ActuatorModel`, ``losses`` None
+    when its registration names none (nothing to compensate). Anything not registered (an FMU of one's own, a
+    hardware adapter) is taken for the bundled actuator, whose emulation the HIL emulator is."""
+    from kneecosim.tuner.fsm import ActuatorModel, bundled_actuator
+
+    model = _REGISTRY.get(Path(actuator).stem if actuator.endswith(".fmu") else actuator)
+    bundled = bundled_actuator()
+    if model is None or model.actuator is None:
+        return bundled
+    parts = model.actuator
+    limit = float(import_attribute(parts.command_limit)) if parts.command_limit else bundled.command_limit
+    return ActuatorModel(import_attribute(parts.losses) if parts.losses else None, limit)
 
 
 def register_walker(name: str, spec: SpecFactory, description: str, *, osim: str, human: str, initial_phase: int,
@@ -169,7 +213,9 @@ def build_fmus(out_dir: Path | str = DEFAULT_FMU_DIR, names: Iterable[str] | Non
 
 
 register_actuator("actuator", lazy_spec("kneecosim.models.actuator:fmu_spec"),
-                  "the knee's ball-screw actuator with its current loop")
+                  "the knee's ball-screw actuator with its current loop",
+                  losses="kneecosim.models.actuator:compensation_losses",
+                  command_limit="kneecosim.models.actuator:TORQUE_COMMAND_LIMIT")
 # The 5-segment walker's walks have always started the controller in SWE, and their results are kept; the
 # 7-segment walker's FMU starts at the prosthesis heel strike (its default state is a limit cycle's,
 # human_phase_r_0 = STF), so its controller starts there, as the gait search's walks start it: without an actuator

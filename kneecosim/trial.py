@@ -28,6 +28,7 @@ from kneecosim.cosim.hardware import DeviceUnavailable, HardwareAdapter, hardwar
 from kneecosim.cosim.master import Execution, NativeStop
 from kneecosim.cosim.recorder import Recorder
 from kneecosim.first_last import per_update_means
+from kneecosim.fmu_models import actuator_model
 from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import (
     BASE_STEP,
@@ -218,9 +219,11 @@ class GaitCycles:
         self.walker = walker
         self.intact = intact
         self.signals = SIGNALS + (intact.signals if intact is not None else ()) + tuple(extra_signals)
+        knows = actuator_model(actuator)
         self.controller = ProsthesisController(
-            S.CONTROLLER, impedance=impedance,
-            compensation=ActuatorCompensation(actuator_parameters) if compensation else False,
+            S.CONTROLLER, impedance=impedance, actuator=knows,
+            compensation=ActuatorCompensation(actuator_parameters, model=knows) if compensation and knows.losses
+            else False,
             initial_phase=model.initial_phase, thresholds=thresholds)
         self.system = build_prosthesis_system(
             fmu_dir, self.controller, actuator=actuator, walker=model.fmu, walker_parameters=walker_parameters,

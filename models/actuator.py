@@ -618,3 +618,13 @@ def current_loop_margins(
     j = int(np.nonzero(tw < level)[0][0])
     wb = brentq(lambda x: mag_t(x) - level, w[j - 1], w[j], xtol=1e-10)
     return wb / (2.0 * math.pi), pm
+
+
+def compensation_losses(actuator_parameters: dict[str, float] | None = None) -> ca.Function:
+    """What a controller feeds forward of this actuator: ``losses(theta [rad], omega [rad/s]) -> (reflected inertia
+    [kg·m²], reflected friction [N·m])`` for the actuator with ``actuator_parameters`` (its FMU parameters that are
+    :class:`ActuatorParams` fields; the others, such as the current loop's gains, do not enter the losses)."""
+    names = {f.name for f in fields(ActuatorParams)}
+    p = numeric_params(ActuatorParams(**{k: v for k, v in (actuator_parameters or {}).items() if k in names}))
+    th, w = ca.SX.sym("theta"), ca.SX.sym("omega")
+    return ca.Function("losses", [th, w], [reflected_inertia(th, p), reflected_friction(th, w, p)])

@@ -121,6 +121,58 @@ def test_a_toy_actuator_registered_is_listed_and_built(tmp_path, capsys):
     assert "toy_actuator" not in models()
 
 
+def _toy_losses(actuator_parameters=None):
+    """A toy actuator's losses: 2 kg·m² of reflected inertia and 0.5 N·m of friction, whatever the angle."""
+    import casadi as ca
+
+    th, w = ca.SX.sym("theta"), ca.SX.sym("omega")
+    return ca.Function("losses", [th, w], [2.0 + 0 * th, 0.5 + 0 * w])
+
+
+def test_a_toy_actuator_brings_what_its_controller_knows_of_it(fmu_dir, tmp_path, monkeypatch):
+    """An actuator's registration names its losses and command range; the trial's controller takes them from it,
+    so a new actuator FMU touches no controller code. Without losses its compensation is off; an FMU not
+    registered (or hardware) is taken for the bundled actuator."""
+    import shutil
+    import sys
+    import types
+
+    from kneecosim.fmu_models import actuator_model as knows_of
+    from kneecosim.trial import GaitCycles
+    from kneecosim.tuner.fsm import ProsthesisController, bundled_actuator
+    from kneecosim.tuner.impedance import nominal_impedance
+
+    toy = types.ModuleType("toy_actuator_model")
+    toy.losses, toy.LIMIT = _toy_losses, 300.0
+    monkeypatch.setitem(sys.modules, "toy_actuator_model", toy)
+    spec = lambda: dataclasses.replace(actuator_model.fmu_spec(), name="toy_actuator")  # noqa: E731
+    register_actuator("toy_actuator", spec, "a toy", losses="toy_actuator_model:losses",
+                      command_limit="toy_actuator_model:LIMIT")
+    register_actuator("toy_plain", spec, "a toy with nothing to compensate")
+    try:
+        model = knows_of("toy_actuator.fmu")
+        assert model.command_limit == 300.0 and model.losses is _toy_losses
+        comp = ProsthesisController(actuator=model).compensation
+        assert comp is not None and comp.torque(0.1, 1.0, 0.01) == 0.5  # no acceleration estimate yet: friction
+        assert comp.torque(0.1, 1.2, 0.01) == pytest.approx(2.0 * 0.5 * 20.0 + 0.5)  # filter gain 0.5 of 20 rad/s²
+        plain = knows_of("toy_plain")
+        assert plain.losses is None and plain.command_limit == bundled_actuator().command_limit
+        assert ProsthesisController(actuator=plain).compensation is None
+        assert knows_of("my_own.fmu") == bundled_actuator() and knows_of("udp://127.0.0.1:1") == bundled_actuator()
+        # the trial's controller: built with the toy actuator's FMU and what its registration says of it
+        shutil.copy(fmu_dir / "walker.fmu", tmp_path / "walker.fmu")
+        build_fmus(tmp_path, ["toy_actuator"])
+        gc = GaitCycles(tmp_path, nominal_impedance(), actuator="toy_actuator.fmu")
+        try:
+            assert gc.controller._command_limit == 300.0
+            assert gc.controller.compensation is not None and gc.controller.compensation.torque(0.0, 0.0, 0.01) == 0.5
+        finally:
+            gc.close()
+    finally:
+        unregister_model("toy_actuator")
+        unregister_model("toy_plain")
+
+
 def test_a_toy_walker_registered_is_a_walker_everywhere(capsys):
     from kneecosim.batch_config import BatchConfig
     from kneecosim.models.phases import SWE

@@ -21,7 +21,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -75,27 +75,42 @@ def leaves(phase: int, knee_velocity: Condition | float, load: Condition | float
     return (load > th.grf_on) & settled
 
 
+@dataclass(frozen=True)
+class ActuatorModel:
+    """What the controller knows of its actuator: ``losses(actuator_parameters)``, a CasADi function
+    ``(theta [rad], omega [rad/s]) -> (reflected inertia [kg·m²], reflected friction [N·m])`` that the compensation
+    feeds forward, and the actuator's ``command_limit`` [N·m], the torque command range its FMU accepts. An actuator
+    FMU's registration names its own (:func:`kneecosim.fmu_models.register_actuator`)."""
+
+    losses: Callable[[Mapping[str, float] | None], Any] | None
+    command_limit: float
+
+
+def bundled_actuator() -> ActuatorModel:
+    """The project's ball-screw actuator (:mod:`kneecosim.models.actuator`): the model a controller has when it is
+    given none. Imported on call, so that CasADi loads with a controller and not with every importer of this
+    module."""
+    from kneecosim.models.actuator import TORQUE_COMMAND_LIMIT, compensation_losses
+
+    return ActuatorModel(compensation_losses, TORQUE_COMMAND_LIMIT)
+
+
 class ActuatorCompensation:
     """Feed-forward of the actuator's own losses, added to the impedance torque: the reflected motor and
     transmission inertia times the knee acceleration, plus the reflected friction, from the actuator
-    model's equations (:mod:`kneecosim.models.actuator`: the controller knows its hardware). The acceleration is
-    the controller's own estimate, a first-order-filtered difference of its 100 Hz velocity samples,
-    so the compensation lags and is imperfect, as on a real prosthesis."""
+    model's equations (``model``, :class:`ActuatorModel`; default :func:`bundled_actuator`: the controller knows its
+    hardware). The acceleration is the controller's own estimate, a first-order-filtered difference of its 100 Hz
+    velocity samples, so the compensation lags and is imperfect, as on a real prosthesis."""
 
-    def __init__(self, actuator_parameters: Mapping[str, float] | None = None, filter_gain: float = 0.5) -> None:
-        import dataclasses
-
-        import casadi as ca
-
-        from kneecosim.models.actuator import ActuatorParams, numeric_params, reflected_friction, reflected_inertia
-
+    def __init__(self, actuator_parameters: Mapping[str, float] | None = None, filter_gain: float = 0.5,
+                 model: ActuatorModel | None = None) -> None:
         check_number("compensation filter_gain", filter_gain, 0.0, 1.0, low_open=True)
-        # The actuator's own parameters where a study changes them (the FMU's other parameters,
-        # such as the current-loop gains, do not enter the losses).
-        fields = {f.name for f in dataclasses.fields(ActuatorParams)}
-        p = numeric_params(ActuatorParams(**{k: v for k, v in (actuator_parameters or {}).items() if k in fields}))
-        th, w = ca.SX.sym("theta"), ca.SX.sym("omega")
-        self._f = ca.Function("losses", [th, w], [reflected_inertia(th, p), reflected_friction(th, w, p)])
+        model = model or bundled_actuator()
+        if model.losses is None:
+            raise ValueError("compensation: the actuator's model names no losses to feed forward; run without it "
+                             "(compensation=False, --no-compensation)")
+        # The actuator's own parameters where a study changes them.
+        self._f = model.losses(actuator_parameters)
         self._evaluate: Callable[[], object] | None = None  # see _losses; made on first use, not pickled
         self.filter_gain = filter_gain
         self.reset()
@@ -158,19 +173,18 @@ class ProsthesisController:
         bounds: ImpedanceBounds = DEFAULT_BOUNDS,
         initial_phase: int = SWE,
         compensation: ActuatorCompensation | bool = True,
+        actuator: ActuatorModel | None = None,
     ) -> None:
         if initial_phase not in (STF, STE, SWF, SWE):
             raise ValueError(f"initial_phase {initial_phase!r} must be one of 0 (STF), 1 (STE), 2 (SWF), 3 (SWE)")
         self.name = name
-        # imported here, so that CasADi loads with a controller and not with every importer of this module
-        from kneecosim.models.actuator import TORQUE_COMMAND_LIMIT
-
-        self._command_limit = TORQUE_COMMAND_LIMIT
+        actuator = actuator or bundled_actuator()
+        self._command_limit = actuator.command_limit
         self.bounds = bounds
         self.thresholds = thresholds or FSMThresholds()
         self._initial_phase = initial_phase
         if compensation is True:
-            compensation = ActuatorCompensation()
+            compensation = ActuatorCompensation(model=actuator) if actuator.losses is not None else False
         self.compensation: ActuatorCompensation | None = compensation or None
         self._table = np.empty((4, 3))
         self.set_impedance(impedance or nominal_impedance())
