@@ -710,9 +710,9 @@ def test_bad_shapes_raise_clear_errors() -> None:
     xn[3, 1] = np.nan
     with pytest.raises(ValueError, match="x_next contains non-finite"):
         evaluate(x, u, xn, c, G)
-    with pytest.raises(ValueError, match=r"gamma = 1.5 is outside the allowed range \(0, 1\]"):
+    with pytest.raises(ValueError, match=r"gamma = 1.5 must be in \(0, 1\]"):
         evaluate(x, u, x, c, G, gamma=1.5)
-    with pytest.raises(ValueError, match=r"method = 'svd' is not one of \('model', 'lstd', 'brm'\)"):
+    with pytest.raises(ValueError, match=r"method = 'svd' must be one of model, lstd, brm"):
         evaluate(x, u, x, c, G, method="svd")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"W has shape \(14,\), expected \(15,\)"):
         weights_to_H(np.zeros(14), 5)
@@ -749,15 +749,15 @@ def test_bad_online_arguments_name_the_thing_its_value_and_what_is_allowed() -> 
         PolicyIteration(min_samples=10)
     with pytest.raises(ValueError, match=r"min_excitation = 1.5 is outside the allowed range \[0, 1\)"):
         PolicyIteration(min_excitation=1.5)
-    with pytest.raises(ValueError, match="n = 0 must be an integer >= 1"):
+    with pytest.raises(ValueError, match="n = 0 must be a positive integer"):
         PolicyIteration(n=0)
-    with pytest.raises(ValueError, match="max_iterations = 0 must be an integer >= 1"):
+    with pytest.raises(ValueError, match="max_iterations = 0 must be a positive integer"):
         PolicyIteration(max_iterations=0)
     with pytest.raises(ValueError, match=r"state_matrix has shape \(3, 3\), expected \(2, 2\)"):
         PolicyIteration(state_matrix=np.eye(3))
     with pytest.raises(ValueError, match="state_matrix is used by method 'model' only, not by method = 'lstd'"):
         PolicyIteration(method="lstd", state_matrix=np.eye(2))
-    with pytest.raises(ValueError, match="gamma = 0.0 is outside the allowed range"):
+    with pytest.raises(ValueError, match=r"gamma = 0.0 must be in \(0, 1\]"):
         PolicyIteration(gamma=0.0)
 
 

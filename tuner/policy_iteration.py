@@ -25,6 +25,8 @@ import numpy as np
 import scipy.linalg as sla
 from numpy.typing import ArrayLike
 
+from kneecosim.checks import check_choice, check_int, check_number
+
 Method = Literal["model", "lstd", "brm"]
 _METHODS = ("model", "lstd", "brm")
 
@@ -48,29 +50,19 @@ def _as_finite(name: str, value: ArrayLike, shape: tuple[int | str, ...]) -> np.
 
 
 def _check_gamma(gamma: float) -> float:
-    gamma = float(gamma)
-    if not (0.0 < gamma <= 1.0):
-        raise ValueError(f"gamma = {gamma} is outside the allowed range (0, 1]")
-    return gamma
+    return check_number("gamma", gamma, 0.0, 1.0, low_open=True, what="")
 
 
 def _check_eps(eps: float) -> float:
-    eps = float(eps)
-    if not (np.isfinite(eps) and eps > 0.0):
-        raise ValueError(f"eps = {eps} must be a positive finite number")
-    return eps
+    return check_number("eps", eps, 0.0, low_open=True)
 
 
 def _check_method(method: str) -> Method:
-    if method not in _METHODS:
-        raise ValueError(f"method = {method!r} is not one of {_METHODS}")
-    return method  # type: ignore[return-value]
+    return check_choice("method", method, _METHODS)  # type: ignore[return-value]
 
 
 def _check_int(name: str, value: int, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
-        raise ValueError(f"{name} = {value!r} must be an integer >= {low}")
-    return int(value)
+    return check_int(name, value, low)
 
 
 def _check_square_symmetric(H: ArrayLike, name: str = "H") -> np.ndarray:
