@@ -740,14 +740,14 @@ def test_bad_online_arguments_name_the_thing_its_value_and_what_is_allowed() -> 
         pi.set_gain(np.zeros((2, 3)))
     with pytest.raises(ValueError, match=r"gain0 has shape \(2, 3\)"):
         PolicyIteration(gain0=np.zeros((2, 3)))
-    with pytest.raises(ValueError, match=r"forgetting = 1.2 is outside the allowed range \(0, 1\]"):
+    with pytest.raises(ValueError, match=r"forgetting = 1.2 must be in \(0, 1\]"):
         PolicyIteration(forgetting=1.2)
     with pytest.raises(ValueError, match=r"forgetting = 0.9 keeps at most 1/\(1 - forgetting\) = 10 effective "
                        r"samples, fewer than min_samples = 16"):
         PolicyIteration(forgetting=0.9)
     with pytest.raises(ValueError, match="min_samples = 10 is below the 16 unknowns"):
         PolicyIteration(min_samples=10)
-    with pytest.raises(ValueError, match=r"min_excitation = 1.5 is outside the allowed range \[0, 1\)"):
+    with pytest.raises(ValueError, match=r"min_excitation = 1.5 must be in \[0, 1\)"):
         PolicyIteration(min_excitation=1.5)
     with pytest.raises(ValueError, match="n = 0 must be a positive integer"):
         PolicyIteration(n=0)

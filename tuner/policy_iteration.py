@@ -617,9 +617,7 @@ class PolicyIteration:
         self.n = _check_int("n", n, 1)
         self.m = _check_int("m", m, 1)
         self.gamma = _check_gamma(gamma)
-        forgetting = float(forgetting)
-        if not (0.0 < forgetting <= 1.0):
-            raise ValueError(f"forgetting = {forgetting} is outside the allowed range (0, 1]")
+        forgetting = check_number("forgetting", forgetting, 0.0, 1.0, low_open=True, what="")
         self.forgetting = forgetting
         self.eps = _check_eps(eps)
         self.method = _check_method(method)
@@ -629,9 +627,7 @@ class PolicyIteration:
             state_matrix = _as_finite("state_matrix", state_matrix, (self.n, self.n)).copy()
         self.state_matrix: np.ndarray | None = state_matrix
         self.constant = bool(constant)
-        self.ridge = float(ridge)
-        if not (np.isfinite(self.ridge) and self.ridge >= 0):
-            raise ValueError(f"ridge = {ridge} must be a finite number >= 0")
+        self.ridge = check_number("ridge", ridge, 0.0)
         d = self.n + self.m
         self._L = n_weights(d)
         self.n_unknowns = self._L + int(self.constant)
@@ -647,13 +643,9 @@ class PolicyIteration:
                 f"forgetting = {forgetting} keeps at most 1/(1 - forgetting) = {1 / (1 - forgetting):.3g} "
                 f"effective samples, fewer than min_samples = {self.min_samples:g}: it could never update"
             )
-        self.min_excitation = float(min_excitation)
-        if not (0.0 <= self.min_excitation < 1.0):
-            raise ValueError(f"min_excitation = {min_excitation} is outside the allowed range [0, 1)")
+        self.min_excitation = check_number("min_excitation", min_excitation, 0.0, 1.0, high_open=True, what="")
         self.max_iterations = _check_int("max_iterations", max_iterations, 1)
-        self.tol = float(tol)
-        if not (self.tol > 0):
-            raise ValueError(f"tol = {tol} must be positive")
+        self.tol = check_number("tol", tol, 0.0, low_open=True)
         if gain0 is None:
             self._gain = np.zeros((self.m, self.n))
         else:
