@@ -48,6 +48,7 @@ from kneecosim.trial_store import (
 )
 from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.joint_learner import joint_prior_from_extras
+from kneecosim.tuner.tuners import uses_joint_prior
 from kneecosim.tuner.tuning import Policy, RuleFactory
 
 log = logging.getLogger("kneecosim.batch")
@@ -132,8 +133,10 @@ def resolve(config: BatchConfig) -> ResolvedBatch:
     """Read the policy file and the FMUs named by ``config`` (clear errors when one is missing)."""
     policy = Policy.load(config.policy) if config.policy is not None else Policy(np.zeros((4, 3, 2)))
     gains = tuple(tuple(tuple(float(x) for x in row) for row in g) for g in policy.gains)
+    # only a tuner that starts from it reads the prior: the other tuners' trials (and their records) stay as they
+    # were before the training session wrote one
     joint_prior = (joint_prior_from_extras(Policy.extras(config.policy), f"policy file {config.policy}")
-                   if config.policy is not None else None)
+                   if config.policy is not None and uses_joint_prior(config.tuner) else None)
     walker_fmu = walker_model(config.walker_name()).fmu
     paths = {walker_fmu: config.fmu_dir / walker_fmu}  # the workers find it under its own name
     actuator = config.actuator

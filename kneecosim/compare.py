@@ -40,7 +40,14 @@ from kneecosim.tuner.dhdp import DHDPNetworks
 from kneecosim.tuner.gait_events import MEASURES
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, nominal_impedance
 from kneecosim.tuner.symmetry import INDEX_COLUMNS, INDEX_LABELS, INDICES, index_column
-from kneecosim.tuner.tuners import AGENT_PREFIX, BUILT_IN, check_tuner_name, needs_networks, rule_factory
+from kneecosim.tuner.tuners import (
+    AGENT_PREFIX,
+    BUILT_IN,
+    check_tuner_name,
+    needs_networks,
+    rule_factory,
+    uses_joint_prior,
+)
 from kneecosim.tuner.tuning import Policy, TuningConfig
 
 RESULT_FILE, TABLE_FILE, PLOT_FILE = "comparison.parquet", "comparison.md", "comparison.png"
@@ -256,6 +263,8 @@ def _run_comparison_locked(out_dir: Path, config: ComparisonConfig, workers: int
             if progress:
                 print(f"{tuner} on {subject}: {config.seeds} trials -> {folder}", flush=True)
             batch = config.batch(subject)
+            if uses_joint_prior(tuner):  # its batch reads the policy file's joint prior (kneecosim.batch.resolve)
+                batch = dataclasses.replace(batch, tuner=tuner)
             trial_fn = partial(comparison_trial, tuner, dhdp_networks=tuner_networks,
                                protocol=config.protocol(subject))
             run_batch(folder, batch, workers=workers, scheduler=scheduler, trial_fn=trial_fn, progress=progress,

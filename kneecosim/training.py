@@ -22,9 +22,11 @@ import scipy.linalg
 
 from kneecosim.checks import check_number
 from kneecosim.cosim.executors import LocalExecutor, check_workers, map_jobs
+from kneecosim.joint_prior import SensitivityMeasurement, joint_prior_record
 from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import DEFAULT_WALKER, walker_model
 from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
+from kneecosim.tuner.joint_learner import PRIOR_KEY
 from kneecosim.tuner.reference import cost_to_go, improvement_step, optimal_gains, relative_distance
 from kneecosim.tuner.tuning import Policy, TuningConfig
 
@@ -64,29 +66,43 @@ def sensitivity_tables(base: ImpedanceTable) -> tuple[list[ImpedanceTable], np.n
     return tables, steps
 
 
+def walk_cycles(measure: WalkFeatures, tables: list[ImpedanceTable], workers: int = 1,
+                executor: LocalExecutor | None = None) -> list[np.ndarray]:
+    """Each table's walk as its cycles' features (n, 2, 4, 2): prosthesis and its intact partner
+    (:meth:`WalkFeatures.cycle_pairs`), on ``workers`` local processes (those of ``executor`` if given; the same
+    numbers for any number)."""
+    if workers > 1:
+        return map_jobs(_cycles_in_worker, [(measure, t) for t in tables], measure.fmu_dir, fmu_names(measure.walker),
+                        workers, executor)
+    return [measure.cycle_pairs(t) for t in tables]
+
+
+def measure_sensitivity(measure: Measure, base: ImpedanceTable | None = None, workers: int = 1,
+                        executor: LocalExecutor | None = None) -> SensitivityMeasurement:
+    """The 24 walks of the central differences about ``base`` (default: the walker's nominal table) as a
+    :class:`~kneecosim.joint_prior.SensitivityMeasurement` of what ``measure`` measures, with the pooled
+    cycle-to-cycle SD when it gives its cycles (a :class:`WalkFeatures`). With ``workers`` > 1 the walks of a
+    :class:`WalkFeatures` run on that many local processes (the same numbers), those of ``executor`` if given
+    (:func:`~kneecosim.cosim.executors.map_jobs`)."""
+    if base is None:  # a walk's nominal is its walker's (each walker's human has its own intact knee)
+        base = walker_model(measure.walker).nominal if isinstance(measure, WalkFeatures) else nominal_impedance()
+    tables, steps = sensitivity_tables(base)
+    if isinstance(measure, WalkFeatures):
+        walks = [measure.rows(pairs) for pairs in walk_cycles(measure, tables, workers, executor)]
+    elif workers > 1:
+        raise ValueError(f"workers = {workers} needs a WalkFeatures measure (walks in worker processes), "
+                         f"got {measure!r}")
+    else:  # a plain measure gives one mean per walk, no cycles: no noise estimate
+        walks = [np.asarray(measure(t), dtype=float)[None] for t in tables]
+    return SensitivityMeasurement.from_walks(walks, steps)
+
+
 def estimate_full_sensitivity(measure: Measure, base: ImpedanceTable | None = None, workers: int = 1,
                               executor: LocalExecutor | None = None) -> np.ndarray:
     """The sensitivities of every phase's features to every phase's impedance, shape (4, 2, 4, 3): feature
     phase, feature, impedance phase, impedance value; per action unit (K in N·m/rad, B in N·m·s/rad, θe in
-    degrees), by central differences of ``measure`` (24 measurements). With ``workers`` > 1 the
-    measurements of a :class:`WalkFeatures` run on that many local processes (the same numbers), those of
-    ``executor`` if given (:func:`~kneecosim.cosim.executors.map_jobs`)."""
-    if base is None:  # a walk's nominal is its walker's (each walker's human has its own intact knee)
-        base = walker_model(measure.walker).nominal if isinstance(measure, WalkFeatures) else nominal_impedance()
-    tables, steps = sensitivity_tables(base)
-    if workers > 1:
-        if not isinstance(measure, WalkFeatures):
-            raise ValueError(f"workers = {workers} needs a WalkFeatures measure (walks in worker processes), "
-                             f"got {measure!r}")
-        values = map_jobs(_measure_in_worker, [(measure, t) for t in tables], measure.fmu_dir,
-                          fmu_names(measure.walker), workers, executor)
-    else:
-        values = [measure(t) for t in tables]
-    J = np.zeros((4, 2, 4, 3))
-    for i in range(12):
-        q, j = divmod(i, 3)
-        J[:, :, q, j] = (values[2 * i] - values[2 * i + 1]) / (2 * steps[q, j])
-    return J
+    degrees), by central differences of ``measure`` (24 measurements, :func:`measure_sensitivity`)."""
+    return measure_sensitivity(measure, base, workers, executor).sensitivity()
 
 
 def estimate_sensitivity(measure: Measure, base: ImpedanceTable | None = None, workers: int = 1,
@@ -140,6 +156,16 @@ class WalkFeatures:
     """The walker FMU walked (:func:`~kneecosim.prosthesis_system.walkers`)."""
 
     def __call__(self, table: ImpedanceTable) -> np.ndarray:
+        return np.mean(self.rows(self.cycle_pairs(table)), axis=0)
+
+    def rows(self, pairs: np.ndarray) -> np.ndarray:
+        """What this measure measures of each cycle (n, 4, 2) from :meth:`cycle_pairs`: the prosthesis features,
+        or with ``against_intact`` the errors, prosthesis minus intact."""
+        return pairs[:, 0] - pairs[:, 1] if self.against_intact else pairs[:, 0]
+
+    def cycle_pairs(self, table: ImpedanceTable) -> np.ndarray:
+        """The features of each complete prosthesis cycle of the walk with ``table`` after the warm-up and of its
+        intact partner: (n, 2, 4, 2), ``[:, 0]`` the prosthesis's, ``[:, 1]`` the intact leg's."""
         from kneecosim.trial import GaitCycles
 
         def features(c) -> np.ndarray:
@@ -153,13 +179,12 @@ class WalkFeatures:
                 pair = g.next_cycle()
                 if pair is None:
                     continue
-                f = features(pair.prosthesis)
-                rows.append(f - features(pair.intact) if self.against_intact else f)
+                rows.append([features(pair.prosthesis), features(pair.intact)])
         finally:
             g.close()
         if not rows:
             raise RuntimeError("no complete prosthesis cycle in the sensitivity walk")
-        return np.mean(rows, axis=0)
+        return np.array(rows)
 
 
 def walk_features(fmu_dir: Path, cycles: int = 6, walker_parameters: dict[str, float] | None = None, *,
@@ -168,9 +193,9 @@ def walk_features(fmu_dir: Path, cycles: int = 6, walker_parameters: dict[str, f
     return WalkFeatures(Path(fmu_dir), cycles, walker_parameters, against_intact, walker)
 
 
-def _measure_in_worker(fmu_dir: Path, arg: tuple[WalkFeatures, ImpedanceTable]) -> np.ndarray:
+def _cycles_in_worker(fmu_dir: Path, arg: tuple[WalkFeatures, ImpedanceTable]) -> np.ndarray:
     measure, table = arg
-    return dataclasses.replace(measure, fmu_dir=fmu_dir)(table)  # the worker's snapshot of the same FMUs
+    return dataclasses.replace(measure, fmu_dir=fmu_dir).cycle_pairs(table)
 
 
 def _frozen_trial_in_worker(fmu_dir: Path, arg: tuple) -> object:
@@ -243,7 +268,10 @@ def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] |
     """The training session on the subject ``walker_parameters`` of ``walker`` (its FMU's parameters, SI); saves
     the policy to ``out`` with its learning curve and the optimum it approaches.
 
-    1. Identify the sensitivities ``J`` (:func:`estimate_sensitivity`): the local model ``x' = x + J u``.
+    1. Identify the sensitivities ``J`` (the per-phase blocks of the central differences, 24 walks): the local
+       model ``x' = x + J u``. The same walks give the joint learner's prior, the full 8 × 12 sensitivity of the
+       errors (prosthesis minus intact) with an SD per entry (:mod:`kneecosim.joint_prior`), written as
+       ``reference.joint_prior``.
     2. ``rounds`` rounds of policy iteration from zero gains: the round's policy is measured by
        ``trials`` frozen tuning trials (seeds from ``seed``), then evaluated exactly on the model (the
        discounted Lyapunov equation) and improved (:func:`tuner.reference.improvement_step`). The last
@@ -264,8 +292,13 @@ def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] |
     # One pool of workers for the walks and then the trials: spawning and importing them twice was about a
     # second of each core of a 2-core machine.
     with LocalExecutor(workers, keep_pool=True) as executor:
-        J = estimate_sensitivity(walk_features(fmu_dir, cycles, walker_parameters, walker=walker), nominal,
-                                 workers=workers, executor=executor)
+        tables, steps = sensitivity_tables(nominal)
+        walks = walk_cycles(walk_features(fmu_dir, cycles, walker_parameters, walker=walker), tables, workers,
+                            executor)
+        full = SensitivityMeasurement.from_walks([w[:, 0] for w in walks], steps).sensitivity()
+        # The joint learner's state is the errors, prosthesis minus intact: its prior is their J, from the same walks
+        errors = SensitivityMeasurement.from_walks([w[:, 0] - w[:, 1] for w in walks], steps)
+        J = np.array([full[p, :, p, :] for p in range(4)])  # the per-phase model of policy iteration
         optimum = optimal_gains(J, cfg.Rx, cfg.Ru, cfg.gamma)
         policies = [Policy.zero()]
         for _ in range(rounds):
@@ -292,5 +325,6 @@ def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] |
     policy.save(out, training={"walker": walker, "rounds": [dataclasses.asdict(c) for c in curve],
                                "final_distance": relative_distance(policy.gains, optimum).round(6).tolist()},
                 reference={"sensitivity": J.tolist(), "Rx": list(cfg.Rx), "Ru": list(cfg.Ru), "gamma": cfg.gamma,
-                           "gains": {ph: optimum[i].tolist() for i, ph in enumerate(PHASES)}})
+                           "gains": {ph: optimum[i].tolist() for i, ph in enumerate(PHASES)},
+                           PRIOR_KEY: joint_prior_record(errors)})
     return policy

@@ -111,6 +111,16 @@ def needs_networks(name: str) -> bool:
     return entry is not None and entry.needs_networks
 
 
+JOINT_PRIOR_TUNERS = frozenset({"joint-learner"})
+"""The tuners that start from a policy file's joint prior (``reference.joint_prior``); every other tuner's trials
+neither take nor record it, so a policy file that gains a prior runs their batches exactly as before."""
+
+
+def uses_joint_prior(name: str) -> bool:
+    """Whether tuner ``name`` starts from the policy file's joint prior (:data:`JOINT_PRIOR_TUNERS`)."""
+    return name in JOINT_PRIOR_TUNERS
+
+
 def check_tuner_name(name: str) -> str:
     """``name`` if it names a tuner, else a :class:`ValueError` listing the names allowed."""
     if isinstance(name, str) and (name in _TUNERS or (name.startswith(AGENT_PREFIX) and name.count(":") == 2)):
