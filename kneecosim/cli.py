@@ -133,14 +133,14 @@ def _default_policy(fmu_dir: Path) -> Path:
             raise ValueError(f"no policy at {DEFAULT_POLICY} (relative to this folder) for the FMUs in {fmu_dir}: "
                              f"pass --policy FILE or --policy zero, or train one with `kneecosim train-policy --fmus "
                              f"{fmu_dir} --out FILE`")
-        from kneecosim.models.subjects import training_subject
+        from kneecosim.models.subjects import TRAINING_SUBJECT, training_subject
         from kneecosim.prosthesis_system import check_fmus, fmu_files
         from kneecosim.training import train_policy
 
         check_fmus(fmu_files(fmu_dir))  # a broken FMU named now, not after a failed training session
 
         print(f"no policy at {DEFAULT_POLICY}: running the training session on the training subject first")
-        train_policy(fmu_dir, DEFAULT_POLICY, walker_parameters=training_subject())
+        train_policy(fmu_dir, DEFAULT_POLICY, walker_parameters=training_subject(), subject=TRAINING_SUBJECT)
     return DEFAULT_POLICY
 
 
@@ -211,25 +211,42 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 def _cmd_train_policy(args: argparse.Namespace) -> int:
     from kneecosim.files import ensure_folder
     from kneecosim.models.phases import PHASES
-    from kneecosim.models.subjects import training_subject
-    from kneecosim.prosthesis_system import DEFAULT_WALKER, check_fmus, fmu_files
+    from kneecosim.prosthesis_system import check_fmus, fmu_files
     from kneecosim.training import train_policy
 
-    args.walker = getattr(args, "walker", None) or DEFAULT_WALKER
+    subject, args.walker, walker_parameters = training_session_subject(getattr(args, "subject", None),
+                                                                       getattr(args, "walker", None))
     check_fmus(fmu_files(Path(args.fmus), walker=args.walker))
     out = Path(args.out)
     if out.is_dir():
         raise ValueError(f"policy file {out} is a folder (--out names the policy file to write)")
     ensure_folder(out.parent, "folder of the policy file")  # a read-only target refused before the training
-    # The training subject is the 5-segment walker's; the 7-segment walker has none of its own, so its session
-    # runs on its FMU's defaults (the intact 7-segment body), a subject none of its amputees (TF1, TF2) is.
-    subject = training_subject() if args.walker == "walker" else None
-    policy = train_policy(Path(args.fmus), out, walker_parameters=subject, cycles=args.cycles,
-                          rounds=args.rounds, trials=args.trials, workers=args.workers, walker=args.walker)
+    policy = train_policy(Path(args.fmus), out, walker_parameters=walker_parameters, cycles=args.cycles,
+                          rounds=args.rounds, trials=args.trials, workers=args.workers, walker=args.walker,
+                          subject=subject)
     for i, ph in enumerate(PHASES):
         print(f"{ph}: gain {policy.gains[i].round(4).tolist()}")
     print(f"policy: {args.out}")
     return 0
+
+
+def training_session_subject(subject: str | None, walker: str | None) -> tuple[str | None, str, dict[str, float]]:
+    """The subject, walker and walker FMU parameters (SI) of ``kneecosim train-policy --subject --walker``: the
+    walker is the option, else the subject's declared one, else the default walker; the subject is the option (a
+    name of models/subjects or a subject file), else the training subject on the 5-segment walker and the FMU's
+    defaults (None) on the 7-segment one, which has no training subject of its own (none of its amputees, TF1 and
+    TF2, is its FMU's intact body). An unknown subject, or one of another walker, is a :class:`ValueError` naming it
+    and the subjects there are, before any walk."""
+    from kneecosim.models.subjects import TRAINING_SUBJECT, load_subject, subject_walker
+    from kneecosim.prosthesis_system import DEFAULT_WALKER, check_walker
+
+    if subject is None:
+        name = check_walker(walker or DEFAULT_WALKER)
+        if name != "walker":
+            return None, name, {}
+        subject = TRAINING_SUBJECT
+    name = check_walker(walker or subject_walker(subject) or DEFAULT_WALKER)
+    return subject, name, load_subject(subject, name)
 
 
 def _cmd_batch(args: argparse.Namespace) -> int:
@@ -505,7 +522,8 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     add_link_arguments(p)
     p.set_defaults(func=_cmd_tune)
 
-    p = sub.add_parser("train-policy", help="the training session on the training subject: the initial policy")
+    p = sub.add_parser("train-policy", help="the training session (default: on the training subject): the initial "
+                       "policy")
     p.add_argument("--out", required=True, help="policy file to write (JSON)")
     p.add_argument("--cycles", type=int, default=6, help="gait cycles per sensitivity walk (default: %(default)s)")
     p.add_argument("--rounds", type=int, default=4, help="policy-iteration rounds (default: %(default)s)")
@@ -513,9 +531,11 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, help="local worker processes for the walks and trials (default: one "
                    "per core; the policy is the same for any number)")
     p.add_argument("--fmus", default=str(DEFAULT_FMU_DIR), help="folder holding the FMUs (default: %(default)s)")
-    p.add_argument("--walker", default=DEFAULT_WALKER, choices=walkers(),
-                   help="the walker FMU of the session; walker is trained on the training subject, walker_feet on "
-                        "its FMU's defaults (default: %(default)s)")
+    p.add_argument("--subject", help="virtual subject of the session: a name of models/subjects or a subject "
+                   "file's path (.toml) (default: the training subject transfer on walker; walker_feet's FMU "
+                   "defaults on walker_feet)")
+    p.add_argument("--walker", choices=walkers(),
+                   help=f"the walker FMU of the session (default: the subject's, else {DEFAULT_WALKER})")
     p.set_defaults(func=_cmd_train_policy)
 
     from kneecosim import hil_emulator

@@ -264,9 +264,10 @@ def model_bellman_fit(updates: pd.DataFrame, J: np.ndarray, G: np.ndarray, confi
 def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] | None = None,
                  cycles: int = 6, rounds: int = 4, trials: int = 4, seed: int = 10_000,
                  config: TuningConfig | None = None, progress=print, workers: int | None = None,
-                 walker: str = DEFAULT_WALKER) -> Policy:
+                 walker: str = DEFAULT_WALKER, subject: str | None = None) -> Policy:
     """The training session on the subject ``walker_parameters`` of ``walker`` (its FMU's parameters, SI); saves
-    the policy to ``out`` with its learning curve and the optimum it approaches.
+    the policy to ``out`` with its learning curve and the optimum it approaches, and ``subject`` (the subject's name
+    or file, as given; None: not named, e.g. the FMU's defaults) as ``training.subject``.
 
     1. Identify the sensitivities ``J`` (the per-phase blocks of the central differences, 24 walks): the local
        model ``x' = x + J u``. The same walks give the joint learner's prior, the full 8 × 12 sensitivity of the
@@ -322,7 +323,7 @@ def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] |
         if progress is not None:
             progress(rnd.line())
     policy = policies[rounds]
-    policy.save(out, training={"walker": walker, "rounds": [dataclasses.asdict(c) for c in curve],
+    policy.save(out, training={"walker": walker, "subject": subject, "rounds": [dataclasses.asdict(c) for c in curve],
                                "final_distance": relative_distance(policy.gains, optimum).round(6).tolist()},
                 reference={"sensitivity": J.tolist(), "Rx": list(cfg.Rx), "Ru": list(cfg.Ru), "gamma": cfg.gamma,
                            "gains": {ph: optimum[i].tolist() for i, ph in enumerate(PHASES)},

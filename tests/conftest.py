@@ -61,7 +61,8 @@ def policy_file(fmu_dir: Path, request: pytest.FixtureRequest, tmp_path_factory:
     from kneecosim.training import train_policy
 
     def build(path: Path) -> None:
-        train_policy(fmu_dir, path, walker_parameters=training_subject(), rounds=2, trials=2, progress=None)
+        train_policy(fmu_dir, path, walker_parameters=training_subject(), rounds=2, trials=2, progress=None,
+                     subject="transfer")
 
     return _built_once(request, tmp_path_factory, "policy.json", build)
 
