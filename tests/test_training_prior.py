@@ -180,3 +180,14 @@ def test_train_policy_on_another_subject_records_it(fmu_dir: Path, tmp_path: Pat
     features = measure_sensitivity(walk_features(fmu_dir, 6, load_subject("AB1")), workers=2).sensitivity()
     np.testing.assert_array_equal(np.array(extras["reference"]["sensitivity"]),
                                   np.array([features[p, :, p, :] for p in range(4)]))
+
+
+def test_a_comparison_gives_the_prior_to_the_joint_learner_only(trained: Path, fmu_dir: Path, tmp_path: Path):
+    """``kneecosim compare``: the joint learner's folder records the policy file's prior, policy iteration's not."""
+    out = tmp_path / "cmp"
+    assert main(["compare", "--tuners", "policy-iteration,joint-learner", "--subjects", "AB1", "--seeds", "1",
+                 "--policy", str(trained), "--fmus", str(fmu_dir), "--out", str(out), "--workers", "1"]) == 0
+    jl = json.loads((out / "trials" / "joint-learner" / "AB1" / "config.json").read_text())
+    pi = json.loads((out / "trials" / "policy-iteration" / "AB1" / "config.json").read_text())
+    assert jl["tuner"] == "joint-learner" and np.array(jl["joint_prior"]).shape == (2, 8, 12)
+    assert "joint_prior" not in pi and "tuner" not in pi
