@@ -170,6 +170,7 @@ def test_train_policy_subject_names_an_unknown_one_on_the_command_line(tmp_path:
     assert not out.exists()
 
 
+@pytest.mark.acceptance  # a training session on AB1 and AB1's J measured again: two sets of 24 walks
 def test_train_policy_on_another_subject_records_it(fmu_dir: Path, tmp_path: Path):
     """``--subject AB1``: the session walks AB1 (its J is not the training subject's) and the file says so."""
     out = tmp_path / "ab1.json"
