@@ -584,6 +584,10 @@ DURATION_WEIGHT = 4.0
 """``--landing``'s weight of the squared duration errors beyond :data:`DURATION_SLACK_PCT` [per %²]: the tuner cannot
 repair them, so they count more than the peaks, which it can (the first candidate, ``docs/gait-search-landing.json``,
 was searched with 1)."""
+PEAK_WEIGHT = 0.1
+"""``--landing``'s weight of the squared peak errors beyond the tuner's 1.5° tolerance [per deg²]: the tuner corrects a
+peak, but on this walker correcting the swing peak moves the swing's durations (``docs/walker-feet-study.md``), so
+the nominal must start near it too (the first two candidates were searched with 0)."""
 DURATION_SLACK_PCT = 1.0
 """Nominal-table duration error [% of the cycle] beyond which ``--landing`` charges a phase's duration: the tuner
 can move the peaks but barely the durations (``docs/walker-feet-study.md``), so they must start near the target."""
@@ -591,12 +595,15 @@ can move the peaks but barely the durations (``docs/walker-feet-study.md``), so 
 
 def landing_cost(e: MirrorErrors) -> float:
     """``--landing``'s terms on the prosthesis's nominal walk ``e`` (:func:`nominal_mirror_errors`): 3 per body
-    weight of prosthesis landing force above :data:`LANDING_PEAK_BW`, and :data:`DURATION_WEIGHT` per %² of the
-    squared duration errors beyond :data:`DURATION_SLACK_PCT`; 30 for a fall."""
+    weight of prosthesis landing force above :data:`LANDING_PEAK_BW`, :data:`DURATION_WEIGHT` per %² of the
+    squared duration errors beyond :data:`DURATION_SLACK_PCT`, and :data:`PEAK_WEIGHT` per deg² of the peak errors
+    beyond 1.5°; 30 for a fall."""
     if e.mean is None or e.cycles < 3:
         return 30.0
     excess = np.maximum(np.abs(e.mean[:, 1]) - DURATION_SLACK_PCT, 0.0)
-    return min(3.0 * max(e.peak_grf_bw[0] - LANDING_PEAK_BW, 0.0) + DURATION_WEIGHT * float(np.sum(excess ** 2)), 30.0)
+    peaks = np.maximum(np.abs(e.mean[:, 0]) - 1.5, 0.0)
+    return min(3.0 * max(e.peak_grf_bw[0] - LANDING_PEAK_BW, 0.0) + DURATION_WEIGHT * float(np.sum(excess ** 2))
+               + PEAK_WEIGHT * float(np.sum(peaks ** 2)), 30.0)
 
 
 def tuning_walk_falls(runner: GaitRunner, params: dict[str, float], nominal: ImpedanceTable,
