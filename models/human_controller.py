@@ -536,7 +536,11 @@ def controller_step_feet(
       :func:`pushoff_activation`) its STE stiffness is scaled by ``1 + a·(knee_l_preswing_K_scale − 1)`` and
       its STE equilibrium moved by ``a·knee_l_preswing_theta_shift`` (the knee gives way to push-off and
       flexes before toe-off).
-    - Intact ankle: :func:`_intact_ankle`. Prosthetic ankle: a passive spring-damper.
+    - Intact ankle: :func:`_intact_ankle`. Prosthetic ankle: a passive spring-damper (stiffer in plantarflexion by
+      ``prosthesis_heel_K``).
+    - ``cstate`` ends with :data:`FEET_STATE_NAMES`: the intact clock's period follows the last stride by
+      ``track_adapt``, and the residual hip's late-swing target adapts to the step timing by ``timing_rate``
+      (docs/human-controller.md, "Timing that adapts").
     """
     ev = _events(cstate, right, left, pelvis_x, pelvis_u, p, h)
     intact_period, hip_r_timing = cstate[N_CONTROLLER_STATES], cstate[N_CONTROLLER_STATES + 1]
