@@ -464,7 +464,11 @@ def test_tune_against_the_osl_bench_runs_a_trial_end_to_end(osl_python: Path, fm
                                                             nominal_file: Path) -> None:
     from kneecosim.trial_store import read_trial, trial_path
 
-    bench = Bench(osl_python, tmp_path)
+    # The bench's watchdog at 1 s, not its 50 ms default: this checks that a whole trial runs through the bridge.
+    # On a shared VM the host takes the CPU in bursts of 5-20 ms (docs/osl.md), which a 50 ms watchdog trips
+    # within a minute of pacing; the watchdog's own timing is tested by
+    # test_the_bench_zeroes_its_actuator_on_lost_commands_and_keeps_the_sdks_limits.
+    bench = Bench(osl_python, tmp_path, "--watchdog-ms", "1000")
     try:
         proc = _tune(fmu_dir, bench.address, tmp_path, nominal_file)
         stdout, stderr = proc.communicate(timeout=150)
