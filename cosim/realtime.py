@@ -85,6 +85,11 @@ class RealTimePacer:
             raise ValueError(f"RealTimePacer spin_s = {spin_s!r} must be in 0..step_s ({step_s}) seconds")
         self.step_s = float(step_s)
         self.spin_s = float(spin_s)
+        # How late this machine wakes from a sleep, tracked as a slowly decaying maximum [s]: where wake-ups are slow
+        # (a virtual machine whose host deschedules an idle virtual CPU: 1-10 ms measured, docs/architecture.md) the
+        # pacer spins that much longer instead of sleeping through its deadline; on a machine that wakes on time it
+        # stays near zero and the pacer sleeps as before.
+        self.wake_margin_s = 0.0
         self.resync_s = float(resync_s)
         self._clock = clock
         self._sleep = sleep
@@ -121,11 +126,15 @@ class RealTimePacer:
                 self.resyncs += 1
             return late
         remaining = deadline - now
-        if remaining > self.spin_s:
-            self._sleep(remaining - self.spin_s)
-        if self.spin_s > 0:
+        margin = min(self.spin_s + 2.0 * self.wake_margin_s, self.step_s)
+        if remaining > margin:
+            wake = now + remaining - margin
+            self._sleep(remaining - margin)
+            overshoot = self._clock() - wake
+            self.wake_margin_s = max(0.999 * self.wake_margin_s, overshoot)
+        if margin > 0:
             while self._clock() < deadline:
-                pass
+                os.sched_yield()  # lets this process's other threads (a device served in-process) take the GIL
         return 0.0
 
     @property

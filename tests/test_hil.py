@@ -672,6 +672,42 @@ class FakeClock:
         self.t += dt
 
 
+class LateWakingClock(FakeClock):
+    """A machine that wakes ``late_s`` after every sleep's end, as a virtual CPU the host descheduled does; a spin
+    reads the clock, which advances 10 µs a read."""
+
+    def __init__(self, late_s: float) -> None:
+        super().__init__()
+        self.late_s = late_s
+
+    def __call__(self) -> float:
+        self.t += 1e-5
+        return self.t
+
+    def sleep(self, dt: float) -> None:
+        self.t += dt + self.late_s
+
+
+def test_pacer_spins_for_a_machine_that_wakes_late() -> None:
+    """Woken 0.9 ms late from every sleep, a pacer that trusted its sleep would wake 0.7 ms into the next step and
+    end its 0.5 ms of work 0.2 ms after that step's deadline, every step; it learns the wake-up lateness after one
+    sleep and spins instead."""
+    clock = LateWakingClock(0.0009)
+    pacer = RealTimePacer(0.001, clock=clock, sleep=clock.sleep)
+    for _ in range(200):
+        clock.t += 0.0005  # half a step of work
+        pacer.wait_next()
+    assert pacer.overruns <= 1  # the first sleep, before it knew
+    assert pacer.wake_margin_s == pytest.approx(0.0009, abs=2e-5)
+    # on a machine that wakes on time the margin stays 0: the pacer sleeps all but its spin_s
+    punctual = LateWakingClock(0.0)
+    on_time = RealTimePacer(0.001, clock=punctual, sleep=punctual.sleep)
+    for _ in range(50):
+        punctual.t += 0.0005
+        on_time.wait_next()
+    assert on_time.wake_margin_s < 2e-5 and on_time.overruns == 0
+
+
 def test_pacer_counts_overruns_on_a_fake_clock() -> None:
     clock = FakeClock()
     pacer = RealTimePacer(0.001, spin_s=0.0, resync_s=0.01, clock=clock, sleep=clock.sleep)
