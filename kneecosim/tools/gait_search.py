@@ -601,7 +601,9 @@ def landing_cost(e: MirrorErrors) -> float:
     if e.mean is None or e.cycles < 3:
         return 30.0
     excess = np.maximum(np.abs(e.mean[:, 1]) - DURATION_SLACK_PCT, 0.0)
-    peaks = np.maximum(np.abs(e.mean[:, 0]) - 1.5, 0.0)
+    from kneecosim.tuner.tuning import TuningConfig
+
+    peaks = np.maximum(np.abs(e.mean[:, 0]) - TuningConfig().tol_peak_deg, 0.0)
     return min(3.0 * max(e.peak_grf_bw[0] - LANDING_PEAK_BW, 0.0) + DURATION_WEIGHT * float(np.sum(excess ** 2))
                + PEAK_WEIGHT * float(np.sum(peaks ** 2)), 30.0)
 
