@@ -25,7 +25,7 @@ from kneecosim.cosim.recorder import Recorder
 from kneecosim.files import write_json_atomic
 from kneecosim.fmu_models import build_fmus
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
-from kneecosim.models.phases import PHASES, SWE
+from kneecosim.models.phases import SWE
 from kneecosim.normative import (
     NORMATIVE_SIGNALS,
     NormativeMeasures,
@@ -34,6 +34,7 @@ from kneecosim.normative import (
 )
 from kneecosim.prosthesis_system import BASE_STEP, TORQUE_LIMIT, build_prosthesis_system
 from kneecosim.tools.cma import cma_search
+from kneecosim.tools.parameters import nominal_from_params, parse_parameters
 from kneecosim.trial import knee_cycles, perturbed_impedance
 from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
 from kneecosim.tuner.gait_events import stance_entries
@@ -347,16 +348,6 @@ SEARCH_SPACE: dict[str, tuple[float, float]] = {
     "knee_l_theta_e_SWE": (-0.07, 0.218),
 }
 """Human-controller parameters the search varies, with their search ranges (units of PARAMETERS)."""
-
-
-def nominal_from_params(params: dict[str, float], feet: bool = False) -> ImpedanceTable:
-    """The prosthesis's nominal table for a parameter set: the intact knee's impedances (it mirrors them);
-    ``feet``: over the 7-segment human's defaults."""
-    from kneecosim.models.human_controller import FEET_PARAMETERS, PARAMETERS
-
-    by = {p.name: p.default for p in (FEET_PARAMETERS if feet else PARAMETERS)} | params
-    return ImpedanceTable(np.array([[by[f"knee_l_{c}_{ph}"] for c in ("K", "B", "theta_e")]
-                                    for ph in PHASES]))
 
 
 @dataclass(frozen=True)
@@ -744,9 +735,7 @@ def main() -> None:  # noqa: D103
     ap.add_argument("--track", action="store_true",
                     help="walker_feet: search the normative tracking law too (TRACK_SEARCH_SPACE)")
     args = ap.parse_args()
-    text = args.params
-    params = json.loads(Path(text[1:]).read_text() if text.startswith("@") else text)
-    params.pop("_cost", None)
+    params = parse_parameters(args.params)
     r = GaitRunner(Path(args.fmu_dir), actuator=args.actuator, walker=args.walker)
     feet = args.walker == "walker_feet"
     if feet:

@@ -23,8 +23,9 @@ from kneecosim.cosim.component import ComponentError
 from kneecosim.files import write_json_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
-from kneecosim.prosthesis_system import walker_model, walkers
+from kneecosim.prosthesis_system import walkers
 from kneecosim.tools.cma import cma_search
+from kneecosim.tools.parameters import nominal_for, parse_parameters
 from kneecosim.trial import GaitCycles, WalkerFell
 from kneecosim.tuner.gait_events import contact_events
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceTable
@@ -118,16 +119,19 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
     ap.add_argument("--out", type=Path, default=Path("mirror_bound.json"))
+    ap.add_argument("--params", default="{}", help="walker FMU parameters: a JSON object (SI) or @file (a gait "
+                                                   "search's result); the nominal table follows its knee rows")
     args = ap.parse_args(argv)
     cfg = TuningConfig()
     tol = np.array([cfg.tol_peak_deg, cfg.tol_duration_pct])
-    nominal = walker_model(args.walker).nominal
+    params = parse_parameters(args.params) or None
+    nominal = nominal_for(args.walker, params or {})
 
     def f(x: np.ndarray) -> float:
-        return score(mirror_errors(args.fmu_dir, table_at(x, nominal), args.walker), tol)
+        return score(mirror_errors(args.fmu_dir, table_at(x, nominal), args.walker, walker_parameters=params), tol)
 
     def report(name: str, x: np.ndarray) -> dict:
-        e = mirror_errors(args.fmu_dir, table_at(x, nominal), args.walker)
+        e = mirror_errors(args.fmu_dir, table_at(x, nominal), args.walker, walker_parameters=params)
         rows = {ph: {"peak_deg": float(e.mean[k, 0]), "duration_pct": float(e.mean[k, 1])}
                 for k, ph in enumerate(PHASES)} if e.mean is not None else None
         print(f"{name}: score {score(e, tol):.3f}")
@@ -137,7 +141,8 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
         return {"score": score(e, tol), "errors": rows, "table": table_at(x, nominal).values.tolist()}
 
     x0 = np.full(12, 0.5)
-    result = {"walker": args.walker, "tolerance": tol.tolist(), "nominal": report("nominal", x0)}
+    result = {"walker": args.walker, "parameters": args.params, "tolerance": tol.tolist(),
+              "nominal": report("nominal", x0)}
     best, _ = cma_search(f, x0, args.sigma, args.iterations, popsize=args.popsize, seed=args.seed,
                          log=lambda s: print(s, flush=True))
     result["best"] = report("best", best)

@@ -29,6 +29,7 @@ from kneecosim.tools.gait_search import (
     nominal_from_params,
     normative_measures,
 )
+from kneecosim.tools.parameters import parse_parameters
 from kneecosim.tuner.gait_events import stance_entries
 
 GRAVITY = 9.81
@@ -334,9 +335,7 @@ def main(argv: list[str] | None = None) -> int:  # noqa: D103
     ap.add_argument("--out", type=Path, default=Path("subject_search_best.json"), help="--search's best")
     args = ap.parse_args(argv)
     names = args.subjects or list(subject_names("walker_feet"))
-    text = args.params
-    overrides = json.loads(Path(text[1:]).read_text() if text.startswith("@") else text)
-    overrides.pop("_cost", None)
+    overrides = parse_parameters(args.params)
     runner = GaitRunner(Path(args.fmu_dir), walker="walker_feet")
     gaits = []
     try:

@@ -17,7 +17,6 @@ The diagnosis of ``docs/walker-feet-study.md`` comes from these two views:
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -25,10 +24,12 @@ import numpy as np
 from kneecosim import signals as S
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
-from kneecosim.prosthesis_system import walker_model, walkers
+from kneecosim.prosthesis_system import walkers
+from kneecosim.tools.parameters import nominal_for, parse_parameters
 from kneecosim.trial import perturbed_impedance, run_trial, scaled_by
 from kneecosim.tuner.fsm import FSMThresholds
 from kneecosim.tuner.impedance import ImpedanceTable
+from kneecosim.tuner.tuners import check_tuner_name, rule_factory
 from kneecosim.tuner.tuning import Policy, TuningConfig
 
 TRACE = (S.HIP_R, S.HIP_L, S.ANKLE_R, S.ANKLE_L, S.PELVIS_TY, S.PELVIS_TILT, S.ACTUATOR_KNEE_TORQUE,
@@ -36,22 +37,17 @@ TRACE = (S.HIP_R, S.HIP_L, S.ANKLE_R, S.ANKLE_L, S.PELVIS_TY, S.PELVIS_TILT, S.A
 """Signals a trace records besides the trial's own (:data:`kneecosim.trial.SIGNALS`)."""
 
 
-def nominal_for(walker: str, params: dict[str, float]) -> ImpedanceTable:
-    """The prosthesis's nominal table on ``walker`` with its human's parameters changed by ``params`` (the intact
-    knee's rows, which the nominal is): the walker's own without them."""
-    if not params:
-        return walker_model(walker).nominal
-    from kneecosim.tools.gait_search import nominal_from_params
-
-    return nominal_from_params(params, feet=walker == "walker_feet")
-
-
 def run(fmu_dir: Path, seed: int, walker: str, policy: Policy, thresholds: FSMThresholds,
-        trace: bool = False, params: dict[str, float] | None = None) -> tuple[dict, dict[str, np.ndarray] | None]:
+        trace: bool = False, params: dict[str, float] | None = None,
+        tuner: str = "policy-iteration") -> tuple[dict, dict[str, np.ndarray] | None]:
     """One trial's summary row and (``trace``) its whole record, with the FSM's ``thresholds`` and walker FMU
-    parameters ``params`` (SI; the initial table drawn, and the trust region scaled, about :func:`nominal_for`)."""
+    parameters ``params`` (SI; the initial table drawn, and the trust region scaled, about :func:`nominal_for`),
+    tuned by ``tuner`` (:func:`kneecosim.tuner.tuners.rule_factory`; the joint learner starts without a prior,
+    since a policy file's prior was measured on the walker it was trained on)."""
     nominal = nominal_for(walker, params or {})
-    result = run_trial(fmu_dir, seed, policy=policy, walker=walker, config=scaled_by(TuningConfig(), nominal),
+    rule = None if tuner == "policy-iteration" else rule_factory(tuner, policy)
+    result = run_trial(fmu_dir, seed, policy=policy, rule=rule, walker=walker,
+                       config=scaled_by(TuningConfig(), nominal),
                        initial=perturbed_impedance(seed, base=nominal), walker_parameters=params or None,
                        thresholds=thresholds, extra_signals=TRACE if trace else ())
     return result.summary, result.record
@@ -100,14 +96,14 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap.add_argument("--grf-on", type=float, default=defaults.grf_on, help="heel-strike load [N]")
     ap.add_argument("--load-swing", type=float, default=defaults.load_swing, help="toe-off load [N]")
     ap.add_argument("--policy", default="build/policy.json", help="policy file, or zero")
+    ap.add_argument("--tuner", default="policy-iteration", type=check_tuner_name,
+                    help="outcomes, trace: the tuner (kneecosim.tuner.tuners)")
     ap.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
     ap.add_argument("--params", default="{}", help="walker FMU parameters: a JSON object (SI) or @file (a gait "
                                                    "search's result); the nominal table follows its knee rows")
     ap.add_argument("--set", action="append", default=[], help="fixed: PHASE.COLUMN=VALUE (θe in degrees)")
     args = ap.parse_args(argv)
-    text = args.params
-    params = {k: v for k, v in json.loads(Path(text[1:]).read_text() if text.startswith("@") else text).items()
-              if not k.startswith("_")}  # a gait search's result file holds its cost as "_cost"
+    params = parse_parameters(args.params)
     if args.view == "fixed":
         from kneecosim.tools.mirror_bound import mirror_errors
 
@@ -126,11 +122,12 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     policy = Policy(np.zeros((4, 3, 2))) if args.policy == "zero" else Policy.load(args.policy)
     if args.view == "outcomes":
         for seed in (int(s) for s in args.seeds.split(",") if s):
-            summary, _ = run(args.fmu_dir, seed, args.walker, policy, thresholds, params=params)
+            summary, _ = run(args.fmu_dir, seed, args.walker, policy, thresholds, params=params, tuner=args.tuner)
             print(f"seed {seed}: {summary['status']} after {summary['gait_cycles']} gait cycles: "
                   f"{summary['reason'].splitlines()[0] if summary['reason'] else ''}", flush=True)
     else:
-        summary, record = run(args.fmu_dir, args.seed, args.walker, policy, thresholds, trace=True, params=params)
+        summary, record = run(args.fmu_dir, args.seed, args.walker, policy, thresholds, trace=True, params=params,
+                                 tuner=args.tuner)
         reason = summary["reason"].splitlines()[0] if summary["reason"] else ""
         print(f"seed {args.seed}: {summary['status']}: {reason}")
         print_trace(record, args.t0, args.t1)
