@@ -31,6 +31,28 @@ def test_box_centre_is_the_nominal_and_corners_are_the_stated_range():
     # the corners outside the FSM's safe envelope are clipped into it
     lo = table_at(np.zeros(12), nominal).values
     assert (lo >= DEFAULT_BOUNDS.lower - 1e-12).all() and (hi <= DEFAULT_BOUNDS.upper + 1e-12).all()
+    # a wider box (--factor, --theta-span) scales the same way
+    wide = table_at(np.ones(12), nominal, factor=4.0, theta_span_deg=15.0).values
+    expect = np.column_stack([nominal.values[:, :2] * 4.0, nominal.values[:, 2] + np.radians(15.0)])
+    assert np.allclose(wide, np.clip(expect, DEFAULT_BOUNDS.lower, DEFAULT_BOUNDS.upper))
+    assert not np.allclose(wide, hi)
+
+
+def test_params_argument_reads_json_or_a_file_drops_notes_and_names_bad_input(tmp_path):
+    from kneecosim.tools.parameters import nominal_for, nominal_from_params, parse_parameters
+
+    assert parse_parameters('{"trunk_lean": -0.1, "_cost": 3}') == {"trunk_lean": -0.1}
+    f = tmp_path / "gait.json"
+    f.write_text('{"knee_l_K_STF": 700.0, "_cost": 1.5}')
+    assert parse_parameters(f"@{f}") == {"knee_l_K_STF": 700.0}
+    with pytest.raises(ValueError, match="--params '\\[1\\]' must be a JSON object"):
+        parse_parameters("[1]")
+    with pytest.raises(ValueError, match="is not a JSON object"):
+        parse_parameters("{trunk")
+    # the nominal table is the intact knee's rows: the walker's own without parameters, the changed row with them
+    assert np.array_equal(nominal_for("walker_feet", {}).values, walker_model("walker_feet").nominal.values)
+    changed = nominal_for("walker_feet", {"knee_l_K_STF": 700.0}).values
+    assert changed[0, 0] == 700.0 and np.array_equal(changed[1:], nominal_from_params({}, feet=True).values[1:])
 
 
 def test_score_counts_falls_and_short_walks_as_failures():

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from kneecosim import signals as S
+from kneecosim.checks import check_number
 from kneecosim.cosim.component import ComponentError
 from kneecosim.files import write_json_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
@@ -51,13 +52,15 @@ class MirrorErrors:
     symmetric step timing]."""
 
 
-def table_at(x: np.ndarray, nominal: ImpedanceTable) -> ImpedanceTable:
+def table_at(x: np.ndarray, nominal: ImpedanceTable, factor: float = FACTOR,
+             theta_span_deg: float = THETA_SPAN_DEG) -> ImpedanceTable:
     """The table of a point ``x`` of the unit box [0, 1]¹² (row-major STF..SWE × K, B, θe; 0.5 is the nominal),
-    clipped to the FSM's safe bounds."""
+    clipped to the FSM's safe bounds: K and B over [nominal / ``factor``, nominal · ``factor``], θe over the
+    nominal ± ``theta_span_deg``."""
     u = np.asarray(x, dtype=float).reshape(4, 3)
     v = nominal.values.copy()
-    v[:, :2] = nominal.values[:, :2] * FACTOR ** ((u[:, :2] - 0.5) * 2.0)
-    v[:, 2] = nominal.values[:, 2] + np.radians((u[:, 2] - 0.5) * 2.0 * THETA_SPAN_DEG)
+    v[:, :2] = nominal.values[:, :2] * factor ** ((u[:, :2] - 0.5) * 2.0)
+    v[:, 2] = nominal.values[:, 2] + np.radians((u[:, 2] - 0.5) * 2.0 * theta_span_deg)
     return ImpedanceTable(np.clip(v, DEFAULT_BOUNDS.lower, DEFAULT_BOUNDS.upper))
 
 
@@ -119,6 +122,8 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
     ap.add_argument("--out", type=Path, default=Path("mirror_bound.json"))
+    ap.add_argument("--factor", type=float, default=FACTOR, help="K and B over nominal / F to nominal · F")
+    ap.add_argument("--theta-span", type=float, default=THETA_SPAN_DEG, help="θe over the nominal ± this [deg]")
     ap.add_argument("--params", default="{}", help="walker FMU parameters: a JSON object (SI) or @file (a gait "
                                                    "search's result); the nominal table follows its knee rows")
     args = ap.parse_args(argv)
@@ -126,19 +131,24 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     tol = np.array([cfg.tol_peak_deg, cfg.tol_duration_pct])
     params = parse_parameters(args.params) or None
     nominal = nominal_for(args.walker, params or {})
+    check_number("--factor", args.factor, 1.0, unit="×")
+    check_number("--theta-span", args.theta_span, 0.0, unit="deg")
+
+    def box(x: np.ndarray) -> ImpedanceTable:
+        return table_at(x, nominal, args.factor, args.theta_span)
 
     def f(x: np.ndarray) -> float:
-        return score(mirror_errors(args.fmu_dir, table_at(x, nominal), args.walker, walker_parameters=params), tol)
+        return score(mirror_errors(args.fmu_dir, box(x), args.walker, walker_parameters=params), tol)
 
     def report(name: str, x: np.ndarray) -> dict:
-        e = mirror_errors(args.fmu_dir, table_at(x, nominal), args.walker, walker_parameters=params)
+        e = mirror_errors(args.fmu_dir, box(x), args.walker, walker_parameters=params)
         rows = {ph: {"peak_deg": float(e.mean[k, 0]), "duration_pct": float(e.mean[k, 1])}
                 for k, ph in enumerate(PHASES)} if e.mean is not None else None
         print(f"{name}: score {score(e, tol):.3f}")
         for ph, r in (rows or {}).items():
             inside = abs(r["peak_deg"]) <= tol[0] and abs(r["duration_pct"]) <= tol[1]
             print(f"  {ph}  ΔP {r['peak_deg']:+6.2f}°  ΔD {r['duration_pct']:+6.2f} %  {'inside' if inside else 'OUT'}")
-        return {"score": score(e, tol), "errors": rows, "table": table_at(x, nominal).values.tolist()}
+        return {"score": score(e, tol), "errors": rows, "table": box(x).values.tolist()}
 
     x0 = np.full(12, 0.5)
     result = {"walker": args.walker, "parameters": args.params, "tolerance": tol.tolist(),
@@ -147,7 +157,7 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
                          log=lambda s: print(s, flush=True))
     result["best"] = report("best", best)
     result["search"] = {"iterations": args.iterations, "popsize": args.popsize, "sigma": args.sigma,
-                        "seed": args.seed, "factor": FACTOR, "theta_span_deg": THETA_SPAN_DEG}
+                        "seed": args.seed, "factor": args.factor, "theta_span_deg": args.theta_span}
     write_json_atomic(args.out, result)
     rows = result["best"]["errors"] or {}
     out = [f"{ph} {k}" for ph, r in rows.items() for k, tk in (("peak_deg", 0), ("duration_pct", 1))
