@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from kneecosim.batch import IDENTITY_DEFAULTS
 from kneecosim.cosim.hardware import LinkThresholds
 from kneecosim.files import write_text_atomic
 from kneecosim.first_last import WINDOW, anova_p, first_last, rms
@@ -336,7 +337,8 @@ def _config_line(batch: Batch) -> str:
     return (f"{c['trials']} trials, seeds {c['seed']}..{c['seed'] + c['trials'] - 1}, initial impedance nominal "
             f"±{100 * c['spread']:g} % (uniform); converged when |ΔP| ≤ {t.tol_peak_deg:g}° and |ΔD| ≤ "
             f"{t.tol_duration_pct:g} % in every phase for {t.required} of {t.window} consecutive updates, at most "
-            f"{t.max_updates} updates; initial policy: {policy}; actuator: {c.get('actuator')}.")
+            f"{t.max_updates} updates; initial policy: {policy}; tuner: {c.get('tuner', IDENTITY_DEFAULTS['tuner'])}; "
+            f"walker: {c.get('walker', IDENTITY_DEFAULTS['walker'])}; actuator: {c.get('actuator')}.")
 
 
 def unfinished_note(batch: Batch) -> str | None:

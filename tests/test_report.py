@@ -314,3 +314,15 @@ def test_fixed_margins_keep_every_label_inside_the_figure_and_off_the_other_pane
                 overlap_w = min(a.x1, b.x1) - max(a.x0, b.x0)
                 overlap_h = min(a.y1, b.y1) - max(a.y0, b.y0)
                 assert overlap_w <= 2 or overlap_h <= 2, (name, a, b)
+
+
+def test_the_report_names_the_batchs_tuner_and_walker(batch_dir: Path, monkeypatch) -> None:
+    """A batch folder's tuner and walker are in its report's first line (an old folder's config has neither: the
+    paper's policy iteration on the 5-segment walker, as the batch reads it)."""
+    monkeypatch.chdir(batch_dir)
+    first = write_report(batch_dir, parallel=False).read_text().splitlines()[2]
+    assert "tuner: policy-iteration; walker: walker;" in first
+    config = json.loads((batch_dir / "config.json").read_text())
+    (batch_dir / "config.json").write_text(json.dumps(config | {"tuner": "joint-learner", "walker": "walker_feet"}))
+    first = write_report(batch_dir, parallel=False).read_text().splitlines()[2]
+    assert "tuner: joint-learner; walker: walker_feet;" in first
