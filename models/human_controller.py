@@ -8,6 +8,7 @@ laws and where their defaults come from: ``docs/human-controller.md``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import casadi as ca
 
@@ -383,11 +384,24 @@ FEET_EXTRA_PARAMETERS: tuple[Param, ...] = (
     Param("timing_max", 0.15, 0.0, 0.5, "rad", "largest offset the timing adaptation gives the residual hip"),
     Param("track_anchor", 0.0, 0.0, 1.0, "1", "weight of the intact clock anchored to the prosthesis heel strike "
           "(0: its own clock only; 1: pre-swing and swing last (1 − timing_target) of its period from that strike)"),
+    # A phase variable from the intact thigh's own motion instead of a clock (docs/human-controller.md, "The thigh's
+    # phase"); 0: the clock alone, as before.
+    Param("track_thigh", 0.0, 0.0, 1.0, "1", "weight of the intact thigh's phase variable in the intact leg's "
+          "pattern phase (0: the clock only; 1: the thigh's phase portrait only)"),
+    Param("thigh_phase_centre", 0.0, -0.5, 0.5, "rad", "added to the normative thigh curve's mid-range angle: the "
+          "centre of the phase portrait"),
+    Param("thigh_phase_scale", 1.0, 0.2, 5.0, "1", "multiplies the normative thigh curve's angle range over its "
+          "angular-velocity range: the portrait's velocity scale"),
+    Param("thigh_phase_rate_min", 0.5, 0.0, 1.0, "1", "the thigh's phase advances at least this many times the "
+          "intact clock's rate"),
+    Param("thigh_phase_rate_max", 2.0, 1.0, 10.0, "1", "the thigh's phase advances at most this many times the "
+          "intact clock's rate"),
 )
 
-FEET_STATE_NAMES = ("intact_period", "hip_r_timing")
+FEET_STATE_NAMES = ("intact_period", "hip_r_timing", "thigh_phase")
 """The 7-segment human's discrete states after :data:`CONTROLLER_STATE_NAMES`: the intact leg's last stride
-duration [s] and the residual hip's adapted late-swing target offset [rad]."""
+duration [s], the residual hip's adapted late-swing target offset [rad] and the intact thigh's phase since its
+heel strike [fraction of the cycle]."""
 
 _FEET_DEFAULTS = {
     # The normative gait search's result (kneecosim.tools.gait_search --walker walker_feet --track --actuator,
@@ -502,6 +516,64 @@ def _anchored_clock(ts_l, ts_r, p, period) -> tuple[ca.SX, ca.SX]:
     return phi, ca.if_else(a == 0, period, 1 / ca.fmax(rate, 1e-3))
 
 
+_PORTRAIT_KNOTS = 40
+
+
+@lru_cache(maxsize=1)
+def thigh_portrait() -> tuple[float, float, float, tuple[float, ...], tuple[float, ...]]:
+    """The normative thigh curve's phase portrait (the thigh's absolute angle θ against its rate θ̇ over one
+    cycle, ``models/normative_gait.py``'s hip curve): ``(centre [rad], scale [s], angle at heel strike [rad], s, φ)``.
+
+    The portrait angle ``ψ = atan2(−scale·θ̇, θ − centre)`` turns once per stride; ``s = (ψ − ψ_hs)/2π`` (mod 1)
+    is 0 at heel strike. It is not the cycle fraction φ (near heel strike and after the thigh's peak the thigh
+    barely moves), so φ(s) is the normative cycle's own, piecewise linear through the knots ``(s, φ)`` at
+    :data:`_PORTRAIT_KNOTS` equal steps of φ, with ``s`` made monotone first (the late-swing retraction turns ψ
+    back by a few mrad)."""
+    import numpy as np
+
+    from kneecosim.models.normative_gait import fourier_series
+
+    a0, a, b = fourier_series("hip", _HARMONICS)
+    n = 4000
+    phi = np.arange(n + 1) / n
+    k = 2 * np.pi * np.arange(1, len(a) + 1)
+    w = k[:, None] * phi
+    th = _DEG * (a0 + np.asarray(a) @ np.cos(w) + np.asarray(b) @ np.sin(w))
+    dth = _DEG * ((k * np.asarray(b)) @ np.cos(w) - (k * np.asarray(a)) @ np.sin(w))
+    centre = float((th.max() + th.min()) / 2)
+    scale = float((th.max() - th.min()) / (dth.max() - dth.min()))
+    psi = np.unwrap(np.arctan2(-scale * dth, th - centre))
+    s_of_phi = np.maximum.accumulate((psi - psi[0]) / (2 * np.pi))
+    s_of_phi /= s_of_phi[-1]  # one turn per cycle
+    knots = np.linspace(0, n, _PORTRAIT_KNOTS + 1).astype(int)
+    return centre, scale, float(psi[0]), tuple(map(float, s_of_phi[knots])), tuple(map(float, phi[knots]))
+
+
+def _thigh_phase(latched, ts_l, thigh, thigh_u, p, h, period) -> ca.SX:
+    """The intact thigh's phase since its heel strike [0, 1]: :func:`thigh_portrait`'s φ(s) of its measured angle
+    and rate, held from going back (a stride's phase only advances) and from a jump of more than half a cycle
+    (at a heel strike that comes before the portrait's own wrap, the last stride's end is not the new stride's),
+    advancing at least ``thigh_phase_rate_min`` and at most ``thigh_phase_rate_max`` times the clock's rate
+    1/``period``: from the thigh's peak in late swing to early stance the thigh barely moves and the portrait
+    barely turns (15 % of the normative cycle in 1 % of its turn), so there the phase moves on time, and a small
+    retraction cannot leap to the cycle's end."""
+    centre, scale, psi_hs, s_knots, phi_knots = thigh_portrait()
+    psi = ca.atan2(-scale * p["thigh_phase_scale"] * thigh_u, thigh - centre - p["thigh_phase_centre"])
+    s = ca.fmod(psi - psi_hs + 4 * ca.pi, 2 * ca.pi) / (2 * ca.pi)
+    # piecewise linear through the knots: a sum of ramps, each adding its segment's change of slope
+    phi, slope = phi_knots[0], 0.0
+    for i in range(len(s_knots) - 1):
+        ds = s_knots[i + 1] - s_knots[i]
+        new = (phi_knots[i + 1] - phi_knots[i]) / ds if ds > 1e-9 else 0.0
+        phi = phi + (new - slope) * ca.fmax(s - s_knots[i], 0)
+        slope = new
+    start = ca.if_else(ts_l == 0, 0, latched)  # the heel strike restarts the stride's phase
+    phi = ca.fmin(ca.fmax(phi, 0), 1)
+    phi = ca.if_else(phi > start + 0.5, start, phi)
+    lowest = ca.fmin(start + h * p["thigh_phase_rate_min"] / period, 1)
+    return ca.fmin(ca.fmax(phi, lowest), start + h * p["thigh_phase_rate_max"] / period)
+
+
 def _tracking(phi, stance, angle, speed, offset, p, joint: str, period=None) -> ca.SX:
     """Tracking torque [N·m] of an intact joint (``joint``: knee or ankle) towards its normative curve
     played on the clock: PD about the curve (its stance or swing stiffness) plus the normative moment fed
@@ -543,7 +615,7 @@ def controller_step_feet(
       (docs/human-controller.md, "Timing that adapts").
     """
     ev = _events(cstate, right, left, pelvis_x, pelvis_u, p, h)
-    intact_period, hip_r_timing = cstate[N_CONTROLLER_STATES], cstate[N_CONTROLLER_STATES + 1]
+    intact_period, hip_r_timing, thigh_phase = (cstate[N_CONTROLLER_STATES + k] for k in range(3))
     # Timing that adapts: at an intact heel strike (its timer restarts) the stride just ended is the new period,
     # once a whole stride has been seen; at a prosthesis heel strike the residual hip moves its late-swing target
     # against the step-timing error, where in the intact stride that strike came against timing_target.
@@ -556,6 +628,10 @@ def controller_step_feet(
                                                        -p["timing_max"]), p["timing_max"]), hip_r_timing)
     period = p["track_period"] + p["track_adapt"] * (period_next - p["track_period"])
     phi, period = _anchored_clock(ev.ts_l, ev.ts_r, p, period)
+    # The thigh's phase replaces the clock by track_thigh; the tracking's velocity references keep the clock's rate
+    # (the thigh's phase rate would need its acceleration).
+    thigh_next = _thigh_phase(thigh_phase, ev.ts_l, trunk + left.hip, trunk_u + left.hip_u, p, h, period)
+    phi = ca.if_else(p["track_thigh"] == 0, phi, (1 - p["track_thigh"]) * phi + p["track_thigh"] * thigh_next)
     torques, holds = [], []
     for new, trail, leg, ref in ((ev.new_r, ev.trail_r, right, ev.foot_ref_r),
                                  (ev.new_l, ev.trail_l, left, ev.foot_ref_l)):
@@ -610,5 +686,5 @@ def controller_step_feet(
     tau_ankle_r = (_servo(right.ankle, right.ankle_u, p["prosthesis_ankle_theta_e"], p["prosthesis_ankle_K"],
                           p["prosthesis_ankle_B"])
                    - p["prosthesis_heel_K"] * ca.fmin(0.0, right.ankle - p["prosthesis_ankle_theta_e"]))
-    return (ca.vertcat(*ev.state, period_next, timing_next),
+    return (ca.vertcat(*ev.state, period_next, timing_next, thigh_next),
             ca.vertcat(tau_hip_r, tau_hip_l, tau_knee_l, tau_ankle_l, tau_ankle_r))

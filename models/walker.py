@@ -216,6 +216,8 @@ FEET_OUTPUTS = (
     Variable("intact_period", "output", "s", "the intact leg's last stride duration (its clock's period with "
              "track_adapt = 1)"),
     Variable("hip_r_timing", "output", "rad", "the residual hip's adapted late-swing target offset"),
+    Variable("thigh_phase", "output", "1", "the intact thigh's phase since its heel strike (the pattern's phase "
+             "with track_thigh = 1)"),
 )
 """The 7-segment walker's outputs after :func:`output_variables`: its human's timing states."""
 
@@ -339,7 +341,8 @@ def _walker_spec(feet: bool, feet_step: tuple[float, int, str] | None = None) ->
         # stance-flexion peaks (running, last) and the adaptation start at zero
         0, 0, 0, 0, 0, 0,
         # the 7-segment human's timing: the intact clock's own period, no residual-hip offset yet
-        *((pd["track_period"], 0) if feet else ()),
+        # and the thigh's phase where the intact clock starts
+        *((pd["track_period"], 0, ca.fmin(pd["track_t_strike_0"] / pd["track_period"], 1)) if feet else ()),
         0,
     )
     init = ca.Function("init", [p], [x0])

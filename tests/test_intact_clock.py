@@ -65,3 +65,69 @@ def test_anchored_clock_runs_from_the_prosthesis_strike_to_the_end_over_the_othe
     # half anchored: the mean of the two clocks
     own = clock(t_strike + 0.3, 0.3, 1.0)
     assert anchored(t_strike + 0.3, 0.3, 0.5)[0] == pytest.approx(0.5 * (own + 0.8))
+
+
+# ------------------------------------------------------------------------------- the thigh's phase (track_thigh)
+THIGH_P = {"thigh_phase_scale": 1.0, "thigh_phase_centre": 0.0, "thigh_phase_rate_min": 0.5,
+           "thigh_phase_rate_max": 2.0}
+
+
+def normative_thigh(phi: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:
+    """The normative thigh angle [rad] and its rate [rad/s] over a stride of ``period`` s: the hip curve's own
+    series, evaluated here with numpy (the controller's is CasADi's)."""
+    from kneecosim.models.normative_gait import fourier_series
+
+    a0, a, b = fourier_series("hip", 12)
+    k = 2 * np.pi * np.arange(1, 13)
+    w = k[:, None] * phi
+    deg = np.pi / 180
+    return (deg * (a0 + np.asarray(a) @ np.cos(w) + np.asarray(b) @ np.sin(w)),
+            deg * ((k * np.asarray(b)) @ np.cos(w) - (k * np.asarray(a)) @ np.sin(w)) / period)
+
+
+def walk_thigh_phase(theta: np.ndarray, omega: np.ndarray, h: float, period: float, start: float = 0.0,
+                     **params: float) -> np.ndarray:
+    from kneecosim.models.human_controller import _thigh_phase
+
+    x = ca.SX.sym("x", 4)
+    step = ca.Function("step", [x], [_thigh_phase(x[0], x[1], x[2], x[3], THIGH_P | params, h, period)])
+    phase, out = start, []
+    for k in range(len(theta)):
+        phase = float(step([phase, k * h, theta[k], omega[k]]))
+        out.append(phase)
+    return np.array(out)
+
+
+def test_the_normative_thighs_own_motion_gives_its_cycle_phase():
+    """A known answer: on the normative thigh trajectory the phase from its portrait is the cycle fraction, within
+    0.07 (the least turning stretch, from the thigh's peak to early stance, moves on time at half the clock's rate),
+    advances monotonically and ends a stride between 0.85 and 1."""
+    period, n = 1.2, 1200
+    phi = np.arange(n) / n
+    theta, omega = normative_thigh(phi, period)
+    out = walk_thigh_phase(theta, omega, period / n, period)
+    assert np.all(np.diff(out) >= 0)
+    assert np.max(np.abs(out - phi)) < 0.07 and np.sqrt(np.mean((out - phi) ** 2)) < 0.04
+    assert 0.85 < out[-1] <= 1.0
+    # a thigh that strides 1.5 times as fast as the clock is at each posture at that posture's phase: the phase
+    # follows the thigh, not the time (within the clock-rate limits, where the portrait turns)
+    quick = np.arange(n * 2 // 3) / (n * 2 // 3)
+    fast = walk_thigh_phase(*normative_thigh(quick, period / 1.5), period / n, period)
+    mid = (quick > 0.2) & (quick < 0.8)
+    assert np.max(np.abs(fast[mid] - quick[mid])) < 0.07
+    assert np.max(np.abs(fast[mid] - quick[mid] / 1.5)) > 0.1  # and not at the clock's
+
+
+def test_the_thigh_phase_restarts_at_heel_strike_never_runs_back_and_never_leaps():
+    from kneecosim.models.human_controller import _thigh_phase
+
+    x = ca.SX.sym("x", 4)
+    period, h = 1.2, 1e-3
+    step = ca.Function("s", [x], [_thigh_phase(x[0], x[1], x[2], x[3], THIGH_P, h, period)])
+    theta, omega = normative_thigh(np.array([0.3, 0.85]), period)
+    # mid-stance, latched at 0.4: a thigh that swings back to an earlier posture does not move the phase back
+    assert float(step([0.4, 0.5, theta[0], omega[0]])) == pytest.approx(0.4 + 0.5 * h / period)
+    # a heel strike (time since it 0) restarts it, and a portrait still at the stride's end is not the new stride
+    assert float(step([0.97, 0.0, theta[1], omega[1]])) == pytest.approx(0.5 * h / period)
+    # at most twice the clock's rate, however far ahead the portrait is
+    assert float(step([0.25, 0.3, theta[0], omega[0]])) == pytest.approx(0.25 + 2 * h / period)

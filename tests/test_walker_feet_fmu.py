@@ -117,7 +117,7 @@ def _step(phase_r: float, phase_l: float, right: LegSignals, left: LegSignals, t
     x = dict.fromkeys(CONTROLLER_STATE_NAMES, 0.0) | {
         "phase_r": phase_r, "phase_l": phase_l, "t_phase_r": 0.2, "t_phase_l": 0.2,
         "t_strike_r": since_strike[0], "t_strike_l": since_strike[1], "rng": 1.0,
-        "intact_period": p["track_period"], "hip_r_timing": 0.0} | (state or {})
+        "intact_period": p["track_period"], "hip_r_timing": 0.0, "thigh_phase": 0.0} | (state or {})
     names = CONTROLLER_STATE_NAMES + FEET_STATE_NAMES
     nxt, tau = controller_step_feet(ca.DM([x[n] for n in names]), right, left, trunk, trunk_u, 0.0, 1.0, p, 2e-4)
     return dict(zip(names, np.asarray(ca.DM(nxt)).ravel(), strict=True)), np.asarray(ca.DM(tau)).ravel()
@@ -422,3 +422,21 @@ def test_nominal_human_walks_and_its_noise_and_adaptation_are_ported(fmu_dir: Pa
     strides = adapted.signals["intact_strides"][-1]
     assert strides >= 18
     assert 0.0 < adapted.signals["adapt_theta_e"][-1] <= 0.05
+
+
+def test_track_thigh_plays_the_pattern_on_the_thighs_phase_instead_of_the_clock():
+    """With ``track_thigh`` = 1 the intact knee's tracking torque is the clock's torque at the thigh's phase: the
+    same torque as the clock gives at the time since the heel strike that is that phase; with 0 the thigh's phase
+    is kept (a state) but moves nothing."""
+    over = {"knee_l_track": 1.0, "knee_track_B": 0.0, "hip_l_track": 0.0}
+    left = _leg(grf=700.0, knee=0.2)
+    period = DEFAULTS["track_period"]
+    # mid-stance, thigh phase latched at 0.30; the clock says 0.5 s/period ≈ 0.41
+    state = {"thigh_phase": 0.30}
+    nxt, clock = _step(3, 1, _leg(), left, since_strike=(0.4, 0.5), state=state, **over)
+    assert 0.30 <= nxt["thigh_phase"] <= 0.30 + 2 * 2e-4 / period + 1e-12  # it advanced, at most at twice the clock
+    _, thigh = _step(3, 1, _leg(), left, since_strike=(0.4, 0.5), state=state, **(over | {"track_thigh": 1.0}))
+    _, at_phase = _step(3, 1, _leg(), left, since_strike=(0.4, nxt["thigh_phase"] * period - 2e-4), state=state,
+                        **over)
+    assert thigh[2] == pytest.approx(at_phase[2], rel=1e-6, abs=1e-6)
+    assert abs(thigh[2] - clock[2]) > 1.0  # the two phases give different torques here
