@@ -44,10 +44,16 @@ class WalkerParts:
     """The prosthesis controller's phase at the start (0..3, :data:`~kneecosim.models.phases.PHASES`)."""
     segments: int
     """Its body's segments (5: pelvis, femurs, tibias; 7: with feet), as the virtual leg's INFO tells a controller."""
+    prosthesis: str | None = None
+    """The prosthesis's nominal impedance table on this walker, an impedance table file (a :class:`~pathlib.Path`,
+    kneecosim's JSON), when it is not the intact knee's rows (None): the table a trial's start is drawn about and
+    its trust region is scaled by."""
 
     def __post_init__(self) -> None:
-        for name in ("osim", "human"):
+        for name in ("osim", "human", "prosthesis"):
             value = getattr(self, name)
+            if name == "prosthesis" and value is None:
+                continue
             if not isinstance(value, str) or not all(value.partition(":")[::2]):
                 raise ValueError(f"walker {name} = {value!r} must be a 'package.module:attribute' path")
         check_int("walker initial_phase", self.initial_phase, 0, 3, hint="STF, STE, SWF, SWE")
@@ -168,14 +174,15 @@ def actuator_model(actuator: str) -> ActuatorModel:
 
 
 def register_walker(name: str, spec: SpecFactory, description: str, *, osim: str, human: str, initial_phase: int,
-                    segments: int, replace: bool = False) -> FMUModel:
+                    segments: int, prosthesis: str | None = None, replace: bool = False) -> FMUModel:
     """Register a walker FMU model (:func:`register_model` of kind ``walker``) with its :class:`WalkerParts`:
     ``osim`` and ``human`` as ``"package.module:attribute"`` paths, ``initial_phase`` the controller's first phase,
-    ``segments`` its body's.
+    ``segments`` its body's, ``prosthesis`` the path of its prosthesis's nominal table file (None: the intact knee's
+    rows).
     Its FMU's inputs and outputs are the walker's of :mod:`kneecosim.signals` (``prosthesis_knee_torque`` in;
     knees, hips, feet, forces, pelvis and ``fallen`` out)."""
     return register_model(name, spec, description, kind="walker", replace=replace,
-                          walker=WalkerParts(osim, human, initial_phase, segments))
+                          walker=WalkerParts(osim, human, initial_phase, segments, prosthesis))
 
 
 def unregister_model(name: str) -> None:

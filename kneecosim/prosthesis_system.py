@@ -166,6 +166,8 @@ class WalkerModel:
     :mod:`kneecosim.fmu_models`)."""
     segments: int
     """Its body's segments (5, or 7 with feet)."""
+    prosthesis: Path | None = None
+    """Its prosthesis's nominal table file, when that is not the intact knee's rows (None)."""
 
     @property
     def fmu(self) -> str:
@@ -174,8 +176,10 @@ class WalkerModel:
 
     @property
     def nominal(self) -> ImpedanceTable:
-        """The prosthesis's nominal impedance table on this walker (its human's intact knee's rows)."""
-        return nominal_impedance(self.human)
+        """The prosthesis's nominal impedance table on this walker: its registered table, else its human's intact
+        knee's rows (on the 5-segment walker these mirror the intact knee; on a walker whose prosthesis is built
+        unlike the intact leg they need not, ``docs/walker-feet-study.md``)."""
+        return ImpedanceTable.load(self.prosthesis) if self.prosthesis else nominal_impedance(self.human)
 
 
 def walker_model(walker: str = DEFAULT_WALKER) -> WalkerModel:
@@ -184,7 +188,8 @@ def walker_model(walker: str = DEFAULT_WALKER) -> WalkerModel:
     parts = registered_walkers()[check_walker(walker)].walker
     assert parts is not None  # register_model gives every walker its parts
     return WalkerModel(walker, Path(import_attribute(parts.osim)), tuple(import_attribute(parts.human)),
-                       parts.initial_phase, parts.segments)
+                       parts.initial_phase, parts.segments,
+                       Path(import_attribute(parts.prosthesis)) if parts.prosthesis else None)
 
 
 def nominal_subject(walker: str) -> str | None:

@@ -173,7 +173,7 @@ def test_a_toy_actuator_brings_what_its_controller_knows_of_it(fmu_dir, tmp_path
         unregister_model("toy_plain")
 
 
-def test_a_toy_walker_registered_is_a_walker_everywhere(capsys):
+def test_a_toy_walker_registered_is_a_walker_everywhere(capsys, tmp_path, monkeypatch):
     from kneecosim.batch_config import BatchConfig
     from kneecosim.models.phases import SWE
     from kneecosim.prosthesis_system import check_walker, walker_model, walkers
@@ -193,6 +193,18 @@ def test_a_toy_walker_registered_is_a_walker_everywhere(capsys):
     finally:
         unregister_model("toy_walker")
     assert "toy_walker" not in walkers()
+    # a walker whose prosthesis's nominal is a table of its own, not the intact knee's rows
+    table = ImpedanceTable(walker_model("walker").nominal.values * [[0.5, 2.0, 1.0]])
+    path = tmp_path / "toy_prosthesis.json"
+    table.save(path)
+    monkeypatch.setattr("kneecosim.models.multibody.TOY_PROSTHESIS", path, raising=False)
+    register_walker("toy_walker", lazy_spec("kneecosim.models.walker:fmu_spec"), "the 5-segment walker renamed",
+                    osim="kneecosim.models.multibody:WALKER_OSIM", human="kneecosim.models.human_controller:PARAMETERS",
+                    initial_phase=SWE, segments=5, prosthesis="kneecosim.models.multibody:TOY_PROSTHESIS")
+    try:
+        np.testing.assert_array_equal(walker_model("toy_walker").nominal.values, table.values)
+    finally:
+        unregister_model("toy_walker")
     with pytest.raises(ValueError, match="walker = 'toy_walker' is not a walker FMU; allowed: walker, walker_feet"):
         check_walker("toy_walker")
 
@@ -316,6 +328,9 @@ def test_registering_bad_entries_is_a_clear_error():
     with pytest.raises(ValueError, match="walker osim = 'nowhere' must be a 'package.module:attribute' path"):
         register_walker("toy", actuator_model.fmu_spec, "x", osim="nowhere", human="c:d", initial_phase=0,
                         segments=5)
+    with pytest.raises(ValueError, match="walker prosthesis = 'table.json' must be a 'package.module:attribute'"):
+        register_walker("toy", actuator_model.fmu_spec, "x", osim="a:b", human="c:d", initial_phase=0, segments=5,
+                        prosthesis="table.json")
     assert "toy" not in tuners() and "toy" not in models()
 
 

@@ -584,6 +584,15 @@ DURATION_SLACK_PCT = 1.0
 can move the peaks but barely the durations (``docs/walker-feet-study.md``), so they must start near the target."""
 
 
+THIGH_SEARCH_SPACE: dict[str, tuple[float, float]] = {
+    "thigh_phase_centre": (-0.2, 0.2),
+    "thigh_phase_scale": (0.5, 2.0),
+    "thigh_phase_rate_min": (0.2, 1.0),
+}
+"""The thigh's phase variable (``docs/human-controller.md``, "The thigh's phase"), added to the space by ``--thigh``;
+its weight ``track_thigh`` is given in ``--params`` (a continuation holds it fixed while the gait is re-found)."""
+
+
 def landing_cost(e: MirrorErrors) -> float:
     """``--landing``'s terms on the prosthesis's nominal walk ``e`` (:func:`nominal_mirror_errors`): 3 per body
     weight of prosthesis landing force above :data:`LANDING_PEAK_BW`, :data:`DURATION_WEIGHT` per %² of the
@@ -732,6 +741,9 @@ def main() -> None:  # noqa: D103
     ap.add_argument("--landing", action="store_true",
                     help="with --mirror: search LANDING_SEARCH_SPACE and add the prosthesis's landing force and its "
                          "nominal duration errors (landing_cost)")
+    ap.add_argument("--thigh", action="store_true",
+                    help="walker_feet: search the thigh's phase variable too (THIGH_SEARCH_SPACE); fix track_thigh in "
+                         "--params")
     ap.add_argument("--track", action="store_true",
                     help="walker_feet: search the normative tracking law too (TRACK_SEARCH_SPACE)")
     args = ap.parse_args()
@@ -786,6 +798,10 @@ def main() -> None:  # noqa: D103
     mirror_space = LANDING_SEARCH_SPACE if args.landing else ROBUST_SEARCH_SPACE
     space = ((mirror_space if args.mirror else TRACK_SEARCH_SPACE if args.track else FEET_SEARCH_SPACE)
              if feet else SEARCH_SPACE)
+    if args.thigh:
+        if not feet:
+            raise SystemExit("--thigh is for --walker walker_feet")
+        space = space | THIGH_SEARCH_SPACE
     unknown = [k for k in args.fix if k not in space]
     if unknown:
         raise SystemExit(f"--fix {','.join(unknown)}: not in the search space; it holds {sorted(space)}")

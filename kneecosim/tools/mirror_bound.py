@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from kneecosim import signals as S
-from kneecosim.checks import check_number
+from kneecosim.checks import check_int, check_number
 from kneecosim.cosim.component import ComponentError
 from kneecosim.files import write_json_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
@@ -62,6 +62,27 @@ def table_at(x: np.ndarray, nominal: ImpedanceTable, factor: float = FACTOR,
     v[:, :2] = nominal.values[:, :2] * factor ** ((u[:, :2] - 0.5) * 2.0)
     v[:, 2] = nominal.values[:, 2] + np.radians((u[:, 2] - 0.5) * 2.0 * theta_span_deg)
     return ImpedanceTable(np.clip(v, DEFAULT_BOUNDS.lower, DEFAULT_BOUNDS.upper))
+
+
+def unit_of(table: ImpedanceTable, nominal: ImpedanceTable, factor: float = FACTOR,
+            theta_span_deg: float = THETA_SPAN_DEG) -> np.ndarray:
+    """The point of the unit box that :func:`table_at` maps to ``table`` (clipped into the box): where a search
+    starts from a table of its own."""
+    u = np.empty((4, 3))
+    u[:, :2] = 0.5 + np.log(table.values[:, :2] / nominal.values[:, :2]) / (2.0 * np.log(factor))
+    u[:, 2] = 0.5 + np.degrees(table.values[:, 2] - nominal.values[:, 2]) / (2.0 * theta_span_deg)
+    return np.clip(u, 0.0, 1.0).ravel()
+
+
+def perturbed_falls(fmu_dir: Path, table: ImpedanceTable, walker: str, seeds: range, spread: float,
+                    walker_parameters: dict[str, float] | None = None, cycles: int = 6) -> int:
+    """How many of the tables a trial would start from about ``table`` (its ±``spread`` draws of ``seeds``,
+    :func:`kneecosim.trial.perturbed_impedance`) fall, or make the co-simulation refuse a step, within ``cycles``
+    paired cycles walked fixed: a table the tuner is to converge to must not stand alone on a ridge."""
+    from kneecosim.trial import perturbed_impedance
+
+    return sum(mirror_errors(fmu_dir, perturbed_impedance(seed, spread, base=table), walker, cycles,
+                             walker_parameters).mean is None for seed in seeds)
 
 
 def mirror_errors(fmu_dir: Path, table: ImpedanceTable, walker: str, cycles: int = 4,
@@ -126,6 +147,10 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap.add_argument("--theta-span", type=float, default=THETA_SPAN_DEG, help="θe over the nominal ± this [deg]")
     ap.add_argument("--params", default="{}", help="walker FMU parameters: a JSON object (SI) or @file (a gait "
                                                    "search's result); the nominal table follows its knee rows")
+    ap.add_argument("--robust", type=int, default=0, help="add 1 to the score per fall of N tables drawn about the "
+                                                          "candidate, as a trial's start (default 0: none)")
+    ap.add_argument("--spread", type=float, default=0.2, help="--robust's draw: ±this fraction")
+    ap.add_argument("--start", type=Path, help="an impedance table file to start the search at (default: the nominal)")
     args = ap.parse_args(argv)
     cfg = TuningConfig()
     tol = np.array([cfg.tol_peak_deg, cfg.tol_duration_pct])
@@ -137,8 +162,14 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     def box(x: np.ndarray) -> ImpedanceTable:
         return table_at(x, nominal, args.factor, args.theta_span)
 
+    check_int("--robust", args.robust, 0, 100, hint="tables drawn per candidate")
+    check_number("--spread", args.spread, 0.0, 1.0, low_open=True)
+
     def f(x: np.ndarray) -> float:
-        return score(mirror_errors(args.fmu_dir, box(x), args.walker, walker_parameters=params), tol)
+        fit = score(mirror_errors(args.fmu_dir, box(x), args.walker, walker_parameters=params), tol)
+        if args.robust and fit < 1e3:
+            fit += perturbed_falls(args.fmu_dir, box(x), args.walker, range(args.robust), args.spread, params)
+        return fit
 
     def report(name: str, x: np.ndarray) -> dict:
         e = mirror_errors(args.fmu_dir, box(x), args.walker, walker_parameters=params)
@@ -150,14 +181,22 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
             print(f"  {ph}  ΔP {r['peak_deg']:+6.2f}°  ΔD {r['duration_pct']:+6.2f} %  {'inside' if inside else 'OUT'}")
         return {"score": score(e, tol), "errors": rows, "table": box(x).values.tolist()}
 
-    x0 = np.full(12, 0.5)
+    x0 = (unit_of(ImpedanceTable.load(args.start), nominal, args.factor, args.theta_span) if args.start
+          else np.full(12, 0.5))
     result = {"walker": args.walker, "parameters": args.params, "tolerance": tol.tolist(),
-              "nominal": report("nominal", x0)}
+              "nominal": report("nominal", np.full(12, 0.5))}
+    if args.start:
+        result["start"] = report("start", x0)
     best, _ = cma_search(f, x0, args.sigma, args.iterations, popsize=args.popsize, seed=args.seed,
                          log=lambda s: print(s, flush=True))
     result["best"] = report("best", best)
+    if args.robust:
+        falls = perturbed_falls(args.fmu_dir, box(best), args.walker, range(args.robust), args.spread, params)
+        result["best"]["perturbed_falls"] = falls
+        print(f"best: {falls} of {args.robust} tables drawn ±{100 * args.spread:g} % about it fall")
     result["search"] = {"iterations": args.iterations, "popsize": args.popsize, "sigma": args.sigma,
-                        "seed": args.seed, "factor": args.factor, "theta_span_deg": args.theta_span}
+                        "seed": args.seed, "factor": args.factor, "theta_span_deg": args.theta_span,
+                        "robust": args.robust, "spread": args.spread, "start": str(args.start) if args.start else None}
     write_json_atomic(args.out, result)
     rows = result["best"]["errors"] or {}
     out = [f"{ph} {k}" for ph, r in rows.items() for k, tk in (("peak_deg", 0), ("duration_pct", 1))

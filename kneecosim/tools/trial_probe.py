@@ -39,12 +39,14 @@ TRACE = (S.HIP_R, S.HIP_L, S.ANKLE_R, S.ANKLE_L, S.PELVIS_TY, S.PELVIS_TILT, S.A
 
 def run(fmu_dir: Path, seed: int, walker: str, policy: Policy, thresholds: FSMThresholds,
         trace: bool = False, params: dict[str, float] | None = None,
-        tuner: str = "policy-iteration") -> tuple[dict, dict[str, np.ndarray] | None]:
+        tuner: str = "policy-iteration", nominal: ImpedanceTable | None = None,
+        ) -> tuple[dict, dict[str, np.ndarray] | None]:
     """One trial's summary row and (``trace``) its whole record, with the FSM's ``thresholds`` and walker FMU
     parameters ``params`` (SI; the initial table drawn, and the trust region scaled, about :func:`nominal_for`),
     tuned by ``tuner`` (:func:`kneecosim.tuner.tuners.rule_factory`; the joint learner starts without a prior,
-    since a policy file's prior was measured on the walker it was trained on)."""
-    nominal = nominal_for(walker, params or {})
+    since a policy file's prior was measured on the walker it was trained on). ``nominal``: the table the initial
+    draw and the trust region are about, instead of the intact knee's rows."""
+    nominal = nominal or nominal_for(walker, params or {})
     rule = None if tuner == "policy-iteration" else rule_factory(tuner, policy)
     result = run_trial(fmu_dir, seed, policy=policy, rule=rule, walker=walker,
                        config=scaled_by(TuningConfig(), nominal),
@@ -102,12 +104,16 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap.add_argument("--params", default="{}", help="walker FMU parameters: a JSON object (SI) or @file (a gait "
                                                    "search's result); the nominal table follows its knee rows")
     ap.add_argument("--set", action="append", default=[], help="fixed: PHASE.COLUMN=VALUE (θe in degrees)")
+    ap.add_argument("--nominal", type=Path, help="an impedance table file (kneecosim's JSON): outcomes and trace draw "
+                                                 "the initial table and scale the trust region about it, fixed walks "
+                                                 "it, instead of the intact knee's rows")
     args = ap.parse_args(argv)
     params = parse_parameters(args.params)
     if args.view == "fixed":
         from kneecosim.tools.mirror_bound import mirror_errors
 
-        table = table_with(nominal_for(args.walker, params), args.set)
+        table = table_with(ImpedanceTable.load(args.nominal) if args.nominal else nominal_for(args.walker, params),
+                           args.set)
         e = mirror_errors(args.fmu_dir, table, args.walker, cycles=8, walker_parameters=params or None)
         if e.mean is None:
             print("fell (or the co-simulation refused a step) within 8 cycles")
@@ -122,12 +128,13 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     policy = Policy(np.zeros((4, 3, 2))) if args.policy == "zero" else Policy.load(args.policy)
     if args.view == "outcomes":
         for seed in (int(s) for s in args.seeds.split(",") if s):
-            summary, _ = run(args.fmu_dir, seed, args.walker, policy, thresholds, params=params, tuner=args.tuner)
+            summary, _ = run(args.fmu_dir, seed, args.walker, policy, thresholds, params=params, tuner=args.tuner,
+                             nominal=ImpedanceTable.load(args.nominal) if args.nominal else None)
             print(f"seed {seed}: {summary['status']} after {summary['gait_cycles']} gait cycles: "
                   f"{summary['reason'].splitlines()[0] if summary['reason'] else ''}", flush=True)
     else:
         summary, record = run(args.fmu_dir, args.seed, args.walker, policy, thresholds, trace=True, params=params,
-                                 tuner=args.tuner)
+                                 tuner=args.tuner, nominal=ImpedanceTable.load(args.nominal) if args.nominal else None)
         reason = summary["reason"].splitlines()[0] if summary["reason"] else ""
         print(f"seed {args.seed}: {summary['status']}: {reason}")
         print_trace(record, args.t0, args.t1)
