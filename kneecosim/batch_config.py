@@ -20,6 +20,9 @@ from typing import Any
 
 import numpy as np
 
+# CONFIG_KEYS, DEFAULT_TUNER and ZERO_POLICY are the command line's too: they live in a module its parser can import
+# without the trial (kneecosim.batch_names), and are imported from here as before.
+from kneecosim.batch_names import CONFIG_KEYS, DEFAULT_TUNER, ZERO_POLICY
 from kneecosim.bounds import MAX_TRIALS, check_seed
 from kneecosim.checks import check_choice, check_int, check_number
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
@@ -29,14 +32,7 @@ from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.tuners import check_tuner_name, needs_networks, rule_factory
 from kneecosim.tuner.tuning import Policy, RuleFactory, TuningConfig
 
-CONFIG_KEYS = ("trials", "seed", "spread", "tuning", "policy", "subject", "walker", "walker_parameters", "actuator",
-               "fmu_dir", "initial_impedance", "actuator_parameters", "compensation", "tuner")
-DEFAULT_TUNER = "policy-iteration"
-"""The tuner of a batch that names none: the paper's policy iteration (:mod:`kneecosim.tuner.tuners`)."""
 TUNING_KEYS = tuple(f.name for f in dataclasses.fields(TuningConfig))
-ZERO_POLICY = "zero"
-"""The reserved policy name: start from zero gains (no transfer), on the command line (``--policy zero``)
-and in a configuration file (``policy = "zero"``)."""
 
 TUNING_SINCE = {"scale_table": None, "target_window": 10, "target_peak_threshold_deg": 1.5}
 """Tuning settings newer than some batch folders, with the value those folders ran with: ``config.json`` leaves

@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from kneecosim import bounds
+from kneecosim.batch_names import COMPARE_MODES, CONFIG_KEYS, DEFAULT_TUNER
 from kneecosim.checks import check_int, check_number
 from kneecosim.files import EXIT_BUSY, FolderBusy
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
@@ -273,19 +274,45 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------------------- batch, compare, report
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser some of whose options' help is made only when the help is printed (:func:`_help_later`):
+    the help that names the registered tuners needs the tuner registry (:mod:`kneecosim.tuner.tuners`, which imports
+    SciPy and Gymnasium), and parsing, or rejecting, the arguments needs none of it. Its sub-commands' parsers are of
+    this class too (``add_subparsers`` makes them of the parent's)."""
+
+    def format_help(self) -> str:
+        for action in self._actions:
+            make = getattr(action, "make_help", None)
+            if make is not None:
+                action.help = make()
+                del action.make_help
+        return super().format_help()
+
+
+def _help_later(action: argparse.Action, make: Callable[[], str]) -> None:
+    """``action``'s help is ``make()``, called when the help is printed by a :class:`_Parser` (another parser prints
+    the help given when the option was added)."""
+    action.make_help = make  # type: ignore[attr-defined]  # read by _Parser.format_help
+
+
 def _add_tuner_argument(parser: argparse.ArgumentParser, default_from: str) -> None:
     """``--tuner NAME``: the tuner of every trial (``kneecosim batch`` and ``tune``)."""
-    from kneecosim.batch_config import DEFAULT_TUNER
-    from kneecosim.tuner.tuners import needs_networks, tuners
 
-    names = [n for n in tuners() if not needs_networks(n)]
-    parser.add_argument("--tuner", help=f"the tuner of the trials: {', '.join(names)}, or agent:MODULE:ATTR "
-                                        f"(default: {default_from}{DEFAULT_TUNER}, the paper's)")
+    def tuner_help() -> str:
+        from kneecosim.tuner.tuners import needs_networks, tuners
+
+        names = [n for n in tuners() if not needs_networks(n)]
+        return (f"the tuner of the trials: {', '.join(names)}, or agent:MODULE:ATTR (default: {default_from}"
+                f"{DEFAULT_TUNER}, the paper's)")
+
+    action = parser.add_argument("--tuner", help=f"the tuner of the trials: a registered tuner's name "
+                                                 f"(kneecosim.tuner.tuners), or agent:MODULE:ATTR (default: "
+                                                 f"{default_from}{DEFAULT_TUNER}, the paper's)")
+    _help_later(action, tuner_help)
 
 
 def add_batch_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The options of ``kneecosim batch`` (see :func:`cli_batch`)."""
-    from kneecosim.batch_config import CONFIG_KEYS
     from kneecosim.cosim.hardware import add_link_arguments
 
     parser.add_argument("--trials", type=int, help="number of trials N (default: the config file's, else 30)")
@@ -310,14 +337,19 @@ def add_batch_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
 
 def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The options of ``kneecosim compare`` (see :func:`kneecosim.compare.cli_compare`)."""
-    from kneecosim.compare import MODES
     from kneecosim.models.subjects import TRAINING_SUBJECT
-    from kneecosim.tuner.tuners import BUILT_IN, tuners_help
+
+    def tuners_choice_help() -> str:
+        from kneecosim.tuner.tuners import BUILT_IN, tuners_help
+
+        return (f"comma-separated tuners, of those registered (kneecosim.tuner.tuners.register_tuner): "
+                f"{tuners_help()} (default: {','.join(BUILT_IN)})")
 
     parser.add_argument("--out", required=True, help="output folder (created; an unfinished comparison there resumes)")
-    parser.add_argument("--tuners", help=f"comma-separated tuners, of those registered "
-                                         f"(kneecosim.tuner.tuners.register_tuner): {tuners_help()} "
-                                         f"(default: {','.join(BUILT_IN)})")
+    tuners_action = parser.add_argument("--tuners", help="comma-separated tuners, of those registered "
+                                                         "(kneecosim.tuner.tuners.register_tuner) (default: the "
+                                                         "built-in ones)")
+    _help_later(tuners_action, tuners_choice_help)
     parser.add_argument("--agent", action="append", default=[], metavar="MODULE:ATTR",
                         help="also compare this Gymnasium agent (predict(obs) or callable; repeatable)")
     parser.add_argument("--subjects", help="comma-separated virtual subjects (default: all but the training "
@@ -341,7 +373,7 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
                                                 "build/dhdp.json, trained first on the training subject if "
                                                 "missing or made from another policy)")
     parser.add_argument("--fmus", help=f"folder holding the FMUs (default: the config file's, else {DEFAULT_FMU_DIR})")
-    parser.add_argument("--mode", choices=MODES, default="sim",
+    parser.add_argument("--mode", choices=COMPARE_MODES, default="sim",
                         help="sim: the paper's simulation protocol; human: its human-experiment protocol (4 cycles "
                              "per update, 2° and 3 %%, goniometer, treadmill) (default: %(default)s)")
     add_walker_argument(parser)
@@ -451,7 +483,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     from kneecosim.fmu_models import models, models_help
     from kneecosim.prosthesis_system import DEFAULT_WALKER, walkers
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="kneecosim",
         description="Co-simulation and RL tuning of a powered knee prosthesis that mirrors the intact knee.",
     )

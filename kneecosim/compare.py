@@ -21,6 +21,7 @@ import pandas as pd
 
 from kneecosim.batch import check_batch_fmus, run_batch, tuning_trial
 from kneecosim.batch_config import BatchConfig, TrialSpec
+from kneecosim.batch_names import COMPARE_MODES
 from kneecosim.bounds import MAX_TRIALS, check_seed
 from kneecosim.checks import check_choice, check_int
 from kneecosim.files import locked_folder, save_figure, write_parquet_atomic, write_text_atomic
@@ -59,7 +60,7 @@ ROW_COLUMNS = ("tuner", "subject", "seed", "status", "reason", "updates_to_conve
 """A ``comparison.parquet`` row; ``final_sym_*``: each symmetry index's mean over the trial's last 10 updates."""
 
 
-MODES = ("sim", "human")
+MODES = COMPARE_MODES  # defined where the command line's parser reads it without this module's imports
 
 
 def default_subjects() -> tuple[str, ...]:
