@@ -82,3 +82,29 @@ def run(*argv: str, cwd: Path, timeout: float = 60) -> tuple[int, str, str]:
     proc = kneecosim(*argv, cwd=cwd)
     stdout, stderr = proc.communicate(timeout=timeout)
     return proc.returncode, stdout, stderr
+
+
+def run_in_process(*argv: str, cwd: Path) -> tuple[int, str, str]:
+    """``kneecosim ARGV`` run in this process (:func:`kneecosim.cli.main`, with ``cwd`` as the working folder):
+    exit code, stdout, stderr, as :func:`run` returns them. For a test that checks many error paths of the same
+    command: each subprocess start costs 1-1.5 s of imports once the command gets past its parser (the trial, pandas,
+    SciPy), so such a test keeps one case in a subprocess, for what only a process shows (the exit code a shell
+    sees, nothing else on stderr), and checks the others here, where the modules are imported already. An
+    argparse refusal (``SystemExit``) is its exit code."""
+    import contextlib
+    import io
+
+    from kneecosim.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    previous = Path.cwd()
+    os.chdir(cwd)  # the commands' relative paths (--out, build/policy.json, build/fmus) are the working folder's
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main(list(argv))
+            except SystemExit as exc:
+                code = exc.code if isinstance(exc.code, int) else 2
+    finally:
+        os.chdir(previous)
+    return code, out.getvalue(), err.getvalue()

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from cli_processes import kneecosim, last_line, run, stop_and_check_tree, synthetic
+from cli_processes import kneecosim, last_line, run, run_in_process, stop_and_check_tree, synthetic
 from synthetic_cli import CALLS_ENV
 
 # ---------------------------------------------------------------------------------------- case 3: bounded inputs
@@ -83,9 +83,10 @@ def test_6_broken_fmus_are_named_before_any_work_and_a_folder_they_made_is_resum
                  ["compare", "--tuners", "policy-iteration", "--subjects", "AB1", "--policy", "zero", "--out", "o"],
                  ["train-policy", "--out", "o.json"],
                  ["batch", "--out", "o"]):  # the default policy: its training session is not started either
-        proc = kneecosim(*argv, cwd=tmp_path)
-        _, stderr = proc.communicate(timeout=60)
-        assert proc.returncode == 2 and last_line(stderr) == f"kneecosim {argv[0]}: error: {message}", stderr
+        # batch in a subprocess (the exit code, nothing else on stderr); the others in this process, as each
+        # subprocess would pay 1-1.5 s of imports before it reached the check (cli_processes.run_in_process)
+        code, _, stderr = (run if argv[0] == "batch" else run_in_process)(*argv, cwd=tmp_path)
+        assert code == 2 and last_line(stderr) == f"kneecosim {argv[0]}: error: {message}", stderr
         assert sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*")) == [
             "build", "build/fmus", "build/fmus/actuator.fmu", "build/fmus/walker.fmu"], argv
 
@@ -128,21 +129,25 @@ def test_7_policy_files_are_checked_for_their_version_and_labels(tmp_path):
 
 @pytest.mark.timeout(120)
 def test_7_errors_name_the_file_and_the_thing_as_it_is(fmu_dir, tmp_path):
-    for key, value, message in (("trials", 0, "trials = 0 must be an integer in [1, 10000]"),
-                                ("spread", 2, "spread = 2 must be a number in [0, 1)"),
-                                ("compensation", "yes", "compensation = 'yes' must be true or false"),
-                                ("walker_parameters", 5, "walker_parameters = 5 must map names to numbers")):
+    # the first case in a subprocess (the exit code, nothing else on stderr), the others in this process: the same
+    # path after the imports that a subprocess pays each time (cli_processes.run_in_process)
+    for i, (key, value, message) in enumerate((
+            ("trials", 0, "trials = 0 must be an integer in [1, 10000]"),
+            ("spread", 2, "spread = 2 must be a number in [0, 1)"),
+            ("compensation", "yes", "compensation = 'yes' must be true or false"),
+            ("walker_parameters", 5, "walker_parameters = 5 must map names to numbers"))):
         (tmp_path / "c.json").write_text(json.dumps({key: value}))
-        code, _, stderr = run("batch", "--config", "c.json", "--policy", "zero", "--out", "b", cwd=tmp_path)
+        code, _, stderr = (run if i == 0 else run_in_process)("batch", "--config", "c.json", "--policy", "zero",
+                                                              "--out", "b", cwd=tmp_path)
         assert code == 2 and last_line(stderr) == f"kneecosim batch: error: batch config file c.json {message}", stderr
     (tmp_path / "d").mkdir()
-    code, _, stderr = run("batch", "--policy", "d", "--fmus", str(fmu_dir), "--out", "b", cwd=tmp_path)
+    code, _, stderr = run_in_process("batch", "--policy", "d", "--fmus", str(fmu_dir), "--out", "b", cwd=tmp_path)
     assert code == 2 and last_line(stderr) == "kneecosim batch: error: policy file d is a folder, not a file"
-    code, _, stderr = run("walk", "--subject", "d", "--out", "w", cwd=tmp_path)
+    code, _, stderr = run_in_process("walk", "--subject", "d", "--out", "w", cwd=tmp_path)
     assert code == 2 and last_line(stderr) == ("kneecosim walk: error: --subject d is a folder; a subject is a name "
                                                "of models/subjects or a subject file (.toml)")
     # a read-only target is refused before the training session, not after it
-    code, _, stderr = run("train-policy", "--fmus", str(fmu_dir), "--out", "/proc/p.json", cwd=tmp_path)
+    code, _, stderr = run_in_process("train-policy", "--fmus", str(fmu_dir), "--out", "/proc/p.json", cwd=tmp_path)
     assert code == 2 and "cannot write into folder of the policy file /proc" in last_line(stderr), stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c.json", "d"]
 
@@ -218,17 +223,18 @@ def test_walk_checks_its_inputs_before_making_its_folder_and_leaves_no_stale_rec
     broken = tmp_path / "fmus"
     broken.mkdir()
     (broken / "walker.fmu").write_bytes((fmu_dir / "walker.fmu").read_bytes()[:5000])
-    for argv, fragment in ((["--impedance", "bad.json"], "bad.json"),
-                           (["--subject", "nobody"], "nobody"),
-                           (["--fmus", "fmus"], "walker.fmu")):
-        proc = kneecosim("walk", "--cycles", "1", *argv, "--out", "w", cwd=tmp_path)
-        _, stderr = proc.communicate(timeout=60)
-        assert proc.returncode == 2 and fragment in last_line(stderr), stderr
+    for i, (argv, fragment) in enumerate(((["--impedance", "bad.json"], "bad.json"),
+                                          (["--subject", "nobody"], "nobody"),
+                                          (["--fmus", "fmus"], "walker.fmu"))):
+        # the first in a subprocess (the exit code, nothing else on stderr), the others in this process: the same
+        # path after the imports a subprocess pays each time (cli_processes.run_in_process)
+        code, _, stderr = (run if i == 0 else run_in_process)("walk", "--cycles", "1", *argv, "--out", "w",
+                                                              cwd=tmp_path)
+        assert code == 2 and fragment in last_line(stderr), stderr
         assert not (tmp_path / "w").exists(), argv
     # a plain walk into an earlier hardware walk's folder: its hardware.json is not this walk's
     (tmp_path / "w").mkdir()
     (tmp_path / "w" / "hardware.json").write_text('{"faulted": true}')
-    proc = kneecosim("walk", "--cycles", "1", "--fmus", str(fmu_dir), "--out", "w", cwd=tmp_path)
-    _, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 0, stderr
+    code, _, stderr = run_in_process("walk", "--cycles", "1", "--fmus", str(fmu_dir), "--out", "w", cwd=tmp_path)
+    assert code == 0, stderr
     assert not (tmp_path / "w" / "hardware.json").exists()

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from cli_processes import run_in_process
 from test_hil_walk import Emulator as HILEmulatorProcess
 
 from kneecosim.batch import resolve, run_batch
@@ -55,6 +56,13 @@ BENCH_ENV = "KNEECOSIM_FAULTS_BENCH"
 def kneecosim(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "kneecosim.cli", *args], cwd=cwd, capture_output=True, text=True,
                           timeout=timeout)
+
+
+def in_process(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    """:func:`kneecosim` run in this process (``cli_processes.run_in_process``): for the second and later error
+    cases of a command, whose subprocess would pay 1-1.5 s of imports each; the first stays a subprocess."""
+    code, stdout, stderr = run_in_process(*args, cwd=cwd)
+    return subprocess.CompletedProcess(["kneecosim", *args], code, stdout, stderr)
 
 
 def one_line_error(out: subprocess.CompletedProcess, *fragments: str) -> str:
@@ -227,8 +235,8 @@ def test_4_tuning_settings_are_checked_by_type_at_the_command_line(fmu_dir, tmp_
              'window = "ten"': "tuning window = 'ten' must be an integer"}
     for i, (line, message) in enumerate(cases.items()):
         (tmp_path / f"t{i}.toml").write_text(f"[tuning]\n{line}\n")
-        out = kneecosim("batch", "--config", f"t{i}.toml", "--policy", "zero", "--fmus", str(fmu_dir), "--trials",
-                        "1", "--out", f"b{i}", cwd=tmp_path)
+        out = (kneecosim if i == 0 else in_process)("batch", "--config", f"t{i}.toml", "--policy", "zero", "--fmus",
+                                                    str(fmu_dir), "--trials", "1", "--out", f"b{i}", cwd=tmp_path)
         assert out.returncode == 2
         one_line_error(out, f"batch config file t{i}.toml", message)
         assert not (tmp_path / f"b{i}").exists()
@@ -332,13 +340,13 @@ def test_7_file_system_and_port_errors_are_one_line(fmu_dir, tmp_path):
     out = kneecosim("walk", "--cycles", "20", "--fmus", str(fmu_dir), "--out", "afile", cwd=tmp_path)
     assert out.returncode == 2 and time.monotonic() - t0 < 30  # refused before it walks
     one_line_error(out, "output folder afile exists and is not a folder")
-    out = kneecosim("walk", "--cycles", "2", "--fmus", str(fmu_dir), "--out", "afile/sub", cwd=tmp_path)
+    out = in_process("walk", "--cycles", "2", "--fmus", str(fmu_dir), "--out", "afile/sub", cwd=tmp_path)
     assert out.returncode == 2
     one_line_error(out, "cannot create output folder afile/sub: Not a directory")
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
         taken.bind(("127.0.0.1", 0))
         port = taken.getsockname()[1]
-        out = kneecosim("hil-emulator", "--port", str(port), "--fmu", str(fmu_dir / "actuator.fmu"), cwd=tmp_path)
+        out = in_process("hil-emulator", "--port", str(port), "--fmu", str(fmu_dir / "actuator.fmu"), cwd=tmp_path)
     assert out.returncode == 2
     one_line_error(out, f"cannot bind udp://127.0.0.1:{port}", "Address already in use")
 

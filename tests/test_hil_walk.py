@@ -24,6 +24,9 @@ from kneecosim.walk import walk, write_walk
 pytestmark = pytest.mark.realtime
 
 WALK_S = 5.0
+TRACK_S = 3.0
+"""The walks compared step by step with the in-process FMU: about three gait cycles, every phase of the gait twice
+(5 s walked more of the same, 2 s more of the real-time pass; the bound on the difference is the same)."""
 
 
 class Emulator:
@@ -57,7 +60,7 @@ class Emulator:
 
 @pytest.fixture(scope="module")
 def in_process(fmu_dir):
-    return walk(fmu_dir, cycles=100, max_time=WALK_S)
+    return walk(fmu_dir, cycles=100, max_time=TRACK_S)
 
 
 @pytest.mark.timeout(60)
@@ -66,21 +69,21 @@ def test_walk_over_udp_tracks_the_in_process_fmu(fmu_dir, in_process, tmp_path):
     try:
         # No injected faults: a generous deadline so that the shared machine's scheduling does not
         # make replies late (late replies are held values, which the loss test covers).
-        hil = walk(fmu_dir, cycles=100, max_time=WALK_S, actuator=emu.address,
+        hil = walk(fmu_dir, cycles=100, max_time=TRACK_S, actuator=emu.address,
                    actuator_options={"deadline_s": 0.05, "max_hold_steps": 20})
     finally:
         emu.stop()
     assert hil.fallen_at is None and not hil.hardware["faulted"]
     a, b = in_process.timeseries, hil.timeseries
     n = min(len(a), len(b))
-    assert n >= WALK_S / 1e-3
+    assert n >= TRACK_S / 1e-3
     knee = np.degrees(np.abs(a["walker.knee_r"].to_numpy()[:n] - b["walker.knee_r"].to_numpy()[:n]))
     torque = a["actuator.knee_torque"].to_numpy()[:n] - b["actuator.knee_torque"].to_numpy()[:n]
     assert knee.max() < 1.0
     assert np.sqrt(np.mean(torque**2)) < 2.0
     c = hil.hardware["counters"]
     assert c["sent"] >= n - 1 and c["lost"] == 0 and c["late"] == 0 and c["malformed"] == 0
-    # Real time: 5 s of walking took about 5 s of wall clock, and the pacer says how often it slipped.
+    # Real time: 3 s of walking took about 3 s of wall clock, and the pacer says how often it slipped.
     assert hil.hardware["pacer"]["steps"] >= n - 1
     paths = write_walk(hil, tmp_path)
     assert json.loads(paths["hardware"].read_text())["counters"]["sent"] == c["sent"]
@@ -138,8 +141,11 @@ def test_tuning_trial_over_udp_keeps_its_counters_in_the_trial_file(fmu_dir, tmp
 
     emu = Emulator(fmu_dir / "actuator.fmu")
     try:
+        # 6 updates of one cycle each, after the first cycle: 7 cycles, about 7.7 s and 7700 hardware steps on the
+        # bench (10 updates, a window of 10, walked 12 s for the same counters; the window is no part of this test)
         result = run_trial(fmu_dir, seed=0, policy=Policy(np.zeros((4, 3, 2))),
-                           config=TuningConfig(max_updates=10, learn=False), actuator=emu.address)
+                           config=TuningConfig(max_updates=6, window=6, required=5, learn=False),
+                           actuator=emu.address)
     finally:
         emu.stop()
     hw = result.hardware

@@ -625,23 +625,30 @@ def samples_to_tolerance(errors: np.ndarray, tol: float = ACCEPT_TOL) -> int | N
     return None
 
 
+MAKE_TEST_SEEDS = range(4)
+"""The seeds of the one case ``make test`` runs (the claim, every one of the 20 seeds, is the acceptance tier's)."""
+
+
 def _acceptance_cases() -> list:
-    """Every (case, γ, noise) of the sweep; ``make test`` runs the tuner's case, noisy, at the tuner's γ, and
-    ``make check`` all 20 (the acceptance tier)."""
-    cases = []
+    """Every (case, γ, noise) of the sweep with its 20 seeds, in ``make check`` (the acceptance tier: the claim is
+    about every seed); ``make test`` runs the tuner's case, noisy, at the tuner's γ, on its first
+    :data:`MAKE_TEST_SEEDS` (the same path, a fifth of the samples: 2 s instead of 11 on this machine)."""
+    cases = [pytest.param(4, 0.8, ACCEPT_NOISE_SD, MAKE_TEST_SEEDS,
+                          id=f"4-0.8-noisy-first-{len(MAKE_TEST_SEEDS)}-seeds")]
     for case in range(5):
         for gamma in (0.8, 0.95):
             for noise_sd, noise in ((0.0, "noise-free"), (ACCEPT_NOISE_SD, "noisy")):
-                tier = () if (case, gamma, noise_sd) == (4, 0.8, ACCEPT_NOISE_SD) else (pytest.mark.acceptance,)
-                cases.append(pytest.param(case, gamma, noise_sd, marks=tier, id=f"{case}-{gamma}-{noise}"))
+                cases.append(pytest.param(case, gamma, noise_sd, ACCEPT_SEEDS, marks=pytest.mark.acceptance,
+                                          id=f"{case}-{gamma}-{noise}"))
     return cases
 
 
-@pytest.mark.parametrize("case, gamma, noise_sd", _acceptance_cases())
-def test_acceptance_online_pi_from_zero_reaches_dlqr_within_40_samples(case: int, gamma: float, noise_sd: float):
+@pytest.mark.parametrize("case, gamma, noise_sd, seeds", _acceptance_cases())
+def test_acceptance_online_pi_from_zero_reaches_dlqr_within_40_samples(case: int, gamma: float, noise_sd: float,
+                                                                       seeds: range):
     B, Rx, Ru = acceptance_case(case)
     late, late_scaled = [], []
-    for seed in ACCEPT_SEEDS:
+    for seed in seeds:
         errors, scaled = online_from_zero(B, Rx, Ru, gamma, noise_sd, 1000 * case + seed, state_matrix=np.eye(2))
         late.append(errors[ACCEPT_AT - 1 :].max())  # within 10 % at sample 40 and up to sample 60
         late_scaled.append(scaled[ACCEPT_AT - 1 :].max())
@@ -660,9 +667,14 @@ def test_acceptance_model_free_lstd_without_noise() -> None:
             assert errors[ACCEPT_AT - 1 :].max() < 1e-6
 
 
-def test_forgetting_follows_a_plant_change() -> None:
+@pytest.mark.parametrize("seeds", [
+    pytest.param(range(1), id="one-seed"),  # make test: the path, both forgettings, 3 s
+    pytest.param(range(5), marks=pytest.mark.acceptance, id="five-seeds"),  # the claim over seeds: 14 s
+])
+def test_forgetting_follows_a_plant_change(seeds: range) -> None:
     """B changes at sample 100 (the moving target): with λ = 0.95 (memory ~20 samples) the gain is
-    within 10 % of the new dlqr gain 100 samples later, with λ = 1 the old data keep it far away."""
+    within 10 % of the new dlqr gain 100 samples later, with λ = 1 the old data keep it far away; for every one
+    of five seeds in the acceptance tier, the first in ``make test``."""
     B1, Rx, Ru = acceptance_case(1)
     B2 = B1 + 0.6 * np.random.default_rng(77).standard_normal((2, 3))
     gamma = 0.8
@@ -671,7 +683,7 @@ def test_forgetting_follows_a_plant_change() -> None:
     final = {}
     for lam in (1.0, 0.95):
         final[lam] = []
-        for seed in range(5):
+        for seed in seeds:
             rng = np.random.default_rng(seed)
             pi = PolicyIteration(gamma=gamma, forgetting=lam, state_matrix=np.eye(2))
             x = rng.standard_normal(2)
