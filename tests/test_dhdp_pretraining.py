@@ -26,10 +26,19 @@ def test_pretraining_walks_only_the_training_subject_and_warms_the_critic_up_fir
         return real(*args, **kwargs)
 
     monkeypatch.setattr(training, "run_trial", spy)
+    # the session's trials with the networks each started from and ended with: the warm-up is checked on the
+    # session's own critic-only trial, not on a second run of it (the same cloned networks, seed and settings: a
+    # behaviour cloning and a trial more, half of this test's time)
+    session_trials, real_session_trial = [], training.session_trial
+
+    def session_spy(fmu_dir, networks, seed, tuning, dhdp=None, spread=0.2):
+        result, after = real_session_trial(fmu_dir, networks, seed, tuning, dhdp, spread)
+        session_trials.append((networks, dhdp, result, after))
+        return result, after
+
+    monkeypatch.setattr(training, "session_trial", session_spy)
     policy = Policy.load(policy_file)
     tuning = TuningConfig(max_updates=12)
-    start = training.initial_networks(policy, tuning, training.PRETRAINED_CONFIG,
-                                      np.random.default_rng(training.PretrainingConfig().seed))
     out = tmp_path / "dhdp.json"
     nets = training.pretrain_dhdp(fmu_dir, out, policy, tuning=tuning, progress=None,
                                   session=training.PretrainingConfig(critic_trials=1, trials=1))
@@ -43,9 +52,11 @@ def test_pretraining_walks_only_the_training_subject_and_warms_the_critic_up_fir
     assert training.networks_match_policy(out, policy)
     assert not training.networks_match_policy(out, Policy(policy.gains * 1.01))
     # A critic-only trial (the session's warm-up) changes the critics and leaves the cloned actors as they were.
-    frozen = training.replace(training.PRETRAINED_CONFIG, actor_iterations=0)
-    result, warm = training.session_trial(fmu_dir, start, 20_000, tuning, frozen)
-    assert len(result.updates) and len(walked) == 3 and walked[-1] == transfer
+    assert len(session_trials) == 2
+    start, frozen, result, warm = session_trials[0]
+    assert frozen == training.replace(training.PRETRAINED_CONFIG, actor_iterations=0)
+    assert start.session["behaviour_cloning_worst_error"] is not None  # the actors cloned from the policy
+    assert len(result.updates) and walked[0] == transfer
     for i in range(4):
         assert all(np.array_equal(warm.actors[i][k], start.actors[i][k]) for k in start.actors[i])
     assert any(not np.array_equal(warm.critics[i]["W1"], start.critics[i]["W1"]) for i in range(4))
