@@ -13,6 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import psutil
+import pytest
 
 TESTS = Path(__file__).resolve().parent
 STOP_S = 5.0
@@ -108,3 +109,23 @@ def run_in_process(*argv: str, cwd: Path) -> tuple[int, str, str]:
     finally:
         os.chdir(previous)
     return code, out.getvalue(), err.getvalue()
+
+
+def synthetic_in_process(*argv: str, cwd: Path, monkeypatch: pytest.MonkeyPatch,
+                         env: dict[str, str] | None = None) -> tuple[int, str, str]:
+    """:func:`synthetic` run to its end in this process (:func:`run_in_process` with the synthetic trials in the
+    place of the real ones, as ``synthetic_cli.main`` puts them, and ``env`` set, both until the test ends): for a
+    test of what the commands do with a folder, not of their processes or signals, whose subprocesses would each
+    pay the command line's start. The batch's worker processes are real: they inherit ``env`` and import the
+    trial functions from ``tests/synthetic_cli.py`` (on the ``sys.path`` they inherit)."""
+    import synthetic_cli
+
+    import kneecosim.batch
+    import kneecosim.compare
+
+    monkeypatch.setattr(kneecosim.batch, "tuning_trial", synthetic_cli.synthetic_trial)
+    monkeypatch.setattr(kneecosim.batch, "verbose_tuning_trial", synthetic_cli.synthetic_trial)
+    monkeypatch.setattr(kneecosim.compare, "comparison_trial", synthetic_cli.synthetic_comparison_trial)
+    for name, value in (env or {}).items():
+        monkeypatch.setenv(name, value)
+    return run_in_process(*argv, cwd=cwd)

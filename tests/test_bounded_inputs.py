@@ -8,7 +8,15 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from cli_processes import kneecosim, last_line, run, run_in_process, stop_and_check_tree, synthetic
+from cli_processes import (
+    kneecosim,
+    last_line,
+    run,
+    run_in_process,
+    stop_and_check_tree,
+    synthetic,
+    synthetic_in_process,
+)
 from synthetic_cli import CALLS_ENV
 
 # ---------------------------------------------------------------------------------------- case 3: bounded inputs
@@ -203,16 +211,17 @@ def test_7_no_policy_is_trained_into_another_folder(fmu_dir, tmp_path):
 
 
 @pytest.mark.timeout(90)
-def test_7_tune_and_batch_defaults_are_one_configuration(fmu_dir, tmp_path):
+def test_7_tune_and_batch_defaults_are_one_configuration(fmu_dir, tmp_path, monkeypatch):
     """``tune``'s default subject ``nominal`` and ``batch``'s default (no subject) are the same walker: either
-    command resumes the other's folder, and nothing finished is recomputed."""
+    command resumes the other's folder, and nothing finished is recomputed. (The commands run in this process: what
+    is tested is the folder, and three command-line starts were half of this test's time.)"""
     calls = tmp_path / "calls"
     common = ["--policy", "zero", "--fmus", str(fmu_dir), "--out", "d"]
     for argv in (["batch", "--trials", "1", "--workers", "1", "--quiet", *common], ["tune", *common],
                  ["batch", "--trials", "2", "--workers", "1", "--quiet", *common]):
-        proc = synthetic(*argv, cwd=tmp_path, env={CALLS_ENV: str(calls)})
-        _, stderr = proc.communicate(timeout=60)
-        assert proc.returncode == 0, (argv, stderr)
+        code, _, stderr = synthetic_in_process(*argv, cwd=tmp_path, monkeypatch=monkeypatch,
+                                               env={CALLS_ENV: str(calls)})
+        assert code == 0, (argv, stderr)
     assert calls.read_text().split() == ["0", "1"]  # trial 0 once, then only trial 1
 
 # ---------------------------------------------------------------------------------------- walk's inputs

@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
-from cli_processes import kneecosim, last_line, run, synthetic
+from cli_processes import kneecosim, last_line, run, synthetic, synthetic_in_process
 from synthetic_cli import HELD_ENV
 
 # ---------------------------------------------------------------------------------------- case 4: a degraded bench
@@ -65,16 +65,18 @@ def test_4_trials_on_a_degraded_bench_are_told_by_batch_and_in_the_report(fmu_di
     assert f"**Warning: {message}.**" in (tmp_path / "b" / "report.md").read_text()
 
 @pytest.mark.timeout(60)
-def test_4_the_thresholds_are_settings_of_batch_and_tune_too(fmu_dir, tmp_path):
+def test_4_the_thresholds_are_settings_of_batch_and_tune_too(fmu_dir, tmp_path, monkeypatch):
     argv = ["--workers", "1", "--policy", "zero", "--quiet", "--fmus", str(fmu_dir), "--out", "b"]
+    # batch in a subprocess: nothing on its stderr says degraded, library or log lines included
     proc = synthetic("batch", "--trials", "1", *argv, "--max-held-fraction", "0.5", cwd=tmp_path,
                      env={HELD_ENV: "0.25"})
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 0 and "degraded" not in stderr, stderr  # 25 % held is within 50 %
-    proc = synthetic("tune", "--policy", "zero", "--fmus", str(fmu_dir), "--out", "t", "--max-held-fraction", "0.1",
-                     cwd=tmp_path, env={HELD_ENV: "0.25"})
-    _, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 0, stderr
+    # tune's threshold reaches its report: the same command line in this process, without a second start
+    code, _, stderr = synthetic_in_process("tune", "--policy", "zero", "--fmus", str(fmu_dir), "--out", "t",
+                                           "--max-held-fraction", "0.1", cwd=tmp_path, monkeypatch=monkeypatch,
+                                           env={HELD_ENV: "0.25"})
+    assert code == 0, stderr
     assert "kneecosim report: warning: degraded bench in 1 of 1 trials (trial 0: 25.0% of 10000 hardware steps " \
            "were held replies (late or lost; threshold 10.0%))" in stderr, stderr
     assert "threshold 10.0%" in (tmp_path / "t" / "report.md").read_text()
