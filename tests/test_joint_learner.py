@@ -172,21 +172,27 @@ def walker_J(fmu_dir) -> np.ndarray:
 SEEDS = range(10)
 
 
-def _sweep(J: np.ndarray, make_rule) -> list[int | None]:
-    return [miniature.trial(J, s, 0.3, make_rule) for s in SEEDS]
+def _sweep(J: np.ndarray, make_rule, seeds: range) -> list[int | None]:
+    return [miniature.trial(J, s, 0.3, make_rule) for s in seeds]
 
 
-def test_the_miniature_learner_from_zero_converges_and_with_the_true_prior_as_fast_as_the_joint_optimum(walker_J):
+@pytest.mark.parametrize("seeds", [
+    pytest.param(range(3), id="3-seeds"),  # make test: the three learners' paths, a third of the time
+    pytest.param(SEEDS, marks=pytest.mark.acceptance, id="10-seeds"),  # the claim over seeds
+])
+def test_the_miniature_learner_from_zero_converges_and_with_the_true_prior_as_fast_as_the_joint_optimum(walker_J,
+                                                                                                        seeds):
     """Issue 20, item 5, at a third of the benchmark's size (its 30 seeds: ``python benchmarks/joint_learner.py``):
     from zero at least 9 of 10 converge within 80 updates; with the true J as the prior, the mean updates are within
-    one of the frozen joint optimum's on the same seeds."""
+    one of the frozen joint optimum's on the same seeds. The 10 seeds are the acceptance tier's (a statistical
+    claim); ``make test`` runs the first 3, of which all but one must converge from zero."""
     frozen = _sweep(walker_J, lambda rng: miniature.FrozenGain(joint_optimal_gain(walker_J, CFG.Rx, CFG.Ru,
-                                                                                CFG.gamma)))
+                                                                                CFG.gamma)), seeds)
     assert all(r is not None for r in frozen)
-    zero = _sweep(walker_J, lambda rng: JointLearnerRule(CFG, rng))
-    assert sum(r is not None for r in zero) >= 9, zero
+    zero = _sweep(walker_J, lambda rng: JointLearnerRule(CFG, rng), seeds)
+    assert sum(r is not None for r in zero) >= len(seeds) - 1, zero
     prior = miniature.true_prior(walker_J, 0.05, 0.3)
-    informed = _sweep(walker_J, lambda rng: JointLearnerRule(CFG, rng, prior))
+    informed = _sweep(walker_J, lambda rng: JointLearnerRule(CFG, rng, prior), seeds)
     assert all(r is not None for r in informed), informed
     assert np.mean(informed) <= np.mean(frozen) + 1.0, (informed, frozen)
 
