@@ -221,6 +221,9 @@ def test_treadmill_walk_is_the_overground_walk_seen_from_the_belt(fmu_dir):
                - 1.0 * (t[-1] - t[0])) < 1e-6
 
 
+# 100-cycle walks (the place kept over a long walk): the acceptance tier; make test walks the treadmill in
+# test_treadmill_walk_is_the_overground_walk_seen_from_the_belt and test_kneecosim_walk_a_subject_on_a_treadmill
+@pytest.mark.acceptance
 @pytest.mark.parametrize("name", ["AB1", "AB2"])
 def test_on_a_treadmill_at_its_speed_the_subject_keeps_its_place(fmu_dir, name):
     s = read_subject(name)
