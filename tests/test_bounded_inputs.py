@@ -178,8 +178,10 @@ def test_7_no_device_at_all_is_exit_1_for_walk_and_tune(fmu_dir, tmp_path):
         address = f"udp://127.0.0.1:{silent.getsockname()[1]}"
         walked = run("walk", "--cycles", "1", "--actuator", address, "--fmus", str(fmu_dir), "--out", "w",
                      cwd=tmp_path)
-        tuned = run("tune", "--actuator", address, "--policy", "zero", "--fmus", str(fmu_dir), "--out", "t",
-                    cwd=tmp_path)
+        # tune in this process: the walk's subprocess above is the exit code a shell sees; a second start would
+        # only add its 1-1.5 s of imports (cli_processes.run_in_process)
+        tuned = run_in_process("tune", "--actuator", address, "--policy", "zero", "--fmus", str(fmu_dir), "--out",
+                               "t", cwd=tmp_path)
     assert walked[0] == 1 and "kneecosim walk: error: HILAdapter 'actuator': no WELCOME from" in last_line(walked[2])
     assert tuned[0] == 1, tuned[2]
     assert "kneecosim tune: error: trial faulted: hardware fault at set-up: HILAdapter 'actuator': no WELCOME" in \
