@@ -94,3 +94,27 @@ def test_nominal_walk_on_the_feet_walker_gives_the_tuners_errors(fmu_dir):
     assert np.allclose(e.mean, np.mean(per, axis=0))
     # the measured finding (docs/walker-feet-study.md): the nominal's STF is short and its SWE long
     assert e.mean[0, 1] < -TOL[1] and e.mean[3, 1] > TOL[1]
+
+
+def test_unit_of_is_the_box_point_of_a_table_and_clips_what_is_outside():
+    from kneecosim.tools.mirror_bound import unit_of
+
+    nominal = walker_model("walker_feet").nominal
+    x = np.linspace(0.2, 0.8, 12)
+    table = table_at(x, nominal, 3.0, 12.0)
+    inside = table.values == np.clip(table.values, DEFAULT_BOUNDS.lower, DEFAULT_BOUNDS.upper)
+    assert inside.all()  # the round trip holds where the safe bounds did not clip
+    np.testing.assert_allclose(unit_of(table, nominal, 3.0, 12.0), x, atol=1e-12)
+    far = table_at(np.ones(12), nominal, 9.0, 40.0)  # beyond a ×3, ±12° box: its corner
+    assert np.all(unit_of(far, nominal, 3.0, 12.0) <= 1.0) and np.all(unit_of(far, nominal, 3.0, 12.0) >= 0.0)
+
+
+def test_mirror_table_names_a_bad_setting_before_walking(tmp_path):
+    from kneecosim.tools.mirror_table import main
+
+    start = tmp_path / "t.json"
+    walker_model("walker_feet").nominal.save(start)
+    with pytest.raises(ValueError, match=r"--robust -1 must be an integer in \[0, 100\]"):
+        main(["--start", str(start), "--robust", "-1"])
+    with pytest.raises(ValueError, match="--factor 0.5 must be a finite number >= 1"):
+        main(["--start", str(start), "--factor", "0.5"])
