@@ -521,25 +521,21 @@ _PORTRAIT_KNOTS = 40
 
 @lru_cache(maxsize=1)
 def thigh_portrait() -> tuple[float, float, float, tuple[float, ...], tuple[float, ...]]:
-    """The normative thigh curve's phase portrait (the thigh's absolute angle θ against its rate θ̇ over one
-    cycle, ``models/normative_gait.py``'s hip curve): ``(centre [rad], scale [s], angle at heel strike [rad], s, φ)``.
+    """The normative thigh curve's phase portrait (the thigh's absolute angle θ against its rate dθ/dφ over one
+    cycle, ``models/normative_gait.py``'s hip curve as :func:`normative_expr` plays it): ``(centre [rad], scale
+    [cycle], angle at heel strike [rad], s, φ)``.
 
-    The portrait angle ``ψ = atan2(−scale·θ̇, θ − centre)`` turns once per stride; ``s = (ψ − ψ_hs)/2π`` (mod 1)
-    is 0 at heel strike. It is not the cycle fraction φ (near heel strike and after the thigh's peak the thigh
-    barely moves), so φ(s) is the normative cycle's own, piecewise linear through the knots ``(s, φ)`` at
+    The portrait angle ``ψ = atan2(−scale·dθ/dφ, θ − centre)`` turns once per stride (a walking thigh's rate in
+    rad/s is dθ/dφ over the stride's period, :func:`_thigh_phase` multiplies it back); ``s = (ψ − ψ_hs)/2π``
+    (mod 1) is 0 at heel strike. It is not the cycle fraction φ (near heel strike and after the thigh's peak the
+    thigh barely moves), so φ(s) is the normative cycle's own, piecewise linear through the knots ``(s, φ)`` at
     :data:`_PORTRAIT_KNOTS` equal steps of φ, with ``s`` made monotone first (the late-swing retraction turns ψ
     back by a few mrad)."""
     import numpy as np
 
-    from kneecosim.models.normative_gait import fourier_series
-
-    a0, a, b = fourier_series("hip", _HARMONICS)
     n = 4000
     phi = np.arange(n + 1) / n
-    k = 2 * np.pi * np.arange(1, len(a) + 1)
-    w = k[:, None] * phi
-    th = _DEG * (a0 + np.asarray(a) @ np.cos(w) + np.asarray(b) @ np.sin(w))
-    dth = _DEG * ((k * np.asarray(b)) @ np.cos(w) - (k * np.asarray(a)) @ np.sin(w))
+    th, dth = (np.asarray(v).ravel() for v in normative_expr("hip", ca.DM(phi)))
     centre = float((th.max() + th.min()) / 2)
     scale = float((th.max() - th.min()) / (dth.max() - dth.min()))
     psi = np.unwrap(np.arctan2(-scale * dth, th - centre))
@@ -558,7 +554,8 @@ def _thigh_phase(latched, ts_l, thigh, thigh_u, p, h, period) -> ca.SX:
     barely turns (15 % of the normative cycle in 1 % of its turn), so there the phase moves on time, and a small
     retraction cannot leap to the cycle's end."""
     centre, scale, psi_hs, s_knots, phi_knots = thigh_portrait()
-    psi = ca.atan2(-scale * p["thigh_phase_scale"] * thigh_u, thigh - centre - p["thigh_phase_centre"])
+    # the portrait's rate axis is per cycle: the thigh's rate [rad/s] times the clock's period
+    psi = ca.atan2(-scale * period * p["thigh_phase_scale"] * thigh_u, thigh - centre - p["thigh_phase_centre"])
     s = ca.fmod(psi - psi_hs + 4 * ca.pi, 2 * ca.pi) / (2 * ca.pi)
     # piecewise linear through the knots: a sum of ramps, each adding its segment's change of slope
     phi, slope = phi_knots[0], 0.0

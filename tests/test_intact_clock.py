@@ -73,16 +73,12 @@ THIGH_P = {"thigh_phase_scale": 1.0, "thigh_phase_centre": 0.0, "thigh_phase_rat
 
 
 def normative_thigh(phi: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:
-    """The normative thigh angle [rad] and its rate [rad/s] over a stride of ``period`` s: the hip curve's own
-    series, evaluated here with numpy (the controller's is CasADi's)."""
-    from kneecosim.models.normative_gait import fourier_series
+    """The normative thigh angle [rad] and its rate [rad/s] over a stride of ``period`` s (the curve the controller
+    plays, :func:`~kneecosim.models.human_controller.normative_expr`)."""
+    from kneecosim.models.human_controller import normative_expr
 
-    a0, a, b = fourier_series("hip", 12)
-    k = 2 * np.pi * np.arange(1, 13)
-    w = k[:, None] * phi
-    deg = np.pi / 180
-    return (deg * (a0 + np.asarray(a) @ np.cos(w) + np.asarray(b) @ np.sin(w)),
-            deg * ((k * np.asarray(b)) @ np.cos(w) - (k * np.asarray(a)) @ np.sin(w)) / period)
+    theta, dtheta = normative_expr("hip", ca.DM(phi))
+    return np.asarray(theta).ravel(), np.asarray(dtheta).ravel() / period
 
 
 def walk_thigh_phase(theta: np.ndarray, omega: np.ndarray, h: float, period: float, start: float = 0.0,
@@ -109,10 +105,11 @@ def test_the_normative_thighs_own_motion_gives_its_cycle_phase():
     assert np.all(np.diff(out) >= 0)
     assert np.max(np.abs(out - phi)) < 0.07 and np.sqrt(np.mean((out - phi) ** 2)) < 0.04
     assert 0.85 < out[-1] <= 1.0
-    # a thigh that strides 1.5 times as fast as the clock is at each posture at that posture's phase: the phase
-    # follows the thigh, not the time (within the clock-rate limits, where the portrait turns)
+    # a thigh that strides 1.5 times as fast as the clock, with the portrait's rate axis scaled to it
+    # (thigh_phase_scale), is at each posture at that posture's phase: the phase follows the thigh, not the time
+    # (within the clock-rate limits, where the portrait turns)
     quick = np.arange(n * 2 // 3) / (n * 2 // 3)
-    fast = walk_thigh_phase(*normative_thigh(quick, period / 1.5), period / n, period)
+    fast = walk_thigh_phase(*normative_thigh(quick, period / 1.5), period / n, period, thigh_phase_scale=1 / 1.5)
     mid = (quick > 0.2) & (quick < 0.8)
     assert np.max(np.abs(fast[mid] - quick[mid])) < 0.07
     assert np.max(np.abs(fast[mid] - quick[mid] / 1.5)) > 0.1  # and not at the clock's
