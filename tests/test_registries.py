@@ -203,6 +203,11 @@ def test_a_toy_walker_registered_is_a_walker_everywhere(capsys, tmp_path, monkey
                     initial_phase=SWE, segments=5, prosthesis="kneecosim.models.multibody:TOY_PROSTHESIS")
     try:
         np.testing.assert_array_equal(walker_model("toy_walker").nominal.values, table.values)
+        # the tools' nominal for a changed human is still the prosthesis's table: it does not follow the human
+        from kneecosim.tools.parameters import nominal_for
+
+        np.testing.assert_array_equal(nominal_for("toy_walker", {"knee_l_K_STF": 1.0}).values, table.values)
+        assert nominal_for("walker", {"knee_l_K_STF": 1.0}).values[0, 0] == 1.0
     finally:
         unregister_model("toy_walker")
     with pytest.raises(ValueError, match="walker = 'toy_walker' is not a walker FMU; allowed: walker, walker_feet"):

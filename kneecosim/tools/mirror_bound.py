@@ -85,6 +85,17 @@ def perturbed_falls(fmu_dir: Path, table: ImpedanceTable, walker: str, seeds: ra
                              walker_parameters).mean is None for seed in seeds)
 
 
+def robust_score(fmu_dir: Path, table: ImpedanceTable, walker: str, tolerance: np.ndarray, starts: int,
+                 spread: float, walker_parameters: dict[str, float] | None = None) -> tuple[float, int]:
+    """``table``'s mirror :func:`score` and the falls of ``starts`` trial starts drawn ±``spread`` about it
+    (:func:`perturbed_falls`; not walked when the table itself fails, 0 then): the two parts of a search's score
+    for a table a tuner is to start about."""
+    fit = score(mirror_errors(fmu_dir, table, walker, walker_parameters=walker_parameters), tolerance)
+    if not starts or fit >= 1e3:
+        return fit, 0
+    return fit, perturbed_falls(fmu_dir, table, walker, range(starts), spread, walker_parameters)
+
+
 def mirror_errors(fmu_dir: Path, table: ImpedanceTable, walker: str, cycles: int = 4,
                   walker_parameters: dict[str, float] | None = None) -> MirrorErrors:
     """Walk ``table`` fixed on ``walker`` (actuator FMU in the loop; the tuner's two warm-up strikes first;
@@ -166,10 +177,7 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     check_number("--spread", args.spread, 0.0, 1.0, low_open=True)
 
     def f(x: np.ndarray) -> float:
-        fit = score(mirror_errors(args.fmu_dir, box(x), args.walker, walker_parameters=params), tol)
-        if args.robust and fit < 1e3:
-            fit += perturbed_falls(args.fmu_dir, box(x), args.walker, range(args.robust), args.spread, params)
-        return fit
+        return sum(robust_score(args.fmu_dir, box(x), args.walker, tol, args.robust, args.spread, params))
 
     def report(name: str, x: np.ndarray) -> dict:
         e = mirror_errors(args.fmu_dir, box(x), args.walker, walker_parameters=params)

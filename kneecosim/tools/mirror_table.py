@@ -19,7 +19,7 @@ from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.tools.cma import cma_search
 from kneecosim.tools.gait_search import GaitRunner, tuning_walk_falls
-from kneecosim.tools.mirror_bound import mirror_errors, perturbed_falls, score, table_at, unit_of
+from kneecosim.tools.mirror_bound import robust_score, table_at, unit_of
 from kneecosim.tools.parameters import nominal_for, parse_parameters
 from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.tuning import TuningConfig
@@ -58,10 +58,9 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
 
     def parts(x: np.ndarray) -> tuple[float, int, float]:
         table = box(x)
-        fit = score(mirror_errors(args.fmu_dir, table, "walker_feet", walker_parameters=params or None), tol)
+        fit, falls = robust_score(args.fmu_dir, table, "walker_feet", tol, args.robust, 0.2, params or None)
         if fit >= 1e3:
             return fit, 0, 0.0
-        falls = perturbed_falls(args.fmu_dir, table, "walker_feet", range(args.robust), 0.2, params or None)
         lost = tuning_walk_falls(runner, params, table, seeds=tuple(range(args.moving))) if args.moving else 0.0
         return fit, falls, lost
 

@@ -4,13 +4,11 @@ nominal table that a parameter set implies."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
-from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import walker_model
-from kneecosim.tuner.impedance import ImpedanceTable
+from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
 
 
 def parse_parameters(text: str) -> dict[str, float]:
@@ -27,18 +25,19 @@ def parse_parameters(text: str) -> dict[str, float]:
 
 
 def nominal_from_params(params: dict[str, float], feet: bool = False) -> ImpedanceTable:
-    """The prosthesis's nominal table for a parameter set: the intact knee's impedances (it mirrors them);
-    ``feet``: over the 7-segment human's defaults."""
+    """The intact knee's impedance rows for a parameter set (:func:`~kneecosim.tuner.impedance.nominal_impedance` of
+    the human's parameters with ``params`` as their values); ``feet``: over the 7-segment human's defaults."""
     from kneecosim.models.human_controller import FEET_PARAMETERS, PARAMETERS
 
-    by = {p.name: p.default for p in (FEET_PARAMETERS if feet else PARAMETERS)} | params
-    return ImpedanceTable(np.array([[by[f"knee_l_{c}_{ph}"] for c in ("K", "B", "theta_e")]
-                                    for ph in PHASES]))
+    human = FEET_PARAMETERS if feet else PARAMETERS
+    return nominal_impedance(tuple(replace(p, default=params[p.name]) if p.name in params else p for p in human))
 
 
 def nominal_for(walker: str, params: dict[str, float]) -> ImpedanceTable:
-    """The prosthesis's nominal table on ``walker`` with its human's parameters changed by ``params`` (the intact
-    knee's rows, which the nominal is): the walker's own without them."""
-    if not params:
-        return walker_model(walker).nominal
+    """The prosthesis's nominal table on ``walker`` with its human's parameters changed by ``params``: the walker's
+    registered prosthesis table if it has one (:attr:`~kneecosim.prosthesis_system.WalkerModel.nominal`; a
+    prosthesis's table does not follow the human), else the intact knee's rows of those parameters."""
+    model = walker_model(walker)
+    if not params or model.prosthesis is not None:
+        return model.nominal
     return nominal_from_params(params, feet=walker == "walker_feet")

@@ -46,7 +46,7 @@ def run(fmu_dir: Path, seed: int, walker: str, policy: Policy, thresholds: FSMTh
     tuned by ``tuner`` (:func:`kneecosim.tuner.tuners.rule_factory`; the joint learner starts without a prior,
     since a policy file's prior was measured on the walker it was trained on). ``nominal``: the table the initial
     draw and the trust region are about, instead of the intact knee's rows."""
-    nominal = nominal or nominal_for(walker, params or {})
+    nominal = nominal if nominal is not None else nominal_for(walker, params or {})
     rule = None if tuner == "policy-iteration" else rule_factory(tuner, policy)
     result = run_trial(fmu_dir, seed, policy=policy, rule=rule, walker=walker,
                        config=scaled_by(TuningConfig(), nominal),
@@ -109,11 +109,11 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
                                                  "it, instead of the intact knee's rows")
     args = ap.parse_args(argv)
     params = parse_parameters(args.params)
+    nominal = ImpedanceTable.load(args.nominal) if args.nominal else None  # read once, for every trial
     if args.view == "fixed":
         from kneecosim.tools.mirror_bound import mirror_errors
 
-        table = table_with(ImpedanceTable.load(args.nominal) if args.nominal else nominal_for(args.walker, params),
-                           args.set)
+        table = table_with(nominal if nominal is not None else nominal_for(args.walker, params), args.set)
         e = mirror_errors(args.fmu_dir, table, args.walker, cycles=8, walker_parameters=params or None)
         if e.mean is None:
             print("fell (or the co-simulation refused a step) within 8 cycles")
@@ -129,12 +129,12 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     if args.view == "outcomes":
         for seed in (int(s) for s in args.seeds.split(",") if s):
             summary, _ = run(args.fmu_dir, seed, args.walker, policy, thresholds, params=params, tuner=args.tuner,
-                             nominal=ImpedanceTable.load(args.nominal) if args.nominal else None)
+                             nominal=nominal)
             print(f"seed {seed}: {summary['status']} after {summary['gait_cycles']} gait cycles: "
                   f"{summary['reason'].splitlines()[0] if summary['reason'] else ''}", flush=True)
     else:
         summary, record = run(args.fmu_dir, args.seed, args.walker, policy, thresholds, trace=True, params=params,
-                                 tuner=args.tuner, nominal=ImpedanceTable.load(args.nominal) if args.nominal else None)
+                              tuner=args.tuner, nominal=nominal)
         reason = summary["reason"].splitlines()[0] if summary["reason"] else ""
         print(f"seed {args.seed}: {summary['status']}: {reason}")
         print_trace(record, args.t0, args.t1)
