@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kneecosim.checks import check_number, check_numbers
 from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.joint_model import JointPosterior, gaussian_prior, rls_update, vague_prior
 from kneecosim.tuner.reference import discounted_lqr
@@ -33,18 +34,10 @@ class JointLearnerSettings:
     caution: float = 1.0
 
     def __post_init__(self) -> None:
-        sd = tuple(self.noise_sd) if hasattr(self.noise_sd, "__len__") else ()
-        if len(sd) != N_STATE or not all(isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
-                                         and v > 0 for v in sd):
-            raise ValueError(f"joint learner noise_sd = {self.noise_sd!r} must be 2 positive numbers "
-                             "(peak error [deg], duration error [%])")
-        object.__setattr__(self, "noise_sd", tuple(float(v) for v in sd))
-        t = self.target_samples
-        if isinstance(t, bool) or not isinstance(t, int | float) or not (np.isfinite(t) and t > 0):
-            raise ValueError(f"joint learner target_samples = {t!r} must be a positive number")
-        c = self.caution
-        if isinstance(c, bool) or not isinstance(c, int | float) or not (0 <= c <= 1):
-            raise ValueError(f"joint learner caution = {c!r} must be a number in [0, 1]")
+        object.__setattr__(self, "noise_sd", check_numbers("joint learner noise_sd", self.noise_sd, N_STATE, 0.0,
+                                                           low_open=True))
+        check_number("joint learner target_samples", self.target_samples, 0.0, low_open=True)
+        check_number("joint learner caution", self.caution, 0.0, 1.0)
 
 
 def cautious_gain(post: JointPosterior, Q: np.ndarray, R: np.ndarray, gamma: float, caution: float = 1.0

@@ -25,6 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from kneecosim.checks import check_number
+
 N_FEATURES, N_ACTIONS = 8, 12
 VAGUE_SD = 1e3
 """The prior SD of a row's entries "without a prior", in noise SDs per action scale (:func:`vague_prior`): so wide
@@ -89,8 +91,7 @@ def rls_update(post: JointPosterior, u: ArrayLike, dx: ArrayLike, forgetting: fl
     u, dx = np.asarray(u, dtype=float), np.asarray(dx, dtype=float)
     if u.shape != (N_ACTIONS,) or dx.shape != (N_FEATURES,) or not (np.isfinite(u).all() and np.isfinite(dx).all()):
         raise ValueError(f"a transition needs finite u (12,) and dx (8,), got shapes {u.shape} and {dx.shape}")
-    if not (0 < forgetting <= 1):
-        raise ValueError(f"forgetting = {forgetting} must be in (0, 1]")
+    check_number("forgetting", forgetting, 0.0, 1.0, low_open=True, what="")
     w = 1.0 / post.noise_sd ** 2
     info = forgetting * post.information + w[:, None, None] * np.outer(u, u)[None]
     gain = np.linalg.solve(info, np.broadcast_to(u, (N_FEATURES, N_ACTIONS))[..., None])[..., 0]  # Λ_i⁻¹ u
