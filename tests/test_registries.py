@@ -86,6 +86,15 @@ def test_a_toy_tuner_registered_is_listed_and_runs_a_trial(fmu_dir, capsys):
         unregister_tuner("toy-stiffen")
     with pytest.raises(ValueError, match="tuner 'toy-stiffen' is not known"):
         check_tuner_name("toy-stiffen")
+    # a tuner of one's own may start from the policy file's joint prior, as the joint learner does
+    from kneecosim.tuner.tuners import uses_joint_prior
+
+    register_tuner("toy-prior", _stiffen, "a toy that takes the joint prior", uses_joint_prior=True)
+    try:
+        assert uses_joint_prior("toy-prior") and uses_joint_prior("joint-learner")
+        assert not uses_joint_prior("policy-iteration") and not uses_joint_prior("toy-stiffen")
+    finally:
+        unregister_tuner("toy-prior")
 
 
 def test_a_toy_subject_file_is_read_and_walked(fmu_dir, tmp_path):

@@ -58,12 +58,14 @@ TunerFactory = Callable[[TunerStart, TuningConfig, np.random.Generator], Decisio
 @dataclass(frozen=True)
 class Tuner:
     """A registered tuner: its ``name`` (as ``kneecosim compare --tuners`` takes it), its factory, a one-line
-    ``description``, and whether it needs pretrained dHDP networks."""
+    ``description``, whether it needs pretrained dHDP networks, and whether it starts from a policy file's joint
+    prior (``reference.joint_prior``; :attr:`TunerStart.joint_prior`)."""
 
     name: str
     factory: TunerFactory
     description: str
     needs_networks: bool = False
+    uses_joint_prior: bool = False
 
 
 _TUNERS: dict[str, Tuner] = {}
@@ -71,10 +73,11 @@ AGENT_PREFIX = "agent:"
 
 
 def register_tuner(name: str, factory: TunerFactory, description: str, *, needs_networks: bool = False,
-                   replace: bool = False) -> Tuner:
+                   uses_joint_prior: bool = False, replace: bool = False) -> Tuner:
     """Register tuner ``name`` (lower case, digits and ``-``; not ``agent:...``), made by ``factory``
     (:data:`TunerFactory`) and described in one line by ``description``; ``needs_networks``: it starts from
-    pretrained dHDP networks (a comparison then requires ``--dhdp-networks``). A name already registered is a
+    pretrained dHDP networks (a comparison then requires ``--dhdp-networks``); ``uses_joint_prior``: it starts from
+    the policy file's joint prior (only such a tuner's batches read and record it). A name already registered is a
     :class:`ValueError` unless ``replace``. Returns the entry."""
     if not (isinstance(name, str) and name and all(c.isalnum() or c == "-" for c in name) and name == name.lower()):
         raise ValueError(f"tuner name {name!r} must be lower-case letters, digits and '-'")
@@ -84,7 +87,7 @@ def register_tuner(name: str, factory: TunerFactory, description: str, *, needs_
         raise ValueError(f"tuner {name!r} needs a one-line description")
     if name in _TUNERS and not replace:
         raise ValueError(f"tuner {name!r} is already registered (replace=True to replace it)")
-    entry = Tuner(name, factory, description.strip(), bool(needs_networks))
+    entry = Tuner(name, factory, description.strip(), bool(needs_networks), bool(uses_joint_prior))
     _TUNERS[name] = entry
     return entry
 
@@ -111,14 +114,12 @@ def needs_networks(name: str) -> bool:
     return entry is not None and entry.needs_networks
 
 
-JOINT_PRIOR_TUNERS = frozenset({"joint-learner"})
-"""The tuners that start from a policy file's joint prior (``reference.joint_prior``); every other tuner's trials
-neither take nor record it, so a policy file that gains a prior runs their batches exactly as before."""
-
-
 def uses_joint_prior(name: str) -> bool:
-    """Whether tuner ``name`` starts from the policy file's joint prior (:data:`JOINT_PRIOR_TUNERS`)."""
-    return name in JOINT_PRIOR_TUNERS
+    """Whether tuner ``name`` starts from the policy file's joint prior (registered with ``uses_joint_prior``);
+    every other tuner's trials neither take nor record it, so a policy file that gains a prior runs their batches
+    exactly as before."""
+    entry = _TUNERS.get(name)
+    return entry is not None and entry.uses_joint_prior
 
 
 def check_tuner_name(name: str) -> str:
@@ -184,4 +185,4 @@ BUILT_IN = tuple(_TUNERS)
 """The tuners of a comparison's default (``kneecosim compare`` without ``--tuners``): the paper's and its baselines."""
 
 register_tuner("joint-learner", _joint_learner, "one model of all four phases learned online, cautious, exploring "
-               "what it does not know (from the policy file's joint prior, if any)")
+               "what it does not know (from the policy file's joint prior, if any)", uses_joint_prior=True)
