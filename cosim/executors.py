@@ -211,7 +211,12 @@ class LocalExecutor:
             if keep:
                 self._pool = pool
         try:
-            futures = {pool.submit(execute, job, fmu_dir): job for job in jobs}
+            futures = {}
+            for job in jobs:
+                try:
+                    futures[pool.submit(execute, job, fmu_dir)] = job
+                except BrokenProcessPool:  # a worker died while the round was still being submitted: lost too
+                    lost.append(job)
             for future in as_completed(futures):
                 job = futures[future]
                 try:

@@ -92,3 +92,40 @@ def test_the_training_session_is_the_same_on_one_or_two_workers(fmu_dir: Path, t
         train_policy(fmu_dir, path, walker_parameters=training_subject(), cycles=2, rounds=1, trials=2,
                      progress=None, workers=w)
     assert paths[0].read_bytes() == paths[1].read_bytes()
+
+
+class _PoolBrokenAtSubmit:
+    """A kept pool in which a worker died while a round was being submitted: the first ``ok`` submissions run (in
+    this process), every later one raises ``BrokenProcessPool``, as ``ProcessPoolExecutor.submit`` does once a
+    worker has died."""
+
+    def __init__(self, ok: int) -> None:
+        self.ok, self.shut = ok, False
+
+    def submit(self, fn, *args):
+        from concurrent.futures import Future
+        from concurrent.futures.process import BrokenProcessPool
+
+        if self.ok <= 0:
+            raise BrokenProcessPool("A child process terminated abruptly, the process pool is not usable anymore")
+        self.ok -= 1
+        future: Future = Future()
+        future.set_result(fn(*args))
+        return future
+
+    def shutdown(self, wait: bool = True, cancel_futures: bool = False) -> None:
+        self.shut = True
+
+
+def test_a_pool_that_breaks_while_its_jobs_are_submitted_loses_only_them_and_they_run_again(fmus: Path) -> None:
+    """The race a fresh clone's CI met: a worker died before the round's last jobs were submitted, and submit raised
+    instead of the jobs' futures. The unsubmitted jobs are lost like the running ones and retried on a fresh pool."""
+    from kneecosim.cosim.executors import LocalExecutor
+
+    with LocalExecutor(2, keep_pool=True) as executor:
+        broken = _PoolBrokenAtSubmit(ok=3)
+        executor._pool = broken  # type: ignore[assignment]
+        out = map_jobs(square_with_pid, range(8), fmus, ["walker.fmu"], 2, executor)
+        assert [v for v, _, _ in out] == [x * x for x in range(8)]
+        assert broken.shut and executor._pool is not broken  # the broken pool was let go, a fresh one ran the rest
+        assert {pid for _, pid, _ in out[3:]} - {os.getpid()}  # the lost five ran in worker processes
