@@ -214,17 +214,19 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
     from kneecosim.models.phases import PHASES
     from kneecosim.prosthesis_system import check_fmus, fmu_files
     from kneecosim.training import train_policy
+    from kneecosim.tuner.impedance import ImpedanceTable
 
     subject, args.walker, walker_parameters = training_session_subject(getattr(args, "subject", None),
                                                                        getattr(args, "walker", None))
     check_fmus(fmu_files(Path(args.fmus), walker=args.walker))
+    nominal = ImpedanceTable.load(Path(args.nominal)) if getattr(args, "nominal", None) else None
     out = Path(args.out)
     if out.is_dir():
         raise ValueError(f"policy file {out} is a folder (--out names the policy file to write)")
     ensure_folder(out.parent, "folder of the policy file")  # a read-only target refused before the training
     policy = train_policy(Path(args.fmus), out, walker_parameters=walker_parameters, cycles=args.cycles,
                           rounds=args.rounds, trials=args.trials, workers=args.workers, walker=args.walker,
-                          subject=subject)
+                          subject=subject, nominal=nominal)
     for i, ph in enumerate(PHASES):
         print(f"{ph}: gain {policy.gains[i].round(4).tolist()}")
     print(f"policy: {args.out}")
@@ -568,6 +570,8 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
                    "defaults on walker_feet)")
     p.add_argument("--walker", choices=walkers(),
                    help=f"the walker FMU of the session (default: the subject's, else {DEFAULT_WALKER})")
+    p.add_argument("--nominal", help="impedance table file (JSON, as --impedance) the sensitivities are taken and "
+                   "the trials drawn about (default: the walker's nominal table)")
     p.set_defaults(func=_cmd_train_policy)
 
     from kneecosim import hil_emulator

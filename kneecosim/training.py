@@ -25,7 +25,7 @@ from kneecosim.cosim.executors import LocalExecutor, check_workers, map_jobs
 from kneecosim.joint_prior import SensitivityMeasurement, joint_prior_record
 from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import DEFAULT_WALKER, walker_model
-from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable, nominal_impedance
 from kneecosim.tuner.joint_learner import PRIOR_KEY
 from kneecosim.tuner.reference import cost_to_go, improvement_step, optimal_gains, relative_distance
 from kneecosim.tuner.tuning import Policy, TuningConfig
@@ -47,21 +47,29 @@ def fmu_names(walker: str = DEFAULT_WALKER) -> tuple[str, str]:
     return (walker_model(walker).fmu, "actuator.fmu")
 
 
-def sensitivity_tables(base: ImpedanceTable) -> tuple[list[ImpedanceTable], np.ndarray]:
+def sensitivity_tables(base: ImpedanceTable,
+                       bounds: ImpedanceBounds = DEFAULT_BOUNDS) -> tuple[list[ImpedanceTable], np.ndarray]:
     """The 24 impedance tables of the central differences about ``base`` (each value up, then down, phase by
-    phase and value by value) and each value's step in action units (4, 3)."""
+    phase and value by value) and each value's half-span in action units (4, 3). A step that would leave
+    ``bounds`` stops at the bound, and its half-span is what is left: a table at its bound (as the walker with
+    feet's mirroring tables are) gets a one-sided difference, not one of half the slope (the controller would
+    clip the step and the walks would measure a smaller change than the step says)."""
     tables, steps = [], np.zeros((4, 3))
     for q in range(4):
         for j in range(3):
-            if j < 2:
-                h = REL_STEP[j] * max(abs(base.values[q, j]), 1e-3)
-                steps[q, j] = h
-            else:
-                h = np.radians(THETA_STEP_DEG)
-                steps[q, j] = THETA_STEP_DEG
+            h = REL_STEP[j] * max(abs(base.values[q, j]), 1e-3) if j < 2 else np.radians(THETA_STEP_DEG)
+            lo, hi = bounds.lower[q, j], bounds.upper[q, j]
+            v = base.values[q, j]
             plus, minus = base.values.copy(), base.values.copy()
-            plus[q, j] += h
-            minus[q, j] -= h
+            plus[q, j], minus[q, j] = min(v + h, hi), max(v - h, lo)
+            if v + h <= hi and v - h >= lo:  # inside: the step itself, so the numbers are the same as ever
+                steps[q, j] = h if j < 2 else THETA_STEP_DEG
+            else:
+                half = (plus[q, j] - minus[q, j]) / 2
+                if not half > 0:
+                    raise ValueError(f"sensitivity about {PHASES[q]}.{('K', 'B', 'theta_e')[j]} = {v:g}: no room for "
+                                     f"a difference within its bounds [{lo:g}, {hi:g}]")
+                steps[q, j] = half if j < 2 else np.degrees(half)
             tables += [ImpedanceTable(plus), ImpedanceTable(minus)]
     return tables, steps
 
@@ -199,11 +207,15 @@ def _cycles_in_worker(fmu_dir: Path, arg: tuple[WalkFeatures, ImpedanceTable]) -
 
 
 def _frozen_trial_in_worker(fmu_dir: Path, arg: tuple) -> object:
-    from kneecosim.trial import run_trial
+    from kneecosim.trial import perturbed_impedance, run_trial, scaled_by
 
-    seed, gains, config, walker_parameters, walker = arg
-    return run_trial(fmu_dir, seed, policy=Policy(gains), config=config, walker_parameters=walker_parameters,
-                     walker=walker)
+    seed, gains, config, walker_parameters, walker, nominal = arg
+    if nominal is not None:  # the trial drawn, and its trust region scaled, about the session's table
+        config, initial = scaled_by(config, nominal), perturbed_impedance(seed, base=nominal)
+    else:
+        initial = None
+    return run_trial(fmu_dir, seed, policy=Policy(gains), config=config, initial=initial,
+                     walker_parameters=walker_parameters, walker=walker)
 
 
 def transitions(updates: pd.DataFrame, phase: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -264,7 +276,8 @@ def model_bellman_fit(updates: pd.DataFrame, J: np.ndarray, G: np.ndarray, confi
 def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] | None = None,
                  cycles: int = 6, rounds: int = 4, trials: int = 4, seed: int = 10_000,
                  config: TuningConfig | None = None, progress=print, workers: int | None = None,
-                 walker: str = DEFAULT_WALKER, subject: str | None = None) -> Policy:
+                 walker: str = DEFAULT_WALKER, subject: str | None = None,
+                 nominal: ImpedanceTable | None = None) -> Policy:
     """The training session on the subject ``walker_parameters`` of ``walker`` (its FMU's parameters, SI); saves
     the policy to ``out`` with its learning curve and the optimum it approaches, and ``subject`` (the subject's name
     or file, as given; None: not named, e.g. the FMU's defaults) as ``training.subject``.
@@ -281,11 +294,17 @@ def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] |
 
     The rounds' policies depend on the model alone, not on the trials that measure them, so the 24 walks of
     step 1 and then every round's trials run at once on ``workers`` local processes (default: one per core);
-    the numbers are the same for any ``workers``. The sensitivities are taken about ``walker``'s nominal table,
-    and its trials' trust region is a fraction of it (:func:`kneecosim.trial.run_trial`).
+    the numbers are the same for any ``workers``. The sensitivities are taken about ``nominal`` (default:
+    ``walker``'s nominal table), and its trials are drawn about it, their trust region a fraction of it
+    (:func:`kneecosim.trial.run_trial`).
     """
     fmu_dir = Path(fmu_dir)
-    nominal = walker_model(walker).nominal  # checks the walker's name before any walk
+    walker_nominal = walker_model(walker).nominal  # checks the walker's name before any walk
+    given = nominal
+    if given is not None and given.violations():
+        raise ValueError("training session's nominal table is outside the safe bounds: "
+                         + "; ".join(given.violations()))
+    nominal = nominal if nominal is not None else walker_nominal
     # checked before the walks, which run in this process when there is one worker
     workers = check_workers(workers if workers is not None else (os.cpu_count() or 1))
     cfg = config or TuningConfig(max_updates=60)
@@ -304,7 +323,7 @@ def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] |
         policies = [Policy.zero()]
         for _ in range(rounds):
             policies.append(Policy(improvement_step(J, policies[-1].gains, cfg.Rx, cfg.Ru, cfg.gamma)))
-        jobs = [(seed + r * trials + j, policies[r].gains, frozen, walker_parameters, walker)
+        jobs = [(seed + r * trials + j, policies[r].gains, frozen, walker_parameters, walker, given)
                 for r in range(rounds) for j in range(trials)]
         measured = map_jobs(_frozen_trial_in_worker, jobs, fmu_dir, fmu_names(walker), workers, executor)
     curve: list[TrainingRound] = []
@@ -323,7 +342,9 @@ def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] |
         if progress is not None:
             progress(rnd.line())
     policy = policies[rounds]
-    policy.save(out, training={"walker": walker, "subject": subject, "rounds": [dataclasses.asdict(c) for c in curve],
+    about = {"nominal": given.to_json()} if given is not None else {}  # the walker's own table is not repeated
+    policy.save(out, training={"walker": walker, "subject": subject, **about,
+                               "rounds": [dataclasses.asdict(c) for c in curve],
                                "final_distance": relative_distance(policy.gains, optimum).round(6).tolist()},
                 reference={"sensitivity": J.tolist(), "Rx": list(cfg.Rx), "Ru": list(cfg.Ru), "gamma": cfg.gamma,
                            "gains": {ph: optimum[i].tolist() for i, ph in enumerate(PHASES)},

@@ -118,3 +118,31 @@ def test_mirror_table_names_a_bad_setting_before_walking(tmp_path):
         main(["--start", str(start), "--robust", "-1"])
     with pytest.raises(ValueError, match="--factor 0.5 must be a finite number >= 1"):
         main(["--start", str(start), "--factor", "0.5"])
+
+
+def test_trial_probe_gives_the_joint_learner_the_policy_files_prior_only_when_asked(tmp_path, monkeypatch):
+    """``trial_probe outcomes --tuner joint-learner --prior``: the rule is made with the policy file's joint prior
+    (a prior trained on the walker with feet, not the 5-segment one's); without ``--prior`` with none; ``--prior``
+    with the zero policy is refused, naming the option."""
+    from kneecosim.tools import trial_probe
+    from kneecosim.tuner.joint_learner import PRIOR_KEY
+    from kneecosim.tuner.tuning import Policy
+
+    J, sd = np.arange(96.0).reshape(8, 12) / 100, np.full((8, 12), 0.2)
+    policy = tmp_path / "p.json"
+    Policy.zero().save(policy, reference={PRIOR_KEY: {"sensitivity": J.tolist(), "sd": sd.tolist()}})
+    given: list[object] = []
+
+    def spy(name, pol, dhdp_networks=None, joint_prior=None):
+        given.append(joint_prior)
+        raise RuntimeError("stop before walking")
+
+    monkeypatch.setattr(trial_probe, "rule_factory", spy)
+    for extra in (["--prior"], []):
+        with pytest.raises(RuntimeError, match="stop before walking"):
+            trial_probe.main(["outcomes", "--seeds", "0", "--tuner", "joint-learner", "--policy", str(policy), *extra])
+    np.testing.assert_array_equal(given[0][0], J)
+    np.testing.assert_array_equal(given[0][1], sd)
+    assert given[1] is None
+    with pytest.raises(SystemExit, match="--prior needs a policy file"):
+        trial_probe.main(["outcomes", "--seeds", "0", "--tuner", "joint-learner", "--policy", "zero", "--prior"])

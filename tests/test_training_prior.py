@@ -17,7 +17,7 @@ from kneecosim.models.phases import PHASES
 from kneecosim.models.subjects import load_subject, training_subject
 from kneecosim.prosthesis_system import walker_model
 from kneecosim.training import estimate_sensitivity, measure_sensitivity, sensitivity_tables, walk_features
-from kneecosim.tuner.impedance import ImpedanceTable
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable
 from kneecosim.tuner.joint_learner import PRIOR_KEY, JointLearnerSettings, cautious_gain, joint_prior_from_extras
 from kneecosim.tuner.joint_model import gaussian_prior
 from kneecosim.tuner.tuning import GAIN_COLUMNS, Policy, TuningConfig
@@ -48,6 +48,37 @@ def test_the_prior_is_the_full_J_phase_major_and_its_diagonal_blocks_are_the_per
     assert sd.shape == (8, 12) and np.isfinite(sd).all() and (sd > 0).all()
     floor = 0.1 * np.maximum(np.abs(A), 0.01 * np.abs(A).max(axis=1, keepdims=True))
     np.testing.assert_allclose(sd, floor, rtol=1e-6)
+
+
+def test_a_table_at_its_bounds_gets_one_sided_differences_with_the_true_slope():
+    """The walker with feet's mirroring tables sit at the safe envelope's edges (STF's and STE's B at 40 N·m·s/rad,
+    SWF's θe 1.4° above its 30°). The controller clips every table to the bounds, so a plant that sees the clipped
+    table (as the walks do) must still give its own slope: the step stops at the bound and its half-span is what
+    is left. A full step there would halve the measured slope."""
+    A = np.random.default_rng(3).normal(size=(8, 12)) * np.tile([0.002, 0.2, 0.5], 4)
+    values = BASE.values.copy()
+    values[0, 1] = values[1, 1] = DEFAULT_BOUNDS.upper[0, 1]  # at the upper bound
+    values[2, 2] = DEFAULT_BOUNDS.lower[2, 2] + np.radians(0.4)  # closer to the lower bound than one step
+    base = ImpedanceTable(values)
+
+    def plant(t: ImpedanceTable) -> np.ndarray:
+        d = t.clipped(DEFAULT_BOUNDS).values - base.values
+        d[:, 2] = np.degrees(d[:, 2])
+        return (A @ d.reshape(12)).reshape(4, 2)
+
+    tables, steps = sensitivity_tables(base)
+    assert all(not t.violations(DEFAULT_BOUNDS) for t in tables)
+    assert steps[0, 1] == pytest.approx(0.05 * 40) and steps[2, 2] == pytest.approx((1.5 + 0.4) / 2)
+    J = np.array(joint_prior_record(measure_sensitivity(plant, base))["sensitivity"])
+    np.testing.assert_allclose(J, A, rtol=1e-9, atol=1e-12)
+    # inside the bounds the steps are the fixed ones, to the bit (the 5-segment walker's numbers unchanged)
+    _, inside = sensitivity_tables(BASE)
+    np.testing.assert_array_equal(inside[:, 2], 1.5)
+    np.testing.assert_array_equal(inside[:, :2], 0.1 * np.abs(BASE.values[:, :2]))
+    pinned = ImpedanceBounds(DEFAULT_BOUNDS.lower, DEFAULT_BOUNDS.upper.copy())
+    pinned.upper[3, 0] = pinned.lower[3, 0] = BASE.values[3, 0]
+    with pytest.raises(ValueError, match=r"SWE\.K = .*no room for a difference within its bounds"):
+        sensitivity_tables(BASE, pinned)
 
 
 def test_the_sd_grows_with_the_cycle_noise_and_with_the_bend_of_a_column():
@@ -168,6 +199,35 @@ def test_train_policy_subject_names_an_unknown_one_on_the_command_line(tmp_path:
     err = capsys.readouterr().err
     assert "no virtual subject 'nobody'" in err and "'AB1'" in err and "'transfer'" in err
     assert not out.exists()
+
+
+def test_train_policy_refuses_a_nominal_table_outside_the_safe_bounds(tmp_path: Path, capsys):
+    values = BASE.values.copy()
+    values[2, 2] = np.radians(20.0)  # SWF's θe below its 30°
+    ImpedanceTable(values).save(tmp_path / "low.json")
+    out = tmp_path / "p.json"
+    assert main(["train-policy", "--nominal", str(tmp_path / "low.json"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "nominal table is outside the safe bounds" in err and "theta_e of SWF = 20°" in err
+    assert not out.exists()
+
+
+@pytest.mark.acceptance  # 24 walks of the walker with feet twice: the session's and the check's
+def test_train_policy_about_a_table_of_ones_own_takes_its_sensitivities_there(fmu_dir: Path, tmp_path: Path):
+    """``--nominal TABLE``: the session's central differences are about that table (here one at the envelope's
+    edges, so the bounded steps are used), and the file records it."""
+    source = Path(__file__).parents[1] / "docs" / "mirror-table-landing-2-moving.json"
+    (tmp_path / "t.json").write_text(source.read_text())
+    table = ImpedanceTable.load(tmp_path / "t.json")
+    out = tmp_path / "feet.json"
+    assert main(["train-policy", "--walker", "walker_feet", "--nominal", str(tmp_path / "t.json"), "--fmus",
+                 str(fmu_dir), "--out", str(out), "--rounds", "1", "--trials", "1", "--workers", "2"]) == 0
+    extras = Policy.extras(out)
+    np.testing.assert_allclose(ImpedanceTable.from_json(extras["training"]["nominal"]).values, table.values,
+                               rtol=1e-12)
+    features = measure_sensitivity(walk_features(fmu_dir, 6, walker="walker_feet"), table, workers=2).sensitivity()
+    np.testing.assert_array_equal(np.array(extras["reference"]["sensitivity"]),
+                                  np.array([features[p, :, p, :] for p in range(4)]))
 
 
 @pytest.mark.acceptance  # a training session on AB1 and AB1's J measured again: two sets of 24 walks

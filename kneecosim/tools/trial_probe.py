@@ -29,6 +29,7 @@ from kneecosim.tools.parameters import nominal_for, parse_parameters
 from kneecosim.trial import perturbed_impedance, run_trial, scaled_by
 from kneecosim.tuner.fsm import FSMThresholds
 from kneecosim.tuner.impedance import ImpedanceTable
+from kneecosim.tuner.joint_learner import joint_prior_from_extras
 from kneecosim.tuner.tuners import check_tuner_name, rule_factory
 from kneecosim.tuner.tuning import Policy, TuningConfig
 
@@ -39,15 +40,15 @@ TRACE = (S.HIP_R, S.HIP_L, S.ANKLE_R, S.ANKLE_L, S.PELVIS_TY, S.PELVIS_TILT, S.A
 
 def run(fmu_dir: Path, seed: int, walker: str, policy: Policy, thresholds: FSMThresholds,
         trace: bool = False, params: dict[str, float] | None = None,
-        tuner: str = "policy-iteration", nominal: ImpedanceTable | None = None,
+        tuner: str = "policy-iteration", nominal: ImpedanceTable | None = None, joint_prior: tuple | None = None,
         ) -> tuple[dict, dict[str, np.ndarray] | None]:
     """One trial's summary row and (``trace``) its whole record, with the FSM's ``thresholds`` and walker FMU
     parameters ``params`` (SI; the initial table drawn, and the trust region scaled, about :func:`nominal_for`),
-    tuned by ``tuner`` (:func:`kneecosim.tuner.tuners.rule_factory`; the joint learner starts without a prior,
-    since a policy file's prior was measured on the walker it was trained on). ``nominal``: the table the initial
-    draw and the trust region are about, instead of the intact knee's rows."""
+    tuned by ``tuner`` (:func:`kneecosim.tuner.tuners.rule_factory`; the joint learner starts from ``joint_prior``,
+    None: without one). ``nominal``: the table the initial draw and the trust region are about, instead of the
+    intact knee's rows."""
     nominal = nominal if nominal is not None else nominal_for(walker, params or {})
-    rule = None if tuner == "policy-iteration" else rule_factory(tuner, policy)
+    rule = None if tuner == "policy-iteration" else rule_factory(tuner, policy, joint_prior=joint_prior)
     result = run_trial(fmu_dir, seed, policy=policy, rule=rule, walker=walker,
                        config=scaled_by(TuningConfig(), nominal),
                        initial=perturbed_impedance(seed, base=nominal), walker_parameters=params or None,
@@ -100,6 +101,8 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap.add_argument("--policy", default="build/policy.json", help="policy file, or zero")
     ap.add_argument("--tuner", default="policy-iteration", type=check_tuner_name,
                     help="outcomes, trace: the tuner (kneecosim.tuner.tuners)")
+    ap.add_argument("--prior", action="store_true", help="outcomes, trace: the joint learner starts from the policy "
+                                                          "file's joint prior (default: without a prior)")
     ap.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
     ap.add_argument("--params", default="{}", help="walker FMU parameters: a JSON object (SI) or @file (a gait "
                                                    "search's result); the nominal table follows its knee rows")
@@ -126,15 +129,20 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
         return
     thresholds = FSMThresholds(grf_on=args.grf_on, load_swing=args.load_swing)
     policy = Policy(np.zeros((4, 3, 2))) if args.policy == "zero" else Policy.load(args.policy)
+    prior = None
+    if args.prior:
+        if args.policy == "zero":
+            raise SystemExit("trial_probe: error: --prior needs a policy file (--policy), not zero")
+        prior = joint_prior_from_extras(Policy.extras(args.policy), f"policy file {args.policy}")
     if args.view == "outcomes":
         for seed in (int(s) for s in args.seeds.split(",") if s):
             summary, _ = run(args.fmu_dir, seed, args.walker, policy, thresholds, params=params, tuner=args.tuner,
-                             nominal=nominal)
+                             nominal=nominal, joint_prior=prior)
             print(f"seed {seed}: {summary['status']} after {summary['gait_cycles']} gait cycles: "
                   f"{summary['reason'].splitlines()[0] if summary['reason'] else ''}", flush=True)
     else:
         summary, record = run(args.fmu_dir, args.seed, args.walker, policy, thresholds, trace=True, params=params,
-                              tuner=args.tuner, nominal=nominal)
+                              tuner=args.tuner, nominal=nominal, joint_prior=prior)
         reason = summary["reason"].splitlines()[0] if summary["reason"] else ""
         print(f"seed {args.seed}: {summary['status']}: {reason}")
         print_trace(record, args.t0, args.t1)
