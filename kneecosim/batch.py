@@ -32,7 +32,7 @@ from kneecosim.cosim.resumable import record_identity, run_resumable, scan
 from kneecosim.files import locked_folder, write_json_atomic, write_parquet_atomic
 from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import walker_model, walkers
-from kneecosim.trial import TrialResult, run_trial
+from kneecosim.trial import TrialResult, run_trial, scaled_by
 from kneecosim.trial_store import (
     CONFIG_FILE,
     CONFIG_FORMAT,
@@ -55,12 +55,13 @@ log = logging.getLogger("kneecosim.batch")
 
 # Settings that may differ between runs on one folder (they do not change any trial's numbers).
 NOT_IDENTITY = ("trials", "fmu_dir", "policy_file")
-IDENTITY_DEFAULTS = {"walker": "walker", "tuner": DEFAULT_TUNER, "joint_prior": None}
+IDENTITY_DEFAULTS = {"walker": "walker", "tuner": DEFAULT_TUNER, "joint_prior": None, "nominal_impedance": None}
 """The settings of ``config.json`` newer than some batch folders, with the value those folders ran with: every
 folder written before ``walker`` was recorded ran on the 5-segment walker (literally ``"walker"``, not
 :data:`DEFAULT_WALKER`, which may change), so it resumes as that walker's batch, its trial files still its own.
-``tuner`` and ``joint_prior`` are recorded only when they are not these (the paper's tuner, no joint prior), so
-that a default batch's ``config.json`` is the same as before they existed."""
+``tuner``, ``joint_prior`` and ``nominal_impedance`` are recorded only when they are not these (the paper's tuner,
+no joint prior, the walker's nominal), so that a default batch's ``config.json`` is the same as before they
+existed."""
 
 
 
@@ -102,12 +103,18 @@ class ResolvedBatch:
     initial: tuple | None = None
     joint_prior: tuple | None = None
     """The policy file's prior of the joint model (:attr:`~kneecosim.batch_config.TrialSpec.joint_prior`)."""
+    nominal: tuple | None = None
+    """The table of :attr:`~kneecosim.batch_config.BatchConfig.nominal_impedance` (4 × 3, SI); None: unset."""
 
     def specs(self) -> list[TrialSpec]:
         c = self.config
         values, walker = c.walker_values(), c.walker_name()
-        return [TrialSpec(i, c.seed + i, c.spread, c.tuning, self.policy_gains, values, self.actuator,
-                          self.initial, c.actuator_parameters, c.compensation, walker, self.joint_prior, c.tuner)
+        # the trust region and exploration are fractions of the nominal the draw is about (run_trial keeps a
+        # tuning config that states its own scale)
+        tuning = c.tuning if self.nominal is None else scaled_by(c.tuning, ImpedanceTable(np.array(self.nominal)))
+        return [TrialSpec(i, c.seed + i, c.spread, tuning, self.policy_gains, values, self.actuator,
+                          self.initial, c.actuator_parameters, c.compensation, walker, self.joint_prior, c.tuner,
+                          self.nominal)
                 for i in range(c.trials)]
 
     def record(self) -> dict:
@@ -126,6 +133,7 @@ class ResolvedBatch:
             # only when not the defaults (IDENTITY_DEFAULTS): a default batch's record is as it always was
             **({"tuner": c.tuner} if c.tuner != DEFAULT_TUNER else {}),
             **({"joint_prior": self.joint_prior} if self.joint_prior is not None else {}),
+            **({"nominal_impedance": self.nominal} if self.nominal is not None else {}),
         })
 
 
@@ -161,7 +169,15 @@ def resolve(config: BatchConfig) -> ResolvedBatch:
             log.warning("initial impedance file %s: clipped to the safe bounds: %s", config.initial_impedance,
                         "; ".join(bad))
         initial = tuple(tuple(float(x) for x in row) for row in table.values)
-    return ResolvedBatch(config, gains, FmuBundle.from_paths(paths), actuator, initial, joint_prior)
+    nominal = None
+    if config.nominal_impedance is not None:
+        table = ImpedanceTable.load(config.nominal_impedance)
+        bad = table.violations()
+        if bad:  # the draws and the trust region would be about a table the controller never applies
+            raise ValueError(f"batch config nominal_impedance {config.nominal_impedance} is outside the safe bounds: "
+                             + "; ".join(bad))
+        nominal = tuple(tuple(float(x) for x in row) for row in table.values)
+    return ResolvedBatch(config, gains, FmuBundle.from_paths(paths), actuator, initial, joint_prior, nominal)
 
 
 def check_batch_fmus(config: BatchConfig) -> None:

@@ -133,6 +133,10 @@ class BatchConfig:
     tuner: str = DEFAULT_TUNER
     """The tuner of every trial, a name of :func:`kneecosim.tuner.tuners.tuners` (not one that needs pretrained
     dHDP networks: those are compared with ``kneecosim compare --dhdp-networks``)."""
+    nominal_impedance: Path | None = None
+    """An impedance table file (JSON) that stands for the walker's nominal table: the ±``spread`` draws and the
+    tuner's exploration and trust region are about it (the prosthesis as fitted to this subject, e.g. a table
+    that mirrors a gait whose intact knee rows do not); inside the safe bounds. None: the walker's nominal."""
 
     def __post_init__(self) -> None:
         check_tuner_name(self.tuner)
@@ -173,6 +177,11 @@ class BatchConfig:
                 raise ValueError(f"batch config initial_impedance = {self.initial_impedance!r} must be an impedance "
                                  "file path (JSON) or unset")
             object.__setattr__(self, "initial_impedance", Path(self.initial_impedance))
+        if self.nominal_impedance is not None:
+            if not isinstance(self.nominal_impedance, str | os.PathLike) or not str(self.nominal_impedance):
+                raise ValueError(f"batch config nominal_impedance = {self.nominal_impedance!r} must be an impedance "
+                                 "file path (JSON) or unset")
+            object.__setattr__(self, "nominal_impedance", Path(self.nominal_impedance))
 
     def _check_subject_walker(self) -> None:
         """A subject declared for another walker than the given ``walker``: a :class:`ValueError` naming both
@@ -236,7 +245,7 @@ class BatchConfig:
 
         if kwargs.get("policy") == ZERO_POLICY:
             kwargs["policy"] = None
-        for key in ("policy", "fmu_dir", "initial_impedance", "subject"):
+        for key in ("policy", "fmu_dir", "initial_impedance", "nominal_impedance", "subject"):
             value = kwargs.get(key)
             if key == "subject" and not (isinstance(value, str) and is_subject_file(value)):
                 continue  # a subject's name, not a file
@@ -313,6 +322,9 @@ class TrialSpec:
     :func:`kneecosim.tuner.joint_learner.joint_prior_from_extras`); None: the file has none, or no file."""
     tuner: str = DEFAULT_TUNER
     """The batch's tuner (:attr:`BatchConfig.tuner`)."""
+    nominal: tuple | None = None
+    """The table (4 × 3, SI) the draw is about instead of the walker's nominal (:attr:`BatchConfig.nominal_impedance`;
+    :attr:`tuning` is then already scaled by it); None: the walker's."""
 
     def rule(self) -> RuleFactory | None:
         """The decision rule's factory of :attr:`tuner` for this trial; None for the default tuner, which the trial
@@ -327,10 +339,13 @@ class TrialSpec:
 
     @property
     def initial_impedance(self) -> ImpedanceTable:
-        """The trial's initial table (SI): the batch's, or drawn from ``seed`` within ±``spread`` of the walker's
-        nominal (each walker's human has its own intact knee, whose table is the prosthesis's nominal)."""
+        """The trial's initial table (SI): the batch's, or drawn from ``seed`` within ±``spread`` of :attr:`nominal`,
+        else of the walker's nominal (each walker's human has its own intact knee, whose table is the prosthesis's
+        nominal)."""
         if self.initial is None:
-            return perturbed_impedance(self.seed, self.spread, base=walker_model(self.walker).nominal)
+            base = (ImpedanceTable(np.array(self.nominal, dtype=float)) if self.nominal is not None
+                    else walker_model(self.walker).nominal)
+            return perturbed_impedance(self.seed, self.spread, base=base)
         return ImpedanceTable(np.array(self.initial, dtype=float))
 
 

@@ -190,8 +190,9 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     policy = _policy_choice(args.policy, Path(args.fmus))
     config = load_batch_config(None, trials=1, seed=args.seed, policy=policy, fmu_dir=args.fmus,
                                actuator=args.actuator, initial_impedance=args.initial_impedance,
-                               subject=args.subject, compensation=False if args.no_compensation else None,
-                               walker=args.walker, tuner=args.tuner)
+                               nominal_impedance=args.nominal_impedance, subject=args.subject,
+                               compensation=False if args.no_compensation else None, walker=args.walker,
+                               tuner=args.tuner)
     check_batch_fmus(config)
     from kneecosim.osl_bench import check_compensation
 
@@ -532,6 +533,8 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p = sub.add_parser("tune", help="one tuning trial from impedances drawn within ±20 %% of nominal")
     p.add_argument("--seed", type=int, default=0, help="seed of the initial impedance draw (default: %(default)s)")
     p.add_argument("--initial-impedance", help="start from this impedance table (JSON) instead of a draw")
+    p.add_argument("--nominal-impedance", help="impedance table (JSON) the draw, the exploration and the trust region "
+                   "are about, instead of the walker's nominal")
     p.add_argument("--policy", help=f"initial policy file, or 'zero' (a reserved word: zero gains, no transfer) "
                                     f"(default: {DEFAULT_POLICY}, trained first if missing)")
     _add_tuner_argument(p, "")

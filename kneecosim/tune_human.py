@@ -51,6 +51,7 @@ def cli_tune_human(args: argparse.Namespace, policy: Callable[[], Path]) -> int:
     config = load_batch_config(None, trials=1, seed=args.seed, policy=policy(), fmu_dir=fmu_dir, spread=protocol.spread,
                                tuner=getattr(args, "tuner", None),
                                actuator=args.actuator, initial_impedance=args.initial_impedance, tuning=tuning,
+                               nominal_impedance=getattr(args, "nominal_impedance", None),
                                subject=args.subject, walker_parameters=belt)
     out = Path(args.out)
     record = protocol.record() | {"subject": args.subject}

@@ -155,6 +155,55 @@ def dataclasses_replace(config: BatchConfig, **changes) -> BatchConfig:
     return dataclasses.replace(config, **changes)
 
 
+# ---------------------------------------------------------------------------------------- a nominal of its own
+
+def nominal_echo_trial(fmu_dir: Path, spec: TrialSpec) -> TrialResult:
+    """A converged one-update trial whose reason holds what the worker got: the draw and the trust region's scale."""
+    result = walker_echo_trial(fmu_dir, spec)
+    drawn = spec.initial_impedance.values.round(9).tolist()
+    scale = None if spec.tuning.scale_table is None else np.round(spec.tuning.scale_table, 9).tolist()
+    result.summary["reason"] = json.dumps({"drawn": drawn, "scale": scale})
+    return result
+
+
+def test_a_nominal_table_of_its_own_moves_the_draw_and_the_trust_region_and_is_the_folders(
+        tmp_path: Path, both_walkers: Path) -> None:
+    """``nominal_impedance``: the ±spread draw and the tuner's scale are about that table, not the walker's nominal;
+    ``config.json`` records it and a folder resumes only with the same table; one outside the safe bounds is
+    refused, naming the entry; a batch without one records nothing new (its folder is as before)."""
+    table_values = walker_model("walker_feet").nominal.values * np.array([1.5, 1.2, 1.0])
+    from kneecosim.tuner.impedance import ImpedanceTable
+
+    table = ImpedanceTable(table_values)
+    table.save(tmp_path / "fitted.json")
+    fitted = ImpedanceTable.load(tmp_path / "fitted.json")
+    (tmp_path / "c.toml").write_text('walker = "walker_feet"\nnominal_impedance = "fitted.json"\ntrials = 2\n')
+    config = load_batch_config(tmp_path / "c.toml", fmu_dir=both_walkers)
+    assert config.nominal_impedance == tmp_path / "fitted.json"  # relative to the file, as every path there
+    out = tmp_path / "out"
+    summary = run_batch(out, config, workers=1, trial_fn=nominal_echo_trial, progress=False)
+    for seed, reason in zip(summary["seed"], summary["reason"], strict=True):
+        got = json.loads(reason)
+        np.testing.assert_allclose(got["drawn"], perturbed_impedance(int(seed), 0.2, base=fitted).values, atol=1e-9)
+        np.testing.assert_allclose(got["scale"], fitted.values, atol=1e-9)
+    record = json.loads((out / CONFIG_FILE).read_text())
+    np.testing.assert_array_equal(record["nominal_impedance"], fitted.values)
+    other = table_values.copy()
+    other[0, 0] *= 1.1
+    ImpedanceTable(other).save(tmp_path / "fitted.json")
+    with pytest.raises(ValueError, match="nominal_impedance"):
+        run_batch(out, config, workers=1, trial_fn=nominal_echo_trial, progress=False)
+    plain = resolve(BatchConfig(trials=1, walker="walker_feet", fmu_dir=both_walkers))
+    assert "nominal_impedance" not in plain.record() and plain.specs()[0].tuning.scale_table is None
+    low = table_values.copy()
+    low[2, 2] = np.radians(20.0)
+    ImpedanceTable(low).save(tmp_path / "low.json")
+    with pytest.raises(ValueError, match=r"nominal_impedance .*low.json is outside the safe bounds: theta_e of SWF"):
+        resolve(BatchConfig(walker="walker_feet", fmu_dir=both_walkers, nominal_impedance=tmp_path / "low.json"))
+    with pytest.raises(ValueError, match="nominal_impedance = 3 must be an impedance file path"):
+        BatchConfig(nominal_impedance=3)
+
+
 # ---------------------------------------------------------------------------------------- a real trial
 
 def test_real_short_trial_on_walker_feet(fmu_dir: Path) -> None:
