@@ -275,3 +275,20 @@ def test_walk_takes_the_subjects_walker_and_refuses_another(fmu_dir, tmp_path, c
                  "--out", str(tmp_path / "bad")]) == 2
     err = capsys.readouterr().err
     assert "walker_feet" in err and "walker='walker'" in err
+
+
+@pytest.mark.parametrize("study", sorted((Path(__file__).parents[1] / "studies").glob("*.toml")),
+                         ids=lambda p: p.stem)
+def test_every_study_file_loads_and_names_files_that_exist(study: Path) -> None:
+    """The study files the docs give commands for are valid batch configurations, their paths taken beside the
+    file (the walker with feet's names its subject file and its nominal table in docs/)."""
+    config = load_batch_config(study)
+    for path in (config.nominal_impedance, config.initial_impedance, config.policy):
+        assert path is None or path.is_file(), path
+    if study.stem == "feet_landing_2":
+        from kneecosim.tuner.impedance import ImpedanceTable
+
+        assert config.walker_name() == "walker_feet"
+        searched = json.loads((study.parents[1] / "docs" / "gait-search-landing-2.json").read_text())
+        assert {k: v for k, v in config.walker_values() if k in searched} == searched
+        assert ImpedanceTable.load(config.nominal_impedance).values.shape == (4, 3)
