@@ -255,3 +255,35 @@ def test_a_batch_runs_the_tuner_it_names_and_records_it_only_when_not_the_papers
         BatchConfig(tuner="nope")
     with pytest.raises(ValueError, match="tuner = 'dhdp' starts from pretrained dHDP networks"):
         BatchConfig(tuner="dhdp")
+
+
+def test_controllability_is_the_scalar_riccati_closed_loop_of_each_weighted_singular_direction():
+    """With ``R_x = I`` the joint problem separates along the singular directions of ``J R_u^(−1/2)``: each is a scalar
+    ``y' = y + σ v`` whose discounted Riccati solution ``p = 1 + γp − γ²σ²p²/(1 + γσ²p)`` gives the closed loop
+    ``1 − γσ²p/(1 + γσ²p)``. A model with a structural zero (the durations' sum) and one weak direction: the
+    contraction is those closed forms, python-control's closed loop agrees, and the halving time skips the
+    zero."""
+    from kneecosim.tuner.reference import controllability
+
+    assert CFG.Rx == (1.0, 1.0)
+    rng = np.random.default_rng(8)
+    U, _ = np.linalg.qr(rng.normal(size=(8, 8)))
+    V, _ = np.linalg.qr(rng.normal(size=(12, 12)))
+    sigma = np.array([3.0, 2.0, 1.5, 1.0, 0.7, 0.4, 0.03, 0.0])
+    scaled = U @ np.column_stack([np.diag(sigma), np.zeros((8, 4))]) @ V.T
+    J = scaled * np.tile(np.sqrt(CFG.Ru), 4)  # J R_u^(-1/2) = scaled
+    c = controllability(J, CFG.Rx, CFG.Ru, CFG.gamma)
+    np.testing.assert_allclose(c.singular_values, sigma, atol=1e-12)
+    g = CFG.gamma
+    closed = []
+    for s2 in sigma ** 2:
+        # the scalar DARE's positive root: γ s² p² + (1 − γ − γ s²) p − 1 = 0 (p = 1/(1 − γ) when s = 0)
+        p = 1 / (1 - g) if s2 == 0 else (-(1 - g - g * s2) + np.sqrt((1 - g - g * s2) ** 2 + 4 * g * s2)) / (2 * g * s2)
+        closed.append(1 - g * s2 * p / (1 + g * s2 * p))
+    np.testing.assert_allclose(c.contraction, np.sort(closed)[::-1], atol=1e-9)
+    s = np.sqrt(g)
+    K = np.asarray(control.dlqr(s * np.eye(8), s * J, Q, R)[0])
+    np.testing.assert_allclose(c.contraction, np.sort(np.abs(np.linalg.eigvals(np.eye(8) - J @ K)))[::-1], atol=1e-9)
+    assert c.contraction[0] == pytest.approx(1.0) and c.halving_updates(skip=0) == float("inf")
+    assert c.halving_updates() == pytest.approx(np.log(0.5) / np.log(np.sort(closed)[::-1][1]))
+    assert c.halving_updates() > 100  # the weak direction (σ = 0.03) takes a whole trial and more to halve

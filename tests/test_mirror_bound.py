@@ -146,3 +146,34 @@ def test_trial_probe_gives_the_joint_learner_the_policy_files_prior_only_when_as
     assert given[1] is None
     with pytest.raises(SystemExit, match="--prior needs a policy file"):
         trial_probe.main(["outcomes", "--seeds", "0", "--tuner", "joint-learner", "--policy", "zero", "--prior"])
+
+
+def test_controllability_reads_a_policy_files_prior_and_names_a_file_without_one(tmp_path, capsys):
+    """``python -m kneecosim.tools.controllability --policy FILE``: the joint prior's weighted singular values and the
+    optimal gain's closed loop, as :func:`kneecosim.tuner.reference.controllability` gives them for that J."""
+    from kneecosim.tools import controllability
+    from kneecosim.tuner.joint_learner import PRIOR_KEY
+    from kneecosim.tuner.reference import controllability as reference
+    from kneecosim.tuner.tuning import Policy, TuningConfig
+
+    J = np.random.default_rng(4).normal(size=(8, 12)) * np.tile([0.002, 0.2, 0.5], 4)
+    with_prior, without = tmp_path / "p.json", tmp_path / "q.json"
+    Policy.zero().save(with_prior, reference={PRIOR_KEY: {"sensitivity": J.tolist(), "sd": np.ones((8, 12)).tolist()}})
+    Policy.zero().save(without)
+    controllability.main(["--policy", str(with_prior)])
+    out = capsys.readouterr().out
+    cfg = TuningConfig()
+    c = reference(J, cfg.Rx, cfg.Ru, cfg.gamma)
+    assert f"halve: {c.halving_updates():.1f}" in out
+    assert np.array2string(c.contraction, precision=3, suppress_small=True) in out
+    with pytest.raises(SystemExit, match="holds no joint prior"):
+        controllability.main(["--policy", str(without)])
+
+
+def test_mirror_table_refuses_a_negative_controllability_weight(tmp_path):
+    from kneecosim.tools.mirror_table import main
+
+    start = tmp_path / "t.json"
+    walker_model("walker_feet").nominal.save(start)
+    with pytest.raises(ValueError, match=r"--controllability -1(\.0)? must be a finite number >= 0"):
+        main(["--start", str(start), "--controllability", "-1"])

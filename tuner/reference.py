@@ -10,6 +10,9 @@ See docs/learning.md.
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
@@ -40,6 +43,36 @@ def joint_optimal_gain(J: ArrayLike, Rx: ArrayLike, Ru: ArrayLike, gamma: float)
     Q = np.kron(np.eye(4), np.diag(np.asarray(Rx, dtype=float)))
     R = np.kron(np.eye(4), np.diag(np.asarray(Ru, dtype=float)))
     return discounted_lqr(J, Q, R, gamma)[1]
+
+
+@dataclass(frozen=True)
+class Controllability:
+    """How fast the joint optimal gain can move each combination of the 8 feature errors
+    (:func:`controllability`). ``singular_values``: of ``J R_u^(−1/2)`` (8,), largest first (how much error a unit
+    of weighted action moves along each direction); ``contraction``: the moduli of the closed loop ``I + J G``'s
+    eigenvalues (8,), largest first (per update, how much of an error along each mode is left)."""
+
+    singular_values: np.ndarray
+    contraction: np.ndarray
+
+    def halving_updates(self, skip: int = 1) -> float:
+        """Updates for the slowest mode after the ``skip`` largest to halve [updates]: ``ln ½ / ln ρ`` (inf when
+        ρ ≥ 1). ``skip`` = 1 passes over the structural mode of the durations' sum, which no gain moves: the four
+        phases' durations sum to the cycle on both sides, so their errors sum to about zero whatever the table."""
+        rho = float(self.contraction[skip])
+        return math.inf if rho >= 1.0 else math.log(0.5) / math.log(rho) if rho > 0.0 else 0.0
+
+
+def controllability(J: ArrayLike, Rx: ArrayLike, Ru: ArrayLike, gamma: float) -> Controllability:
+    """The :class:`Controllability` of the joint model ``x' = x + J u`` (``J`` (8, 12), as
+    :func:`joint_optimal_gain`) under its optimal gain for the tuner's weights ``Rx``, ``Ru`` and discount
+    ``gamma``: where the errors stall whatever the learner (docs/walker-feet-study.md, "The study as a batch")."""
+    G = joint_optimal_gain(J, Rx, Ru, gamma)
+    J = np.asarray(J, dtype=float)
+    scale = np.tile(1.0 / np.sqrt(np.asarray(Ru, dtype=float)), 4)
+    singular = np.linalg.svd(J * scale, compute_uv=False)
+    moduli = np.sort(np.abs(np.linalg.eigvals(np.eye(8) + J @ G)))[::-1]
+    return Controllability(singular, moduli)
 
 
 def discounted_lqr(J: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: float) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,72 @@
+"""Where a tuner's errors can stall about a table, whatever the learner: the joint sensitivity of the 8 feature
+errors to the 12 impedances (the training session's 24 walks of central differences), its weighted singular
+values, and the closed loop of its optimal gain (:func:`kneecosim.tuner.reference.controllability`).
+``docs/walker-feet-study.md`` ("The study as a batch") has what it measured.
+
+``python -m kneecosim.tools.controllability --policy FILE`` (a policy file's joint prior), or
+``python -m kneecosim.tools.controllability --walker walker_feet --params @GAIT.json --table TABLE.json``
+(24 walks about the table).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from kneecosim.cosim.executors import LocalExecutor
+from kneecosim.fmus.locations import DEFAULT_FMU_DIR
+from kneecosim.joint_prior import SensitivityMeasurement
+from kneecosim.prosthesis_system import walkers
+from kneecosim.tools.parameters import nominal_for, parse_parameters
+from kneecosim.training import sensitivity_tables, walk_cycles, walk_features
+from kneecosim.tuner.impedance import ImpedanceTable
+from kneecosim.tuner.joint_learner import joint_prior_from_extras
+from kneecosim.tuner.reference import Controllability, controllability
+from kneecosim.tuner.tuning import Policy, TuningConfig
+
+
+def errors_sensitivity(fmu_dir: Path, table: ImpedanceTable, walker: str, params: dict[str, float] | None = None,
+                       cycles: int = 6, workers: int = 1, executor: LocalExecutor | None = None) -> np.ndarray:
+    """The errors' (prosthesis minus intact) joint sensitivity J (8, 12) about ``table``, from the training
+    session's 24 walks of ``cycles`` cycles each (bounded steps at the safe envelope's edges), as
+    :func:`kneecosim.training.train_policy` writes it into ``reference.joint_prior``."""
+    tables, steps = sensitivity_tables(table)
+    walks = walk_cycles(walk_features(fmu_dir, cycles, params or None, walker=walker), tables, workers, executor)
+    return SensitivityMeasurement.from_walks([w[:, 0] - w[:, 1] for w in walks], steps).sensitivity().reshape(8, 12)
+
+
+def of_model(J: np.ndarray, config: TuningConfig | None = None) -> Controllability:
+    """:func:`~kneecosim.tuner.reference.controllability` of ``J`` (8, 12) with ``config``'s weights and discount."""
+    cfg = config or TuningConfig()
+    return controllability(J, cfg.Rx, cfg.Ru, cfg.gamma)
+
+
+def main(argv: list[str] | None = None) -> None:  # noqa: D103
+    ap = argparse.ArgumentParser(prog="python -m kneecosim.tools.controllability", description=__doc__.split("\n")[0])
+    ap.add_argument("--policy", type=Path, help="a policy file: its joint prior's J (no walks)")
+    ap.add_argument("--walker", default="walker_feet", choices=walkers())
+    ap.add_argument("--params", default="{}", help="walker FMU parameters: a JSON object (SI) or @file")
+    ap.add_argument("--table", type=Path, help="the impedance table the 24 walks are about (default: the nominal)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
+    args = ap.parse_args(argv)
+    if args.policy is not None:
+        prior = joint_prior_from_extras(Policy.extras(args.policy), f"policy file {args.policy}")
+        if prior is None:
+            raise SystemExit(f"controllability: error: policy file {args.policy} holds no joint prior (train it again "
+                             "with kneecosim train-policy)")
+        J = np.asarray(prior[0])
+    else:
+        params = parse_parameters(args.params)
+        table = ImpedanceTable.load(args.table) if args.table else nominal_for(args.walker, params)
+        J = errors_sensitivity(args.fmu_dir, table, args.walker, params, workers=args.workers)
+    c = of_model(J)
+    print("singular values of J R_u^(-1/2):", np.array2string(c.singular_values, precision=3, suppress_small=True))
+    print("closed-loop moduli of the optimal gain:", np.array2string(c.contraction, precision=3, suppress_small=True))
+    print(f"updates for the slowest controllable mode to halve: {c.halving_updates():.1f}")
+
+
+if __name__ == "__main__":
+    main()
