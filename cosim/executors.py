@@ -15,6 +15,10 @@ old one. Local workers share a snapshot unpacked for the run and removed after i
   unsafe state). A worker process that dies (killed, segfault) breaks the pool; the jobs it took
   with it are resubmitted on a fresh pool, and a job lost twice is then run alone, so a job that
   kills its worker every time ends as an error instead of looping or taking others down with it.
+  With one worker the jobs run in the client itself, one after another, as :func:`map_jobs` runs
+  them: a one-process pool runs them in the same order, and starting it (a spawned interpreter
+  importing the trial stack) cost about 1.5 s of a core per batch, a ``tune`` every time. The
+  price: there is no worker to lose, so a job that kills its process (a segfault) ends the client.
 - :class:`DaskExecutor`: a ``distributed.Client`` connected to a scheduler address. The bundle is
   scattered to the workers once; Dask resubmits work lost with a worker by itself and gives up with
   ``KilledWorker``, which is reported as the job's error.
@@ -160,7 +164,8 @@ def _stop_processes(processes: Sequence[multiprocessing.process.BaseProcess]) ->
 
 
 class LocalExecutor:
-    """Worker processes on this machine: ``workers`` of them (default: one per core).
+    """Worker processes on this machine: ``workers`` of them (default: one per core); with one, the jobs run in
+    this process (the module's docstring says why and what that gives up).
 
     ``keep_pool``: the worker processes of one :meth:`run` serve the next too (until :meth:`close`, or a
     worker dies), for a caller with several rounds of jobs (the training session's walks, then its trials):
@@ -182,6 +187,12 @@ class LocalExecutor:
         with tempfile.TemporaryDirectory(prefix="kneecosim-run-") as tmp:
             mark_owned(tmp)  # removed later by another process if this one is killed (kneecosim.files)
             fmu_dir = fmus.materialize(Path(tmp))
+            if self.workers == 1:
+                # In this process, in order: what a one-process pool computes, without its start (module
+                # docstring). Ctrl-C and SIGTERM reach the job here and end the run as they end a pool's.
+                for job in jobs:
+                    on_outcome(job, execute(job, fmu_dir))
+                return
             losses: Counter[int] = Counter()
             pending = list(jobs)
             while pending:
