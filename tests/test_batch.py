@@ -106,6 +106,12 @@ def interrupted_trial(fmu_dir: Path, spec: TrialSpec) -> TrialResult:
     return fake_trial(fmu_dir, spec)
 
 
+def where_trial(fmu_dir: Path, spec: TrialSpec) -> TrialResult:
+    """fake_trial, its reason telling the process it ran in and the FMU folder it was given."""
+    result = fake_trial(fmu_dir, spec)
+    return TrialResult(result.updates, {**result.summary, "reason": f"{os.getpid()} {fmu_dir}"}, result.profiles)
+
+
 def always_killing_trial(fmu_dir: Path, spec: TrialSpec) -> TrialResult:
     """Trial 1 kills its worker process every time."""
     if spec.trial == 1:
@@ -273,6 +279,16 @@ def test_trial_that_always_kills_its_worker_is_errored(tmp_path: Path, fake_fmus
                         trial_fn=always_killing_trial, progress=False)
     assert summary["status"].tolist() == ["converged", "errored"]
     assert "worker process died" in summary["reason"][1]
+
+
+def test_one_worker_runs_the_trials_in_this_process_on_a_snapshot_of_the_fmus(tmp_path: Path,
+                                                                              fake_fmus: Path) -> None:
+    summary = run_batch(tmp_path / "b", BatchConfig(trials=3, fmu_dir=fake_fmus), workers=1, trial_fn=where_trial,
+                        progress=False)
+    pids, folders = zip(*(reason.split(" ", 1) for reason in summary["reason"]), strict=True)
+    assert set(pids) == {str(os.getpid())}  # no process started for one worker
+    # ... yet on a snapshot of the FMUs, as a pool's workers are: a rebuild during the batch cannot reach it
+    assert len(set(folders)) == 1 and Path(folders[0]) != fake_fmus and not Path(folders[0]).exists()
 
 
 def test_policy_subject_and_actuator_reach_the_trial(tmp_path: Path, fake_fmus: Path) -> None:
