@@ -8,7 +8,7 @@ The trial functions are module-level (worker processes import them by reference 
 find on the ``sys.path`` a spawned worker inherits). Their side channels are environment variables:
 ``$KNEECOSIM_SYNTH_CALLS`` (a file: one line per trial started, its number), ``$KNEECOSIM_SYNTH_SLOW`` (seconds a
 trial other than trial 0 sleeps; unset: none), ``$KNEECOSIM_SYNTH_PAUSE`` (seconds every trial sleeps),
-``$KNEECOSIM_SYNTH_HELD`` (:data:`HELD_ENV`).
+``$KNEECOSIM_SYNTH_GATE`` (:data:`GATE_ENV`), ``$KNEECOSIM_SYNTH_HELD`` (:data:`HELD_ENV`).
 """
 
 from __future__ import annotations
@@ -24,6 +24,10 @@ from kneecosim.batch_config import TrialSpec
 from kneecosim.trial import TrialResult, summarize
 
 CALLS_ENV, SLOW_ENV, PAUSE_ENV = "KNEECOSIM_SYNTH_CALLS", "KNEECOSIM_SYNTH_SLOW", "KNEECOSIM_SYNTH_PAUSE"
+GATE_ENV = "KNEECOSIM_SYNTH_GATE"
+"""A file: trials other than trial 0 wait until it exists (for at most :data:`GATE_TIMEOUT_S`, then raise), so that a
+test holds a command busy exactly as long as it needs to instead of for a guessed time."""
+GATE_TIMEOUT_S = 60.0
 HELD_ENV = "KNEECOSIM_SYNTH_HELD"
 """Set: the trials ran on a bench (a hardware record) on which this fraction of the steps were held replies."""
 
@@ -48,13 +52,20 @@ def _result(spec: TrialSpec) -> TrialResult:
 
 
 def synthetic_trial(fmu_dir: Path, spec: TrialSpec) -> TrialResult:
-    """Converged; trial 0 at once, the others after ``$KNEECOSIM_SYNTH_SLOW`` seconds (each start logged)."""
+    """Converged; trial 0 at once, the others after ``$KNEECOSIM_SYNTH_SLOW`` seconds and once the gate file is there
+    (each start logged)."""
     if os.environ.get(CALLS_ENV):
         with open(os.environ[CALLS_ENV], "a") as fh:
             fh.write(f"{spec.trial}\n")
     time.sleep(float(os.environ.get(PAUSE_ENV) or 0))
     if spec.trial > 0:
         time.sleep(float(os.environ.get(SLOW_ENV) or 0))
+        if os.environ.get(GATE_ENV):
+            deadline = time.monotonic() + GATE_TIMEOUT_S
+            while not Path(os.environ[GATE_ENV]).exists():
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"gate {os.environ[GATE_ENV]} not opened within {GATE_TIMEOUT_S:g} s")
+                time.sleep(0.01)
     return _result(spec)
 
 

@@ -5,20 +5,23 @@ from __future__ import annotations
 import json
 import os
 import signal
+import threading
 
 import pandas as pd
 import pytest
 from cli_processes import await_condition, last_line, synthetic, trial_files
-from synthetic_cli import CALLS_ENV, PAUSE_ENV, SLOW_ENV
+from synthetic_cli import CALLS_ENV, GATE_ENV, PAUSE_ENV, SLOW_ENV
 
 # ---------------------------------------------------------------------------------------- case 2: one writer
 
 @pytest.mark.timeout(120)
 def test_2_a_second_batch_on_a_folder_is_refused_naming_the_other_process_or_waits(fmu_dir, tmp_path):
     base = ["batch", "--workers", "1", "--policy", "zero", "--quiet", "--fmus", str(fmu_dir), "--out", "b"]
-    first = synthetic(*base, "--trials", "3", cwd=tmp_path, env={SLOW_ENV: "8"})
+    gate = tmp_path / "gate"
+    first = synthetic(*base, "--trials", "3", cwd=tmp_path, env={GATE_ENV: str(gate)})
     await_condition("first trial", lambda: len(trial_files(tmp_path / "b")) >= 1, first)
-    # both started at once while the first one has two 8 s trials to go, however slow their start-up
+    # both started while the first one's trials 1 and 2 wait for the gate: it holds the folder, however slow
+    # their start-up, until the test has seen both the refusal and the waiting
     second = synthetic(*base, "--trials", "2", cwd=tmp_path)
     waiter = synthetic(*base, "--trials", "4", "--wait", cwd=tmp_path)
     _, stderr = second.communicate(timeout=60)
@@ -26,9 +29,26 @@ def test_2_a_second_batch_on_a_folder_is_refused_naming_the_other_process_or_wai
     assert last_line(stderr) == (f"kneecosim batch: error: batch folder b is in use by process {first.pid} (one "
                                  "writer at a time): wait for it to end, pass --wait, or use another folder")
     assert first.poll() is None  # refused before it did anything: the first one goes on
-    _, stderr = waiter.communicate(timeout=90)
-    assert first.wait(10) == 0 and waiter.returncode == 0, stderr
-    assert f"batch folder b is in use by process {first.pid}: waiting for it to end (--wait)" in stderr
+    waiting = f"batch folder b is in use by process {first.pid}: waiting for it to end (--wait)"
+    lines: list[str] = []
+    said = threading.Event()
+
+    def read_waiter() -> None:
+        for line in waiter.stderr:
+            lines.append(line)
+            if waiting in line:
+                said.set()
+
+    reader = threading.Thread(target=read_waiter, daemon=True)
+    reader.start()
+    await_condition("the waiter's waiting", said.is_set, waiter)
+    assert first.poll() is None and not (tmp_path / "b" / "trials" / "trial_0001.parquet").exists()
+    gate.touch()  # the first one finishes now, and the waiter resumes the folder after it
+    assert first.wait(60) == 0
+    waiter.wait(60)
+    reader.join(10)
+    stderr = "".join(lines)
+    assert waiter.returncode == 0, stderr
     summary = pd.read_parquet(tmp_path / "b" / "summary.parquet")
     assert summary["trial"].tolist() == [0, 1, 2, 3]
     assert json.loads((tmp_path / "b" / "config.json").read_text())["trials"] == 4
