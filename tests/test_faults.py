@@ -268,7 +268,10 @@ def test_5_faulted_and_errored_trials_are_retried_and_results_are_not(fmu_dir, t
     bench, calls = tmp_path / "bench", tmp_path / "calls"
     os.environ.update({BENCH_ENV: str(bench), CALLS_ENV: str(calls)})
     try:
-        args = argparse.Namespace(out=str(tmp_path / "b"), trials=2, fmus=str(fmu_dir), quiet=True, policy="zero")
+        # one worker: the batch runs in this process (what is retried is the folder's business, not the executor's:
+        # a pool's start here cost two spawned imports of this module per batch)
+        args = argparse.Namespace(out=str(tmp_path / "b"), trials=2, fmus=str(fmu_dir), quiet=True, policy="zero",
+                                  workers=1)
         assert cli_batch(args, trial_fn=bench_trial) == 1
         err = capsys.readouterr().err
         assert "1 of 2 trials faulted (trial 0: hardware fault at t = 1.500 s: no reply)" in err
@@ -276,11 +279,11 @@ def test_5_faulted_and_errored_trials_are_retried_and_results_are_not(fmu_dir, t
         assert s["status"].tolist() == ["faulted", "errored"] and json.loads(s.loc[0, "hardware"])["faulted"]
         bench.touch()  # the bench is back: both are run again
         assert cli_batch(args, trial_fn=bench_trial) == 0
-        runs = calls.read_text().split()  # two workers: the order within a run is theirs
-        assert sorted(runs[:2]) == sorted(runs[2:]) == ["0", "1"]
+        assert calls.read_text().split() == ["0", "1", "0", "1"]
         calls.unlink()
         # converged and failed trials are results: a resume runs none of them
-        args3 = argparse.Namespace(out=str(tmp_path / "c"), trials=3, fmus=str(fmu_dir), quiet=True, policy="zero")
+        args3 = argparse.Namespace(out=str(tmp_path / "c"), trials=3, fmus=str(fmu_dir), quiet=True, policy="zero",
+                                   workers=1)
         assert cli_batch(args3, trial_fn=converging_trial) == 0
         assert cli_batch(args3, trial_fn=converging_trial) == 0
         assert sorted(calls.read_text().split()) == ["0", "1", "2"]
@@ -292,7 +295,8 @@ def test_5_faulted_and_errored_trials_are_retried_and_results_are_not(fmu_dir, t
 
 
 def test_5_a_batch_whose_every_trial_errored_exits_non_zero_naming_the_cause(fmu_dir, tmp_path):
-    args = argparse.Namespace(out=str(tmp_path / "b"), trials=2, fmus=str(fmu_dir), quiet=True, policy="zero")
+    args = argparse.Namespace(out=str(tmp_path / "b"), trials=2, fmus=str(fmu_dir), quiet=True, policy="zero",
+                              workers=1)
     assert cli_batch(args, trial_fn=broken_trial) == 1
     code, why = batch_verdict(pd.read_parquet(tmp_path / "b" / "summary.parquet"))
     assert code == 1 and why.startswith("every trial errored (trial 0: RuntimeError: the walker FMU is broken)")
@@ -395,7 +399,7 @@ def test_7_ctrl_c_on_a_batch_prints_one_line_and_keeps_what_finished(fmu_dir, tm
 
 def test_8_report_says_a_batch_is_unfinished_and_a_folder_is_never_shrunk(fmu_dir, tmp_path, caplog):
     folder = tmp_path / "b"
-    run_batch(folder, BatchConfig(trials=8, fmu_dir=fmu_dir), workers=2, trial_fn=converging_trial, progress=False)
+    run_batch(folder, BatchConfig(trials=8, fmu_dir=fmu_dir), workers=1, trial_fn=converging_trial, progress=False)
     with caplog.at_level(logging.WARNING, "kneecosim.batch"):
         summary = run_batch(folder, BatchConfig(trials=4, fmu_dir=fmu_dir), workers=1, trial_fn=converging_trial,
                             progress=False)
