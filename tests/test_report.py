@@ -65,11 +65,15 @@ def write_batch(folder: Path, trials: list[TrialResult]) -> Path:
 LENGTHS = {0: (25, "failed"), 1: (22, "converged"), 2: (7, "converged"), 3: (0, "errored"), 4: (15, "converged")}
 
 
+def batch_trials() -> list[TrialResult]:
+    """The trials of :data:`LENGTHS`, the errored one with a traceback as its reason."""
+    return [make_trial(i, n, s, reason="Traceback ...\nRuntimeError: boom" if s == "errored" else "")
+            for i, (n, s) in LENGTHS.items()]
+
+
 @pytest.fixture
 def batch_dir(tmp_path: Path) -> Path:
-    trials = [make_trial(i, n, s, reason="Traceback ...\nRuntimeError: boom" if s == "errored" else "")
-              for i, (n, s) in LENGTHS.items()]
-    return write_batch(tmp_path / "batch", trials)
+    return write_batch(tmp_path / "batch", batch_trials())
 
 
 def hand_pools(what: int) -> dict[str, tuple[list[float], list[float]]]:
@@ -181,22 +185,6 @@ GOLDEN_REPORT = Path(__file__).parent / "golden" / "report_synthetic.md"
 stay byte-identical."""
 
 
-def test_report_tables_are_byte_identical_to_before_the_speed_ups(batch_dir: Path, monkeypatch) -> None:
-    monkeypatch.chdir(batch_dir)  # no build/policy.json of the checkout: the report must not depend on it
-    assert write_report(batch_dir, parallel=False).read_bytes() == GOLDEN_REPORT.read_bytes()
-
-
-def test_figures_drawn_in_a_second_process_are_the_same_files(tmp_path: Path, monkeypatch) -> None:
-    trials = [make_trial(i, n, s, reason="Traceback ...\nRuntimeError: boom" if s == "errored" else "")
-              for i, (n, s) in LENGTHS.items()]
-    monkeypatch.chdir(tmp_path)
-    serial, parallel = (write_batch(tmp_path / name / "batch", trials) for name in ("serial", "parallel"))
-    write_report(serial, parallel=False)
-    write_report(parallel, parallel=True)
-    for name in ("report.md", *FIGURES.values()):
-        assert (parallel / name).read_bytes() == (serial / name).read_bytes(), name
-
-
 def drawn_figures(monkeypatch) -> dict[str, object]:
     """The Matplotlib figures that the report saves, by file name (drawn in this process)."""
     import kneecosim.report_figures as rf
@@ -212,15 +200,40 @@ def drawn_figures(monkeypatch) -> dict[str, object]:
     return figures
 
 
-def test_figures_keep_their_panels_lines_and_labels(batch_dir: Path, monkeypatch) -> None:
+@pytest.fixture(scope="module")
+def serial_report(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, object]]:
+    """The folder of the ``batch_dir`` trials with its report written in this process (``parallel=False``; the
+    working folder without build/policy.json, so no reference gains), and the figures that report saved, by file
+    name. Written once for the tests that only read it: a report's five figures take about 2 s to draw."""
+    folder = write_batch(tmp_path_factory.mktemp("serial") / "batch", batch_trials())
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(folder)  # no build/policy.json of the checkout: the report must not depend on it
+        figures = drawn_figures(mp)
+        write_report(folder, parallel=False)
+    return folder, figures
+
+
+def test_report_tables_are_byte_identical_to_before_the_speed_ups(serial_report) -> None:
+    folder, _ = serial_report
+    assert (folder / "report.md").read_bytes() == GOLDEN_REPORT.read_bytes()
+
+
+def test_figures_drawn_in_a_second_process_are_the_same_files(serial_report, tmp_path: Path, monkeypatch) -> None:
+    serial, _ = serial_report
+    monkeypatch.chdir(tmp_path)  # no build/policy.json here either
+    parallel = write_batch(tmp_path / "parallel" / "batch", batch_trials())
+    write_report(parallel, parallel=True)
+    for name in ("report.md", *FIGURES.values()):
+        assert (parallel / name).read_bytes() == (serial / name).read_bytes(), name
+
+
+def test_figures_keep_their_panels_lines_and_labels(serial_report) -> None:
     from matplotlib.collections import LineCollection
 
     from kneecosim.tuner.gait_events import MEASURES
     from kneecosim.tuner.symmetry import INDEX_LABELS, INDICES
 
-    monkeypatch.chdir(batch_dir)  # no build/policy.json: no reference gains
-    figures = drawn_figures(monkeypatch)
-    write_report(batch_dir, parallel=False)
+    _, figures = serial_report  # no reference gains
     assert sorted(figures) == sorted(FIGURES.values())
     rmse = figures[FIGURES["rmse"]].axes
     assert [ax.get_ylabel() for ax in rmse] == ["RMSE of peak error [deg]", "RMSE of duration error [% of cycle]"]
@@ -290,17 +303,18 @@ def test_finite_segments_break_where_plot_breaks() -> None:
                                           [[float(i), float(i)] for i in range(8)]]  # the lone 4 draws nothing
 
 
-def test_fixed_margins_keep_every_label_inside_the_figure_and_off_the_other_panels(batch_dir: Path,
+def test_fixed_margins_keep_every_label_inside_the_figure_and_off_the_other_panels(serial_report, tmp_path: Path,
                                                                                    monkeypatch) -> None:
     """What the constrained layout guaranteed: nothing of a panel (tick labels, labels, title, offset text)
     outside the figure or on another panel."""
     from kneecosim.report import figure_gains
 
-    monkeypatch.chdir(batch_dir)
-    figures = drawn_figures(monkeypatch)
-    write_report(batch_dir, parallel=False)
-    folder = batch_with_gains(batch_dir.parent / "gains")
+    figures = dict(serial_report[1])
+    with_reference = drawn_figures(monkeypatch)
+    folder = batch_with_gains(tmp_path / "gains")
     figure_gains(load_batch(folder), np.full((4, 3, 2), 1e-9), folder / "gains_ref.png")  # offset texts
+    assert list(with_reference) == ["gains_ref.png"]
+    figures.update(with_reference)
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     for name, fig in figures.items():
@@ -319,7 +333,11 @@ def test_fixed_margins_keep_every_label_inside_the_figure_and_off_the_other_pane
 def test_the_report_names_the_batchs_tuner_and_walker(batch_dir: Path, monkeypatch) -> None:
     """A batch folder's tuner and walker are in its report's first line (an old folder's config has neither: the
     paper's policy iteration on the 5-segment walker, as the batch reads it)."""
+    import kneecosim.report_figures as rf
+
     monkeypatch.chdir(batch_dir)
+    # only the text is read here: the figures are made as always but not rendered to PNG (about 1.5 s a report)
+    monkeypatch.setattr(rf, "save_figure", lambda fig, path: Path(path))
     first = write_report(batch_dir, parallel=False).read_text().splitlines()[2]
     assert "tuner: policy-iteration; walker: walker;" in first
     config = json.loads((batch_dir / "config.json").read_text())
