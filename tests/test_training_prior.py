@@ -93,10 +93,12 @@ def test_pooled_cycle_sd_and_malformed_measurements_are_refused():
 
 @pytest.fixture(scope="module")
 def trained(fmu_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A one-round training session on the training subject through the command line."""
+    """A one-round training session on the training subject through the command line, in this process (one worker:
+    the file is the same for any number, ``test_map_jobs``; the session's pool is tested by the policy fixture's
+    training, on every core, and ``test_stopping``)."""
     out = tmp_path_factory.mktemp("prior") / "policy.json"
     assert main(["train-policy", "--fmus", str(fmu_dir), "--out", str(out), "--rounds", "1", "--trials", "1",
-                 "--workers", "2"]) == 0
+                 "--workers", "1"]) == 0
     return out
 
 
@@ -109,10 +111,11 @@ def test_the_trained_file_holds_the_errors_joint_prior_beside_the_unchanged_per_
     prior = extras["reference"][PRIOR_KEY]
     J, sd = np.array(prior["sensitivity"]), np.array(prior["sd"])
     assert J.shape == sd.shape == (8, 12) and np.isfinite(J).all() and np.isfinite(sd).all() and (sd > 0).all()
-    errors = measure_sensitivity(walk_features(fmu_dir, 6, training_subject(), against_intact=True), workers=2)
+    # measured again in this process (the walks' numbers are the same on any number of workers)
+    errors = measure_sensitivity(walk_features(fmu_dir, 6, training_subject(), against_intact=True))
     np.testing.assert_array_equal(J, errors.sensitivity().reshape(8, 12))
     np.testing.assert_array_equal(sd, errors.sensitivity_sd())
-    features = measure_sensitivity(walk_features(fmu_dir, 6, training_subject()), workers=2).sensitivity()
+    features = measure_sensitivity(walk_features(fmu_dir, 6, training_subject())).sensitivity()
     np.testing.assert_array_equal(np.array(extras["reference"]["sensitivity"]),
                                   np.array([features[p, :, p, :] for p in range(4)]))
     # the strong entries of the walker are known to 10-30 %: STF's peak by its θe, SWF's by its θe
