@@ -49,9 +49,11 @@ def test_1_sigterm_stops_workers_keeps_finished_trials_and_a_rerun_recomputes_no
     if trials > 1:
         summary = pd.read_parquet(next((tmp_path / out).rglob("summary.parquet")))
         assert summary["trial"].tolist() == [0]
-    # the rerun (fast now) runs exactly the trials that had not finished
+    # the rerun (fast now) runs exactly the trials that had not finished; on one worker, in its own process: what
+    # it resumes is the folder's, and a pool's start would only add two spawned imports
     calls.unlink()
-    again = synthetic(*argv, cwd=tmp_path, env={CALLS_ENV: str(calls)})
+    rerun = [("1" if before == "--workers" else a) for before, a in zip(["", *argv], argv, strict=False)]
+    again = synthetic(*rerun, cwd=tmp_path, env={CALLS_ENV: str(calls)})
     stdout, stderr = again.communicate(timeout=90)
     assert again.returncode == 0, stderr
     assert sorted(int(x) for x in calls.read_text().split()) == list(range(1 if trials > 1 else 0, trials))
