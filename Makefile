@@ -74,6 +74,9 @@ notebooks: fmus $(POLICY)
 # the real-time tests alone, because they are paced to the wall clock and a busy core would make them miss their
 # deadlines. The acceptance tier (seed sweeps, statistical claims, long walks, comparisons, notebook runs) is
 # left to `make check`.
+# The suite runs a process per core already: a report's second process for its figures (kneecosim/report_figures.py)
+# would find no idle core and only add its start (about 0.45 s of a core per report, some twenty reports a run).
+test check: export KNEECOSIM_FIGURE_PROCESS = 0
 test: fmus osl
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -n auto --dist loadfile -m "not realtime and not acceptance"

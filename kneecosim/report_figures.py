@@ -189,11 +189,24 @@ def _warm_up() -> None:
     import matplotlib.figure  # noqa: F401
 
 
+FIGURE_PROCESS_ENV = "KNEECOSIM_FIGURE_PROCESS"
+"""``0``: the figures are drawn in the command's own process whatever the cores, ``1``: in a second one; unset: by
+the cores (:func:`_parallel_default`). For a caller that already runs a process per core, as ``make test`` does
+(pytest-xdist): there the second process finds no idle core and only adds its start, about 0.45 s of a core per
+report, of which the suite writes some twenty."""
+
+
 def _parallel_default() -> bool:
-    """A second process when this one may use 2 cores or more. Not judged by the load: against other jobs at
-    a lower priority (nice 5, as this machine's gait searches) the second process still gets most of a core,
-    and ``make run`` measured 0.6-0.8× the serial report's time there; against jobs of the same priority it
-    costs its start, about half a second of a core."""
+    """A second process when this one may use 2 cores or more (unless :data:`FIGURE_PROCESS_ENV` says). Not judged
+    by the load: against other jobs at a lower priority (nice 5, as this machine's gait searches) the second process
+    still gets most of a core, and ``make run`` measured 0.6-0.8× the serial report's time there; against jobs of the
+    same priority it costs its start, about half a second of a core."""
+    choice = os.environ.get(FIGURE_PROCESS_ENV)
+    if choice is not None:
+        if choice not in ("0", "1"):
+            raise ValueError(f"${FIGURE_PROCESS_ENV} = {choice!r} must be 0 (figures drawn in this process) or 1 "
+                             "(in a second process)")
+        return choice == "1"
     try:
         cores = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):

@@ -227,6 +227,24 @@ def test_figures_drawn_in_a_second_process_are_the_same_files(serial_report, tmp
         assert (parallel / name).read_bytes() == (serial / name).read_bytes(), name
 
 
+def test_the_figure_process_follows_the_cores_unless_the_environment_says(monkeypatch) -> None:
+    from kneecosim.report_figures import FIGURE_PROCESS_ENV, _parallel_default
+
+    monkeypatch.delenv(FIGURE_PROCESS_ENV, raising=False)
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0})
+    assert _parallel_default() is False  # one core: drawn here
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0, 1})
+    assert _parallel_default() is True
+    monkeypatch.setenv(FIGURE_PROCESS_ENV, "0")  # make test: a process per core already
+    assert _parallel_default() is False
+    monkeypatch.setenv(FIGURE_PROCESS_ENV, "1")
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0})
+    assert _parallel_default() is True
+    monkeypatch.setenv(FIGURE_PROCESS_ENV, "yes")
+    with pytest.raises(ValueError, match=r"\$KNEECOSIM_FIGURE_PROCESS = 'yes' must be 0 .* or 1"):
+        _parallel_default()
+
+
 def test_figures_keep_their_panels_lines_and_labels(serial_report) -> None:
     from matplotlib.collections import LineCollection
 
