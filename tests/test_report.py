@@ -131,10 +131,9 @@ def test_headline_table_shows_both_columns(batch_dir: Path) -> None:
     assert all(line.count("|") == 4 for line in lines)  # a well-formed Markdown table, three columns
 
 
-def test_report_and_figures_are_written(batch_dir: Path) -> None:
-    path = write_report(batch_dir)
-    text = path.read_text(encoding="utf-8")
-    assert path == batch_dir / "report.md"
+def test_report_and_figures_are_written(serial_report) -> None:
+    batch_dir, _ = serial_report  # written by write_report
+    text = (batch_dir / "report.md").read_text(encoding="utf-8")
     assert headline_table(batch_dir) in text
     assert "trial 1 (the first converged)" in text  # trial 0 failed
     assert "trial 3 (seed 103): errored: RuntimeError: boom" in text  # a traceback's last line
