@@ -315,7 +315,9 @@ def test_local_and_dask_agree_trial_for_trial(tmp_path: Path, fake_fmus: Path) -
     from distributed import LocalCluster
 
     config = BatchConfig(trials=3, seed=11, fmu_dir=fake_fmus)
-    local = run_batch(tmp_path / "local", config, trial_fn=fake_trial, progress=False)
+    # the local side on one worker, in this process: a pool's agreement with the trial run directly is the folder
+    # contract's test, and its two spawned workers would only add their start here
+    local = run_batch(tmp_path / "local", config, workers=1, trial_fn=fake_trial, progress=False)
     with LocalCluster(n_workers=2, processes=True, threads_per_worker=1, dashboard_address=None) as cluster:
         dask = run_batch(tmp_path / "dask", config, scheduler=cluster.scheduler_address, trial_fn=fake_trial,
                          progress=False)
