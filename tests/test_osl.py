@@ -289,18 +289,19 @@ def test_the_sdk_example_walks_an_amputee_subject_with_its_walkers_nominal(osl_p
                                                                           tmp_path: Path) -> None:
     """TF1 (the 7-segment walker, 80 kg): the example takes the impedances and the load thresholds' body weight from
     the virtual leg's INFO. With the 5-segment walker's table hard-coded (SWF K 100 N·m/rad against this walker's 14)
-    it fell in its third cycle."""
-    out = _example(osl_python, tmp_path / "tf1", "--cycles", "10", "--subject", "TF1")
+    it fell in its third cycle: 5 cycles tell them apart (10 measured the same peaks and RMS to 0.1°, 1.5 s longer)."""
+    out = _example(osl_python, tmp_path / "tf1", "--cycles", "5", "--subject", "TF1")
     assert out.returncode == 0, out.stdout + out.stderr
     summary = json.loads((tmp_path / "tf1" / "summary.json").read_text())
-    assert summary["cycles"] == 10 and not summary["fallen"]
+    assert summary["cycles"] == 5 and not summary["fallen"]
     assert summary["walker_segments"] == 7 and summary["body_mass_kg"] == pytest.approx(80.0)
     assert summary["nominal"]["SWF"][0] == pytest.approx(14.36, abs=0.01)
-    # measured: the prosthesis swings to 67.8°, the intact knee to 57.5° (mean profiles 7.0° RMS apart, at most
-    # 12.7°): the walker's nominal is not TF1's own intact knee (its subject scales that), so they differ more
+    # measured: the prosthesis swings to 67.9°, the intact knee to 57.4° (mean profiles 7.0° RMS apart; 10 cycles:
+    # 67.8°, 57.5°, 7.0°): the walker's nominal is not TF1's own intact knee (its subject scales that), so they differ
+    # more
     assert 45 < summary["intact_swing_peak_deg"] < 70 and 45 < summary["knee_swing_peak_deg"] < 75
     assert abs(summary["knee_swing_peak_deg"] - summary["intact_swing_peak_deg"]) < 15.0
-    assert summary["profile_rms_deg"] < 10.0 and summary["prosthesis_cycles"] == summary["intact_cycles"] == 9
+    assert summary["profile_rms_deg"] < 10.0 and summary["prosthesis_cycles"] == summary["intact_cycles"] == 4
 
 
 @pytest.mark.acceptance
