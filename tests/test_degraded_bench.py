@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
-from cli_processes import kneecosim, last_line, run, synthetic, synthetic_in_process
+from cli_processes import kneecosim, last_line, run, run_in_process, synthetic, synthetic_in_process
 from synthetic_cli import HELD_ENV
 
 # ---------------------------------------------------------------------------------------- case 4: a degraded bench
@@ -59,9 +59,9 @@ def test_4_trials_on_a_degraded_bench_are_told_by_batch_and_in_the_report(fmu_di
     message = ("degraded bench in 2 of 2 trials (trial 0: 25.0% of 10000 hardware steps were held replies (late or "
                "lost; threshold 2.0%)); their numbers come from a link below its thresholds")
     assert f"kneecosim batch: warning: {message}" in stderr.splitlines(), stderr
-    report = kneecosim("report", "b", cwd=tmp_path)
-    _, stderr = report.communicate(timeout=60)
-    assert report.returncode == 0 and last_line(stderr) == f"kneecosim report: warning: {message}", stderr
+    # the report in this process: the batch's subprocess above is the exit code and stderr a shell sees
+    code, _, stderr = run_in_process("report", "b", cwd=tmp_path)
+    assert code == 0 and last_line(stderr) == f"kneecosim report: warning: {message}", stderr
     assert f"**Warning: {message}.**" in (tmp_path / "b" / "report.md").read_text()
 
 @pytest.mark.timeout(60)
