@@ -19,6 +19,32 @@ if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
 ROOT = Path(__file__).resolve().parents[1]
 FMU_DIR = ROOT / "build" / "fmus"
 
+REALTIME_PASSES = ("realtime and not acceptance", "acceptance and realtime")
+"""The ``-m`` expressions of the Makefile's passes of paced tests (``make test``, ``make check``): every test they
+select is marked ``realtime``."""
+
+
+def pytest_ignore_collect(collection_path: Path, config: pytest.Config) -> bool | None:
+    """In a pass of paced tests alone, a test file whose text never names the ``realtime`` marker is not imported:
+    collecting all 70 files to keep the 7 that hold such tests took about 6 s of that serial pass. Sound because
+    a marker is named where it is applied (``pytest.mark.realtime``, ``pytestmark``, a ``pytest.param``'s marks),
+    which :func:`pytest_collection_modifyitems` checks on every run that collects a file whole."""
+    if (config.getoption("markexpr") in REALTIME_PASSES and collection_path.suffix == ".py"
+            and collection_path.name.startswith("test_")):
+        return "realtime" not in collection_path.read_text(encoding="utf-8")
+    return None
+
+
+@pytest.hookimpl(tryfirst=True)  # before -m deselects: every collected test is seen
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """A test marked ``realtime`` in a file whose text does not say so would be skipped by the paced passes'
+    filter (:func:`pytest_ignore_collect`): an error in any run, the parallel pass of ``make test`` first."""
+    hidden = sorted({str(item.path) for item in items if item.get_closest_marker("realtime") is not None
+                     and "realtime" not in item.path.read_text(encoding="utf-8")})
+    if hidden:
+        raise pytest.UsageError(f"tests marked realtime in files that do not name the marker (the paced passes "
+                                f"would not collect them): {hidden}")
+
 
 @pytest.fixture(scope="session")
 def fmu_dir() -> Path:
