@@ -106,6 +106,12 @@ def interrupted_trial(fmu_dir: Path, spec: TrialSpec) -> TrialResult:
     return fake_trial(fmu_dir, spec)
 
 
+def where_trial(fmu_dir: Path, spec: TrialSpec) -> TrialResult:
+    """fake_trial, its reason telling the process it ran in and the FMU folder it was given."""
+    result = fake_trial(fmu_dir, spec)
+    return TrialResult(result.updates, {**result.summary, "reason": f"{os.getpid()} {fmu_dir}"}, result.profiles)
+
+
 def always_killing_trial(fmu_dir: Path, spec: TrialSpec) -> TrialResult:
     """Trial 1 kills its worker process every time."""
     if spec.trial == 1:
@@ -275,6 +281,16 @@ def test_trial_that_always_kills_its_worker_is_errored(tmp_path: Path, fake_fmus
     assert "worker process died" in summary["reason"][1]
 
 
+def test_one_worker_runs_the_trials_in_this_process_on_a_snapshot_of_the_fmus(tmp_path: Path,
+                                                                              fake_fmus: Path) -> None:
+    summary = run_batch(tmp_path / "b", BatchConfig(trials=3, fmu_dir=fake_fmus), workers=1, trial_fn=where_trial,
+                        progress=False)
+    pids, folders = zip(*(reason.split(" ", 1) for reason in summary["reason"]), strict=True)
+    assert set(pids) == {str(os.getpid())}  # no process started for one worker
+    # ... yet on a snapshot of the FMUs, as a pool's workers are: a rebuild during the batch cannot reach it
+    assert len(set(folders)) == 1 and Path(folders[0]) != fake_fmus and not Path(folders[0]).exists()
+
+
 def test_policy_subject_and_actuator_reach_the_trial(tmp_path: Path, fake_fmus: Path) -> None:
     from kneecosim.tuner.tuning import Policy
 
@@ -299,7 +315,9 @@ def test_local_and_dask_agree_trial_for_trial(tmp_path: Path, fake_fmus: Path) -
     from distributed import LocalCluster
 
     config = BatchConfig(trials=3, seed=11, fmu_dir=fake_fmus)
-    local = run_batch(tmp_path / "local", config, trial_fn=fake_trial, progress=False)
+    # the local side on one worker, in this process: a pool's agreement with the trial run directly is the folder
+    # contract's test, and its two spawned workers would only add their start here
+    local = run_batch(tmp_path / "local", config, workers=1, trial_fn=fake_trial, progress=False)
     with LocalCluster(n_workers=2, processes=True, threads_per_worker=1, dashboard_address=None) as cluster:
         dask = run_batch(tmp_path / "dask", config, scheduler=cluster.scheduler_address, trial_fn=fake_trial,
                          progress=False)
