@@ -89,13 +89,15 @@ def create_fsm(subject: SubjectInfo) -> StateMachine:
     return fsm
 
 
-def start_leg_server(subject: str, python: Path) -> tuple[subprocess.Popen, str]:
-    """``kneecosim virtual-leg`` in kneecosim's own environment (``python``), on a free port: (process, address)."""
+def start_leg_server(subject: str, python: Path, nominal: Path | None = None) -> tuple[subprocess.Popen, str]:
+    """``kneecosim virtual-leg`` in kneecosim's own environment (``python``), on a free port: (process, address).
+    ``nominal``: the impedance table its INFO sends instead of the walker's (a prosthesis fitted to the subject)."""
     if not python.is_file():
         raise SystemExit(f"osl_knee_fsm: kneecosim's environment is missing ({python}); run `make fmus` first, or "
                          "start `kneecosim virtual-leg --port P` yourself and pass --leg udp://127.0.0.1:P")
+    fitted = ["--nominal-impedance", str(nominal)] if nominal is not None else []
     proc = subprocess.Popen([str(python), "-m", "kneecosim.cli", "virtual-leg", "--port", "0", "--subject", subject,
-                             "--fmus", str(ROOT / "build" / "fmus")], stdout=subprocess.PIPE, text=True)
+                             "--fmus", str(ROOT / "build" / "fmus"), *fitted], stdout=subprocess.PIPE, text=True)
     assert proc.stdout is not None
     line = proc.stdout.readline()
     found = re.search(r"udp://[0-9.]+:\d+", line)
@@ -172,6 +174,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cycles", type=int, default=10, help="gait cycles to walk (default: %(default)s)")
     p.add_argument("--subject", default="nominal", help="kneecosim's virtual subject (default: %(default)s)")
     p.add_argument("--leg", help="a running `kneecosim virtual-leg` (udp://HOST:PORT); default: start one")
+    p.add_argument("--nominal-impedance", type=Path, help="the started leg's table for the subject (kneecosim's "
+                   "impedance JSON: a prosthesis fitted to it); default: the walker's nominal")
     p.add_argument("--realtime", action="store_true",
                    help="pace the loop to the wall clock (default: lock-step, as fast as the co-simulation)")
     p.add_argument("--kneecosim-python", type=Path, default=ROOT / ".venv" / "bin" / "python",
@@ -184,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     server = None
     address = args.leg
     if address is None:
-        server, address = start_leg_server(args.subject, args.kneecosim_python)
+        server, address = start_leg_server(args.subject, args.kneecosim_python, args.nominal_impedance)
     try:
         # The one line that differs from a controller for the real leg, which would build its OpenSourceLeg from a
         # DephyActuator, the joint encoder and the load cell.

@@ -27,6 +27,7 @@ import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from kneecosim import signals as S
 from kneecosim.checks import check_int, check_number
@@ -34,6 +35,9 @@ from kneecosim.cosim import hil_protocol as hp
 from kneecosim.cosim.component import ComponentError
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.stopping import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, signals_stop
+
+if TYPE_CHECKING:
+    from kneecosim.tuner.impedance import ImpedanceTable
 
 SENSOR_CHANNELS = (
     ("loadcell_fz", S.GRF_R_Y, -1.0),
@@ -67,15 +71,18 @@ _STEP_US = round(BASE_STEP * 1e6)
 _RECV_BYTES = 2048
 
 
-def session_info(walker: str, walker_parameters: Mapping[str, float] | None = None) -> tuple[float, ...]:
-    """The INFO values (:data:`INFO_CHANNELS`) of a session on ``walker`` with a subject's ``walker_parameters``."""
+def session_info(walker: str, walker_parameters: Mapping[str, float] | None = None,
+                 nominal: ImpedanceTable | None = None) -> tuple[float, ...]:
+    """The INFO values (:data:`INFO_CHANNELS`) of a session on ``walker`` with a subject's ``walker_parameters``;
+    ``nominal``: the table sent instead of the walker's nominal (a prosthesis fitted to the subject, as a batch's
+    ``nominal_impedance``)."""
     from kneecosim.prosthesis_system import check_walker, walker_model
     from kneecosim.tuner.impedance import COLUMNS, PHASES
     from kneecosim.walk import walker_mass
 
     assert (tuple(PHASES), tuple(COLUMNS)) == (_PHASES, _COLUMNS), (PHASES, COLUMNS)  # the wire order is fixed
     model = walker_model(check_walker(walker))
-    table = model.nominal.values  # rows STF, STE, SWF, SWE; columns K, B, theta_e
+    table = (nominal or model.nominal).values  # rows STF, STE, SWF, SWE; columns K, B, theta_e
     values = (*(float(v) for v in table.ravel()), walker_mass(dict(walker_parameters or {}), walker),
               float(model.segments), 0.0, INFO_LAYOUT)
     assert len(values) == len(INFO_CHANNELS) == hp.INFO_VALUES, (len(values), len(INFO_CHANNELS))
@@ -101,7 +108,8 @@ class VirtualLegServer:
 
     def __init__(self, fmu_dir: Path = DEFAULT_FMU_DIR, walker_parameters: Mapping[str, float] | None = None,
                  port: int = 0, *, host: str = "127.0.0.1", watchdog_s: float = 10.0, max_step_s: float = 1.0,
-                 actuator: str | None = "actuator.fmu", walker: str = "walker") -> None:
+                 actuator: str | None = "actuator.fmu", walker: str = "walker",
+                 nominal: ImpedanceTable | None = None) -> None:
         from kneecosim.prosthesis_system import check_walker
 
         self.walker = check_walker(walker)
@@ -111,7 +119,10 @@ class VirtualLegServer:
             check_number(f"virtual-leg {name}", value, 1e-3, 4294.0, what="a time", unit="s")
         self.fmu_dir = Path(fmu_dir)
         self.walker_parameters = dict(walker_parameters or {})
-        self.info = session_info(self.walker, self.walker_parameters)
+        if nominal is not None and nominal.violations():
+            raise ValueError("virtual-leg nominal impedance is outside the safe bounds: "
+                             + "; ".join(nominal.violations()))
+        self.info = session_info(self.walker, self.walker_parameters, nominal)
         """The values of the INFO packet sent before each WELCOME (:data:`INFO_CHANNELS`)."""
         self.actuator = actuator
         self.watchdog_s = float(watchdog_s)
@@ -324,6 +335,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"(default: the subject's, else {DEFAULT_WALKER})")
     parser.add_argument("--watchdog-s", type=float, default=10.0,
                         help="zero torque after this long without commands [s] (default: %(default)s)")
+    parser.add_argument("--nominal-impedance", help="impedance table (JSON) the INFO sends as the subject's nominal, "
+                        "instead of the walker's (a prosthesis fitted to this subject)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -332,8 +345,11 @@ def run(args: argparse.Namespace) -> int:
 
     name, walker = subject_walker_parameters(args.subject, getattr(args, "walker", None))
     check_fmus(fmu_files(Path(args.fmus), walker=name))
+    from kneecosim.tuner.impedance import ImpedanceTable
+
+    nominal = ImpedanceTable.load(Path(args.nominal_impedance)) if getattr(args, "nominal_impedance", None) else None
     server = VirtualLegServer(Path(args.fmus), walker, args.port, host=args.host, watchdog_s=args.watchdog_s,
-                              walker=name)
+                              walker=name, nominal=nominal)
     server.on_session = lambda session, addr: print(f"virtual-leg: session {session} from {addr[0]}:{addr[1]}",
                                                     flush=True)
 

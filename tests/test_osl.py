@@ -186,6 +186,27 @@ def test_the_virtual_leg_serves_the_walker_with_feet_and_an_amputee_subject(fmu_
     assert info["body_mass"] == pytest.approx(80.0) and info["walker_segments"] == 7
 
 
+def test_the_virtual_leg_sends_a_fitted_table_instead_of_the_walkers_nominal(fmu_dir: Path) -> None:
+    """``kneecosim virtual-leg --nominal-impedance TABLE``: the INFO's table is the one fitted to the subject (an
+    amputee whose walker's nominal does not walk it, TF2); one outside the safe bounds is refused, naming it."""
+    import numpy as np
+
+    from kneecosim.prosthesis_system import subject_walker_parameters, walker_model
+    from kneecosim.tuner.impedance import ImpedanceTable
+    from kneecosim.virtual_leg import INFO_CHANNELS
+
+    name, params = subject_walker_parameters("TF2", None)
+    fitted = ImpedanceTable(walker_model(name).nominal.values * np.array([1.3, 1.1, 1.0]))
+    with VirtualLegServer(fmu_dir, params, walker=name, nominal=fitted) as server:
+        info = dict(zip(INFO_CHANNELS, server.info, strict=True))
+    assert [info[f"nominal_{c}_{ph}"] for ph in ("STF", "STE", "SWF", "SWE") for c in ("K", "B", "theta_e")] == \
+        pytest.approx(fitted.values.ravel().tolist())
+    low = fitted.values.copy()
+    low[2, 2] = np.radians(20.0)
+    with pytest.raises(ValueError, match="outside the safe bounds: theta_e of SWF = 20°"):
+        VirtualLegServer(fmu_dir, params, walker=name, nominal=ImpedanceTable(low))
+
+
 def test_device_info_reads_a_devices_info_and_none_where_there_is_none(fmu_dir: Path) -> None:
     """``kneecosim.cosim.hil.device_info``, what ``tune`` asks before a trial on hardware: the virtual leg's INFO
     values; None from a port where nothing answers, within the timeout."""
