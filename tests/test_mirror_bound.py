@@ -177,3 +177,14 @@ def test_mirror_table_refuses_a_negative_controllability_weight(tmp_path):
     walker_model("walker_feet").nominal.save(start)
     with pytest.raises(ValueError, match=r"--controllability -1(\.0)? must be a finite number >= 0"):
         main(["--start", str(start), "--controllability", "-1"])
+
+
+def test_params_subject_prefix_reads_a_walker_feet_subject():
+    """``--params subject:TF2``: the tools walk an amputee subject's parameters without a JSON copy of them (the
+    fitted TF2 table's search, docs/osl.md); an unknown subject is named."""
+    from kneecosim.models.subjects import load_subject
+    from kneecosim.tools.parameters import parse_parameters
+
+    assert parse_parameters("subject:TF2") == load_subject("TF2", "walker_feet")
+    with pytest.raises(ValueError, match="no virtual subject 'nobody'"):
+        parse_parameters("subject:nobody")

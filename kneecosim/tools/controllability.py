@@ -47,7 +47,7 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap = argparse.ArgumentParser(prog="python -m kneecosim.tools.controllability", description=__doc__.split("\n")[0])
     ap.add_argument("--policy", type=Path, help="a policy file: its joint prior's J (no walks)")
     ap.add_argument("--walker", default="walker_feet", choices=walkers())
-    ap.add_argument("--params", default="{}", help="walker FMU parameters: a JSON object (SI) or @file")
+    ap.add_argument("--params", default="{}", help="walker FMU parameters: a JSON object (SI), @file or subject:NAME")
     ap.add_argument("--table", type=Path, help="the impedance table the 24 walks are about (default: the nominal)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)

@@ -156,8 +156,9 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap.add_argument("--out", type=Path, default=Path("mirror_bound.json"))
     ap.add_argument("--factor", type=float, default=FACTOR, help="K and B over nominal / F to nominal · F")
     ap.add_argument("--theta-span", type=float, default=THETA_SPAN_DEG, help="θe over the nominal ± this [deg]")
-    ap.add_argument("--params", default="{}", help="walker FMU parameters: a JSON object (SI) or @file (a gait "
-                                                   "search's result); the nominal table follows its knee rows")
+    ap.add_argument("--params", default="{}", help="walker FMU parameters: a JSON object (SI), @file (a gait "
+                                                   "search's result) or subject:NAME (a walker_feet subject); the "
+                                                   "nominal table follows its knee rows")
     ap.add_argument("--robust", type=int, default=0, help="add 1 to the score per fall of N tables drawn about the "
                                                           "candidate, as a trial's start (default 0: none)")
     ap.add_argument("--spread", type=float, default=0.2, help="--robust's draw: ±this fraction")

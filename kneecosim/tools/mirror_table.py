@@ -34,7 +34,8 @@ HALVING_CAP = 5.0
 
 def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap = argparse.ArgumentParser(prog="python -m kneecosim.tools.mirror_table", description=__doc__.split("\n")[0])
-    ap.add_argument("--params", default="{}", help="walker_feet FMU parameters: a JSON object (SI) or @file")
+    ap.add_argument("--params", default="{}",
+                    help="walker_feet FMU parameters: a JSON object (SI), @file or subject:NAME")
     ap.add_argument("--start", type=Path, required=True, help="the impedance table file the search starts at")
     ap.add_argument("--factor", type=float, default=4.0, help="K and B over nominal / F to nominal · F")
     ap.add_argument("--theta-span", type=float, default=15.0, help="θe over the nominal ± this [deg]")

@@ -104,8 +104,9 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap.add_argument("--prior", action="store_true", help="outcomes, trace: the joint learner starts from the policy "
                                                           "file's joint prior (default: without a prior)")
     ap.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
-    ap.add_argument("--params", default="{}", help="walker FMU parameters: a JSON object (SI) or @file (a gait "
-                                                   "search's result); the nominal table follows its knee rows")
+    ap.add_argument("--params", default="{}", help="walker FMU parameters: a JSON object (SI), @file (a gait "
+                                                   "search's result) or subject:NAME (a walker_feet subject); the "
+                                                   "nominal table follows its knee rows")
     ap.add_argument("--set", action="append", default=[], help="fixed: PHASE.COLUMN=VALUE (θe in degrees)")
     ap.add_argument("--nominal", type=Path, help="an impedance table file (kneecosim's JSON): outcomes and trace draw "
                                                  "the initial table and scale the trust region about it, fixed walks "
