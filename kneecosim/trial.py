@@ -41,7 +41,7 @@ from kneecosim.prosthesis_system import (
 from kneecosim.tuner.features import CycleFeatures, pair_cycles, prosthesis_features
 from kneecosim.tuner.fsm import ActuatorCompensation, FSMThresholds, ProsthesisController, refine_phase
 from kneecosim.tuner.gait_events import DEFAULT_THRESHOLD_N, BilateralStride, bilateral_strides, stride_near
-from kneecosim.tuner.impedance import ImpedanceTable
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable
 from kneecosim.tuner.rules import PolicyIterationRule
 from kneecosim.tuner.symmetry import INDEX_COLUMNS, mean_symmetry, symmetry_row
 from kneecosim.tuner.tuning import OnlineTuner, Policy, RuleFactory, TuningConfig
@@ -206,7 +206,9 @@ class GaitCycles:
     prosthesis controller and so for its intact-leg observer, which takes the controller's
     (:func:`~kneecosim.prosthesis_system.build_prosthesis_system`), and for the segmentation of both knees.
     ``extra_signals``: signals (``component.variable``) recorded besides :data:`SIGNALS` and the intact
-    measurement's; they change no number of the trial, only what :meth:`record` holds."""
+    measurement's; they change no number of the trial, only what :meth:`record` holds. ``bounds``: the
+    controller's safe envelope, every applied table clipped to it (a what-if of another envelope; the tuner's is its
+    own, :class:`~kneecosim.tuner.tuning.OnlineTuner`'s)."""
 
     def __init__(
         self, fmu_dir: Path, impedance: ImpedanceTable, *, actuator: str = "actuator.fmu",
@@ -214,6 +216,7 @@ class GaitCycles:
         actuator_parameters: dict[str, float] | None = None, compensation: bool = True,
         intact: IntactMeasurement | None = None, walker: str = DEFAULT_WALKER,
         thresholds: FSMThresholds | None = None, extra_signals: tuple[str, ...] = (),
+        bounds: ImpedanceBounds = DEFAULT_BOUNDS,
     ) -> None:
         model = walker_model(walker)
         self.walker = walker
@@ -224,7 +227,7 @@ class GaitCycles:
             S.CONTROLLER, impedance=impedance, actuator=knows,
             compensation=ActuatorCompensation(actuator_parameters, model=knows) if compensation and knows.losses
             else False,
-            initial_phase=model.initial_phase, thresholds=thresholds)
+            initial_phase=model.initial_phase, thresholds=thresholds, bounds=bounds)
         self.system = build_prosthesis_system(
             fmu_dir, self.controller, actuator=actuator, walker=model.fmu, walker_parameters=walker_parameters,
             actuator_parameters=actuator_parameters, sensors=intact.sensors() if intact is not None else ())

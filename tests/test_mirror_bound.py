@@ -3,6 +3,8 @@ failures, and a real fixed-impedance walk on the 7-segment walker gives the erro
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -188,3 +190,34 @@ def test_params_subject_prefix_reads_a_walker_feet_subject():
     assert parse_parameters("subject:TF2") == load_subject("TF2", "walker_feet")
     with pytest.raises(ValueError, match="no virtual subject 'nobody'"):
         parse_parameters("subject:nobody")
+
+
+def test_a_what_if_envelope_reaches_the_box_and_the_controller_and_bad_files_are_named(tmp_path, fmu_dir):
+    """``mirror_bound --bounds FILE``: the box is clipped to that envelope, not the FSM's, and so is every table the
+    walk's controller applies (GaitCycles' ``bounds``); a file without both tables, or with a lower bound above its
+    upper, is named."""
+    import json
+
+    from kneecosim.tools.mirror_bound import read_bounds
+    from kneecosim.tuner.impedance import ImpedanceBounds, ImpedanceTable
+
+    path = Path(__file__).parents[1] / "docs" / "envelope-wide.json"
+    wide = read_bounds(path)
+    assert wide.lower[2, 0] == 2.0 and wide.upper[0, 1] == 80.0 and wide.lower[2, 2] == pytest.approx(np.radians(15))
+    nominal = walker_model("walker_feet").nominal
+    corner = table_at(np.zeros(12), nominal, 4.0, 15.0, wide)  # every entry at its box's low end
+    assert corner.values[2, 0] < DEFAULT_BOUNDS.lower[2, 0]  # below the FSM's 10 N·m/rad, inside the wide envelope
+    assert (corner.values >= wide.lower - 1e-12).all()
+    gc = GaitCycles(fmu_dir, corner, walker="walker_feet", bounds=wide)
+    try:
+        assert isinstance(gc.controller.bounds, ImpedanceBounds) and gc.controller.bounds is wide
+        np.testing.assert_array_equal(gc.controller.impedance.values, corner.values)  # not clipped to the FSM's
+    finally:
+        gc.close()
+    (tmp_path / "one.json").write_text(json.dumps({"lower": nominal.to_json()}))
+    with pytest.raises(ValueError, match=r"bounds file .*one.json: expected the keys \['lower', 'upper'\]"):
+        read_bounds(tmp_path / "one.json")
+    high = ImpedanceTable(nominal.values * 2)
+    (tmp_path / "swap.json").write_text(json.dumps({"lower": high.to_json(), "upper": nominal.to_json()}))
+    with pytest.raises(ValueError, match="bounds file .*swap.json: impedance bounds: a lower bound is above"):
+        read_bounds(tmp_path / "swap.json")

@@ -21,7 +21,7 @@ import numpy as np
 from kneecosim import signals as S
 from kneecosim.checks import check_int, check_number
 from kneecosim.cosim.component import ComponentError
-from kneecosim.files import write_json_atomic
+from kneecosim.files import read_json, write_json_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import walkers
@@ -29,7 +29,7 @@ from kneecosim.tools.cma import cma_search
 from kneecosim.tools.parameters import nominal_for, parse_parameters
 from kneecosim.trial import GaitCycles, WalkerFell
 from kneecosim.tuner.gait_events import contact_events
-from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceTable
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable
 from kneecosim.tuner.tuning import TuningConfig
 from kneecosim.walk import GRAVITY, walker_mass
 
@@ -53,15 +53,15 @@ class MirrorErrors:
 
 
 def table_at(x: np.ndarray, nominal: ImpedanceTable, factor: float = FACTOR,
-             theta_span_deg: float = THETA_SPAN_DEG) -> ImpedanceTable:
+             theta_span_deg: float = THETA_SPAN_DEG, bounds: ImpedanceBounds = DEFAULT_BOUNDS) -> ImpedanceTable:
     """The table of a point ``x`` of the unit box [0, 1]¹² (row-major STF..SWE × K, B, θe; 0.5 is the nominal),
-    clipped to the FSM's safe bounds: K and B over [nominal / ``factor``, nominal · ``factor``], θe over the
-    nominal ± ``theta_span_deg``."""
+    clipped to the FSM's safe bounds (``bounds``): K and B over [nominal / ``factor``, nominal · ``factor``], θe over
+    the nominal ± ``theta_span_deg``."""
     u = np.asarray(x, dtype=float).reshape(4, 3)
     v = nominal.values.copy()
     v[:, :2] = nominal.values[:, :2] * factor ** ((u[:, :2] - 0.5) * 2.0)
     v[:, 2] = nominal.values[:, 2] + np.radians((u[:, 2] - 0.5) * 2.0 * theta_span_deg)
-    return ImpedanceTable(np.clip(v, DEFAULT_BOUNDS.lower, DEFAULT_BOUNDS.upper))
+    return ImpedanceTable(np.clip(v, bounds.lower, bounds.upper))
 
 
 def unit_of(table: ImpedanceTable, nominal: ImpedanceTable, factor: float = FACTOR,
@@ -74,34 +74,52 @@ def unit_of(table: ImpedanceTable, nominal: ImpedanceTable, factor: float = FACT
     return np.clip(u, 0.0, 1.0).ravel()
 
 
+def read_bounds(path: Path) -> ImpedanceBounds:
+    """An envelope file: ``{"lower": TABLE, "upper": TABLE}``, each in the impedance table format (K [N·m/rad],
+    B [N·m·s/rad], ``theta_e_deg`` per phase); clear errors naming the file."""
+    data = read_json(path, "bounds file")
+    if not isinstance(data, dict) or set(data) != {"lower", "upper"}:
+        raise ValueError(f"bounds file {path}: expected the keys ['lower', 'upper'], got "
+                         f"{sorted(data) if isinstance(data, dict) else type(data).__name__}")
+    lower, upper = (ImpedanceTable.from_json(data[k], source=f"bounds file {path}, {k}").values
+                    for k in ("lower", "upper"))
+    try:
+        return ImpedanceBounds(lower, upper)
+    except ValueError as exc:
+        raise ValueError(f"bounds file {path}: {exc}") from None
+
+
 def perturbed_falls(fmu_dir: Path, table: ImpedanceTable, walker: str, seeds: range, spread: float,
-                    walker_parameters: dict[str, float] | None = None, cycles: int = 6) -> int:
+                    walker_parameters: dict[str, float] | None = None, cycles: int = 6,
+                    bounds: ImpedanceBounds = DEFAULT_BOUNDS) -> int:
     """How many of the tables a trial would start from about ``table`` (its ±``spread`` draws of ``seeds``,
     :func:`kneecosim.trial.perturbed_impedance`) fall, or make the co-simulation refuse a step, within ``cycles``
     paired cycles walked fixed: a table the tuner is to converge to must not stand alone on a ridge."""
     from kneecosim.trial import perturbed_impedance
 
     return sum(mirror_errors(fmu_dir, perturbed_impedance(seed, spread, base=table), walker, cycles,
-                             walker_parameters).mean is None for seed in seeds)
+                             walker_parameters, bounds).mean is None for seed in seeds)
 
 
 def robust_score(fmu_dir: Path, table: ImpedanceTable, walker: str, tolerance: np.ndarray, starts: int,
-                 spread: float, walker_parameters: dict[str, float] | None = None) -> tuple[float, int]:
+                 spread: float, walker_parameters: dict[str, float] | None = None,
+                 bounds: ImpedanceBounds = DEFAULT_BOUNDS) -> tuple[float, int]:
     """``table``'s mirror :func:`score` and the falls of ``starts`` trial starts drawn ±``spread`` about it
     (:func:`perturbed_falls`; not walked when the table itself fails, 0 then): the two parts of a search's score
     for a table a tuner is to start about."""
-    fit = score(mirror_errors(fmu_dir, table, walker, walker_parameters=walker_parameters), tolerance)
+    fit = score(mirror_errors(fmu_dir, table, walker, walker_parameters=walker_parameters, bounds=bounds), tolerance)
     if not starts or fit >= 1e3:
         return fit, 0
-    return fit, perturbed_falls(fmu_dir, table, walker, range(starts), spread, walker_parameters)
+    return fit, perturbed_falls(fmu_dir, table, walker, range(starts), spread, walker_parameters, bounds=bounds)
 
 
 def mirror_errors(fmu_dir: Path, table: ImpedanceTable, walker: str, cycles: int = 4,
-                  walker_parameters: dict[str, float] | None = None) -> MirrorErrors:
+                  walker_parameters: dict[str, float] | None = None,
+                  bounds: ImpedanceBounds = DEFAULT_BOUNDS) -> MirrorErrors:
     """Walk ``table`` fixed on ``walker`` (actuator FMU in the loop; the tuner's two warm-up strikes first;
-    ``walker_parameters``: FMU parameters, SI) and average the feature errors of ``cycles`` paired cycles; ``mean``
-    None when the walker fell or the co-simulation refused a step."""
-    gc = GaitCycles(fmu_dir, table, walker=walker, walker_parameters=walker_parameters)
+    ``walker_parameters``: FMU parameters, SI; ``bounds``: the controller's envelope) and average the feature errors
+    of ``cycles`` paired cycles; ``mean`` None when the walker fell or the co-simulation refused a step."""
+    gc = GaitCycles(fmu_dir, table, walker=walker, walker_parameters=walker_parameters, bounds=bounds)
     try:
         gc.warm_up()
         t0 = gc.execution.time
@@ -163,25 +181,29 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
                                                           "candidate, as a trial's start (default 0: none)")
     ap.add_argument("--spread", type=float, default=0.2, help="--robust's draw: ±this fraction")
     ap.add_argument("--start", type=Path, help="an impedance table file to start the search at (default: the nominal)")
+    ap.add_argument("--bounds", type=Path, help="a what-if safe envelope: JSON {\"lower\": TABLE, \"upper\": TABLE} "
+                                                "(each kneecosim's impedance JSON) for the box and the controller "
+                                                "(default: the FSM's)")
     args = ap.parse_args(argv)
     cfg = TuningConfig()
     tol = np.array([cfg.tol_peak_deg, cfg.tol_duration_pct])
     params = parse_parameters(args.params) or None
     nominal = nominal_for(args.walker, params or {})
+    bounds = read_bounds(args.bounds) if args.bounds else DEFAULT_BOUNDS
     check_number("--factor", args.factor, 1.0, unit="×")
     check_number("--theta-span", args.theta_span, 0.0, unit="deg")
 
     def box(x: np.ndarray) -> ImpedanceTable:
-        return table_at(x, nominal, args.factor, args.theta_span)
+        return table_at(x, nominal, args.factor, args.theta_span, bounds)
 
     check_int("--robust", args.robust, 0, 100, hint="tables drawn per candidate")
     check_number("--spread", args.spread, 0.0, 1.0, low_open=True)
 
     def f(x: np.ndarray) -> float:
-        return sum(robust_score(args.fmu_dir, box(x), args.walker, tol, args.robust, args.spread, params))
+        return sum(robust_score(args.fmu_dir, box(x), args.walker, tol, args.robust, args.spread, params, bounds))
 
     def report(name: str, x: np.ndarray) -> dict:
-        e = mirror_errors(args.fmu_dir, box(x), args.walker, walker_parameters=params)
+        e = mirror_errors(args.fmu_dir, box(x), args.walker, walker_parameters=params, bounds=bounds)
         rows = {ph: {"peak_deg": float(e.mean[k, 0]), "duration_pct": float(e.mean[k, 1])}
                 for k, ph in enumerate(PHASES)} if e.mean is not None else None
         print(f"{name}: score {score(e, tol):.3f}")
@@ -200,12 +222,14 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
                          log=lambda s: print(s, flush=True))
     result["best"] = report("best", best)
     if args.robust:
-        falls = perturbed_falls(args.fmu_dir, box(best), args.walker, range(args.robust), args.spread, params)
+        falls = perturbed_falls(args.fmu_dir, box(best), args.walker, range(args.robust), args.spread, params,
+                                bounds=bounds)
         result["best"]["perturbed_falls"] = falls
         print(f"best: {falls} of {args.robust} tables drawn ±{100 * args.spread:g} % about it fall")
     result["search"] = {"iterations": args.iterations, "popsize": args.popsize, "sigma": args.sigma,
                         "seed": args.seed, "factor": args.factor, "theta_span_deg": args.theta_span,
-                        "robust": args.robust, "spread": args.spread, "start": str(args.start) if args.start else None}
+                        "robust": args.robust, "spread": args.spread, "start": str(args.start) if args.start else None,
+                        "bounds": str(args.bounds) if args.bounds else None}
     write_json_atomic(args.out, result)
     rows = result["best"]["errors"] or {}
     out = [f"{ph} {k}" for ph, r in rows.items() for k, tk in (("peak_deg", 0), ("duration_pct", 1))
