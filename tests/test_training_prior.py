@@ -223,12 +223,16 @@ def test_train_policy_about_a_table_of_ones_own_takes_its_sensitivities_there(fm
     (tmp_path / "t.json").write_text(source.read_text())
     table = ImpedanceTable.load(tmp_path / "t.json")
     out = tmp_path / "feet.json"
-    assert main(["train-policy", "--walker", "walker_feet", "--nominal", str(tmp_path / "t.json"), "--fmus",
+    subject = str(source.parent / "subject-landing-2.toml")  # the gait that table mirrors (the defaults' falls on it)
+    assert main(["train-policy", "--subject", subject, "--nominal", str(tmp_path / "t.json"), "--fmus",
                  str(fmu_dir), "--out", str(out), "--rounds", "1", "--trials", "1", "--workers", "2"]) == 0
     extras = Policy.extras(out)
+    assert extras["training"]["walker"] == "walker_feet"
     np.testing.assert_allclose(ImpedanceTable.from_json(extras["training"]["nominal"]).values, table.values,
                                rtol=1e-12)
-    features = measure_sensitivity(walk_features(fmu_dir, 6, walker="walker_feet"), table, workers=2).sensitivity()
+    gait = load_subject(subject, "walker_feet")
+    features = measure_sensitivity(walk_features(fmu_dir, 6, gait, walker="walker_feet"), table,
+                                   workers=2).sensitivity()
     np.testing.assert_array_equal(np.array(extras["reference"]["sensitivity"]),
                                   np.array([features[p, :, p, :] for p in range(4)]))
 
