@@ -361,3 +361,25 @@ def test_the_report_names_the_batchs_tuner_and_walker(batch_dir: Path, monkeypat
     (batch_dir / "config.json").write_text(json.dumps(config | {"tuner": "joint-learner", "walker": "walker_feet"}))
     first = write_report(batch_dir, parallel=False).read_text().splitlines()[2]
     assert "tuner: joint-learner; walker: walker_feet;" in first
+
+
+def test_the_learning_section_says_when_the_reference_is_another_walkers(batch_dir: Path, tmp_path: Path,
+                                                                          monkeypatch) -> None:
+    """The 5-segment walker's transferred policy tuning the walker with feet: the report's reference G* is the
+    5-segment walker's optimum, and its Learning section says so; on the walker it was trained on it says nothing."""
+    import kneecosim.report_figures as rf
+    from kneecosim.tuner.tuning import Policy
+
+    monkeypatch.chdir(batch_dir)
+    monkeypatch.setattr(rf, "save_figure", lambda fig, path: Path(path))
+    policy = tmp_path / "policy.json"
+    gains = {ph: (np.ones((3, 2)) * (i + 1)).tolist() for i, ph in enumerate(PHASES)}
+    Policy.zero().save(policy, training={"walker": "walker"}, reference={"gains": gains})
+    config = json.loads((batch_dir / "config.json").read_text())
+    note = "That model was identified on the walker 'walker' (the policy file's training session), not this batch's"
+    for walker, said in (("walker", False), ("walker_feet", True)):
+        (batch_dir / "config.json").write_text(json.dumps(config | {"policy_file": str(policy), "walker": walker}))
+        text = write_report(batch_dir, parallel=False).read_text()
+        assert (note in text) is said, walker
+        assert "this batch's policy file holds none" not in text  # the reference was read
+    assert "'walker_feet': the distances below are to another walker's optimum" in text
