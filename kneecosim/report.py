@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -314,9 +315,11 @@ def learning_summary(batch: Batch, reference: np.ndarray | None,
             first.append(d[0])
             last.append(d[-1])
     nan4 = np.full(4, np.nan)
-    return {"improved": np.nanmean(improved, axis=0) if improved else nan4,
-            "distance_first": np.nanmedian(first, axis=0) if first else nan4,
-            "distance_last": np.nanmedian(last, axis=0) if last else nan4}
+    with warnings.catch_warnings():  # a tuner without a gain (hand tuning) has only NaN distances: NaN, said once
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return {"improved": np.nanmean(improved, axis=0) if improved else nan4,
+                "distance_first": np.nanmedian(first, axis=0) if first else nan4,
+                "distance_last": np.nanmedian(last, axis=0) if last else nan4}
 
 
 def gains_arrays(batch: Batch, reference: np.ndarray | None,
