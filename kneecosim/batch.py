@@ -32,7 +32,7 @@ from kneecosim.cosim.resumable import record_identity, run_resumable, scan
 from kneecosim.files import locked_folder, write_json_atomic, write_parquet_atomic
 from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import walker_model, walkers
-from kneecosim.trial import TrialResult, run_trial, scaled_by
+from kneecosim.trial import TrialResult, run_trial
 from kneecosim.trial_store import (
     CONFIG_FILE,
     CONFIG_FORMAT,
@@ -73,7 +73,8 @@ def tuning_trial(fmu_dir: Path, spec: TrialSpec, *, rule: RuleFactory | None = N
                      initial=spec.initial_impedance,
                      walker_parameters=dict(spec.walker_parameters) or None, actuator=spec.actuator,
                      actuator_parameters=dict(spec.actuator_parameters) or None, compensation=spec.compensation,
-                     rule=rule if rule is not None else spec.rule(), progress=progress, walker=spec.walker)
+                     rule=rule if rule is not None else spec.rule(), progress=progress, walker=spec.walker,
+                     nominal=spec.nominal_table)
 
 
 def print_update(tuner: Any) -> None:
@@ -109,10 +110,7 @@ class ResolvedBatch:
     def specs(self) -> list[TrialSpec]:
         c = self.config
         values, walker = c.walker_values(), c.walker_name()
-        # the trust region and exploration are fractions of the nominal the draw is about (run_trial keeps a
-        # tuning config that states its own scale)
-        tuning = c.tuning if self.nominal is None else scaled_by(c.tuning, ImpedanceTable(np.array(self.nominal)))
-        return [TrialSpec(i, c.seed + i, c.spread, tuning, self.policy_gains, values, self.actuator,
+        return [TrialSpec(i, c.seed + i, c.spread, c.tuning, self.policy_gains, values, self.actuator,
                           self.initial, c.actuator_parameters, c.compensation, walker, self.joint_prior, c.tuner,
                           self.nominal)
                 for i in range(c.trials)]

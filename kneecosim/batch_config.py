@@ -323,8 +323,8 @@ class TrialSpec:
     tuner: str = DEFAULT_TUNER
     """The batch's tuner (:attr:`BatchConfig.tuner`)."""
     nominal: tuple | None = None
-    """The table (4 × 3, SI) the draw is about instead of the walker's nominal (:attr:`BatchConfig.nominal_impedance`;
-    :attr:`tuning` is then already scaled by it); None: the walker's."""
+    """The table (4 × 3, SI) the draw, the exploration and the trust region are about instead of the walker's
+    nominal (:attr:`BatchConfig.nominal_impedance`); None: the walker's."""
 
     def rule(self) -> RuleFactory | None:
         """The decision rule's factory of :attr:`tuner` for this trial; None for the default tuner, which the trial
@@ -343,9 +343,13 @@ class TrialSpec:
         else of the walker's nominal (each walker's human has its own intact knee, whose table is the prosthesis's
         nominal)."""
         if self.initial is None:
-            base = (ImpedanceTable(np.array(self.nominal, dtype=float)) if self.nominal is not None
-                    else walker_model(self.walker).nominal)
+            base = self.nominal_table or walker_model(self.walker).nominal
             return perturbed_impedance(self.seed, self.spread, base=base)
         return ImpedanceTable(np.array(self.initial, dtype=float))
+
+    @property
+    def nominal_table(self) -> ImpedanceTable | None:
+        """:attr:`nominal` as a table (SI), the trial's ``nominal`` (:func:`kneecosim.trial.run_trial`)."""
+        return None if self.nominal is None else ImpedanceTable(np.array(self.nominal, dtype=float))
 
 

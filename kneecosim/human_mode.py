@@ -168,4 +168,4 @@ def human_trial(fmu_dir: Path, spec: TrialSpec, *, protocol: HumanProtocol, verb
                      actuator=spec.actuator, actuator_parameters=dict(spec.actuator_parameters) or None,
                      compensation=spec.compensation, progress=print_update if verbose else None,
                      intact=GoniometerIntact(gonio, smoothing_s=protocol.smoothing_s), profile_every=1,
-                     rule=rule if rule is not None else spec.rule(), walker=spec.walker)
+                     rule=rule if rule is not None else spec.rule(), walker=spec.walker, nominal=spec.nominal_table)

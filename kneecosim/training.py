@@ -207,15 +207,11 @@ def _cycles_in_worker(fmu_dir: Path, arg: tuple[WalkFeatures, ImpedanceTable]) -
 
 
 def _frozen_trial_in_worker(fmu_dir: Path, arg: tuple) -> object:
-    from kneecosim.trial import perturbed_impedance, run_trial, scaled_by
+    from kneecosim.trial import run_trial
 
     seed, gains, config, walker_parameters, walker, nominal = arg
-    if nominal is not None:  # the trial drawn, and its trust region scaled, about the session's table
-        config, initial = scaled_by(config, nominal), perturbed_impedance(seed, base=nominal)
-    else:
-        initial = None
-    return run_trial(fmu_dir, seed, policy=Policy(gains), config=config, initial=initial,
-                     walker_parameters=walker_parameters, walker=walker)
+    return run_trial(fmu_dir, seed, policy=Policy(gains), config=config, walker_parameters=walker_parameters,
+                     walker=walker, nominal=nominal)
 
 
 def transitions(updates: pd.DataFrame, phase: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

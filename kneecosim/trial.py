@@ -386,9 +386,11 @@ def run_trial(
     actuator: str = "actuator.fmu", progress=None, rule: RuleFactory | None = None,
     intact: IntactMeasurement | None = None, profile_every: int = 5, walker: str = DEFAULT_WALKER,
     thresholds: FSMThresholds | None = None, extra_signals: tuple[str, ...] = (),
+    nominal: ImpedanceTable | None = None,
 ) -> TrialResult:
     """One tuning trial on ``walker`` (:func:`~kneecosim.prosthesis_system.walkers`) from ``initial`` (default:
-    the walker's nominal ±20 % drawn from ``seed``). Never raises for
+    ``nominal`` ±20 % drawn from ``seed``). ``nominal``: the table the draw, the exploration and the trust region
+    are about (default: the walker's nominal; a batch's ``nominal_impedance``). Never raises for
     a failing trial: a fall ends it ``failed``, a hardware fault ``faulted`` (with the adapter's reason)
     and a co-simulation error ``errored``, each with its reason.
 
@@ -403,7 +405,7 @@ def run_trial(
     The defaults give the paper's trial, bit for bit."""
     check_int("profile_every", profile_every, 1, hint="updates")
     cfg = config or TuningConfig()
-    nominal = walker_model(walker).nominal
+    nominal = nominal if nominal is not None else walker_model(walker).nominal
     cfg = scaled_by(cfg, nominal)
     table = initial or perturbed_impedance(seed, base=nominal)
     rng = np.random.default_rng(seed + 1_000_003)

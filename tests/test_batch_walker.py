@@ -21,7 +21,7 @@ from kneecosim.models.subjects import load_subject
 from kneecosim.prosthesis_system import walker_model, walkers
 from kneecosim.trial import TrialResult, perturbed_impedance, summarize
 from kneecosim.trial_store import CONFIG_FILE, STATUSES
-from kneecosim.tuner.tuning import TuningConfig
+from kneecosim.tuner.tuning import Policy, TuningConfig
 
 
 def walker_echo_trial(fmu_dir: Path, spec: TrialSpec) -> TrialResult:
@@ -158,10 +158,11 @@ def dataclasses_replace(config: BatchConfig, **changes) -> BatchConfig:
 # ---------------------------------------------------------------------------------------- a nominal of its own
 
 def nominal_echo_trial(fmu_dir: Path, spec: TrialSpec) -> TrialResult:
-    """A converged one-update trial whose reason holds what the worker got: the draw and the trust region's scale."""
+    """A converged one-update trial whose reason holds what the worker got: the draw and the nominal the trial's
+    trust region is scaled by (:func:`kneecosim.batch.tuning_trial` hands it to ``run_trial``)."""
     result = walker_echo_trial(fmu_dir, spec)
     drawn = spec.initial_impedance.values.round(9).tolist()
-    scale = None if spec.tuning.scale_table is None else np.round(spec.tuning.scale_table, 9).tolist()
+    scale = None if spec.nominal_table is None else spec.nominal_table.values.round(9).tolist()
     result.summary["reason"] = json.dumps({"drawn": drawn, "scale": scale})
     return result
 
@@ -194,7 +195,7 @@ def test_a_nominal_table_of_its_own_moves_the_draw_and_the_trust_region_and_is_t
     with pytest.raises(ValueError, match="nominal_impedance"):
         run_batch(out, config, workers=1, trial_fn=nominal_echo_trial, progress=False)
     plain = resolve(BatchConfig(trials=1, walker="walker_feet", fmu_dir=both_walkers))
-    assert "nominal_impedance" not in plain.record() and plain.specs()[0].tuning.scale_table is None
+    assert "nominal_impedance" not in plain.record() and plain.specs()[0].nominal_table is None
     low = table_values.copy()
     low[2, 2] = np.radians(20.0)
     ImpedanceTable(low).save(tmp_path / "low.json")
@@ -202,6 +203,43 @@ def test_a_nominal_table_of_its_own_moves_the_draw_and_the_trust_region_and_is_t
         resolve(BatchConfig(walker="walker_feet", fmu_dir=both_walkers, nominal_impedance=tmp_path / "low.json"))
     with pytest.raises(ValueError, match="nominal_impedance = 3 must be an impedance file path"):
         BatchConfig(nominal_impedance=3)
+
+
+def test_the_trial_draws_and_scales_about_the_nominal_it_is_handed(tmp_path: Path, both_walkers: Path,
+                                                                    monkeypatch) -> None:
+    """The batch's trial function hands the spec's table to ``run_trial`` as its ``nominal``, and ``run_trial``
+    draws the start (±20 %) and scales the tuner's exploration and trust region about it; without one, about the
+    walker's nominal, as always."""
+    import kneecosim.batch as batch_module
+    import kneecosim.trial as trial_module
+    from kneecosim.tuner.impedance import ImpedanceTable
+
+    fitted = ImpedanceTable(walker_model("walker_feet").nominal.values * np.array([1.5, 1.2, 1.0]))
+    handed: dict = {}
+    real = trial_module.run_trial
+    monkeypatch.setattr(batch_module, "run_trial", lambda *a, **k: handed.update(k) or real(*a, **k))
+
+    class Seen(Exception):
+        pass
+
+    def tuner_spy(table, rule, cfg, rng):
+        handed["start"], handed["scale"] = table, cfg.scale_table
+        raise Seen
+
+    monkeypatch.setattr(trial_module, "OnlineTuner", tuner_spy)
+    fitted.save(tmp_path / "fitted.json")
+    spec = resolve(BatchConfig(trials=1, walker="walker_feet", fmu_dir=both_walkers,
+                               nominal_impedance=tmp_path / "fitted.json")).specs()[0]
+    with pytest.raises(Seen):
+        tuning_trial(both_walkers, spec)
+    np.testing.assert_array_equal(handed["nominal"].values, spec.nominal_table.values)
+    np.testing.assert_allclose(handed["scale"], spec.nominal_table.values)
+    np.testing.assert_array_equal(handed["start"].values, spec.initial_impedance.values)
+    with pytest.raises(Seen):
+        real(both_walkers, 4, policy=Policy.zero(), walker="walker_feet")
+    np.testing.assert_allclose(handed["scale"], walker_model("walker_feet").nominal.values)
+    np.testing.assert_array_equal(handed["start"].values,
+                                  perturbed_impedance(4, base=walker_model("walker_feet").nominal).values)
 
 
 # ---------------------------------------------------------------------------------------- a real trial

@@ -26,12 +26,12 @@ from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import walkers
 from kneecosim.tools.parameters import nominal_for, parse_parameters
-from kneecosim.trial import perturbed_impedance, run_trial, scaled_by
+from kneecosim.trial import run_trial
 from kneecosim.tuner.fsm import FSMThresholds
 from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.joint_learner import joint_prior_from_extras
 from kneecosim.tuner.tuners import check_tuner_name, rule_factory
-from kneecosim.tuner.tuning import Policy, TuningConfig
+from kneecosim.tuner.tuning import Policy
 
 TRACE = (S.HIP_R, S.HIP_L, S.ANKLE_R, S.ANKLE_L, S.PELVIS_TY, S.PELVIS_TILT, S.ACTUATOR_KNEE_TORQUE,
          S.ACTUATOR_SATURATED)
@@ -49,9 +49,8 @@ def run(fmu_dir: Path, seed: int, walker: str, policy: Policy, thresholds: FSMTh
     intact knee's rows."""
     nominal = nominal if nominal is not None else nominal_for(walker, params or {})
     rule = None if tuner == "policy-iteration" else rule_factory(tuner, policy, joint_prior=joint_prior)
-    result = run_trial(fmu_dir, seed, policy=policy, rule=rule, walker=walker,
-                       config=scaled_by(TuningConfig(), nominal),
-                       initial=perturbed_impedance(seed, base=nominal), walker_parameters=params or None,
+    result = run_trial(fmu_dir, seed, policy=policy, rule=rule, walker=walker, nominal=nominal,
+                       walker_parameters=params or None,
                        thresholds=thresholds, extra_signals=TRACE if trace else ())
     return result.summary, result.record
 
