@@ -169,11 +169,8 @@ def resolve(config: BatchConfig) -> ResolvedBatch:
         initial = tuple(tuple(float(x) for x in row) for row in table.values)
     nominal = None
     if config.nominal_impedance is not None:
-        table = ImpedanceTable.load(config.nominal_impedance)
-        bad = table.violations()
-        if bad:  # the draws and the trust region would be about a table the controller never applies
-            raise ValueError(f"batch config nominal_impedance {config.nominal_impedance} is outside the safe bounds: "
-                             + "; ".join(bad))
+        table = ImpedanceTable.load(config.nominal_impedance).checked_inside(
+            f"batch config nominal_impedance {config.nominal_impedance}")
         nominal = tuple(tuple(float(x) for x in row) for row in table.values)
     return ResolvedBatch(config, gains, FmuBundle.from_paths(paths), actuator, initial, joint_prior, nominal)
 

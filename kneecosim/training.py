@@ -296,11 +296,8 @@ def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] |
     """
     fmu_dir = Path(fmu_dir)
     walker_nominal = walker_model(walker).nominal  # checks the walker's name before any walk
-    given = nominal
-    if given is not None and given.violations():
-        raise ValueError("training session's nominal table is outside the safe bounds: "
-                         + "; ".join(given.violations()))
-    nominal = nominal if nominal is not None else walker_nominal
+    given = nominal.checked_inside("training session's nominal table") if nominal is not None else None
+    nominal = given if given is not None else walker_nominal
     # checked before the walks, which run in this process when there is one worker
     workers = check_workers(workers if workers is not None else (os.cpu_count() or 1))
     cfg = config or TuningConfig(max_updates=60)

@@ -119,9 +119,8 @@ class VirtualLegServer:
             check_number(f"virtual-leg {name}", value, 1e-3, 4294.0, what="a time", unit="s")
         self.fmu_dir = Path(fmu_dir)
         self.walker_parameters = dict(walker_parameters or {})
-        if nominal is not None and nominal.violations():
-            raise ValueError("virtual-leg nominal impedance is outside the safe bounds: "
-                             + "; ".join(nominal.violations()))
+        if nominal is not None:
+            nominal.checked_inside("virtual-leg nominal impedance")
         self.info = session_info(self.walker, self.walker_parameters, nominal)
         """The values of the INFO packet sent before each WELCOME (:data:`INFO_CHANNELS`)."""
         self.actuator = actuator

@@ -96,6 +96,14 @@ class ImpedanceTable:
                         out.append(f"{col} of {ph} = {v:.6g} outside [{lo:.6g}, {hi:.6g}]")
         return out
 
+    def checked_inside(self, what: str, bounds: ImpedanceBounds = DEFAULT_BOUNDS) -> ImpedanceTable:
+        """This table, or a :class:`ValueError` naming ``what`` and every entry outside ``bounds``: for a table
+        that stands for a nominal (draws and trust regions are about it), which clipping would silently move."""
+        bad = self.violations(bounds)
+        if bad:
+            raise ValueError(f"{what} is outside the safe bounds: " + "; ".join(bad))
+        return self
+
     def clipped(self, bounds: ImpedanceBounds = DEFAULT_BOUNDS) -> ImpedanceTable:
         return ImpedanceTable(np.clip(self.values, bounds.lower, bounds.upper))
 
