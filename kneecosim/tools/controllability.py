@@ -17,10 +17,9 @@ import numpy as np
 
 from kneecosim.cosim.executors import LocalExecutor
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
-from kneecosim.joint_prior import SensitivityMeasurement
 from kneecosim.prosthesis_system import walkers
 from kneecosim.tools.parameters import nominal_for, parse_parameters
-from kneecosim.training import sensitivity_tables, walk_cycles, walk_features
+from kneecosim.training import measure_sensitivity, walk_features
 from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.joint_learner import joint_prior_from_extras
 from kneecosim.tuner.reference import Controllability, controllability
@@ -32,9 +31,8 @@ def errors_sensitivity(fmu_dir: Path, table: ImpedanceTable, walker: str, params
     """The errors' (prosthesis minus intact) joint sensitivity J (8, 12) about ``table``, from the training
     session's 24 walks of ``cycles`` cycles each (bounded steps at the safe envelope's edges), as
     :func:`kneecosim.training.train_policy` writes it into ``reference.joint_prior``."""
-    tables, steps = sensitivity_tables(table)
-    walks = walk_cycles(walk_features(fmu_dir, cycles, params or None, walker=walker), tables, workers, executor)
-    return SensitivityMeasurement.from_walks([w[:, 0] - w[:, 1] for w in walks], steps).sensitivity().reshape(8, 12)
+    measure = walk_features(fmu_dir, cycles, params or None, against_intact=True, walker=walker)
+    return measure_sensitivity(measure, table, workers, executor).sensitivity().reshape(8, 12)
 
 
 def of_model(J: np.ndarray, config: TuningConfig | None = None) -> Controllability:
