@@ -233,9 +233,10 @@ def figure_profiles(result: TrialResult | None, path: Path, figures: FigureWorke
     return _draw(figures, draw_profiles, curves, path)
 
 
-def _reference_extras(batch: Batch) -> tuple[np.ndarray, dict] | None:
-    """The reference gains (4, 3, 2) and the extras of the file they come from: the batch's policy file, else the
-    default trained policy; None when neither holds them."""
+def _reference(batch: Batch) -> tuple[np.ndarray, str] | None:
+    """The reference gains (4, 3, 2) and the walker their training session ran on (the file's
+    ``training.walker``; a file from before walkers were recorded ran on the 5-segment ``walker``), from the batch's
+    policy file, else the default trained policy; None when neither holds them."""
     c = batch.config or {}
     for candidate in (c.get("policy_file"), DEFAULT_POLICY_FILE):
         if not candidate:
@@ -250,7 +251,8 @@ def _reference_extras(batch: Batch) -> tuple[np.ndarray, dict] | None:
         except (OSError, ValueError, KeyError, TypeError):
             continue
         if gains.shape == (4, 3, 2) and np.all(np.isfinite(gains)):
-            return gains, extras
+            training = extras.get("training")
+            return gains, str(training.get("walker", "walker")) if isinstance(training, dict) else "walker"
     return None
 
 
@@ -258,27 +260,15 @@ def reference_gains(batch: Batch) -> np.ndarray | None:
     """The cost-optimal reference gains (4, 3, 2) of the training subject's identified local model
     (:mod:`tuner.reference`), as the training session stored them in the batch's policy file, else in
     the default trained policy; None when neither holds one."""
-    found = _reference_extras(batch)
+    found = _reference(batch)
     return None if found is None else found[0]
 
 
-def reference_walker(batch: Batch) -> str | None:
-    """The walker the reference's training session ran on (its file's ``training.walker``; a file from before
-    walkers were recorded ran on the 5-segment ``walker``); None without a reference."""
-    found = _reference_extras(batch)
-    if found is None:
-        return None
-    training = found[1].get("training") or {}
-    return str(training.get("walker", "walker")) if isinstance(training, dict) else "walker"
-
-
-def _other_walker_note(batch: Batch, reference: np.ndarray | None) -> str:
-    """A sentence when the reference was identified on another walker than the batch's (e.g. the 5-segment walker's
-    transferred policy tuning the walker with feet): its distances are then to another plant's optimum."""
-    if reference is None:
-        return ""
-    trained, ran = reference_walker(batch), (batch.config or {}).get("walker", "walker")
-    if trained == ran:
+def _other_walker_note(batch: Batch, trained: str | None) -> str:
+    """A sentence when the reference was identified on the walker ``trained``, not the batch's (e.g. the 5-segment
+    walker's transferred policy tuning the walker with feet): its distances are then to another plant's optimum."""
+    ran = (batch.config or {}).get("walker", "walker")
+    if trained is None or trained == ran:
         return ""
     return (f" That model was identified on the walker {trained!r} (the policy file's training session), not this "
             f"batch's {ran!r}: the distances below are to another walker's optimum, not this one's.")
@@ -413,7 +403,8 @@ def _write_report(batch: Batch, link_thresholds: LinkThresholds | None = None,
     The figures handed to ``figures`` are written once it has been waited for (None: all drawn here)."""
     path = batch.path
     degraded = degraded_note(batch.summary, link_thresholds)
-    reference = reference_gains(batch)
+    found = _reference(batch)  # read once: the gains and the walker they were identified on
+    reference, trained = found if found is not None else (None, None)
     # the figures first, so that a second process draws them while this one computes the tables
     gains = {i: trial_gains(r) for i, r in batch.trials.items() if len(r.updates)}  # for Fig. D and the table
     figure_gains(batch, reference, path / FIGURES["gains"], figures, gains)
@@ -447,7 +438,7 @@ def _write_report(batch: Batch, link_thresholds: LinkThresholds | None = None,
         "The reference G* is its optimum for the training subject's identified local model x' = x + J u "
         "(`control.dlqr(√γ I, √γ J, R_x, R_u)`)" + ("." if reference is not None else
                                                   "; this batch's policy file holds none, so distances are not given.")
-        + _other_walker_note(batch, reference),
+        + _other_walker_note(batch, trained),
         "",
         "| phases STF STE SWF SWE | |", "|---|---|",
         f"| updates whose policy improved | {_vec(100 * learned['improved'], '.0f')} % |",
