@@ -74,13 +74,14 @@ class Bench:
         return out
 
 
-def _tune(fmu_dir: Path, address: str, cwd: Path, impedance: Path, *extra: str) -> subprocess.Popen:
+def _tune(fmu_dir: Path, address: str, cwd: Path, impedance: Path | None, *extra: str,
+          policy: str = "zero") -> subprocess.Popen:
     """``kneecosim tune`` on the bench at ``address``, without the actuator FMU's compensation (an OSL's actuator is
-    another) unless ``extra`` says otherwise."""
-    return subprocess.Popen([sys.executable, "-m", "kneecosim.cli", "tune", "--actuator", address, "--policy", "zero",
-                             "--initial-impedance", str(impedance), "--fmus", str(fmu_dir), "--out", "t",
-                             *(extra or ("--no-compensation",))], cwd=cwd,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    another) unless ``extra`` says otherwise; from ``impedance`` (a table file), or the trial's own ±20 % draw."""
+    start = ["--initial-impedance", str(impedance)] if impedance is not None else []
+    return subprocess.Popen([sys.executable, "-m", "kneecosim.cli", "tune", "--actuator", address, "--policy", policy,
+                             *start, "--fmus", str(fmu_dir), "--out", "t", *(extra or ("--no-compensation",))],
+                            cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 @pytest.fixture
@@ -482,8 +483,10 @@ def test_a_batch_with_compensation_on_the_osl_bench_names_the_mismatch(osl_pytho
 @pytest.mark.timeout(180)
 @pytest.mark.realtime  # paced to the wall clock against a 50 ms watchdog: alone on the cores (`make check`)
 @pytest.mark.acceptance  # a whole tuning trial with its report: the slow tier
-def test_tune_against_the_osl_bench_runs_a_trial_end_to_end(osl_python: Path, fmu_dir: Path, tmp_path: Path,
-                                                            nominal_file: Path) -> None:
+def test_a_tuning_trial_through_the_osl_bench_converges(osl_python: Path, fmu_dir: Path, tmp_path: Path,
+                                                        policy_file: Path) -> None:
+    """The issue's claim: kneecosim's tuner, from the training session's policy and the trial's own ±20 % start
+    (seed 0), tunes the simulated OSL actuator behind the bench to convergence on the nominal subject."""
     from kneecosim.trial_store import read_trial, trial_path
 
     # The bench's watchdog at 1 s, not its 50 ms default: this checks that a whole trial runs through the bridge.
@@ -492,14 +495,14 @@ def test_tune_against_the_osl_bench_runs_a_trial_end_to_end(osl_python: Path, fm
     # test_the_bench_zeroes_its_actuator_on_lost_commands_and_keeps_the_sdks_limits.
     bench = Bench(osl_python, tmp_path, "--watchdog-ms", "1000")
     try:
-        proc = _tune(fmu_dir, bench.address, tmp_path, nominal_file)
+        proc = _tune(fmu_dir, bench.address, tmp_path, None, policy=str(policy_file))
         stdout, stderr = proc.communicate(timeout=150)
     finally:
         log = bench.stop()
     assert proc.returncode == 0, stderr
     assert re.search(r"^k=\s*0 ", stdout, re.M), stdout
     result = read_trial(trial_path(tmp_path / "t", 0))
-    assert result.summary["status"] in ("converged", "failed"), result.summary  # ran to its end: no fault, no error
+    assert result.summary["status"] == "converged", result.summary
     hw = result.hardware
     assert not hw["faulted"] and hw["counters"]["answered"] > 1000 and hw["counters"]["lost"] == 0
     assert "session" in log and "0 faults" in log
