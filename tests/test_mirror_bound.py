@@ -181,6 +181,54 @@ def test_mirror_table_refuses_a_negative_controllability_weight(tmp_path):
         main(["--start", str(start), "--controllability", "-1"])
 
 
+def test_halving_trial_lengths_is_the_optimal_gains_slowest_mode_and_caps_what_no_gain_moves(monkeypatch):
+    """The searches' controllability term: the slowest controllable mode's halving time in trial lengths, as
+    :func:`kneecosim.tuner.reference.controllability` gives it for the measured J; a table about which a walk falls,
+    a J with a walk of no whole cycle and a mode slower than the cap all cost :data:`HALVING_CAP`."""
+    from kneecosim.tools import controllability as tool
+    from kneecosim.tuner.reference import controllability as reference
+    from kneecosim.tuner.tuning import TuningConfig
+
+    cfg = TuningConfig()
+    J = np.random.default_rng(5).normal(size=(8, 12)) * np.tile([0.002, 0.2, 0.5], 4)
+    measured: dict[str, object] = {}
+
+    def fake(fmu_dir, table, walker, params=None, workers=1, executor=None):
+        measured.update(walker=walker, params=params)
+        return measured["J"]() if callable(measured["J"]) else measured["J"]
+
+    monkeypatch.setattr(tool, "errors_sensitivity", fake)
+    table = walker_model("walker_feet").nominal
+    measured["J"] = J
+    expected = reference(J, cfg.Rx, cfg.Ru, cfg.gamma).halving_updates() / cfg.max_updates
+    assert expected < tool.HALVING_CAP
+    got = tool.halving_trial_lengths(Path("."), table, "walker_feet", {"x": 1.0})
+    assert got == pytest.approx(expected, rel=1e-12) and measured == {"J": J, "walker": "walker_feet",
+                                                                      "params": {"x": 1.0}}
+    weak = J.copy()
+    weak[:, :] *= 1e-4  # every mode barely moves: slower than the cap
+    measured["J"] = weak
+    assert tool.halving_trial_lengths(Path("."), table, "walker_feet") == tool.HALVING_CAP
+    measured["J"] = np.full((8, 12), np.nan)
+    assert tool.halving_trial_lengths(Path("."), table, "walker_feet") == tool.HALVING_CAP
+
+    def falls():
+        raise RuntimeError("the walker fell at t = 3.2 s")
+
+    measured["J"] = falls
+    assert tool.halving_trial_lengths(Path("."), table, "walker_feet") == tool.HALVING_CAP
+
+
+def test_gait_search_takes_a_controllability_weight_only_with_mirror_and_never_negative(tmp_path):
+    from kneecosim.tools.gait_search import main
+
+    with pytest.raises(SystemExit, match="--controllability goes with --mirror"):
+        main(["search", "--walker", "walker_feet", "--controllability", "1", "--out", str(tmp_path / "x.json")])
+    with pytest.raises(ValueError, match=r"--controllability -1(\.0)? must be a finite number >= 0"):
+        main(["search", "--walker", "walker_feet", "--mirror", "--controllability", "-1",
+              "--out", str(tmp_path / "x.json")])
+
+
 def test_params_subject_prefix_reads_a_walker_feet_subject():
     """``--params subject:TF2``: the tools walk an amputee subject's parameters without a JSON copy of them (the
     fitted TF2 table's search, docs/osl.md); an unknown subject is named."""

@@ -41,6 +41,26 @@ def of_model(J: np.ndarray, config: TuningConfig | None = None) -> Controllabili
     return controllability(J, cfg.Rx, cfg.Ru, cfg.gamma)
 
 
+HALVING_CAP = 5.0
+""":func:`halving_trial_lengths`' largest value [trial lengths]: a mode that no gain moves, or a table about which a
+walk falls, costs this, not infinity (a search's score term)."""
+
+
+def halving_trial_lengths(fmu_dir: Path, table: ImpedanceTable, walker: str, params: dict[str, float] | None = None,
+                          workers: int = 2, executor: LocalExecutor | None = None) -> float:
+    """The slowest controllable error mode's halving time about ``table`` under the optimal joint gain, in trial
+    lengths (``TuningConfig().max_updates`` updates), at most :data:`HALVING_CAP`: the searches' controllability
+    term, from :func:`errors_sensitivity`'s 24 walks."""
+    cfg = TuningConfig()
+    try:
+        J = errors_sensitivity(fmu_dir, table, walker, params, workers=workers, executor=executor)
+    except RuntimeError:  # a walk fell (or the co-simulation refused a step): nothing to control about it
+        return HALVING_CAP
+    if not np.all(np.isfinite(J)):  # a walk without a whole cycle
+        return HALVING_CAP
+    return min(of_model(J, cfg).halving_updates() / cfg.max_updates, HALVING_CAP)
+
+
 def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap = argparse.ArgumentParser(prog="python -m kneecosim.tools.controllability", description=__doc__.split("\n")[0])
     ap.add_argument("--policy", type=Path, help="a policy file: its joint prior's J (no walks)")

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from kneecosim import signals as S
+from kneecosim.checks import check_number
 from kneecosim.cosim.fmu_component import FMUComponent
 from kneecosim.cosim.master import Execution
 from kneecosim.cosim.recorder import Recorder
@@ -34,6 +35,7 @@ from kneecosim.normative import (
 )
 from kneecosim.prosthesis_system import BASE_STEP, TORQUE_LIMIT, build_prosthesis_system
 from kneecosim.tools.cma import cma_search
+from kneecosim.tools.controllability import halving_trial_lengths
 from kneecosim.tools.parameters import nominal_from_params, parse_parameters
 from kneecosim.trial import knee_cycles, perturbed_impedance
 from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
@@ -708,7 +710,7 @@ SEARCH_START = (-0.1, 0.7, 0.0, 0.08, 1.0, "l", 2.0, 0.0)
 """Start of the search walks (``start_state`` arguments): left mid-stance, right leg in early swing."""
 
 
-def main() -> None:  # noqa: D103
+def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("mode", choices=("walk", "robust", "limit-cycle", "search", "normative"),
                     help="walk: one walk's metrics; robust: the ±20 %% robustness count over --n-seeds; "
@@ -746,7 +748,14 @@ def main() -> None:  # noqa: D103
                          "--params")
     ap.add_argument("--track", action="store_true",
                     help="walker_feet: search the normative tracking law too (TRACK_SEARCH_SPACE)")
-    args = ap.parse_args()
+    ap.add_argument("--controllability", type=float, default=0.0,
+                    help="with --mirror: add this weight times the slowest controllable error mode's halving time "
+                         "[trial lengths] about the candidate's nominal table (the training session's 24 walks, "
+                         "kneecosim.tools.controllability.halving_trial_lengths) (default: 0, not measured)")
+    args = ap.parse_args(argv)
+    if args.controllability and not args.mirror:
+        raise SystemExit("--controllability goes with --mirror")
+    check_number("--controllability", args.controllability, 0.0)
     params = parse_parameters(args.params)
     r = GaitRunner(Path(args.fmu_dir), actuator=args.actuator, walker=args.walker)
     feet = args.walker == "walker_feet"
@@ -821,6 +830,9 @@ def main() -> None:  # noqa: D103
             cost += 4.0 * math.log1p(mirror_cost(e)) + 20.0 * tuning_walk_falls(r, st | p, nominal)
             if args.landing:
                 cost += landing_cost(e)
+            if args.controllability:
+                cost += args.controllability * halving_trial_lengths(Path(args.fmu_dir), nominal, "walker_feet",
+                                                                     st | p, workers=1)
         return cost
 
     x0 = to_unit(params, space, feet=feet)

@@ -19,7 +19,7 @@ from kneecosim.files import write_json_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.tools.cma import cma_search
-from kneecosim.tools.controllability import errors_sensitivity, of_model
+from kneecosim.tools.controllability import HALVING_CAP, halving_trial_lengths
 from kneecosim.tools.gait_search import GaitRunner, tuning_walk_falls
 from kneecosim.tools.mirror_bound import robust_score, table_at, unit_of
 from kneecosim.tools.parameters import nominal_for, parse_parameters
@@ -28,8 +28,6 @@ from kneecosim.tuner.tuning import TuningConfig
 
 MOVING_WEIGHT = 4.0
 """Score per whole moving-table walk lost (a fall at its start costs this much, one at its end nothing)."""
-HALVING_CAP = 5.0
-"""The controllability term's largest value [trial lengths]: a mode that no gain moves costs this, not infinity."""
 
 
 def main(argv: list[str] | None = None) -> None:  # noqa: D103
@@ -66,23 +64,14 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     def box(x: np.ndarray) -> ImpedanceTable:
         return table_at(x, nominal, args.factor, args.theta_span)
 
-    def halving(table: ImpedanceTable) -> float:
-        """The slowest controllable mode's halving time about ``table`` [trial lengths], at most HALVING_CAP."""
-        try:
-            J = errors_sensitivity(args.fmu_dir, table, "walker_feet", params, workers=2, executor=executor)
-        except RuntimeError:  # a walk fell (or the co-simulation refused a step): nothing to control about it
-            return HALVING_CAP
-        if not np.all(np.isfinite(J)):  # a walk without a whole cycle
-            return HALVING_CAP
-        return min(of_model(J, cfg).halving_updates() / cfg.max_updates, HALVING_CAP)
-
     def parts(x: np.ndarray) -> tuple[float, int, float, float]:
         table = box(x)
         fit, falls = robust_score(args.fmu_dir, table, "walker_feet", tol, args.robust, 0.2, params or None)
         if fit >= 1e3:
             return fit, 0, 0.0, HALVING_CAP
         lost = tuning_walk_falls(runner, params, table, seeds=tuple(range(args.moving))) if args.moving else 0.0
-        slow = halving(table) if args.controllability else 0.0
+        slow = (halving_trial_lengths(args.fmu_dir, table, "walker_feet", params, executor=executor)
+                if args.controllability else 0.0)
         return fit, falls, lost, slow
 
     def f(x: np.ndarray) -> float:
