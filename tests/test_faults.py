@@ -369,6 +369,21 @@ def test_7_a_read_only_output_folder_is_refused_before_any_work(tmp_path, monkey
 
 
 @pytest.mark.timeout(120)
+def _signal_dispositions(pid: int) -> str:
+    """The ``Sig*`` lines of ``/proc/PID/status`` for each of the process's threads (blocked, ignored, caught), and
+    the process's ``SigPnd``/``ShdPnd``: a signal that has no effect shows there why."""
+    lines = []
+    for task in sorted(Path(f"/proc/{pid}/task").glob("*")):
+        try:
+            status = (task / "status").read_text().splitlines()
+        except OSError:
+            continue
+        name = next((ln.split(None, 1)[-1] for ln in status if ln.startswith("Name:")), "?")
+        sig = " ".join(ln.replace("\t", " ") for ln in status if ln[:3] in ("Sig", "Shd"))
+        lines.append(f"  thread {task.name} ({name}): {sig}")
+    return "\n".join(lines) or "  (no /proc entry)"
+
+
 def test_7_ctrl_c_on_a_batch_prints_one_line_and_keeps_what_finished(fmu_dir, tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "kneecosim.cli", "batch", "--policy", "zero", "--fmus",
                              str(fmu_dir), "--trials", "8", "--workers", "2", "--out", "b"], cwd=tmp_path,
@@ -382,13 +397,16 @@ def test_7_ctrl_c_on_a_batch_prints_one_line_and_keeps_what_finished(fmu_dir, tm
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "no trial finished within 90 s"
             time.sleep(0.01)
+        # Once in some ten runs the signal had no effect (the batch ran to its end, exit 0): what the batch's
+        # threads block, ignore and catch when it is sent is kept for the failure's message.
+        dispositions = _signal_dispositions(proc.pid)
         os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C in a terminal: the whole process group
         stdout, stderr = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     finished = sorted(trials.glob("trial_*.parquet"))
-    assert proc.returncode == 130, stderr
+    assert proc.returncode == 130, f"{stderr}\nthe batch's signal masks when SIGINT was sent:\n{dispositions}"
     assert 1 <= len(finished) < 8, [p.name for p in finished]  # what had finished is kept, the rest did not run
     assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
     assert stderr.strip().splitlines()[-1] == "kneecosim batch: interrupted"
