@@ -326,12 +326,41 @@ def test_the_sdk_example_walks_an_amputee_subject_with_its_walkers_nominal(osl_p
     assert summary["profile_rms_deg"] < 10.0 and summary["prosthesis_cycles"] == summary["intact_cycles"] == 4
 
 
+def test_cycle_profiles_cut_at_the_loads_rise_through_the_threshold_and_leave_the_first_cycle_out() -> None:
+    from kneecosim.tools.osl_profiles import cycle_profiles
+
+    t = np.arange(0.0, 4.5, 0.001)
+    strikes = np.array([0.3, 1.3, 2.4, 3.4])  # cycles of 1.0, 1.1 and 1.0 s, then the walk ends in stance
+    phase = np.interp(t, strikes, np.arange(len(strikes)), left=np.nan, right=np.nan) % 1.0
+    load = np.where(np.nan_to_num(phase, nan=0.9) < 0.6, 700.0, 0.0)  # stance: the first 60 % of each cycle
+    knee = np.where(np.isnan(phase), 0.0, 60.0 * np.sin(np.pi * np.nan_to_num(phase)) ** 2)
+    rows = cycle_profiles(t, knee, load, 56.0)
+    assert rows.shape == (2, 101)  # the cycles from 1.3 and 2.4 s; the one from 0.3 s is the start's
+    expected = 60.0 * np.sin(np.pi * np.linspace(0, 1, 101)) ** 2
+    np.testing.assert_allclose(rows, np.tile(expected, (2, 1)), atol=0.6)  # to the 1 ms sampling of the strikes
+
+
 @pytest.mark.acceptance
-def test_the_sdk_example_walks_twenty_cycles(osl_python: Path, fmu_dir: Path, tmp_path: Path) -> None:
-    out = _example(osl_python, tmp_path / "long", "--cycles", "20")
+def test_the_sdk_example_walks_thirty_cycles_as_kneecosims_fsm_ic_does_at_its_rate(osl_python: Path, fmu_dir: Path,
+                                                                                  tmp_path: Path) -> None:
+    """The issue's claims: the example walks the nominal subject 30 cycles through the SDK's classes, and its knee
+    profile is that of kneecosim's own FSM-IC on the same table within what their sampling explains: at the
+    example's 200 Hz and without the actuator's feed-forward the two agree far closer than the FSM-IC at 100 and at
+    200 Hz differ, and against the FSM-IC at 100 Hz the difference is about that sampling difference."""
+    from kneecosim.tools.osl_profiles import compare, rms
+
+    out = _example(osl_python, tmp_path / "long", "--cycles", "30")
     assert out.returncode == 0, out.stdout + out.stderr
     summary = json.loads((tmp_path / "long" / "summary.json").read_text())
-    assert summary["cycles"] == 20 and not summary["fallen"]
+    assert summary["cycles"] == 30 and not summary["fallen"]
+    example, own, at_100, at_200 = compare(tmp_path / "long", fmu_dir)
+    assert len(example.cycles) >= 28 and len(at_200.cycles) >= 28
+    sampling = rms(at_100, at_200)
+    assert 0.2 < sampling < 3.0, sampling  # 200 Hz is not 100 Hz: a difference there is to explain
+    assert rms(example, at_200) < 0.25 * sampling, (rms(example, at_200), sampling)
+    assert rms(example, at_100) < 1.5 * sampling, (rms(example, at_100), sampling)
+    assert abs(example.swing_peak - at_200.swing_peak) < 0.5
+    assert rms(own, at_100) > sampling  # kneecosim's own FSM-IC feeds the actuator forward: another profile
 
 
 @pytest.mark.realtime  # paced to the wall clock
