@@ -219,6 +219,26 @@ def test_halving_trial_lengths_is_the_optimal_gains_slowest_mode_and_caps_what_n
     assert tool.halving_trial_lengths(Path("."), table, "walker_feet") == tool.HALVING_CAP
 
 
+def test_exploration_effect_is_the_exploration_sd_through_j_in_tolerances():
+    """One action moving one error: that error's SD is the action's exploration SD times its sensitivity over the
+    error's tolerance; K's SD is a fraction of the table's own K (the walker's scale), θe's is in degrees."""
+    from kneecosim.tools.controllability import exploration_effect
+    from kneecosim.tuner.impedance import ImpedanceTable
+    from kneecosim.tuner.tuning import TuningConfig
+
+    cfg = TuningConfig()
+    table = ImpedanceTable(np.array([[800.0, 20.0, 0.1], [600.0, 15.0, 0.2], [15.0, 1.0, 0.6], [70.0, 6.0, 0.0]]))
+    J = np.zeros((8, 12))
+    J[2, 6] = 0.01  # STE's peak [deg] per N·m/rad of SWF's K
+    J[7, 11] = 0.5  # SWE's duration [%] per degree of SWE's θe
+    J[7, 10] = 0.2  # ... and per N·m·s/rad of SWE's B
+    effect = exploration_effect(J, table, cfg)
+    assert effect[2] == pytest.approx(0.01 * cfg.exploration[0] * 15.0 / cfg.tol_peak_deg)
+    assert effect[7] == pytest.approx(np.hypot(0.5 * cfg.exploration[2], 0.2 * cfg.exploration[1] * 6.0)
+                                      / cfg.tol_duration_pct)
+    assert np.count_nonzero(effect) == 2
+
+
 def test_gait_search_takes_a_controllability_weight_only_with_mirror_and_never_negative(tmp_path):
     from kneecosim.tools.gait_search import main
 

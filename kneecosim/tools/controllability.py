@@ -17,13 +17,13 @@ import numpy as np
 
 from kneecosim.cosim.executors import LocalExecutor
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
-from kneecosim.prosthesis_system import walkers
+from kneecosim.prosthesis_system import walker_model, walkers
 from kneecosim.tools.parameters import nominal_for, parse_parameters
 from kneecosim.training import measure_sensitivity, walk_features
 from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.tuner.joint_learner import joint_prior_from_extras
 from kneecosim.tuner.reference import Controllability, controllability
-from kneecosim.tuner.tuning import Policy, TuningConfig
+from kneecosim.tuner.tuning import Policy, TuningConfig, nominal_scale
 
 
 def errors_sensitivity(fmu_dir: Path, table: ImpedanceTable, walker: str, params: dict[str, float] | None = None,
@@ -39,6 +39,17 @@ def of_model(J: np.ndarray, config: TuningConfig | None = None) -> Controllabili
     """:func:`~kneecosim.tuner.reference.controllability` of ``J`` (8, 12) with ``config``'s weights and discount."""
     cfg = config or TuningConfig()
     return controllability(J, cfg.Rx, cfg.Ru, cfg.gamma)
+
+
+def exploration_effect(J: np.ndarray, table: ImpedanceTable, config: TuningConfig | None = None) -> np.ndarray:
+    """The SD of each of the 8 errors [in its tolerance] that the tuner's exploration causes about ``table``: the
+    exploration's table offset (independent draws of ``config.exploration``, fractions of ``table``'s K and B and
+    degrees of θe, :func:`~kneecosim.tuner.tuning.nominal_scale`) through ``J`` (8, 12; errors per action unit),
+    ``sqrt(Σ_j (J_ij σ_j)²) / tol_i``; the errors in the order STF, STE, SWF, SWE, each peak then duration."""
+    cfg = config or TuningConfig()
+    sd = nominal_scale(cfg.exploration, tuple(map(tuple, table.values))).ravel()
+    tol = np.tile([cfg.tol_peak_deg, cfg.tol_duration_pct], 4)
+    return np.sqrt(((np.asarray(J) * sd[None, :]) ** 2).sum(axis=1)) / tol
 
 
 HALVING_CAP = 5.0
@@ -76,6 +87,9 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
             raise SystemExit(f"controllability: error: policy file {args.policy} holds no joint prior (train it again "
                              "with kneecosim train-policy)")
         J = np.asarray(prior[0])
+        training = Policy.extras(args.policy).get("training", {})
+        table = (ImpedanceTable.from_json(training["nominal"]) if "nominal" in training
+                 else walker_model(training.get("walker", args.walker)).nominal)
     else:
         params = parse_parameters(args.params)
         table = ImpedanceTable.load(args.table) if args.table else nominal_for(args.walker, params)
@@ -84,6 +98,9 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     print("singular values of J R_u^(-1/2):", np.array2string(c.singular_values, precision=3, suppress_small=True))
     print("closed-loop moduli of the optimal gain:", np.array2string(c.contraction, precision=3, suppress_small=True))
     print(f"updates for the slowest controllable mode to halve: {c.halving_updates():.1f}")
+    effect = exploration_effect(J, table)
+    print("errors' SD from the exploration, in tolerances (STF, STE, SWF, SWE; peak, duration):",
+          np.array2string(effect, precision=2), f"RMS {np.sqrt(np.mean(effect ** 2)):.2f}")
 
 
 if __name__ == "__main__":
