@@ -24,7 +24,7 @@ import select
 import socket
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -37,6 +37,7 @@ from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.stopping import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, signals_stop
 
 if TYPE_CHECKING:
+    from kneecosim.cosim.master import Execution
     from kneecosim.tuner.impedance import ImpedanceTable
 
 SENSOR_CHANNELS = (
@@ -149,6 +150,9 @@ class VirtualLegServer:
         self._armed = False  # the watchdog runs once a session has had its first command
         self._latched = hp.Status(0)
         self._last_command_at = 0.0  # time.monotonic() of the last command [s]
+        self._command: hp.Command | None = None  # the command being stepped, not yet answered
+        self._target = 0  # the base step the current command steps to
+        self._hosted = False  # serving a trial's co-simulation (HostedLeg) rather than its own walks
         self.on_session = None
         """Called with ``(session, (host, port))`` when a session opens (the CLI prints it)."""
 
@@ -200,11 +204,16 @@ class VirtualLegServer:
                                          walker_parameters=self.walker_parameters or None, controller_step=BASE_STEP)
         system.__enter__()
         self._system = system
-        self._execution = Execution(system)
-        self._execution.initialize()
-        self._reply_index = [self._execution.index(s) for s in REPLY_SIGNALS]
-        self._sensor_index = [(self._execution.index(s), sign) for _, s, sign in SENSOR_CHANNELS]
-        self._saturated = self._execution.index(S.ACTUATOR_SATURATED) if self.actuator else None
+        execution = Execution(system)
+        execution.initialize()
+        self._bind(execution)
+
+    def _bind(self, execution: Execution) -> None:
+        """Serve ``execution``'s values: the REPLY's and SENSORS' signals found in it once."""
+        self._execution = execution
+        self._reply_index = [execution.index(s) for s in REPLY_SIGNALS]
+        self._sensor_index = [(execution.index(s), sign) for _, s, sign in SENSOR_CHANNELS]
+        self._saturated = execution.index(S.ACTUATOR_SATURATED) if self.actuator else None
 
     # -- serving -----------------------------------------------------------------------------------
 
@@ -268,13 +277,21 @@ class VirtualLegServer:
                               round(self.watchdog_s * 1e6)), addr)
 
     def _on_command(self, cmd: hp.Command, addr: tuple[str, int]) -> None:
+        if self._accept(cmd, addr):
+            self._advance()
+            self._reply()
+
+    def _accept(self, cmd: hp.Command, addr: tuple[str, int]) -> bool:
+        """Take ``cmd`` as the session's command: its torque from now on and its time as the target of the
+        stepping (:meth:`_advance`); False (answered or dropped) when it is not the session's next command."""
         if self._session is None or cmd.session != self._session or addr != self._client:
             self._send(hp.Error(cmd.session, cmd.seq, hp.ErrorCode.NO_SESSION), addr)
-            return
+            return False
         if self._last_seq is not None and hp.seq_age(self._last_seq, cmd.seq) >= 0:
             self._counts["stale_commands"] += 1
-            return
+            return False
         self._last_seq = cmd.seq
+        self._command = cmd
         self._counts["commands"] += 1
         self._armed, self._last_command_at = True, time.monotonic()
         if cmd.mode is hp.Mode.SAFE_STOP:
@@ -284,37 +301,55 @@ class VirtualLegServer:
         elif cmd.mode is hp.Mode.RUN:
             self._torque[0] = cmd.effort
         # whole base steps up to the command's time; a time between two steps waits for the next command
-        target = (cmd.time_us - self._start_us) // _STEP_US
-        n = max(0, target - self._steps)
-        if n * BASE_STEP > self.max_step_s and not self._latched & hp.Status.FAULT:
+        self._target = max(self._steps, (cmd.time_us - self._start_us) // _STEP_US)
+        if (self._target - self._steps) * BASE_STEP > self.max_step_s and not self._latched & hp.Status.FAULT:
             self._latched |= hp.Status.FAULT | hp.Status.SAFE_STOP
             self._torque[0] = 0.0
-            self.fault_reason = (f"command {cmd.seq} asks to step {n * BASE_STEP:.6g} s (more than max_step_s = "
-                                 f"{self.max_step_s:g} s)")
-            n = 0
+            self.fault_reason = (f"command {cmd.seq} asks to step {(self._target - self._steps) * BASE_STEP:.6g} s "
+                                 f"(more than max_step_s = {self.max_step_s:g} s)")
+        if self._latched & hp.Status.FAULT:
+            self._target = self._steps  # a failed co-simulation is not stepped again; its last values are reported
+        return True
+
+    def _advance(self, stop: Callable[[], bool] | None = None) -> bool:
+        """Step the co-simulation towards the current command's time; with ``stop``, return as soon as it holds
+        after a base step (the rest of the command's steps wait for the next call). True when the command's time
+        is reached."""
         ex = self._execution
         assert ex is not None
-        if self._latched & hp.Status.FAULT:
-            n = 0  # a failed co-simulation is not stepped again; its last values are reported
         try:
-            for _ in range(n):
+            while self._steps < self._target:
                 ex.step()
                 self._steps += 1
                 self._counts["base_steps"] += 1
+                if stop is not None and stop():
+                    break
         except (ComponentError, ValueError, RuntimeError) as e:  # an FMU failed: this walk cannot go on
+            if self._hosted:
+                raise  # the trial's own error (run_trial ends errored)
             self._latched |= hp.Status.FAULT | hp.Status.SAFE_STOP
             self._torque[0] = 0.0
             self.fault_reason = f"the co-simulation failed at t = {self._steps * BASE_STEP:.3f} s: {e}"
-            self._steps = max(self._steps, target)
-        v = ex.values
+            self._steps = self._target
+        return self._steps >= self._target
+
+    def _reply(self, status: hp.Status | None = None) -> None:
+        """SENSORS then REPLY to the current command, from the co-simulation's values now (and, hosting a trial,
+        first an INFO with the trial's table whenever the tuner has changed it)."""
+        cmd, addr = self._command, self._client
+        assert cmd is not None and addr is not None and self._execution is not None
+        v = self._execution.values
         device_us = self._start_us + self._steps * _STEP_US
+        if self._hosted:
+            self._send_table(cmd.session, addr)
         channels = tuple(sign * float(v[i]) for i, sign in self._sensor_index)
         self._send(hp.Sensors(cmd.session, cmd.seq, device_us, channels), addr)
-        status = self._latched
+        status = self._latched | (status or hp.Status(0))
         if self._saturated is not None and v[self._saturated] > 0.5:
             status |= hp.Status.SATURATED
         self._send(hp.Reply(cmd.session, cmd.seq, device_us, *(float(v[i]) for i in self._reply_index), status),
                    addr)
+        self._command = None
 
 
 # ---------------------------------------------------------------------------------------------- CLI
