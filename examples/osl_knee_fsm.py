@@ -13,6 +13,10 @@ The impedances and the body weight come from the leg when it starts (``osl.knee.
 packet), so the same script walks the 5-segment walker's subjects and the amputees of the 7-segment walker
 (``--subject TF1``).
 
+On a leg served by ``kneecosim tune --serve-leg ADDRESS`` (``--leg ADDRESS``) kneecosim's tuner tunes it: each
+update's table arrives from the leg (``osl.knee.tuned_table``) and the states take it at the next tick, until the
+trial ends and the leg stops the walk.
+
 Writes ``knee_angles.csv`` (time [s], state, both knees [deg], the load cell [N]), ``summary.json`` and
 ``knee_profiles.png`` (the prosthesis knee against the intact knee over the normalised gait cycle).
 """
@@ -87,6 +91,14 @@ def create_fsm(subject: SubjectInfo) -> StateMachine:
     fsm.add_transition(e_swing, l_swing, "swing_extension", criteria=extending)
     fsm.add_transition(l_swing, e_stance, "heel_strike", criteria=heel_strike)
     return fsm
+
+
+def apply_table(fsm: StateMachine, table: dict[str, tuple[float, float, float]]) -> None:
+    """Each state's impedance from ``table`` (phase → K [N·m/rad], B [N·m·s/rad], θe [rad]): a tuner's new values,
+    from the next tick on."""
+    for name, phase in STATE_PHASES.items():
+        state = fsm.get_state_by_name(name)
+        state.knee_k, state.knee_b, state.knee_theta = table[phase]
 
 
 def start_leg_server(subject: str, python: Path, nominal: Path | None = None) -> tuple[subprocess.Popen, str]:
@@ -195,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
         osl = virtual_osl(address, frequency=FREQUENCY, realtime=args.realtime)
         clock = SoftRealtimeLoop(dt=1.0 / FREQUENCY, report=False)
         rows: list[tuple[float, str, float, float, float, float]] = []
-        strikes, fallen = 0, False
+        strikes, fallen, stopped, applied = 0, False, False, 0
         with osl:
             subject = osl.knee.subject  # the served walker's nominal impedances and the body mass (the leg's INFO)
             fsm = create_fsm(subject)
@@ -204,6 +216,10 @@ def main(argv: list[str] | None = None) -> int:
             fsm.start()
             for t in clock:
                 osl.update()
+                # A leg hosting kneecosim's tuner (`kneecosim tune --serve-leg`) sends its tables as it tunes
+                if osl.knee.table_updates != applied:
+                    apply_table(fsm, osl.knee.tuned_table)
+                    applied = osl.knee.table_updates
                 previous = fsm.current_state.name
                 fsm.update(osl=osl)
                 state = fsm.current_state
@@ -213,8 +229,8 @@ def main(argv: list[str] | None = None) -> int:
                              np.rad2deg(osl.sensors["intact_knee"].position), osl.loadcell.fz,
                              osl.sensors["intact_loadcell"].fz))
                 strikes += previous == "l_swing" and state.name == "e_stance"
-                fallen = osl.knee.fallen
-                if fallen or strikes > args.cycles or t > 3.0 * args.cycles + 5.0:
+                fallen, stopped = osl.knee.fallen, osl.knee.stopped  # stopped: the tuning trial has ended
+                if fallen or stopped or strikes > args.cycles or t > 3.0 * args.cycles + 5.0:
                     clock.stop()
             fsm.stop()
     finally:
@@ -235,11 +251,13 @@ def main(argv: list[str] | None = None) -> int:
                "nominal": subject.nominal, "cycles": cycles, "fallen": bool(fallen),
                "simulated_s": float(data[-1, 0]), "lock_step": not args.realtime,
                "knee_peak_deg": float(data[:, 1].max()), "intact_knee_peak_deg": float(data[:, 2].max()),
+               "tables_applied": applied, "stopped_by_leg": bool(stopped), "last_table": osl.knee.tuned_table,
                **compare_profiles(p)}
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"osl_knee_fsm: {cycles} gait cycles of subject {args.subject} in {summary['simulated_s']:.2f} s "
-          f"({'fell' if fallen else 'no fall'}); {figure}")
-    return 1 if fallen or cycles < args.cycles else 0
+          f"({'fell' if fallen else 'no fall'}{f'; {applied} tables from the tuner' if applied else ''}"
+          f"{'; the leg stopped the walk' if stopped else ''}); {figure}")
+    return 1 if fallen or (cycles < args.cycles and not stopped) else 0
 
 
 if __name__ == "__main__":

@@ -55,13 +55,14 @@ log = logging.getLogger("kneecosim.batch")
 
 # Settings that may differ between runs on one folder (they do not change any trial's numbers).
 NOT_IDENTITY = ("trials", "fmu_dir", "policy_file")
-IDENTITY_DEFAULTS = {"walker": "walker", "tuner": DEFAULT_TUNER, "joint_prior": None, "nominal_impedance": None}
+IDENTITY_DEFAULTS = {"walker": "walker", "tuner": DEFAULT_TUNER, "joint_prior": None, "nominal_impedance": None,
+                     "serve_leg": None}
 """The settings of ``config.json`` newer than some batch folders, with the value those folders ran with: every
 folder written before ``walker`` was recorded ran on the 5-segment walker (literally ``"walker"``, not
 :data:`DEFAULT_WALKER`, which may change), so it resumes as that walker's batch, its trial files still its own.
-``tuner``, ``joint_prior`` and ``nominal_impedance`` are recorded only when they are not these (the paper's tuner,
-no joint prior, the walker's nominal), so that a default batch's ``config.json`` is the same as before they
-existed."""
+``tuner``, ``joint_prior``, ``nominal_impedance`` and ``serve_leg`` are recorded only when they are not these (the
+paper's tuner, no joint prior, the walker's nominal, kneecosim's own controller), so that a default batch's
+``config.json`` is the same as before they existed."""
 
 
 
@@ -69,12 +70,25 @@ def tuning_trial(fmu_dir: Path, spec: TrialSpec, *, rule: RuleFactory | None = N
     """The paper's trial (:func:`kneecosim.trial.run_trial`) for ``spec``: the default trial function.
     ``rule``: another tuner's decision rule (:mod:`kneecosim.tuner.tuners`) in the same trial; None: the spec's
     tuner's (:meth:`~kneecosim.batch_config.TrialSpec.rule`)."""
+    leg = None
+    if spec.serve_leg is not None:
+        from kneecosim.batch_config import check_listen_address
+        from kneecosim.virtual_leg import HostedLeg
+
+        host, port = check_listen_address("serve_leg", spec.serve_leg)
+        leg = HostedLeg(spec.walker, dict(spec.walker_parameters), port, host=host, announce=announce_leg)
     return run_trial(fmu_dir, spec.seed, trial=spec.trial, policy=spec.policy, config=spec.tuning,
                      initial=spec.initial_impedance,
                      walker_parameters=dict(spec.walker_parameters) or None, actuator=spec.actuator,
                      actuator_parameters=dict(spec.actuator_parameters) or None, compensation=spec.compensation,
                      rule=rule if rule is not None else spec.rule(), progress=progress, walker=spec.walker,
-                     nominal=spec.nominal_table)
+                     nominal=spec.nominal_table, leg=leg)
+
+
+def announce_leg(address: str) -> None:
+    """The line a served trial prints once its leg listens: where to point the OSL controller."""
+    print(f"kneecosim: the trial's leg is served at {address}: start the OSL controller on it, e.g. "
+          f".venv-osl/bin/python examples/osl_knee_fsm.py --leg {address} --cycles 200", flush=True)
 
 
 def print_update(tuner: Any) -> None:
@@ -112,7 +126,7 @@ class ResolvedBatch:
         values, walker = c.walker_values(), c.walker_name()
         return [TrialSpec(i, c.seed + i, c.spread, c.tuning, self.policy_gains, values, self.actuator,
                           self.initial, c.actuator_parameters, c.compensation, walker, self.joint_prior, c.tuner,
-                          self.nominal)
+                          self.nominal, c.serve_leg)
                 for i in range(c.trials)]
 
     def record(self) -> dict:
@@ -132,6 +146,7 @@ class ResolvedBatch:
             **({"tuner": c.tuner} if c.tuner != DEFAULT_TUNER else {}),
             **({"joint_prior": self.joint_prior} if self.joint_prior is not None else {}),
             **({"nominal_impedance": self.nominal} if self.nominal is not None else {}),
+            **({"serve_leg": c.serve_leg} if c.serve_leg is not None else {}),
         })
 
 

@@ -137,6 +137,10 @@ class BatchConfig:
     """An impedance table file (JSON) that stands for the walker's nominal table: the ±``spread`` draws and the
     tuner's exploration and trust region are about it (the prosthesis as fitted to this subject, e.g. a table
     that mirrors a gait whose intact knee rows do not); inside the safe bounds. None: the walker's nominal."""
+    serve_leg: str | None = None
+    """``udp://HOST:PORT`` (PORT 0: any free port): the trial's co-simulation is served there to an Open Source Leg
+    controller (:class:`kneecosim.virtual_leg.HostedLeg`), whose torque drives the knee instead of kneecosim's
+    FSM-IC, and which the tuner's tables are sent to; one trial. None: kneecosim's FSM-IC."""
 
     def __post_init__(self) -> None:
         check_tuner_name(self.tuner)
@@ -182,6 +186,11 @@ class BatchConfig:
                 raise ValueError(f"batch config nominal_impedance = {self.nominal_impedance!r} must be an impedance "
                                  "file path (JSON) or unset")
             object.__setattr__(self, "nominal_impedance", Path(self.nominal_impedance))
+        if self.serve_leg is not None:
+            check_listen_address("batch config serve_leg", self.serve_leg)
+            if self.trials != 1:
+                raise ValueError(f"batch config serve_leg = {self.serve_leg!r} serves one trial to one controller; "
+                                 f"trials = {self.trials} must be 1")
 
     def _check_subject_walker(self) -> None:
         """A subject declared for another walker than the given ``walker``: a :class:`ValueError` naming both
@@ -298,6 +307,25 @@ def load_batch_config(path: Path | str | None = None, **overrides: Any) -> Batch
         **overrides)
 
 
+def check_listen_address(what: str, address: object) -> tuple[str, int]:
+    """``udp://HOST:PORT`` to listen on, as ``(host, port)``: HOST an IPv4 address (0.0.0.0: every interface) or
+    ``localhost``, PORT 0..65535 (0: any free port); else a ValueError naming ``what`` and the value."""
+    import ipaddress
+
+    text = address if isinstance(address, str) else ""
+    scheme, _, rest = text.partition("://")
+    host, _, port = rest.rpartition(":")
+    host = "127.0.0.1" if host == "localhost" else host
+    try:
+        ok = scheme == "udp" and ipaddress.ip_address(host).version == 4 and port.isdigit() and int(port) <= 65535
+    except ValueError:
+        ok = False
+    if not ok:
+        raise ValueError(f"{what} = {address!r} must be udp://HOST:PORT with HOST an IPv4 address or localhost and "
+                         "PORT in 0..65535 (0: any free port)")
+    return host, int(port)
+
+
 @dataclass(frozen=True)
 class TrialSpec:
     """Everything one trial needs, as plain picklable values (a worker may not share the client's disk).
@@ -325,6 +353,8 @@ class TrialSpec:
     nominal: tuple | None = None
     """The table (4 × 3, SI) the draw, the exploration and the trust region are about instead of the walker's
     nominal (:attr:`BatchConfig.nominal_impedance`); None: the walker's."""
+    serve_leg: str | None = None
+    """Where the trial's co-simulation is served to an OSL controller (:attr:`BatchConfig.serve_leg`); None: none."""
 
     def rule(self) -> RuleFactory | None:
         """The decision rule's factory of :attr:`tuner` for this trial; None for the default tuner, which the trial

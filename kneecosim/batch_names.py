@@ -6,7 +6,8 @@ pandas, SciPy and Gymnasium (about 1.2 s) before ``kneecosim batch`` could even 
 from __future__ import annotations
 
 CONFIG_KEYS = ("trials", "seed", "spread", "tuning", "policy", "subject", "walker", "walker_parameters", "actuator",
-               "fmu_dir", "initial_impedance", "actuator_parameters", "compensation", "tuner", "nominal_impedance")
+               "fmu_dir", "initial_impedance", "actuator_parameters", "compensation", "tuner", "nominal_impedance",
+               "serve_leg")
 """The keys of a batch configuration file (``docs/architecture.md``, "Batch folders")."""
 DEFAULT_TUNER = "policy-iteration"
 """The tuner of a batch that names none: the paper's policy iteration (:mod:`kneecosim.tuner.tuners`)."""

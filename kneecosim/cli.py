@@ -183,6 +183,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         raise ValueError("--treadmill-speed and --max-updates belong to --mode human")
     if args.mode == "human" and args.no_compensation:
         raise ValueError("--no-compensation belongs to --mode sim")
+    if args.mode == "human" and args.serve_leg is not None:
+        raise ValueError("--serve-leg belongs to --mode sim (the human mode's intact knee is a goniometer's)")
     if args.mode == "human":
         from kneecosim.tune_human import cli_tune_human
 
@@ -192,7 +194,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
                                actuator=args.actuator, initial_impedance=args.initial_impedance,
                                nominal_impedance=args.nominal_impedance, subject=args.subject,
                                compensation=False if args.no_compensation else None, walker=args.walker,
-                               tuner=args.tuner)
+                               tuner=args.tuner, serve_leg=args.serve_leg)
     check_batch_fmus(config)
     from kneecosim.osl_bench import check_compensation
 
@@ -552,6 +554,10 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--no-compensation", action="store_true",
                    help="the controller's plain impedance law, without feed-forward of the actuator FMU's inertia and "
                         "friction (e.g. on an Open Source Leg, whose actuator is another; docs/osl.md)")
+    p.add_argument("--serve-leg", metavar="udp://HOST:PORT",
+                   help="serve the trial's co-simulation there to an Open Source Leg controller (PORT 0: any free "
+                        "port; examples/osl_knee_fsm.py --leg ADDRESS): its torque drives the knee and the tuner "
+                        "tunes its table (docs/osl.md)")
     _add_actuator_arguments(p)
     p.add_argument("--out", required=True, help="output folder (a one-trial batch folder)")
     p.add_argument("--wait", action="store_true", help="if another process is writing the folder, wait for it to "

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 import pandas as pd
@@ -45,6 +45,9 @@ from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, Impedance
 from kneecosim.tuner.rules import PolicyIterationRule
 from kneecosim.tuner.symmetry import INDEX_COLUMNS, mean_symmetry, symmetry_row
 from kneecosim.tuner.tuning import OnlineTuner, Policy, RuleFactory, TuningConfig
+
+if TYPE_CHECKING:
+    from kneecosim.virtual_leg import HostedLeg
 
 SIGNALS = (S.KNEE_R, S.KNEE_L, S.KNEE_R_U, S.KNEE_L_U, S.GRF_R_Y, S.GRF_L_Y, S.CONTROLLER_PHASE, S.INTACT_PHASE_PHASE,
            S.PELVIS_TX, S.FOOT_R_X, S.FOOT_L_X)
@@ -216,21 +219,28 @@ class GaitCycles:
         actuator_parameters: dict[str, float] | None = None, compensation: bool = True,
         intact: IntactMeasurement | None = None, walker: str = DEFAULT_WALKER,
         thresholds: FSMThresholds | None = None, extra_signals: tuple[str, ...] = (),
-        bounds: ImpedanceBounds = DEFAULT_BOUNDS,
+        bounds: ImpedanceBounds = DEFAULT_BOUNDS, leg: HostedLeg | None = None,
     ) -> None:
         model = walker_model(walker)
         self.walker = walker
         self.intact = intact
+        self.leg = leg
         self.signals = SIGNALS + (intact.signals if intact is not None else ()) + tuple(extra_signals)
         knows = actuator_model(actuator)
-        self.controller = ProsthesisController(
-            S.CONTROLLER, impedance=impedance, actuator=knows,
+        make = leg.controller if leg is not None else ProsthesisController
+        self.controller = make(
+            name=S.CONTROLLER, impedance=impedance, actuator=knows,
             compensation=ActuatorCompensation(actuator_parameters, model=knows) if compensation and knows.losses
             else False,
             initial_phase=model.initial_phase, thresholds=thresholds, bounds=bounds)
+        # A remote controller's torque may change at every base step (an OSL controller's 200 Hz): the controller
+        # and its intact-leg observer tick at the base step, and the cycles are segmented at that sampling.
+        step = BASE_STEP if leg is not None else CONTROLLER_STEP
+        self._ticks = round(step / BASE_STEP)
         self.system = build_prosthesis_system(
             fmu_dir, self.controller, actuator=actuator, walker=model.fmu, walker_parameters=walker_parameters,
-            actuator_parameters=actuator_parameters, sensors=intact.sensors() if intact is not None else ())
+            actuator_parameters=actuator_parameters, sensors=intact.sensors() if intact is not None else (),
+            controller_step=step)
         self.recorder = Recorder(self.signals, decimation=FEATURE_DECIMATION, capacity=20_000)
         self.adapter: HardwareAdapter | None = self.system.component(S.ACTUATOR) if is_hardware(actuator) else None
         self.hardware = self.adapter is not None
@@ -243,6 +253,8 @@ class GaitCycles:
             self._strikes: list[float] = []
             self.execution.initialize()
             self._check_hardware()
+            if leg is not None:
+                leg.attach(self.execution)
         except BaseException:
             with contextlib.suppress(Exception):  # the set-up error is the one to report
                 self.system.close()  # nobody else can: the caller never gets this object
@@ -262,8 +274,11 @@ class GaitCycles:
 
     def _run_to_strike(self) -> float:
         t_limit = self.execution.time + self.max_cycle_s
-        self.execution.run_until(t_limit, stop=HeelStrikeStop(self.execution, self.controller, 0,
-                                                              hardware=self.adapter))
+        stop = HeelStrikeStop(self.execution, self.controller, 0, hardware=self.adapter)
+        if self.leg is not None:
+            self.leg.run_until(t_limit, stop)  # as far as the remote controller's commands reach
+        else:
+            self.execution.run_until(t_limit, stop=stop)
         self._check_hardware()
         if self.execution.value(S.FALLEN) > 0.5:
             raise WalkerFell(f"the walker fell at t = {self.execution.time:.3f} s")
@@ -297,13 +312,15 @@ class GaitCycles:
         # prosthesis the new cycle, the intact knee the span where its partner can start and what follows.
         near = _samples_since(col, t0 - _FSM_MARGIN_S)
         t, knee_r, knee_l = near["time"], near[S.KNEE_R], near[S.KNEE_L]
-        pros = [c for c in fsm_cycles(near, S.CONTROLLER, S.PROSTHESIS_SIDE, th) if abs(c.start_s - t0) < PAIR_START_S]
+        pros = [c for c in fsm_cycles(near, S.CONTROLLER, S.PROSTHESIS_SIDE, th, self._ticks)
+                if abs(c.start_s - t0) < PAIR_START_S]
         if not pros:
             return None
         if self.intact is None:
             # a partner starts within PAIR_TOLERANCE of the cycle's duration of half a cycle earlier
             earliest = min(c.start_s - (0.5 + PAIR_TOLERANCE) * c.duration_s for c in pros)
-            intact = fsm_cycles(_samples_since(col, earliest - _FSM_MARGIN_S), S.INTACT_PHASE, S.INTACT_SIDE, th)
+            intact = fsm_cycles(_samples_since(col, earliest - _FSM_MARGIN_S), S.INTACT_PHASE, S.INTACT_SIDE, th,
+                                self._ticks)
         else:  # measured: the simulation's own segmentation of the intact knee is not used
             intact = self.intact.cycles(col)
         pairs = pair_cycles(pros, intact, PAIR_TOLERANCE)
@@ -340,6 +357,8 @@ class GaitCycles:
         return {k: np.array(v) for k, v in self.recorder.since(0.0).items()}
 
     def close(self) -> None:
+        if self.leg is not None:
+            self.leg.close()  # the remote controller's last answer, from the values before the system closes
         self.system.close()
 
 
@@ -386,7 +405,7 @@ def run_trial(
     actuator: str = "actuator.fmu", progress=None, rule: RuleFactory | None = None,
     intact: IntactMeasurement | None = None, profile_every: int = 5, walker: str = DEFAULT_WALKER,
     thresholds: FSMThresholds | None = None, extra_signals: tuple[str, ...] = (),
-    nominal: ImpedanceTable | None = None,
+    nominal: ImpedanceTable | None = None, leg: HostedLeg | None = None,
 ) -> TrialResult:
     """One tuning trial on ``walker`` (:func:`~kneecosim.prosthesis_system.walkers`) from ``initial`` (default:
     ``nominal`` ±20 % drawn from ``seed``). ``nominal``: the table the draw, the exploration and the trust region
@@ -402,6 +421,8 @@ def run_trial(
     ``thresholds``: the FSM's thresholds for the prosthesis controller and its intact-leg observer (default
     :class:`~kneecosim.tuner.fsm.FSMThresholds`); ``extra_signals``: signals recorded besides :data:`SIGNALS`,
     handed back with the whole record as :attr:`TrialResult.record` (none: no record kept, ``record`` None).
+    ``leg``: the knee torque comes from an Open Source Leg controller the trial's co-simulation is served to
+    (:class:`kneecosim.virtual_leg.HostedLeg`; it gets the tuner's tables), instead of kneecosim's FSM-IC.
     The defaults give the paper's trial, bit for bit."""
     check_int("profile_every", profile_every, 1, hint="updates")
     cfg = config or TuningConfig()
@@ -421,7 +442,7 @@ def run_trial(
     try:
         cycles = GaitCycles(fmu_dir, tuner.impedance, actuator=actuator, walker_parameters=walker_parameters,
                             actuator_parameters=actuator_parameters, compensation=compensation, intact=intact,
-                            walker=walker, thresholds=thresholds, extra_signals=extra_signals)
+                            walker=walker, thresholds=thresholds, extra_signals=extra_signals, leg=leg)
         cycles.warm_up()
         while tuner.status.state == "running":
             try:

@@ -20,6 +20,7 @@ zero torque (WATCHDOG, SAFE_STOP), as a device's is.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import select
 import socket
 import sys
@@ -38,6 +39,7 @@ from kneecosim.stopping import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, si
 
 if TYPE_CHECKING:
     from kneecosim.cosim.master import Execution
+    from kneecosim.tuner.fsm import ProsthesisController
     from kneecosim.tuner.impedance import ImpedanceTable
 
 SENSOR_CHANNELS = (
@@ -350,6 +352,126 @@ class VirtualLegServer:
         self._send(hp.Reply(cmd.session, cmd.seq, device_us, *(float(v[i]) for i in self._reply_index), status),
                    addr)
         self._command = None
+
+
+TABLE_LAYOUT = 3.0
+"""The ``layout`` of the INFO a hosted leg sends whenever the trial's tuner changes the table (values 0–11 the table,
+as :data:`INFO_CHANNELS`' first twelve, then three zeros): the controller is to walk with it from then on."""
+FIRST_COMMAND_S = 120.0
+"""How long [s, wall clock] a hosted leg waits for its controller's first command (someone has to start it)."""
+
+
+class HostedLeg(VirtualLegServer):
+    """The virtual leg of a tuning trial: the trial's co-simulation (its walker, actuator FMU, intact side and the
+    tuner), served to an Open Source Leg controller at UDP ``host:port`` (0: a free port), which sends the knee
+    torque as it would to its leg (``examples/osl_knee_fsm.py --leg udp://…``). The trial steps the co-simulation
+    only as far as the controller's commands reach (:meth:`run_until`), so the walk is lock-step with it; the
+    tuner's tables go to the controller in INFO packets of :data:`TABLE_LAYOUT`; when the trial ends the last
+    command is answered with SAFE_STOP (:meth:`close`). A controller silent for ``watchdog_s`` [s, wall clock]
+    faults the trial (``HardwareFault``)."""
+
+    def __init__(self, walker: str, walker_parameters: Mapping[str, float] | None = None, port: int = 0, *,
+                 host: str = "127.0.0.1", watchdog_s: float = 10.0, announce: Callable[[str], None] | None = None,
+                 ) -> None:
+        super().__init__(walker_parameters=walker_parameters, port=port, host=host, watchdog_s=watchdog_s,
+                         walker=walker)
+        self._hosted = True
+        self._controller: ProsthesisController | None = None
+        self._sent_table: tuple[float, ...] | None = None
+        self._announce = announce
+
+    def controller(self, **kwargs: object) -> ProsthesisController:
+        """The trial's prosthesis controller (:class:`~kneecosim.remote_torque.RemoteTorqueController` on this
+        leg's torque; ``kwargs`` as :class:`~kneecosim.tuner.fsm.ProsthesisController`'s)."""
+        from kneecosim.remote_torque import RemoteTorqueController
+
+        self._controller = RemoteTorqueController(self._torque, **kwargs)
+        return self._controller
+
+    def attach(self, execution: Execution) -> None:
+        """Serve ``execution``, the trial's initialised co-simulation; announce the address."""
+        self._bind(execution)
+        if self._announce is not None:
+            self._announce(self.address)
+
+    def _on_hello(self, hello: hp.Hello, addr: tuple[str, int]) -> None:
+        if self._session is not None and not (hello.session == self._session and addr == self._client):
+            self._send(hp.Error(hello.session, 0, hp.ErrorCode.NO_SESSION), addr)  # one controller per trial
+            return
+        if self._session is None:
+            assert self._controller is not None
+            self.info = session_info(self.walker, self.walker_parameters, self._controller.impedance)
+            self._sent_table = self.info[:12]
+        super()._on_hello(hello, addr)
+
+    def _open_system(self) -> None:
+        pass  # the trial's co-simulation is served (attach), not a walk of the server's own
+
+    def _send_table(self, session: int, addr: tuple[str, int]) -> None:
+        assert self._controller is not None
+        table = tuple(float(v) for v in self._controller.impedance.values.ravel())
+        if table != self._sent_table:
+            self._send(hp.Info(session, (*table, 0.0, 0.0, 0.0, TABLE_LAYOUT)), addr)
+            self._sent_table = table
+
+    def run_until(self, t_limit: float, stop: Callable[[Execution], bool]) -> None:
+        """Step the trial's co-simulation as the controller's commands ask, answering each, until ``stop`` holds
+        after a base step or the time reaches ``t_limit`` [s]."""
+        from kneecosim.trial import HardwareFault
+
+        ex = self._execution
+        assert ex is not None
+
+        def done() -> bool:
+            return ex.time >= t_limit - 1e-9 or bool(stop(ex))
+
+        while not done():
+            if self._command is not None:
+                if self._advance(done):
+                    self._reply()
+                continue
+            wait = self.watchdog_s if self._armed else FIRST_COMMAND_S
+            deadline = time.monotonic() + wait
+            while self._command is None:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise HardwareFault(f"the OSL controller at {self._client or 'no address'} sent no command for "
+                                        f"{wait:g} s (t = {ex.time:.3f} s)" if self._armed else
+                                        f"no OSL controller connected to {self.address} within {wait:g} s")
+                try:
+                    readable, _, _ = select.select([self._sock], [], [], remaining)
+                except InterruptedError:
+                    continue
+                if readable:
+                    self._drain_one()
+
+    def _drain_one(self) -> None:
+        """Read the packets waiting, up to the first command taken (the rest wait for the next call)."""
+        for _ in range(64):
+            try:
+                data, addr = self._sock.recvfrom(_RECV_BYTES)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                continue
+            try:
+                packet = hp.decode(data)
+            except hp.ProtocolError:
+                self._counts["malformed"] += 1
+                continue
+            if isinstance(packet, hp.Hello):
+                self._on_hello(packet, addr[:2])
+            elif isinstance(packet, hp.Command):
+                if self._accept(packet, addr[:2]):
+                    return
+
+    def close(self) -> None:
+        """Answer the command in hand with SAFE_STOP (the trial has ended: the controller stops), then close."""
+        if self._command is not None and self._execution is not None:
+            with contextlib.suppress(Exception):
+                self._reply(hp.Status.SAFE_STOP)
+        self._execution = None
+        self._sock.close()
 
 
 # ---------------------------------------------------------------------------------------------- CLI

@@ -326,6 +326,103 @@ def test_the_sdk_example_walks_an_amputee_subject_with_its_walkers_nominal(osl_p
     assert summary["profile_rms_deg"] < 10.0 and summary["prosthesis_cycles"] == summary["intact_cycles"] == 4
 
 
+def test_kneecosims_tuner_tunes_the_sdk_example_through_a_served_leg(osl_python: Path, fmu_dir: Path,
+                                                                      tmp_path: Path, policy_file: Path) -> None:
+    """Direction one, tuned: ``kneecosim tune --serve-leg`` serves its trial's co-simulation to the SDK example,
+    whose state machine drives the knee; the tuner's tables reach the example's states (the last one it walked with
+    is the trial's last, to float32), the trial converges from its ±20 % start, and when it ends the leg stops the
+    example, which exits 0."""
+    from kneecosim.models.phases import PHASES
+    from kneecosim.trial_store import read_trial, trial_path
+
+    tune = subprocess.Popen([sys.executable, "-m", "kneecosim.cli", "tune", "--serve-leg", "udp://127.0.0.1:0",
+                             "--policy", str(policy_file), "--fmus", str(fmu_dir), "--out", "t"], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert tune.stdout is not None
+        line = tune.stdout.readline()
+        found = re.search(r"udp://127\.0\.0\.1:\d+", line)
+        assert found, line + tune.stderr.read() if tune.poll() is not None else line
+        example = _example(osl_python, tmp_path / "ex", "--leg", found.group(0), "--cycles", "200")
+        stdout, stderr = tune.communicate(timeout=120)
+    finally:
+        if tune.poll() is None:
+            tune.kill()
+    assert example.returncode == 0, example.stdout + example.stderr
+    assert tune.returncode == 0, stdout + stderr
+    result = read_trial(trial_path(tmp_path / "t", 0))
+    assert result.summary["status"] == "converged", result.summary
+    updates = int(result.updates["k"].max()) + 1
+    summary = json.loads((tmp_path / "ex" / "summary.json").read_text())
+    assert summary["stopped_by_leg"] and not summary["fallen"]
+    assert summary["tables_applied"] == updates  # one table per update, each applied
+    last = result.updates[result.updates["k"] == updates - 1].set_index("phase")  # the table after its step
+    for phase in PHASES:
+        k, b, theta = summary["last_table"][phase]
+        after = (last.loc[phase, ["K", "B", "theta_e"]].to_numpy(float)
+                 + last.loc[phase, ["dK", "dB", "dtheta_e"]].to_numpy(float))
+        np.testing.assert_allclose([k, b, np.degrees(theta)], after, rtol=1e-6)
+    assert "served at" in line and "udp://" in line
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (("--serve-leg", "tcp://127.0.0.1:5"), "serve_leg = 'tcp://127.0.0.1:5' must be udp://HOST:PORT"),
+    (("--serve-leg", "udp://127.0.0.1:70000"), "PORT in 0..65535"),
+    (("--serve-leg", "udp://example.org:5"), "HOST an IPv4 address"),
+    (("--serve-leg", "udp://127.0.0.1:0", "--mode", "human"), "--serve-leg belongs to --mode sim"),
+])
+def test_tune_names_a_bad_served_leg_before_any_trial(tmp_path: Path, args: tuple[str, ...], message: str) -> None:
+    out = subprocess.run([sys.executable, "-m", "kneecosim.cli", "tune", *args, "--policy", "zero", "--out", "t"],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and message in out.stderr and "Traceback" not in out.stderr, out.stderr
+    assert not (tmp_path / "t").exists()
+
+
+def test_a_batch_serves_a_leg_to_one_trial_only() -> None:
+    from kneecosim.batch_config import BatchConfig
+
+    with pytest.raises(ValueError, match=r"serves one trial to one controller; trials = 3 must be 1"):
+        BatchConfig(trials=3, serve_leg="udp://127.0.0.1:0")
+
+
+def test_a_served_trial_faults_naming_a_controller_that_never_came_or_fell_silent(fmu_dir: Path,
+                                                                                  monkeypatch: pytest.MonkeyPatch,
+                                                                                  ) -> None:
+    """No controller within the wait for the first command, or one that stops sending: the trial ends
+    ``faulted`` with the reason, never hangs (a scripted master: HELLO, then a second of commands, then silence)."""
+    import kneecosim.virtual_leg as vl
+    from kneecosim.trial import run_trial
+    from kneecosim.tuner.tuning import Policy
+
+    monkeypatch.setattr(vl, "FIRST_COMMAND_S", 0.5)
+    result = run_trial(fmu_dir, 0, policy=Policy.zero(), leg=vl.HostedLeg("walker", watchdog_s=0.5))
+    assert result.summary["status"] == "faulted" and "no OSL controller connected" in result.summary["reason"]
+
+    addresses: list[str] = []
+    leg = vl.HostedLeg("walker", watchdog_s=0.5, announce=addresses.append)
+
+    def master() -> None:
+        while not addresses:
+            threading.Event().wait(0.01)
+        host, port = addresses[0].removeprefix("udp://").rsplit(":", 1)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.settimeout(5.0)
+            sock.sendto(hp.encode(hp.Hello(7, 0)), (host, int(port)))
+            while not isinstance(hp.decode(sock.recv(2048)), hp.Welcome):
+                pass
+            for seq in range(1, 201):  # 1 s of 5 ms commands, each waited for
+                sock.sendto(hp.encode(hp.Command(7, seq, seq * 5000, 0.0, 0.0, 0.0, hp.Mode.RUN)), (host, int(port)))
+                while not isinstance(hp.decode(sock.recv(2048)), hp.Reply):
+                    pass
+
+    thread = threading.Thread(target=master, daemon=True)
+    thread.start()
+    result = run_trial(fmu_dir, 0, policy=Policy.zero(), leg=leg)
+    thread.join(10)
+    assert result.summary["status"] == "faulted", result.summary
+    assert "sent no command for 0.5 s (t = 1.000 s)" in result.summary["reason"], result.summary["reason"]
+
+
 def test_cycle_profiles_cut_at_the_loads_rise_through_the_threshold_and_leave_the_first_cycle_out() -> None:
     from kneecosim.tools.osl_profiles import cycle_profiles
 

@@ -49,6 +49,9 @@ INFO_CHANNELS = (*(f"nominal_{column}_{phase}" for phase in PHASES for column in
 """The virtual leg's INFO values (kneecosim/virtual_leg.py, INFO_CHANNELS; docs/osl.md)."""
 INFO_LAYOUT = 1.0
 """The virtual leg's INFO ``layout`` (its last value; the OSL bench's is 2)."""
+TABLE_LAYOUT = 3.0
+"""The ``layout`` of the INFO a leg hosting a tuning trial (``kneecosim tune --serve-leg``) sends whenever its tuner
+changes the table: values 0–11 the table in :data:`INFO_CHANNELS`' order (kneecosim/virtual_leg.py, TABLE_LAYOUT)."""
 GRAVITY = 9.81
 """[m/s²], to turn the body mass into the body weight a load cell reads."""
 BASE_STEP_US = 1000
@@ -158,6 +161,10 @@ class LegLink:
         self.time_us = 0
         self.info: SubjectInfo | None = None
         """The session's INFO (None until :meth:`open`, or if the server sent none)."""
+        self.table: dict[str, tuple[float, float, float]] | None = None
+        """The latest table a tuning trial's leg sent (phase → K [N·m/rad], B [N·m·s/rad], θe [rad]; None: none)."""
+        self.table_updates = 0
+        """How many tables it sent this session."""
 
     def open(self, welcomes_without_info: int = 3) -> None:
         """HELLO/WELCOME: a fresh walk of the virtual subject from its start. The server sends its INFO just
@@ -168,7 +175,7 @@ class LegLink:
             self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self._sock.bind(("127.0.0.1" if self._server[0].startswith("127.") else "0.0.0.0", 0))
         self._session, self._seq, self.time_us = secrets.randbits(32) or 1, 0, 0
-        self.info = None
+        self.info, self.table, self.table_updates = None, None, 0
         hello = hp.encode(hp.Hello(self._session, 0))
         deadline = time.monotonic() + max(self.timeout_s, 30.0)  # the server builds the system (FMUs) first
         bare = 0  # WELCOMEs that came without an INFO
@@ -204,7 +211,13 @@ class LegLink:
         until = time.monotonic() + self.timeout_s
         while True:
             packet = self._receive(until, lambda p: getattr(p, "session", None) == self._session
-                                   and getattr(p, "seq", None) == self._seq)
+                                   and (getattr(p, "seq", None) == self._seq or isinstance(p, hp.Info)))
+            if isinstance(packet, hp.Info):  # a tuning trial's new table, just before the REPLY it goes with
+                if packet.values[-1] == TABLE_LAYOUT:
+                    v = packet.values
+                    self.table = {phase: (v[3 * i], v[3 * i + 1], v[3 * i + 2]) for i, phase in enumerate(PHASES)}
+                    self.table_updates += 1
+                continue
             if packet is None:
                 raise LegLinkError(f"no answer from the virtual leg at {self.address} to command {self._seq} within "
                                    f"{self.timeout_s} s")
@@ -483,6 +496,23 @@ class VirtualActuator(ActuatorBase):
     def fallen(self) -> bool:
         """Whether the virtual subject fell (kneecosim's addition: a real leg's user would say so)."""
         return self._leg.value("fallen") > 0.5
+
+    @property
+    def tuned_table(self) -> dict[str, tuple[float, float, float]] | None:
+        """The table kneecosim's tuner sent last (``kneecosim tune --serve-leg``: phase → K [N·m/rad], B [N·m·s/rad],
+        θe [rad]), None before its first update; :attr:`table_updates` counts them."""
+        return self._leg.link.table
+
+    @property
+    def table_updates(self) -> int:
+        """How many tables the tuner has sent this session."""
+        return self._leg.link.table_updates
+
+    @property
+    def stopped(self) -> bool:
+        """Whether the leg answered SAFE_STOP: it delivers zero torque (a tuning trial that ended stops so)."""
+        m = self._leg.latest
+        return m is not None and bool(hp.Status(m.status) & hp.Status.SAFE_STOP)
 
 
 class VirtualEncoder(EncoderBase):
