@@ -12,11 +12,11 @@ import contextlib
 import dataclasses
 import math
 import traceback
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
 import numpy as np
 import pandas as pd
@@ -45,9 +45,6 @@ from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, Impedance
 from kneecosim.tuner.rules import PolicyIterationRule
 from kneecosim.tuner.symmetry import INDEX_COLUMNS, mean_symmetry, symmetry_row
 from kneecosim.tuner.tuning import OnlineTuner, Policy, RuleFactory, TuningConfig
-
-if TYPE_CHECKING:
-    from kneecosim.virtual_leg import HostedLeg
 
 SIGNALS = (S.KNEE_R, S.KNEE_L, S.KNEE_R_U, S.KNEE_L_U, S.GRF_R_Y, S.GRF_L_Y, S.CONTROLLER_PHASE, S.INTACT_PHASE_PHASE,
            S.PELVIS_TX, S.FOOT_R_X, S.FOOT_L_X)
@@ -136,6 +133,28 @@ class IntactMeasurement(Protocol):
         ...
 
 
+class ServedLeg(Protocol):
+    """A trial whose knee torque comes from a remote controller its co-simulation is served to
+    (:class:`kneecosim.virtual_leg.HostedLeg`): it makes the trial's controller, is given the initialised execution,
+    steps it as far as the remote's commands reach, and ends the remote's session."""
+
+    def controller(self, **kwargs: object) -> ProsthesisController:
+        """The trial's prosthesis controller (``kwargs`` as :class:`~kneecosim.tuner.fsm.ProsthesisController`'s)."""
+        ...
+
+    def attach(self, execution: Execution) -> None:
+        """Serve ``execution`` (initialised, not yet stepped)."""
+        ...
+
+    def run_until(self, t_limit: float, stop: Callable[[Execution], bool]) -> None:
+        """Step ``execution`` until ``stop`` holds after a base step or its time reaches ``t_limit`` [s]."""
+        ...
+
+    def close(self) -> None:
+        """End the remote's session (the values are still readable)."""
+        ...
+
+
 class HeelStrikeStop:
     """The stop condition of :func:`kneecosim.walk.walk` and of :class:`GaitCycles`: true after ``cycles``
     complete prosthesis gait cycles (the first heel strike, SWE → STF of ``controller.phase``, ends the
@@ -219,7 +238,7 @@ class GaitCycles:
         actuator_parameters: dict[str, float] | None = None, compensation: bool = True,
         intact: IntactMeasurement | None = None, walker: str = DEFAULT_WALKER,
         thresholds: FSMThresholds | None = None, extra_signals: tuple[str, ...] = (),
-        bounds: ImpedanceBounds = DEFAULT_BOUNDS, leg: HostedLeg | None = None,
+        bounds: ImpedanceBounds = DEFAULT_BOUNDS, leg: ServedLeg | None = None,
     ) -> None:
         model = walker_model(walker)
         self.walker = walker
@@ -405,7 +424,7 @@ def run_trial(
     actuator: str = "actuator.fmu", progress=None, rule: RuleFactory | None = None,
     intact: IntactMeasurement | None = None, profile_every: int = 5, walker: str = DEFAULT_WALKER,
     thresholds: FSMThresholds | None = None, extra_signals: tuple[str, ...] = (),
-    nominal: ImpedanceTable | None = None, leg: HostedLeg | None = None,
+    nominal: ImpedanceTable | None = None, leg: ServedLeg | None = None,
 ) -> TrialResult:
     """One tuning trial on ``walker`` (:func:`~kneecosim.prosthesis_system.walkers`) from ``initial`` (default:
     ``nominal`` ±20 % drawn from ``seed``). ``nominal``: the table the draw, the exploration and the trust region
