@@ -1,11 +1,13 @@
 """Would a learner that sees every phase's action do better from zero? A known-answer test on the local model.
 
-Usage: ``python benchmarks/joint_learner.py [--seeds 30] [--first-seed 0] [--noise 0.3]``
+Usage: ``python benchmarks/joint_learner.py [--seeds 30] [--first-seed 0] [--noise 0.3] [--offset]``
 
 The plant is the walker's local model ``x' = x + J u + w``: J the full 8 × 12 error sensitivity measured by
 ``benchmarks/coupling.py`` on the training subject (errors [deg, % of cycle] per action unit), ``w`` white
-with SD ``--noise`` on every error. Each trial starts from the errors of a ±20 % impedance draw (through J)
-and runs the tuner's loop in miniature: its cost (R_x, R_u, γ), its per-phase trust region, its exploration
+with SD ``--noise`` on every error. Each trial starts from the errors of a ±20 % impedance draw (through J),
+plus with ``--offset`` the errors the walker's nominal table itself leaves on the nominal subject (walked fixed with
+the actuator FMU, 8 cycles: the mirror is not exact, and a trial on the walker starts from that residual too), and
+runs the tuner's loop in miniature: its cost (R_x, R_u, γ), its per-phase trust region, its exploration
 (offset dither while a phase is out of tolerance), its convergence test (8 of 10 updates within 1.5° and 2 %)
 and 80 updates at most. Rules:
 
@@ -27,6 +29,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
+import math
 from collections.abc import Callable
 
 import control
@@ -109,16 +113,23 @@ class CertaintyEquivalentRLS:
 
 
 def trial(J: np.ndarray, seed: int, noise: float, make_rule: Callable[[np.random.Generator], DecisionRule],
-          max_updates: int = MAX_UPDATES) -> int | None:
+          max_updates: int = MAX_UPDATES, offset: np.ndarray | None = None, lag: float = 0.0,
+          settle: int = 0) -> int | None:
     """Updates to converge (None: not within ``max_updates``) of the rule ``make_rule(rng)`` on the miniature:
     the errors start at ``J`` times a ±20 % impedance draw of ``seed``, each update's proposal goes through the
     tuner's trust region (:func:`~kneecosim.tuner.tuning.trust_region`), then ``x' = x + J u + w``, ``w`` of SD
-    ``noise``; the trial's generator draws the start, then per update the rule's draws and the noise."""
+    ``noise``; the trial's generator draws the start, then per update the rule's draws and the noise. ``offset``
+    (8): errors added to the start (the nominal table's own residual). ``lag`` [gait cycles]: the errors measured
+    at an update relax towards those ``x + J u + w`` of the new table with that time constant, one step per cycle
+    (0: at once, the plain miniature), and ``settle`` cycles are walked on each new table before it is measured
+    (:attr:`~kneecosim.tuner.tuning.TuningConfig.settle_cycles`)."""
     rng = np.random.default_rng(seed)
     nominal = nominal_impedance().values
     start = nominal * rng.uniform(-0.2, 0.2, nominal.shape)
     start[:, 2] = np.degrees(start[:, 2])
-    x = J @ start.reshape(-1)
+    x = J @ start.reshape(-1) + (0.0 if offset is None else offset)
+    settled = x.copy()  # the errors the current table settles to (the gait starts settled on its table)
+    relax = math.exp(-1.0 / lag) if lag > 0 else 0.0
     rule = make_rule(rng)
     previous: Transition | None = None
     within: list[bool] = []
@@ -129,10 +140,30 @@ def trial(J: np.ndarray, seed: int, noise: float, make_rule: Callable[[np.random
         if len(within) >= CFG.window and sum(within[-CFG.window:]) >= CFG.required:
             return k
         u = trust_region(rule.decide(k, e.copy(), NOMINAL_TABLE, previous), LIMIT)
-        x_next = x + J @ u.reshape(-1) + noise * rng.standard_normal(8)
+        if lag == 0:
+            x_next = x + J @ u.reshape(-1) + noise * rng.standard_normal(8)
+        else:
+            settled = settled + J @ u.reshape(-1) + noise * rng.standard_normal(8)
+            x_next = x
+            for _ in range(1 + settle):
+                x_next = relax * x_next + (1.0 - relax) * settled
         previous = Transition(e.copy(), u, np.zeros(4))  # the rules here do not read the cost
         x = x_next
     return None
+
+
+def nominal_residual() -> np.ndarray:
+    """The errors (8: STF..SWE, peak [deg] and duration [%]) the 5-segment walker's nominal table leaves on the
+    nominal subject, walked fixed with the actuator FMU over 8 paired cycles."""
+    from kneecosim.fmus.locations import DEFAULT_FMU_DIR
+    from kneecosim.models.subjects import load_subject
+    from kneecosim.tools.mirror_bound import mirror_errors
+
+    e = mirror_errors(DEFAULT_FMU_DIR, nominal_impedance(), "walker", cycles=8,
+                      walker_parameters=load_subject("nominal", "walker"))
+    if e.mean is None:
+        raise SystemExit("joint_learner: the nominal table's walk fell: no residual to start from")
+    return np.asarray(e.mean, dtype=float).reshape(-1)
 
 
 def true_prior(J: np.ndarray, relative_sd: float, noise: float) -> JointPosterior:
@@ -153,10 +184,27 @@ def main() -> None:
     ap.add_argument("--first-seed", type=int, default=0, help="seed of the first trial (default: %(default)s)")
     ap.add_argument("--noise", type=float, default=0.3,
                     help="SD of every error's noise [deg or %%] (default: %(default)s)")
+    ap.add_argument("--offset", action="store_true",
+                    help="start from the nominal table's own residual errors on the walker as well (walked once)")
+    ap.add_argument("--lag", type=float, default=0.0,
+                    help="the errors settle on a new table with this time constant [gait cycles] (default: at once)")
+    ap.add_argument("--settle", type=int, default=0,
+                    help="cycles walked on each new table before it is measured (default: %(default)s)")
     args = ap.parse_args()
     J = full_sensitivity().reshape(8, 12)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    print(f"local model of the training subject, noise SD {args.noise:g}, seeds {seeds[0]}–{seeds[-1]}\n")
+    offset = nominal_residual() if args.offset else None
+    print(f"local model of the training subject, noise SD {args.noise:g}, seeds {seeds[0]}–{seeds[-1]}")
+    if offset is not None:
+        print("start offset (the nominal table's residual, STF..SWE, peak deg and duration %):",
+              np.array2string(offset, precision=2))
+    print()
+    if args.lag:
+        print(f"the errors settle with a time constant of {args.lag:g} cycles; {args.settle} settling cycle(s) an "
+              "update\n")
+    # every rule on the same plant, from the same errors
+    trial = functools.partial(globals()["trial"], offset=offset, lag=args.lag, settle=args.settle)
+
     print(f"| rule | converged | updates, mean of converged | mean of all (failures = {MAX_UPDATES}) |")
     print("|---|---|---|---|")
     for name, per_phase in (("frozen joint optimum", False), ("frozen per-phase optimum", True)):

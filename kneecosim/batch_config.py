@@ -34,7 +34,7 @@ from kneecosim.tuner.tuning import Policy, RuleFactory, TuningConfig
 
 TUNING_KEYS = tuple(f.name for f in dataclasses.fields(TuningConfig))
 
-TUNING_SINCE = {"scale_table": None, "target_window": 10, "target_peak_threshold_deg": 1.5}
+TUNING_SINCE = {"scale_table": None, "target_window": 10, "target_peak_threshold_deg": 1.5, "settle_cycles": 0}
 """Tuning settings newer than some batch folders, with the value those folders ran with: ``config.json`` leaves
 each out while it has that value, so that a folder written before it resumes (its identity unchanged)."""
 

@@ -100,7 +100,7 @@ class TuningEnv(gym.Env):
         self._cycles = GaitCycles(self.fmu_dir, self.tuner.impedance, walker_parameters=self.walker_parameters,
                                   intact=self.intact, walker=self.walker)
         self._cycles.warm_up()
-        pair = self._cycles.next_pair(self.config.cycles_per_update)
+        pair = self._cycles.next_pair(self.config.cycles_per_update, settle=self.config.settle_cycles)
         self._symmetry = pair.symmetry
         obs = self.tuner.observe(pair.prosthesis, pair.intact).astype(np.float32)
         return obs, self._info(trial_seed=trial_seed)
@@ -117,7 +117,7 @@ class TuningEnv(gym.Env):
         obs = prev.x.astype(np.float32)
         if tuner.status.state == "running":
             try:
-                pair = self._cycles.next_pair(self.config.cycles_per_update)
+                pair = self._cycles.next_pair(self.config.cycles_per_update, settle=self.config.settle_cycles)
                 self._symmetry = pair.symmetry
                 obs = tuner.observe(pair.prosthesis, pair.intact).astype(np.float32)
             except (WalkerFell, Unpaired) as exc:

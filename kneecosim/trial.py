@@ -352,11 +352,13 @@ class GaitCycles:
         symmetry = symmetry_row(stride_near(record_strides(col, near_s=p.start_s), p.start_s))
         return CyclePair(p, i, np.degrees(np.interp(grid, t, knee_r)), intact_deg, symmetry)
 
-    def next_pair(self, cycles: int = 1, max_missing: int = 5) -> CyclePair:
-        """The next update's pair: ``cycles`` prosthesis cycles run and the paired ones averaged
-        (:func:`_average`; the human-experiment mode's update every 4 cycles). A group without any
-        pair is run again, at most ``max_missing`` times; then :class:`Unpaired`. Raises
-        :class:`WalkerFell`."""
+    def next_pair(self, cycles: int = 1, max_missing: int = 5, settle: int = 0) -> CyclePair:
+        """The next update's pair: ``settle`` prosthesis cycles walked unmeasured (the gait settling on a new
+        table), then ``cycles`` run and the paired ones averaged (:func:`_average`; the human-experiment mode's
+        update every 4 cycles). A group without any pair is run again, at most ``max_missing`` times; then
+        :class:`Unpaired`. Raises :class:`WalkerFell`."""
+        for _ in range(settle):
+            self._run_to_strike()
         for _ in range(max_missing + 1):
             pairs = [self.next_cycle() for _ in range(cycles)]
             pairs = [p for p in pairs if p is not None]
@@ -465,7 +467,7 @@ def run_trial(
         cycles.warm_up()
         while tuner.status.state == "running":
             try:
-                pair = cycles.next_pair(cfg.cycles_per_update)
+                pair = cycles.next_pair(cfg.cycles_per_update, settle=cfg.settle_cycles)
             except Unpaired as exc:
                 tuner.fail(str(exc))
                 break

@@ -264,3 +264,34 @@ def test_a_trials_thresholds_reach_both_fsms_and_its_extra_signals_are_recorded(
     assert run_trial(missing, 0, policy=Policy.zero()).record is None
     failed = run_trial(missing, 0, policy=Policy.zero(), extra_signals=extra)
     assert failed.summary["status"] == "errored" and failed.record == {}
+
+
+def test_settle_cycles_walk_unmeasured_cycles_before_each_update_in_the_loop_and_the_environment(fmu_dir, policy):
+    """``settle_cycles``: each update walks that many cycles on its new table before the measured one, in the trial
+    loop and in the Gymnasium environment alike (the same updates); the errors are then another cycle's, and 0 is
+    the plain loop; a negative count is named."""
+    from kneecosim.tuner.agents import AgentRule, LinearAgent, agent_action
+
+    table = perturbed_impedance(4)
+    plain = run_trial(fmu_dir, seed=4, config=TuningConfig(max_updates=10), initial=table, policy=policy)
+    settled = run_trial(fmu_dir, seed=4, config=TuningConfig(max_updates=10, settle_cycles=1), initial=table,
+                        policy=policy)
+    n = len(settled.updates) // 4
+    assert settled.summary["gait_cycles"] == plain.summary["gait_cycles"] + n  # one more cycle per update
+    first = lambda r: r.updates[r.updates["k"] == 0]["error_duration_pct"].to_numpy()  # noqa: E731
+    assert not np.array_equal(first(plain), first(settled))  # the first update measures the next cycle
+    agent = LinearAgent(policy)
+    cfg = TuningConfig(max_updates=10, settle_cycles=1)
+    loop = run_trial(fmu_dir, seed=4, config=cfg, initial=table, rule=lambda c, rng: AgentRule(agent))
+    env = TuningEnv(fmu_dir, config=cfg)
+    try:
+        obs, info = env.reset(seed=0, options={"initial": table})
+        done = truncated = False
+        while not (done or truncated):
+            obs, _, done, truncated, info = env.step(agent_action(agent, obs))
+    finally:
+        env.close()
+    episode = pd.DataFrame([r.__dict__ for r in info["records"]])
+    pd.testing.assert_frame_equal(episode, loop.updates[episode.columns])
+    with pytest.raises(ValueError, match="settle_cycles = -1"):
+        TuningConfig(settle_cycles=-1)

@@ -88,12 +88,18 @@ class TuningConfig:
     target_peak_threshold_deg: float = 1.5
     """How far [deg] a feature angle's moving average must move from its target before the target jumps to it
     (:class:`~kneecosim.tuner.features.TargetFilter`'s ``peak_threshold_deg``; 0: the target is the average)."""
+    settle_cycles: int = 0
+    """Gait cycles walked after each new table before the update's ``cycles_per_update`` cycles are measured (0: the
+    next cycle is measured). The errors answer a table change over 2–4 cycles, a duration's first cycle sometimes
+    with the other sign (``docs/learning.md`` §8), so a learner identifying its model from each update's transition
+    sees that transient unless the gait is let settle."""
 
     def __post_init__(self) -> None:
         for name in ("tol_peak_deg", "tol_duration_pct", "failure_peak_deg", "failure_duration_pct", "min_samples"):
             check_number(f"tuning config {name}", getattr(self, name), 0.0, low_open=True)
         for name in ("window", "required", "max_updates", "cycles_per_update", "target_window"):
             check_int(f"tuning config {name}", getattr(self, name), 1)
+        check_int("tuning config settle_cycles", self.settle_cycles, 0, hint="gait cycles")
         if not isinstance(self.learn, bool):
             raise ValueError(f"tuning config learn = {self.learn!r} must be true or false")
         if not (1 <= self.required <= self.window):
