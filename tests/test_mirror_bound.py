@@ -289,3 +289,20 @@ def test_a_what_if_envelope_reaches_the_box_and_the_controller_and_bad_files_are
     (tmp_path / "swap.json").write_text(json.dumps({"lower": high.to_json(), "upper": nominal.to_json()}))
     with pytest.raises(ValueError, match="bounds file .*swap.json: impedance bounds: a lower bound is above"):
         read_bounds(tmp_path / "swap.json")
+
+
+def test_step_response_shows_the_own_phase_peak_at_once_and_the_durations_a_few_cycles_later(fmu_dir):
+    """``tools.step_response`` on the 5-segment walker: SWE's damping × 1.5 moves SWE's own peak within the first
+    cycle, while STE's duration answers only from the second and settles by the fourth (docs/learning.md §8)."""
+    from kneecosim.models.subjects import load_subject
+    from kneecosim.tools.step_response import parse_entry, step_response
+
+    with pytest.raises(ValueError, match=r"--entry 'SWE\.C' must be PHASE\.COLUMN"):
+        parse_entry("SWE.C")
+    entry = parse_entry("SWE.B")
+    assert entry == (3, 1)
+    r = step_response(fmu_dir, walker_model("walker").nominal, entry, 1.5, "walker", load_subject("nominal", "walker"),
+                      before=4, after=5)
+    assert r.shape == (5, 8)
+    assert r[0, 6] > 5.0 and abs(r[0, 3]) < 0.5  # SWE's peak at once; STE's duration not yet
+    assert r[3, 3] < -3.0 and abs(r[4, 3] - r[3, 3]) < 0.5  # STE's duration later, and settled

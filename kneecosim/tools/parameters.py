@@ -11,18 +11,18 @@ from kneecosim.prosthesis_system import walker_model
 from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
 
 SUBJECT_PREFIX = "subject:"
-"""``--params subject:NAME``: a walker_feet subject's FMU parameters (a name of models/subjects or a subject file)."""
+"""``--params subject:NAME``: a subject's FMU parameters (a name of models/subjects or a subject file)."""
 
 
-def parse_parameters(text: str) -> dict[str, float]:
+def parse_parameters(text: str, walker: str = "walker_feet") -> dict[str, float]:
     """FMU parameters (SI) from ``text``: a JSON object, ``@PATH`` of a file holding one (a gait search's
-    result), or ``subject:NAME``, the parameters of the 7-segment walker's subject ``NAME`` (as
+    result), or ``subject:NAME``, the parameters of ``walker``'s subject ``NAME`` (as
     :func:`kneecosim.models.subjects.load_subject` reads them). Keys starting with ``_`` are the file's notes (a
     search writes its cost as ``_cost``) and are dropped."""
     if text.startswith(SUBJECT_PREFIX):
         from kneecosim.models.subjects import load_subject
 
-        return load_subject(text[len(SUBJECT_PREFIX):], "walker_feet")
+        return load_subject(text[len(SUBJECT_PREFIX):], walker)
     try:
         raw = json.loads(Path(text[1:]).read_text() if text.startswith("@") else text)
     except json.JSONDecodeError as exc:
