@@ -166,6 +166,56 @@ def nominal_residual() -> np.ndarray:
     return np.asarray(e.mean, dtype=float).reshape(-1)
 
 
+def response_kernel(before: int = 4, after: int = 6) -> np.ndarray:
+    """The walker's errors' response to a table change, cycle by cycle (3, 8, 12): J in the first and the second
+    cycle after the change and settled (the mean of cycles 4 to ``after``), by central differences of the training
+    session's steps (:func:`kneecosim.training.sensitivity_tables`), each walk settled ``before`` cycles on the
+    nominal table first; the 5-segment walker, the nominal subject (``docs/learning.md`` §8)."""
+    from kneecosim.fmus.locations import DEFAULT_FMU_DIR
+    from kneecosim.models.subjects import load_subject
+    from kneecosim.tools.step_response import step_response
+    from kneecosim.training import sensitivity_tables
+
+    params = load_subject("nominal", "walker")
+    tables, steps = sensitivity_tables(nominal_impedance())
+    walks = []
+    for table in tables:
+        r = step_response(DEFAULT_FMU_DIR, nominal_impedance(), table, "walker", params, before, after)
+        walks.append(np.stack([r[0], r[1], np.nanmean(r[3:], axis=0)]))
+    h = steps.reshape(-1)
+    return np.stack([(walks[2 * c] - walks[2 * c + 1]) / (2 * h[c]) for c in range(12)], axis=-1)
+
+
+def kernel_trial(K: np.ndarray, seed: int, noise: float, make_rule: Callable[[np.random.Generator], DecisionRule],
+                 settle: int, max_updates: int = MAX_UPDATES) -> int | None:
+    """:func:`trial` on a plant whose errors answer each table change with ``K[0]`` in the first cycle after it,
+    ``K[1]`` in the second and ``K[2]`` from the third on (:func:`response_kernel`), the noise a random walk of SD
+    ``noise`` per update as there, ``settle`` cycles walked unmeasured after each change."""
+    rng = np.random.default_rng(seed)
+    nominal = nominal_impedance().values
+    start = nominal * rng.uniform(-0.2, 0.2, nominal.shape)
+    start[:, 2] = np.degrees(start[:, 2])
+    base = K[2] @ start.reshape(-1)
+    actions: list[tuple[int, np.ndarray]] = []  # (the cycle a table was applied in, its change)
+    walk, cycle, x = np.zeros(8), 0, base.copy()
+    rule = make_rule(rng)
+    previous: Transition | None = None
+    within: list[bool] = []
+    for k in range(max_updates):
+        e = x.reshape(4, 2)
+        within.append(bool(np.all(np.abs(e[:, 0]) <= CFG.tol_peak_deg)
+                           and np.all(np.abs(e[:, 1]) <= CFG.tol_duration_pct)))
+        if len(within) >= CFG.window and sum(within[-CFG.window:]) >= CFG.required:
+            return k
+        u = trust_region(rule.decide(k, e.copy(), NOMINAL_TABLE, previous), LIMIT)
+        actions.append((cycle, u.reshape(-1)))
+        cycle += 1 + settle
+        walk = walk + noise * rng.standard_normal(8)
+        x = base + walk + sum((K[min(cycle - c, 3) - 1] @ a for c, a in actions), np.zeros(8))
+        previous = Transition(e.copy(), u, np.zeros(4))
+    return None
+
+
 def true_prior(J: np.ndarray, relative_sd: float, noise: float) -> JointPosterior:
     """The true ``J`` as the joint learner's prior, each entry's SD ``relative_sd`` of its size (+ 1e-3)."""
     return gaussian_prior(J, relative_sd * np.abs(J) + 1e-3, np.full(8, noise))
@@ -190,7 +240,27 @@ def main() -> None:
                     help="the errors settle on a new table with this time constant [gait cycles] (default: at once)")
     ap.add_argument("--settle", type=int, default=0,
                     help="cycles walked on each new table before it is measured (default: %(default)s)")
+    ap.add_argument("--kernel", action="store_true",
+                    help="instead: the plant answering with the walker's measured first-, second- and settled-cycle "
+                         "J (24 step walks), the joint learner from zero and the frozen per-phase optimum of the "
+                         "settled J, at 0, 1 and 2 settling cycles")
     args = ap.parse_args()
+    if args.kernel:
+        K = response_kernel()
+        seeds = range(args.first_seed, args.first_seed + args.seeds)
+        learner = JointLearnerSettings(noise_sd=(args.noise, args.noise))
+        G = lqr_gain(K[2], True)
+        print(f"the walker's response kernel (5-segment walker, nominal subject), noise SD {args.noise:g}; "
+              f"|J first − J settled| / |J settled| = {np.linalg.norm(K[0] - K[2]) / np.linalg.norm(K[2]):.2f}\n")
+        print(f"| rule | settling cycles | converged | updates, mean of converged | mean of all (failures = "
+              f"{MAX_UPDATES}) |")
+        print("|---|---|---|---|---|")
+        for settle in (0, 1, 2):
+            for name, make in (("joint learner from zero", lambda rng: JointLearnerRule(CFG, rng, settings=learner)),
+                               ("frozen per-phase optimum of the settled J", lambda rng: FrozenGain(G))):
+                cells = row(name, [kernel_trial(K, s, args.noise, make, settle) for s in seeds]).split(" | ")
+                print(" | ".join([cells[0], str(settle), *cells[1:]]))
+        return
     J = full_sensitivity().reshape(8, 12)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     offset = nominal_residual() if args.offset else None

@@ -296,13 +296,16 @@ def test_step_response_shows_the_own_phase_peak_at_once_and_the_durations_a_few_
     cycle, while STE's duration answers only from the second and settles by the fourth (docs/learning.md §8)."""
     from kneecosim.models.subjects import load_subject
     from kneecosim.tools.step_response import parse_entry, step_response
+    from kneecosim.tuner.impedance import ImpedanceTable
 
     with pytest.raises(ValueError, match=r"--entry 'SWE\.C' must be PHASE\.COLUMN"):
         parse_entry("SWE.C")
-    entry = parse_entry("SWE.B")
-    assert entry == (3, 1)
-    r = step_response(fmu_dir, walker_model("walker").nominal, entry, 1.5, "walker", load_subject("nominal", "walker"),
-                      before=4, after=5)
+    assert parse_entry("SWE.B") == (3, 1)
+    table = walker_model("walker").nominal
+    values = table.values.copy()
+    values[3, 1] *= 1.5
+    r = step_response(fmu_dir, table, ImpedanceTable(values), "walker", load_subject("nominal", "walker"), before=4,
+                      after=5)
     assert r.shape == (5, 8)
     assert r[0, 6] > 5.0 and abs(r[0, 3]) < 0.5  # SWE's peak at once; STE's duration not yet
     assert r[3, 3] < -3.0 and abs(r[4, 3] - r[3, 3]) < 0.5  # STE's duration later, and settled

@@ -24,20 +24,18 @@ from kneecosim.tuner.impedance import ImpedanceTable
 COLUMNS = ("K", "B", "theta_e")
 
 
-def step_response(fmu_dir: Path, table: ImpedanceTable, entry: tuple[int, int], factor: float, walker: str,
+def step_response(fmu_dir: Path, table: ImpedanceTable, changed: ImpedanceTable, walker: str,
                   params: dict[str, float] | None = None, before: int = 6, after: int = 8) -> np.ndarray:
-    """The errors (``after`` × 8: STF..SWE, peak [deg] and duration [%]) of the ``after`` cycles after ``table``'s
-    ``entry`` (phase, column) is multiplied by ``factor``, less their mean over the ``before`` cycles before it (the
-    tuner's warm-up first); NaN where a cycle had no intact partner."""
+    """The errors (``after`` × 8: STF..SWE, peak [deg] and duration [%]) of the ``after`` cycles after ``table`` is
+    replaced by ``changed``, less their mean over the ``before`` cycles before it (the tuner's warm-up first); NaN
+    where a cycle had no intact partner."""
     gait = GaitCycles(fmu_dir, table, walker=walker, walker_parameters=params or None)
     try:
         gait.warm_up()
         rows = []
         for k in range(before + after):
             if k == before:
-                values = table.values.copy()
-                values[entry] *= factor
-                gait.apply(ImpedanceTable(values))
+                gait.apply(changed)
             pair = gait.next_cycle()
             rows.append(np.column_stack(feature_errors(pair.prosthesis, pair.intact)).reshape(-1) if pair is not None
                         else np.full(8, np.nan))
@@ -73,7 +71,10 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     check_int("--after", args.after, 1, 100)
     params = parse_parameters(args.params, args.walker)
     table = ImpedanceTable.load(args.table) if args.table else nominal_for(args.walker, params)
-    response = step_response(args.fmu_dir, table, entry, args.factor, args.walker, params, args.before, args.after)
+    values = table.values.copy()
+    values[entry] *= args.factor
+    response = step_response(args.fmu_dir, table, ImpedanceTable(values), args.walker, params, args.before,
+                             args.after)
     print(f"{args.entry} × {args.factor:g} on {args.walker}: each cycle's errors less their settled mean before it")
     print("cycle  " + "  ".join(f"{p} ΔP [deg]  {p} ΔD [%]" for p in PHASES))
     for k, row in enumerate(response, 1):
