@@ -122,13 +122,18 @@ def trial(J: np.ndarray, seed: int, noise: float, make_rule: Callable[[np.random
     (8): errors added to the start (the nominal table's own residual). ``lag`` [gait cycles]: the errors measured
     at an update relax towards those ``x + J u + w`` of the new table with that time constant, one step per cycle
     (0: at once, the plain miniature), and ``settle`` cycles are walked on each new table before it is measured
-    (:attr:`~kneecosim.tuner.tuning.TuningConfig.settle_cycles`)."""
+    (:attr:`~kneecosim.tuner.tuning.TuningConfig.settle_cycles`). ``J`` of shape (3, 8, 12), a response kernel
+    (:func:`response_kernel`): the errors answer each change with ``J[0]`` in the first cycle after it, ``J[1]`` in
+    the second and ``J[2]`` from the third on, the noise a random walk as above."""
+    kernel = J if J.ndim == 3 else None
     rng = np.random.default_rng(seed)
     nominal = nominal_impedance().values
     start = nominal * rng.uniform(-0.2, 0.2, nominal.shape)
     start[:, 2] = np.degrees(start[:, 2])
-    x = J @ start.reshape(-1) + (0.0 if offset is None else offset)
+    x = (J[2] if kernel is not None else J) @ start.reshape(-1) + (0.0 if offset is None else offset)
     settled = x.copy()  # the errors the current table settles to (the gait starts settled on its table)
+    base, walk, cycle = x.copy(), np.zeros(8), 0
+    actions: list[tuple[int, np.ndarray]] = []  # a kernel's: (the cycle a table was applied in, its change)
     relax = math.exp(-1.0 / lag) if lag > 0 else 0.0
     rule = make_rule(rng)
     previous: Transition | None = None
@@ -140,7 +145,12 @@ def trial(J: np.ndarray, seed: int, noise: float, make_rule: Callable[[np.random
         if len(within) >= CFG.window and sum(within[-CFG.window:]) >= CFG.required:
             return k
         u = trust_region(rule.decide(k, e.copy(), NOMINAL_TABLE, previous), LIMIT)
-        if lag == 0:
+        if kernel is not None:
+            actions.append((cycle, u.reshape(-1)))
+            cycle += 1 + settle
+            walk = walk + noise * rng.standard_normal(8)
+            x_next = base + walk + sum((kernel[min(cycle - c, 3) - 1] @ a for c, a in actions), np.zeros(8))
+        elif lag == 0:
             x_next = x + J @ u.reshape(-1) + noise * rng.standard_normal(8)
         else:
             settled = settled + J @ u.reshape(-1) + noise * rng.standard_normal(8)
@@ -186,36 +196,6 @@ def response_kernel(before: int = 4, after: int = 6) -> np.ndarray:
     return np.stack([(walks[2 * c] - walks[2 * c + 1]) / (2 * h[c]) for c in range(12)], axis=-1)
 
 
-def kernel_trial(K: np.ndarray, seed: int, noise: float, make_rule: Callable[[np.random.Generator], DecisionRule],
-                 settle: int, max_updates: int = MAX_UPDATES) -> int | None:
-    """:func:`trial` on a plant whose errors answer each table change with ``K[0]`` in the first cycle after it,
-    ``K[1]`` in the second and ``K[2]`` from the third on (:func:`response_kernel`), the noise a random walk of SD
-    ``noise`` per update as there, ``settle`` cycles walked unmeasured after each change."""
-    rng = np.random.default_rng(seed)
-    nominal = nominal_impedance().values
-    start = nominal * rng.uniform(-0.2, 0.2, nominal.shape)
-    start[:, 2] = np.degrees(start[:, 2])
-    base = K[2] @ start.reshape(-1)
-    actions: list[tuple[int, np.ndarray]] = []  # (the cycle a table was applied in, its change)
-    walk, cycle, x = np.zeros(8), 0, base.copy()
-    rule = make_rule(rng)
-    previous: Transition | None = None
-    within: list[bool] = []
-    for k in range(max_updates):
-        e = x.reshape(4, 2)
-        within.append(bool(np.all(np.abs(e[:, 0]) <= CFG.tol_peak_deg)
-                           and np.all(np.abs(e[:, 1]) <= CFG.tol_duration_pct)))
-        if len(within) >= CFG.window and sum(within[-CFG.window:]) >= CFG.required:
-            return k
-        u = trust_region(rule.decide(k, e.copy(), NOMINAL_TABLE, previous), LIMIT)
-        actions.append((cycle, u.reshape(-1)))
-        cycle += 1 + settle
-        walk = walk + noise * rng.standard_normal(8)
-        x = base + walk + sum((K[min(cycle - c, 3) - 1] @ a for c, a in actions), np.zeros(8))
-        previous = Transition(e.copy(), u, np.zeros(4))
-    return None
-
-
 def true_prior(J: np.ndarray, relative_sd: float, noise: float) -> JointPosterior:
     """The true ``J`` as the joint learner's prior, each entry's SD ``relative_sd`` of its size (+ 1e-3)."""
     return gaussian_prior(J, relative_sd * np.abs(J) + 1e-3, np.full(8, noise))
@@ -258,7 +238,7 @@ def main() -> None:
         for settle in (0, 1, 2):
             for name, make in (("joint learner from zero", lambda rng: JointLearnerRule(CFG, rng, settings=learner)),
                                ("frozen per-phase optimum of the settled J", lambda rng: FrozenGain(G))):
-                cells = row(name, [kernel_trial(K, s, args.noise, make, settle) for s in seeds]).split(" | ")
+                cells = row(name, [trial(K, s, args.noise, make, settle=settle) for s in seeds]).split(" | ")
                 print(" | ".join([cells[0], str(settle), *cells[1:]]))
         return
     J = full_sensitivity().reshape(8, 12)
@@ -273,27 +253,27 @@ def main() -> None:
         print(f"the errors settle with a time constant of {args.lag:g} cycles; {args.settle} settling cycle(s) an "
               "update\n")
     # every rule on the same plant, from the same errors
-    trial = functools.partial(globals()["trial"], offset=offset, lag=args.lag, settle=args.settle)
+    run = functools.partial(trial, offset=offset, lag=args.lag, settle=args.settle)
 
     print(f"| rule | converged | updates, mean of converged | mean of all (failures = {MAX_UPDATES}) |")
     print("|---|---|---|---|")
     for name, per_phase in (("frozen joint optimum", False), ("frozen per-phase optimum", True)):
         G = lqr_gain(J, per_phase)
-        print(row(name, [trial(J, s, args.noise, lambda rng, G=G: FrozenGain(G)) for s in seeds]))
+        print(row(name, [run(J, s, args.noise, lambda rng, G=G: FrozenGain(G)) for s in seeds]))
     for name, per_phase in (("learned from zero, per-phase model", True),
                             ("learned from zero, joint 8 × 12 model", False)):
-        print(row(name, [trial(J, s, args.noise, lambda rng, p=per_phase: CertaintyEquivalentRLS(rng, p))
+        print(row(name, [run(J, s, args.noise, lambda rng, p=per_phase: CertaintyEquivalentRLS(rng, p))
                          for s in seeds]))
     learner = JointLearnerSettings(noise_sd=(args.noise, args.noise))
     print(row("joint learner (`joint-learner`) from zero",
-              [trial(J, s, args.noise, lambda rng: JointLearnerRule(CFG, rng, settings=learner)) for s in seeds]))
+              [run(J, s, args.noise, lambda rng: JointLearnerRule(CFG, rng, settings=learner)) for s in seeds]))
     certain = dataclasses.replace(learner, caution=0.0)
     print(row("joint learner from zero, certainty-equivalent (caution 0)",
-              [trial(J, s, args.noise, lambda rng: JointLearnerRule(CFG, rng, settings=certain)) for s in seeds]))
+              [run(J, s, args.noise, lambda rng: JointLearnerRule(CFG, rng, settings=certain)) for s in seeds]))
     for sd in (0.05, 0.5):
         prior = true_prior(J, sd, args.noise)
         print(row(f"joint learner, the true J as prior (SD {sd:g} of each entry)",
-                  [trial(J, s, args.noise, lambda rng, p=prior: JointLearnerRule(CFG, rng, p, learner))
+                  [run(J, s, args.noise, lambda rng, p=prior: JointLearnerRule(CFG, rng, p, learner))
                    for s in seeds]))
 
 

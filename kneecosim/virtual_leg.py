@@ -234,7 +234,9 @@ class VirtualLegServer:
                 self._torque[0] = 0.0
                 self._counts["watchdog_trips"] += 1
 
-    def _drain(self) -> None:
+    def _drain(self, until_command: bool = False) -> None:
+        """Read the packets waiting (at most 64) and answer them; ``until_command``: take a command only (a
+        hosted trial steps it), and stop at the first taken (the rest wait for the next call)."""
         for _ in range(64):
             try:
                 data, addr = self._sock.recvfrom(_RECV_BYTES)
@@ -250,7 +252,10 @@ class VirtualLegServer:
             if isinstance(packet, hp.Hello):
                 self._on_hello(packet, addr[:2])
             elif isinstance(packet, hp.Command):
-                self._on_command(packet, addr[:2])
+                if not until_command:
+                    self._on_command(packet, addr[:2])
+                elif self._accept(packet, addr[:2]):
+                    return
 
     def _send(self, packet: hp.Packet, addr: tuple[str, int]) -> None:
         try:
@@ -443,27 +448,7 @@ class HostedLeg(VirtualLegServer):
                 except InterruptedError:
                     continue
                 if readable:
-                    self._drain_one()
-
-    def _drain_one(self) -> None:
-        """Read the packets waiting, up to the first command taken (the rest wait for the next call)."""
-        for _ in range(64):
-            try:
-                data, addr = self._sock.recvfrom(_RECV_BYTES)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:
-                continue
-            try:
-                packet = hp.decode(data)
-            except hp.ProtocolError:
-                self._counts["malformed"] += 1
-                continue
-            if isinstance(packet, hp.Hello):
-                self._on_hello(packet, addr[:2])
-            elif isinstance(packet, hp.Command):
-                if self._accept(packet, addr[:2]):
-                    return
+                    self._drain(until_command=True)
 
     def close(self) -> None:
         """Answer the command in hand with SAFE_STOP (the trial has ended: the controller stops), then close."""
