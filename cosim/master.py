@@ -22,6 +22,7 @@ from kneecosim.cosim.native_loop import (
     FULL,
     NATIVE_LOOP_ENV,
     PENDING,
+    PYTHON_STEP,
     STOP,
     NativeBinding,
     NativeLoop,
@@ -189,6 +190,7 @@ class Execution:
         self._native_slots: tuple[tuple[int, object, int, float], ...] = ()  # (slot, component, multiple, step)
         self._native_clocks: tuple[tuple[int, Callable[[float], None], int, float], ...] = ()  # FMU clocks
         self._native_cuts: tuple[tuple[int, int], ...] = ()
+        self._native_flush: tuple[bool, ...] = ()  # per residue: its Python part steps an FMU with a clock
         self._observer_plan: tuple[int, tuple[tuple[Callable[[int, float, np.ndarray], None], ...], ...] | None] = \
             (1, ((),))  # (period, observers due after base step j: [j % period]); see _plan_observers
         self._step = 0
@@ -406,6 +408,9 @@ class Execution:
         self._native_clocks = tuple((k, c.native_stepped, m, st) for k, c, m, st in natives
                                     if hasattr(c, "native_stepped"))
         self._native_cuts = tuple(cuts)
+        clocked = {k for k, *_ in self._native_clocks}
+        self._native_flush = tuple(any(k in clocked for k, x in enumerate(self._slots) if r % x.multiple == 0
+                                       and k < last) for r, (_, last) in zip(range(self._period), cuts, strict=True))
         # without Python observers, what makes Python due is a stop condition: the loop records the row
         # of that base step itself (the observers come before the stop condition in either loop)
         return NativeLoop(fn, self._v, self.start_time, self.base_step, self.algorithm == "jacobi", specs,
@@ -524,7 +529,10 @@ class Execution:
         jacobi = self.algorithm == "jacobi"
         pace = self.pacer.wait_next if self.pacer is not None else None
         native = self._native_for(stop)
-        cuts = self._native_cuts
+        cuts, flush = self._native_cuts, self._native_flush
+        # the FMUs' clocks (_native_stepped) are told where the native loop left them only before Python code that
+        # may look at them runs: observers, the stop condition, the caller, a Python step of a clocked FMU
+        clocks = False
         j0 = self._step
         j = j0
         j_end = j0 + n_steps
@@ -542,12 +550,13 @@ class Execution:
                     if reason != FULL or done != j:  # FULL before anything of the first step: resume it there
                         first = 0
                     if done != j:
-                        self._native_stepped(done)
+                        clocks = True
                     j = self._step = done
                     t = t0 + j * h
                     if reason == END:
                         continue
-                    native.pull_rows()  # Python code runs next (or the caller's, after a stop)
+                    if reason != PYTHON_STEP:  # (Python components need no row counts; observers pull them)
+                        native.pull_rows()  # Python code runs next (or the caller's, after a stop)
                     if reason == STOP:
                         return j - j0, True
                     if reason == FULL:
@@ -557,6 +566,7 @@ class Execution:
                         continue
                     if reason == ERROR:
                         k, call, status = native.failure()
+                        clocks = False
                         self._native_stepped(j, failed=k)
                         s = slots[k].plan()
                         slots[k].component.native_failed(call, status, t, slots[k].step)
@@ -564,6 +574,9 @@ class Execution:
                 if not pending:
                     active = schedule[j % period] if schedule is not None else \
                         tuple(x.plan() for x in slots if j % x.multiple == 0)
+                    if clocks and (jacobi or flush[j % period]):  # Python steps an FMU the loop stepped so far
+                        clocks = False
+                        self._native_stepped(j)
                     if jacobi:
                         for s in active:
                             if s[0]:
@@ -606,6 +619,9 @@ class Execution:
                     j += 1
                     self._step = j
                     t = t0 + j * h
+                if clocks:  # Python's turn: observers or the stop condition (the Python part of a step continued)
+                    clocks = False
+                    self._native_stepped(j)
                 if not (pending and native.record_pending):  # (else no observer is Python's: rows recorded)
                     if native is not None:
                         native.pull_rows()  # (a Python step after a span that ended: the rows are the loop's)
@@ -617,7 +633,7 @@ class Execution:
                     if native is not None:
                         if self._native is None:  # an observer was added: plan anew
                             native = self._native_for(stop)
-                            cuts = self._native_cuts
+                            cuts, flush = self._native_cuts, self._native_flush
                         if native is not None:
                             native.push_rows()
                 if pace is not None:
@@ -630,6 +646,8 @@ class Execution:
             e.add_note(f"in {where} during base step {j} (t = {t0 + j * h:.9g} s)")
             raise
         finally:
+            if clocks:
+                self._native_stepped(j)
             if native is not None:
                 native.pull_rows()
         return j - j0, False
