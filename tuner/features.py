@@ -333,8 +333,10 @@ class TargetFilter:
         self._peaks[n] = peak
         self._durations[n] = duration
         self._n = n = n + 1
-        avg_peak = self._peaks[:n].mean(axis=0)
-        avg_duration = self._durations[:n].mean(axis=0)
+        # the means over axis 0 as ndarray.mean computes them (the sum, then a division by the count), without
+        # its Python-level dispatch
+        avg_peak = np.add.reduce(self._peaks[:n], axis=0) / n
+        avg_duration = np.add.reduce(self._durations[:n], axis=0) / n
         if self._target_peak is None or self._target_duration is None:
             self._target_peak, self._target_duration = avg_peak, avg_duration
         else:

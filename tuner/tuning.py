@@ -382,7 +382,8 @@ class OnlineTuner:
             raise RuntimeError(f"update {self.k} was observed and not acted on (OnlineTuner.act)")
         tp, td = self.targets.update(intact.peak_deg, intact.phase_duration_s)
         dp, dd = feature_errors(prosthesis, (tp, td))
-        x = np.column_stack([dp, dd])
+        x = np.empty((4, 2))  # the columns ΔP, ΔD (as np.column_stack([dp, dd]), without its Python-level work)
+        x[:, 0], x[:, 1] = dp, dd
         self._observed = (prosthesis, tp, td, dp, dd, x)
         return x.copy()
 
@@ -400,7 +401,8 @@ class OnlineTuner:
                              "it must be a finite (4, 3) array [dK, dB, dtheta_e_deg] per phase")
         self._observed = None
         u = self._trust_region(proposal)
-        step = np.column_stack([u[:, 0], u[:, 1], np.radians(u[:, 2])])
+        step = u.copy()
+        step[:, 2] = np.radians(u[:, 2])
         proposed = ImpedanceTable(self.impedance.values + step)
         applied = proposed.clipped(self.bounds)
         u_applied = applied.values - self.impedance.values
@@ -408,19 +410,20 @@ class OnlineTuner:
         costs = np.array([self._cost(x[i], u_applied[i]) for i in range(4)])
         self._prev = Transition(x, u_applied, costs)
         learning: list[PhaseLearning] = list(getattr(self.rule, "learning", None) or ())
+        # the records' numbers as Python floats, each array converted once (the same doubles as float() of each entry)
+        tp_, td_, dp_, dd_, cost_ = tp.tolist(), td.tolist(), dp.tolist(), dd.tolist(), costs.tolist()
+        du, now = u_applied.tolist(), self.impedance.values.tolist()
+        theta_e_deg = np.degrees(self.impedance.values[:, 2]).tolist()
         for i, ph in enumerate(PHASES):
             lr = learning[i] if len(learning) == 4 else None
             extra = {} if lr is None else dict(
                 zip(GAIN_COLUMNS, np.asarray(lr.gain, dtype=float).ravel().tolist(), strict=True),
                 improved=bool(lr.improved), bellman_fit=float(lr.bellman_fit), pi_samples=float(lr.samples))
             self.records.append(UpdateRecord(
-                k=self.k, phase=ph, peak_prosthesis_deg=prosthesis.peak_deg[i], peak_target_deg=float(tp[i]),
-                duration_prosthesis_s=prosthesis.phase_duration_s[i], duration_target_s=float(td[i]),
-                error_peak_deg=float(dp[i]), error_duration_pct=float(dd[i]),
-                dK=float(u_applied[i, 0]), dB=float(u_applied[i, 1]), dtheta_e=float(u_applied[i, 2]),
-                K=float(self.impedance.values[i, 0]), B=float(self.impedance.values[i, 1]),
-                theta_e=float(np.degrees(self.impedance.values[i, 2])),
-                cost=float(costs[i]), **extra,
+                k=self.k, phase=ph, peak_prosthesis_deg=prosthesis.peak_deg[i], peak_target_deg=tp_[i],
+                duration_prosthesis_s=prosthesis.phase_duration_s[i], duration_target_s=td_[i],
+                error_peak_deg=dp_[i], error_duration_pct=dd_[i], dK=du[i][0], dB=du[i][1], dtheta_e=du[i][2],
+                K=now[i][0], B=now[i][1], theta_e=theta_e_deg[i], cost=cost_[i], **extra,
             ))
         self._bookkeeping(dp, dd)
         self.impedance = applied
