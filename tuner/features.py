@@ -26,6 +26,7 @@ from kneecosim.tuner.gait_events import (
 _IS_PEAK = (True, False, True, False)  # max for the flexion phases, min for the extension ones
 _PHASE_EDGES = np.arange(5)  # where phases 0..3 start in a sorted cycle, and its end
 _MIN_CYCLE_SAMPLES = 8
+_MAX, _MIN, _SUM = np.maximum.reduce, np.minimum.reduce, np.add.reduce
 
 
 @dataclass(frozen=True)
@@ -71,13 +72,16 @@ def _check_signals(
     if a.shape != t.shape:
         raise ValueError(f"{name} has shape {a.shape}, expected the shape of time {t.shape}")
     # (the arrays' methods: np.all's and np.any's dispatch costs more than these tests on a gait cycle)
-    if not np.isfinite(t).all():
-        raise ValueError("time contains non-finite values (NaN or inf)")
     if not np.isfinite(a).all():
+        if not np.isfinite(t).all():
+            raise ValueError("time contains non-finite values (NaN or inf)")
         raise ValueError(f"{name} contains non-finite values (NaN or inf)")
-    steps = np.diff(t)
-    if (steps <= 0).any():
-        i = int(np.argmax(steps <= 0))
+    # time strictly increasing between finite ends is finite throughout (NaN compares false): one comparison
+    # instead of a test for finite values and a difference, the same errors when it fails
+    if not ((t[1:] > t[:-1]).all() and math.isfinite(t[0]) and math.isfinite(t[-1])):
+        if not np.isfinite(t).all():
+            raise ValueError("time contains non-finite values (NaN or inf)")
+        i = int(np.argmax(t[1:] <= t[:-1]))
         raise ValueError(
             f"time must be strictly increasing; time[{i}] = {t[i]} >= time[{i + 1}] = {t[i + 1]}"
         )
@@ -152,8 +156,10 @@ def prosthesis_features(
                 parts.append(mask)
         if len(parts) < 4:
             continue  # a phase is missing
-        peaks = tuple(float(ang[q].max() if _IS_PEAK[k] else ang[q].min()) for k, q in enumerate(parts))
-        durations = tuple(float(w[q].sum()) for q in parts)
+        # the reductions ndarray.max, .min and .sum make, called directly (their Python-level wrappers cost more
+        # than the reduction of a phase's samples)
+        peaks = tuple(float((_MAX if _IS_PEAK[k] else _MIN)(ang[q])) for k, q in enumerate(parts))
+        durations = tuple(float(_SUM(w[q])) for q in parts)
         cycles.append(CycleFeatures(float(t[s]), float(t[e] - t[s]), peaks, durations))
     return cycles
 

@@ -79,7 +79,7 @@ def contact_events(time: ArrayLike, force: ArrayLike, threshold_n: float = DEFAU
     f = np.asarray(force, dtype=float)
     if t.ndim != 1 or f.shape != t.shape:
         raise ValueError(f"leg_events: time {t.shape} and grf_y {f.shape} must be 1-D arrays of one length")
-    if t.size >= 2 and not (np.diff(t) > 0).all():
+    if t.size >= 2 and not (t[1:] > t[:-1]).all():  # (np.diff(t) > 0, without the differences)
         raise ValueError("leg_events: time must be strictly increasing")
     if not np.isfinite(f).all():
         raise ValueError("leg_events: grf_y must be finite")
@@ -88,18 +88,20 @@ def contact_events(time: ArrayLike, force: ArrayLike, threshold_n: float = DEFAU
     if t.size < 2:
         return np.array([], dtype=int), np.array([], dtype=int)
     loaded = f > threshold_n
-    starts = list(np.flatnonzero(loaded[1:] != loaded[:-1]) + 1)  # first sample of each spell but the first
-    bounds = [0, *starts, t.size]
+    first = np.flatnonzero(loaded[1:] != loaded[:-1]) + 1  # first sample of each spell but the first
+    bounds = [0, *first.tolist(), t.size]
     values = [bool(loaded[b]) for b in bounds[:-1]]
+    starts = t[bounds[:-1]].tolist()  # each spell's start [s], as Python floats (the same doubles)
     # First close the short gaps in contact (an impact bounce: the foot has not swung), then drop the short
     # contacts that remain (a brush of the floor in swing). Only interior spells: the record's ends cut the
     # first and last.
     for short_value in (False, True):
         k = 1
         while k < len(values) - 1:
-            if values[k] == short_value and t[bounds[k + 1]] - t[bounds[k]] < min_spell_s:
+            if values[k] == short_value and starts[k + 1] - starts[k] < min_spell_s:
                 del bounds[k:k + 2]  # spell k and its successor merge into spell k − 1
                 del values[k:k + 2]
+                del starts[k:k + 2]
             else:
                 k += 1
     strikes = [bounds[k] for k in range(1, len(values)) if values[k]]
