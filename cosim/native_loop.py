@@ -256,7 +256,11 @@ class NativeLoop:
         key = (tuple(thresholds), tuple(due))
         if key == self._stop_key:  # the same as the last run's (e.g. Execution.step() after step())
             return
-        self._stop_key = key
+        last, self._stop_key = self._stop_key, key
+        if key[1] == last[1] and len(key[0]) == len(last[0]) and key[0]:  # new levels (a trial's next cycle): in place
+            for c, (i, lv) in zip(self._thresholds, key[0], strict=True):
+                c.index, c.level = i, lv
+            return
         self._thresholds = (_Threshold * max(len(thresholds), 1))(*[_Threshold(i, lv) for i, lv in thresholds])
         base = list(self._due)[: self._base_due]
         self._due = (_Due * max(len(base) + len(due), 1))(*base, *[_Due(p, r) for p, r in due])

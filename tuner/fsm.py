@@ -205,7 +205,7 @@ class ProsthesisController:
         self._table = table.values.copy()
         # the rows as Python floats for the tick: float arithmetic is numpy's float64 arithmetic bit for bit
         # (IEEE doubles, no fused operations), at a fraction of the cost of arithmetic on numpy scalars
-        self._rows = tuple(tuple(float(x) for x in row) for row in self._table)
+        self._rows = tuple(map(tuple, self._table.tolist()))
         return table
 
     def reset(self) -> None:

@@ -84,6 +84,8 @@ class ImpedanceTable:
     def violations(self, bounds: ImpedanceBounds = DEFAULT_BOUNDS) -> list[str]:
         """Human-readable list of entries outside ``bounds`` (empty when inside); θe in degrees, as
         impedance files and clinicians give it."""
+        if ((bounds.lower <= self.values) & (self.values <= bounds.upper)).all():  # (the usual case: all inside)
+            return []
         out = []
         for i, ph in enumerate(PHASES):
             for j, col in enumerate(COLUMNS):
