@@ -129,6 +129,9 @@ def execute(job: Job, fmus: Path | FmuBundle) -> Outcome:
     (its traceback goes back as the error, so one bad trial never stops a batch)."""
     try:
         fmu_dir = fmus.materialize() if isinstance(fmus, FmuBundle) else Path(fmus)
+        from kneecosim.cosim.fmu_cache import keep_extracted  # (here: fmpy is the workers', not the client's import)
+
+        keep_extracted(fmu_dir)  # extracted once for this worker's jobs, not once per job
         return Outcome(value=job.fn(fmu_dir, job.arg))
     except Exception:  # noqa: BLE001 - any failure of a trial is that trial's result
         return Outcome(error=traceback.format_exc())
@@ -190,8 +193,13 @@ class LocalExecutor:
             if self.workers == 1:
                 # In this process, in order: what a one-process pool computes, without its start (module
                 # docstring). Ctrl-C and SIGTERM reach the job here and end the run as they end a pool's.
-                for job in jobs:
-                    on_outcome(job, execute(job, fmu_dir))
+                try:
+                    for job in jobs:
+                        on_outcome(job, execute(job, fmu_dir))
+                finally:
+                    from kneecosim.cosim.fmu_cache import let_go_kept
+
+                    let_go_kept()  # (a pool's workers let go when they end)
                 return
             losses: Counter[int] = Counter()
             pending = list(jobs)

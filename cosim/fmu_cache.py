@@ -1,6 +1,7 @@
 """The extraction cache of FMU files: each FMU file checked (FMI 2.0 co-simulation, a binary for this platform)
 and extracted to a temporary folder (``kneecosim-<stem>-*``) shared by the holders of the same unchanged file in
-this process; the last one's :func:`release_fmu` removes it.
+this process; the last one's :func:`release_fmu` removes it. A batch's worker keeps its run's FMUs extracted
+between jobs (:func:`keep_extracted`).
 
 A process killed with -9 cleans nothing: each folder names its process (:func:`kneecosim.files.mark_owned`), and
 the next process to extract an FMU removes the folders of processes that have ended. The component that holds an
@@ -120,6 +121,43 @@ def release_fmu(u: Extraction) -> None:
         if _unpacked.get(u.key) is u:
             del _unpacked[u.key]
     _remove_folder(u)
+
+
+_kept_lock = threading.Lock()
+_kept: dict[str, list[Extraction]] = {}
+
+
+def keep_extracted(fmu_dir: str | os.PathLike[str]) -> None:
+    """Hold an extraction of every FMU file in ``fmu_dir`` until :func:`let_go_kept` (or this process's exit): a
+    worker that runs job after job on the same FMUs extracts each once, not once per job (about a twentieth of a
+    tuning trial's time went to extracting its two FMUs and removing them again). Only the folder given last is
+    held: an earlier one's extractions are let go. An FMU that cannot be held is left to the job that loads it,
+    whose error names it as before."""
+    key = str(Path(fmu_dir).resolve())
+    with _kept_lock:
+        if key in _kept:
+            return
+        _let_go_locked()
+        held = []
+        for path in sorted(Path(key).glob("*.fmu")):
+            try:
+                held.append(acquire_fmu(path))
+            except (OSError, ValueError):
+                continue
+        _kept[key] = held
+
+
+def let_go_kept() -> None:
+    """Release what :func:`keep_extracted` holds (an extraction no component holds is removed)."""
+    with _kept_lock:
+        _let_go_locked()
+
+
+def _let_go_locked() -> None:
+    for held in _kept.values():
+        for u in held:
+            release_fmu(u)
+    _kept.clear()
 
 
 def _check_fmu_archive(p: Path) -> ModelDescription:

@@ -13,7 +13,6 @@ from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import brentq
 
 from kneecosim.fmus.spec import ModelSpec, Variable
 
@@ -596,6 +595,8 @@ def current_loop_margins(
     exact discretisation of the RL part), with ``None`` the continuous idealisation. Computed from the
     frequency response by root finding (no python-control, which the tests use as the oracle).
     """
+    from scipy.optimize import brentq  # here: scipy.optimize's import (a few tenths of a second) is not every trial's
+
     gains = design_current_gains(params) if gains is None else gains
     w_top = (math.pi / sample_period) * (1 - 1e-9) if sample_period else 1e3 / params.winding_inductance
     w = np.geomspace(1.0, w_top, 4000)
