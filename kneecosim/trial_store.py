@@ -92,7 +92,12 @@ def empty_updates() -> pd.DataFrame:
 def _typed_updates(df: pd.DataFrame) -> pd.DataFrame:
     types = {c: "float64" for c in TRIAL_COLUMNS}
     types.update(k="int64", phase="str", improved="bool")
-    return df.loc[:, list(TRIAL_COLUMNS)].astype(types).reset_index(drop=True)
+    df = df.loc[:, list(TRIAL_COLUMNS)]
+    # only the columns not of their type already (a trial's own rows and a file read back are, but for the phase):
+    # the same table, without a conversion of each of some forty columns per trial
+    have = df.dtypes
+    todo = {c: t for c, t in types.items() if c == "phase" or have[c] != t}
+    return df.astype(todo).reset_index(drop=True)
 
 
 def normalize_result(result: Any, spec: TrialSpec) -> TrialResult:
