@@ -128,3 +128,34 @@ def test_failed_set_up_leaves_no_folder(fmu_dir: Path, tmp_path: Path, tmp_root:
     with pytest.raises((FileNotFoundError, SystemConfigError)):
         GaitCycles(only_actuator, nominal_impedance())
     assert extractions(tmp_root) == []
+
+
+def test_a_worker_keeps_its_runs_fmus_extracted_between_jobs(actuator_fmu: Path, tmp_path: Path,
+                                                              tmp_root: Path) -> None:
+    """cosim.executors.execute keeps the FMUs of the folder it is given extracted (keep_extracted): the trials of one
+    worker share one extraction, an in-process run lets go at its end, and a new folder replaces the old one."""
+    from kneecosim.cosim.executors import FmuBundle, Job, LocalExecutor
+    from kneecosim.cosim.fmu_cache import keep_extracted, let_go_kept
+
+    def job(fmu_dir: Path, _arg: object) -> str:
+        with FMUComponent(fmu_dir / "actuator.fmu", "a") as c:
+            c.setup(0.0, {})
+            return c._unzip_dir.name
+
+    outcomes = []
+    bundle = FmuBundle.from_paths({"actuator.fmu": actuator_fmu})
+    LocalExecutor(workers=1).run([Job(k, job, None) for k in range(3)], bundle, lambda j, o: outcomes.append(o))
+    assert all(o.ok for o in outcomes) and len({o.value for o in outcomes}) == 1  # one extraction for the 3 jobs
+    assert extractions(tmp_root) == []  # let go at the end of the run
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d in (a, b):
+        d.mkdir()
+        (d / "actuator.fmu").write_bytes(actuator_fmu.read_bytes())
+    keep_extracted(a)
+    keep_extracted(a)  # held once
+    assert len(extractions(tmp_root)) == 1
+    keep_extracted(b)  # the folder given last is the one held
+    assert len(extractions(tmp_root)) == 1
+    let_go_kept()
+    assert extractions(tmp_root) == []
