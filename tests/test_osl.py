@@ -371,10 +371,13 @@ def test_kneecosims_tuner_tunes_the_sdk_example_through_a_served_leg(osl_python:
     (("--serve-leg", "udp://example.org:5"), "HOST an IPv4 address"),
     (("--serve-leg", "udp://127.0.0.1:0", "--mode", "human"), "--serve-leg belongs to --mode sim"),
 ])
-def test_tune_names_a_bad_served_leg_before_any_trial(tmp_path: Path, args: tuple[str, ...], message: str) -> None:
-    out = subprocess.run([sys.executable, "-m", "kneecosim.cli", "tune", *args, "--policy", "zero", "--out", "t"],
-                         cwd=tmp_path, capture_output=True, text=True, timeout=60)
-    assert out.returncode == 2 and message in out.stderr and "Traceback" not in out.stderr, out.stderr
+def test_tune_names_a_bad_served_leg_before_any_trial(tmp_path: Path, args: tuple[str, ...], message: str,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    from kneecosim.cli import main
+
+    assert main(["tune", *args, "--policy", "zero", "--out", str(tmp_path / "t")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err, err
     assert not (tmp_path / "t").exists()
 
 
