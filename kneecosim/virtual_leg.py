@@ -109,6 +109,9 @@ class VirtualLegServer:
     ``host:port`` (0: a free port). ``watchdog_s`` [s]: a session's longest silence before zero torque;
     ``max_step_s`` [s]: the longest a command may ask the co-simulation to step."""
 
+    _hosted = False
+    """Whether the co-simulation served is a trial's (:class:`HostedLeg`), whose errors are the trial's own."""
+
     def __init__(self, fmu_dir: Path = DEFAULT_FMU_DIR, walker_parameters: Mapping[str, float] | None = None,
                  port: int = 0, *, host: str = "127.0.0.1", watchdog_s: float = 10.0, max_step_s: float = 1.0,
                  actuator: str | None = "actuator.fmu", walker: str = "walker",
@@ -154,7 +157,6 @@ class VirtualLegServer:
         self._last_command_at = 0.0  # time.monotonic() of the last command [s]
         self._command: hp.Command | None = None  # the command being stepped, not yet answered
         self._target = 0  # the base step the current command steps to
-        self._hosted = False  # serving a trial's co-simulation (HostedLeg) rather than its own walks
         self.on_session = None
         """Called with ``(session, (host, port))`` when a session opens (the CLI prints it)."""
 
@@ -257,6 +259,9 @@ class VirtualLegServer:
                 elif self._accept(packet, addr[:2]):
                     return
 
+    def _send_table(self, session: int, addr: tuple[str, int]) -> None:
+        """Before a reply: nothing on the server's own walks (a hosted trial sends the tuner's new tables)."""
+
     def _send(self, packet: hp.Packet, addr: tuple[str, int]) -> None:
         try:
             self._sock.sendto(hp.encode(packet), addr)
@@ -347,8 +352,7 @@ class VirtualLegServer:
         assert cmd is not None and addr is not None and self._execution is not None
         v = self._execution.values
         device_us = self._start_us + self._steps * _STEP_US
-        if self._hosted:
-            self._send_table(cmd.session, addr)
+        self._send_table(cmd.session, addr)
         channels = tuple(sign * float(v[i]) for i, sign in self._sensor_index)
         self._send(hp.Sensors(cmd.session, cmd.seq, device_us, channels), addr)
         status = self._latched | (status or hp.Status(0))
@@ -375,12 +379,13 @@ class HostedLeg(VirtualLegServer):
     command is answered with SAFE_STOP (:meth:`close`). A controller silent for ``watchdog_s`` [s, wall clock]
     faults the trial (``HardwareFault``)."""
 
+    _hosted = True
+
     def __init__(self, walker: str, walker_parameters: Mapping[str, float] | None = None, port: int = 0, *,
                  host: str = "127.0.0.1", watchdog_s: float = 10.0, announce: Callable[[str], None] | None = None,
                  ) -> None:
         super().__init__(walker_parameters=walker_parameters, port=port, host=host, watchdog_s=watchdog_s,
                          walker=walker)
-        self._hosted = True
         self._controller: ProsthesisController | None = None
         self._sent_table: tuple[float, ...] | None = None
         self._announce = announce
