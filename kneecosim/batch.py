@@ -77,12 +77,16 @@ def tuning_trial(fmu_dir: Path, spec: TrialSpec, *, rule: RuleFactory | None = N
 
         host, port = check_listen_address("serve_leg", spec.serve_leg)
         leg = HostedLeg(spec.walker, dict(spec.walker_parameters), port, host=host, announce=announce_leg)
-    return run_trial(fmu_dir, spec.seed, trial=spec.trial, policy=spec.policy, config=spec.tuning,
-                     initial=spec.initial_impedance,
-                     walker_parameters=dict(spec.walker_parameters) or None, actuator=spec.actuator,
-                     actuator_parameters=dict(spec.actuator_parameters) or None, compensation=spec.compensation,
-                     rule=rule if rule is not None else spec.rule(), progress=progress, walker=spec.walker,
-                     nominal=spec.nominal_table, leg=leg)
+    try:
+        return run_trial(fmu_dir, spec.seed, trial=spec.trial, policy=spec.policy, config=spec.tuning,
+                         initial=spec.initial_impedance,
+                         walker_parameters=dict(spec.walker_parameters) or None, actuator=spec.actuator,
+                         actuator_parameters=dict(spec.actuator_parameters) or None, compensation=spec.compensation,
+                         rule=rule if rule is not None else spec.rule(), progress=progress, walker=spec.walker,
+                         nominal=spec.nominal_table, leg=leg)
+    finally:
+        if leg is not None:
+            leg.close()  # also when the trial could not set up (then its co-simulation never took the leg)
 
 
 def announce_leg(address: str) -> None:
