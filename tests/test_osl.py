@@ -430,12 +430,13 @@ def test_cycle_profiles_cut_at_the_loads_rise_through_the_threshold_and_leave_th
     from kneecosim.tools.osl_profiles import cycle_profiles
 
     t = np.arange(0.0, 4.5, 0.001)
-    strikes = np.array([0.3, 1.3, 2.4, 3.4])  # cycles of 1.0, 1.1 and 1.0 s, then the walk ends in stance
+    # cycles of 1.0, 1.1 and 1.0 s; the "strike" at 4.4 s is one loaded sample (the tape ends): chatter, not a strike
+    strikes = np.array([0.3, 1.3, 2.4, 3.4, 4.4])
     phase = np.interp(t, strikes, np.arange(len(strikes)), left=np.nan, right=np.nan) % 1.0
     load = np.where(np.nan_to_num(phase, nan=0.9) < 0.6, 700.0, 0.0)  # stance: the first 60 % of each cycle
     knee = np.where(np.isnan(phase), 0.0, 60.0 * np.sin(np.pi * np.nan_to_num(phase)) ** 2)
     rows = cycle_profiles(t, knee, load, 56.0)
-    assert rows.shape == (2, 101)  # the cycles from 1.3 and 2.4 s; the one from 0.3 s is the start's
+    assert rows.shape == (2, 101)  # the cycles from 1.3 and 2.4 s; the one from 0.3 s is the start's, 3.4 s has no end
     expected = 60.0 * np.sin(np.pi * np.linspace(0, 1, 101)) ** 2
     np.testing.assert_allclose(rows, np.tile(expected, (2, 1)), atol=0.6)  # to the 1 ms sampling of the strikes
 

@@ -4,7 +4,7 @@
 writes ``knee_angles.csv`` and ``summary.json``. This walks kneecosim's FSM-IC (``kneecosim.walk.walk``) on the
 subject and the impedance table that walk was served, for as many cycles, at the controller rates and compensation
 settings asked, and compares the mean knee profiles over the gait cycle. Every profile is cut the same way: from
-the prosthesis foot's heel strikes, where its vertical force rises through the example's own heel-strike threshold
+the prosthesis foot's heel strikes (the project's heel-strike rule) at the example's own heel-strike threshold
 (8 % of the body weight), the first cycle left out. ``docs/osl.md`` has what it measured.
 
 ``python -m kneecosim.tools.osl_profiles results/osl_example``
@@ -24,6 +24,7 @@ from kneecosim import signals as S
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.models.subjects import load_subject
+from kneecosim.tuner.features import heel_strike_times
 from kneecosim.tuner.impedance import ImpedanceTable
 from kneecosim.walk import walk
 
@@ -55,11 +56,11 @@ class Profiles:
 
 def cycle_profiles(t: np.ndarray, knee_deg: np.ndarray, load_n: np.ndarray, threshold_n: float,
                    points: int = 101) -> np.ndarray:
-    """``knee_deg`` on ``points`` instants of each cycle between consecutive heel strikes, the instants where
-    ``load_n`` (the foot's vertical force, compression positive [N]) rises through ``threshold_n``; the first
-    cycle (from the start) is left out: cycles × points."""
-    loaded = load_n > threshold_n
-    strikes = t[np.flatnonzero(loaded[1:] & ~loaded[:-1]) + 1]
+    """``knee_deg`` on ``points`` instants of each cycle between consecutive heel strikes, where ``load_n`` (the
+    foot's vertical force, compression positive [N]) rises through ``threshold_n`` by the project's one heel-strike
+    rule (:func:`kneecosim.tuner.features.heel_strike_times`); the first cycle (from the start) is left out:
+    cycles × points."""
+    strikes = heel_strike_times(t, load_n, threshold_n)
     rows = [np.interp(np.linspace(a, b, points), t, knee_deg) for a, b in zip(strikes[:-1], strikes[1:], strict=True)]
     return np.array(rows[1:]).reshape(-1, points)
 
