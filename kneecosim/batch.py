@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from kneecosim.batch_config import DEFAULT_TUNER, BatchConfig, TrialSpec, recorded_tuning
+from kneecosim.batch_config import DEFAULT_TUNER, BatchConfig, TrialSpec, check_listen_address, recorded_tuning
 from kneecosim.cosim.executors import FmuBundle, Job
 from kneecosim.cosim.hardware import is_hardware
 from kneecosim.cosim.resumable import record_identity, run_resumable, scan
@@ -72,7 +72,6 @@ def tuning_trial(fmu_dir: Path, spec: TrialSpec, *, rule: RuleFactory | None = N
     tuner's (:meth:`~kneecosim.batch_config.TrialSpec.rule`)."""
     leg = None
     if spec.serve_leg is not None:
-        from kneecosim.batch_config import check_listen_address
         from kneecosim.virtual_leg import HostedLeg
 
         host, port = check_listen_address("serve_leg", spec.serve_leg)
