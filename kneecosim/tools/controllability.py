@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
         table = (ImpedanceTable.from_json(training["nominal"]) if "nominal" in training
                  else walker_model(training.get("walker", args.walker)).nominal)
     else:
-        params = parse_parameters(args.params)
+        params = parse_parameters(args.params, args.walker)
         table = ImpedanceTable.load(args.table) if args.table else nominal_for(args.walker, params)
         J = errors_sensitivity(args.fmu_dir, table, args.walker, params, workers=args.workers)
     c = of_model(J)

@@ -756,7 +756,7 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     if args.controllability and not args.mirror:
         raise SystemExit("--controllability goes with --mirror")
     check_number("--controllability", args.controllability, 0.0)
-    params = parse_parameters(args.params)
+    params = parse_parameters(args.params, args.walker)
     r = GaitRunner(Path(args.fmu_dir), actuator=args.actuator, walker=args.walker)
     feet = args.walker == "walker_feet"
     if feet:

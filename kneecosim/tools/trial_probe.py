@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
                                                  "the initial table and scale the trust region about it, fixed walks "
                                                  "it, instead of the intact knee's rows")
     args = ap.parse_args(argv)
-    params = parse_parameters(args.params)
+    params = parse_parameters(args.params, args.walker)
     nominal = ImpedanceTable.load(args.nominal) if args.nominal else None  # read once, for every trial
     if args.view == "fixed":
         from kneecosim.tools.mirror_bound import mirror_errors
