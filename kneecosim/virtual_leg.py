@@ -460,8 +460,7 @@ class HostedLeg(VirtualLegServer):
         if self._command is not None and self._execution is not None:
             with contextlib.suppress(Exception):
                 self._reply(hp.Status.SAFE_STOP)
-        self._execution = None
-        self._sock.close()
+        super().close()  # the trial's system is the trial's to close: the leg holds none of its own
 
 
 # ---------------------------------------------------------------------------------------------- CLI
