@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import os
 import sys
 from collections import Counter
 from collections.abc import Callable, Mapping
@@ -26,12 +27,13 @@ import numpy as np
 import pandas as pd
 
 from kneecosim.batch_config import DEFAULT_TUNER, BatchConfig, TrialSpec, check_listen_address, recorded_tuning
-from kneecosim.cosim.executors import FmuBundle, Job
+from kneecosim.cosim.executors import FmuBundle, Job, check_workers
 from kneecosim.cosim.hardware import is_hardware
 from kneecosim.cosim.resumable import record_identity, run_resumable, scan
 from kneecosim.files import locked_folder, write_json_atomic, write_parquet_atomic
 from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import walker_model, walkers
+from kneecosim.subject_model import SubjectModel
 from kneecosim.trial import TrialResult, run_trial
 from kneecosim.trial_store import (
     CONFIG_FILE,
@@ -56,12 +58,13 @@ log = logging.getLogger("kneecosim.batch")
 # Settings that may differ between runs on one folder (they do not change any trial's numbers).
 NOT_IDENTITY = ("trials", "fmu_dir", "policy_file")
 IDENTITY_DEFAULTS = {"walker": "walker", "tuner": DEFAULT_TUNER, "joint_prior": None, "nominal_impedance": None,
-                     "serve_leg": None}
+                     "serve_leg": None, "subject_model": None}
 """The settings of ``config.json`` newer than some batch folders, with the value those folders ran with: every
 folder written before ``walker`` was recorded ran on the 5-segment walker (literally ``"walker"``, not
 :data:`DEFAULT_WALKER`, which may change), so it resumes as that walker's batch, its trial files still its own.
-``tuner``, ``joint_prior``, ``nominal_impedance`` and ``serve_leg`` are recorded only when they are not these (the
-paper's tuner, no joint prior, the walker's nominal, kneecosim's own controller), so that a default batch's
+``tuner``, ``joint_prior``, ``nominal_impedance``, ``serve_leg`` and ``subject_model`` (the key of the subject's
+model, :mod:`kneecosim.subject_model`) are recorded only when they are not these (the paper's tuner, no joint prior,
+the walker's nominal, kneecosim's own controller, no learning trace), so that a default batch's
 ``config.json`` is the same as before they existed."""
 
 
@@ -82,7 +85,8 @@ def tuning_trial(fmu_dir: Path, spec: TrialSpec, *, rule: RuleFactory | None = N
                          walker_parameters=dict(spec.walker_parameters) or None, actuator=spec.actuator,
                          actuator_parameters=dict(spec.actuator_parameters) or None, compensation=spec.compensation,
                          rule=rule if rule is not None else spec.rule(), progress=progress, walker=spec.walker,
-                         nominal=spec.nominal_table, leg=leg)
+                         nominal=spec.nominal_table, leg=leg,
+                         reference=np.array(spec.reference) if spec.reference is not None else None)
     finally:
         if leg is not None:
             leg.close()  # also when the trial could not set up (then its co-simulation never took the leg)
@@ -123,13 +127,16 @@ class ResolvedBatch:
     """The policy file's prior of the joint model (:attr:`~kneecosim.batch_config.TrialSpec.joint_prior`)."""
     nominal: tuple | None = None
     """The table of :attr:`~kneecosim.batch_config.BatchConfig.nominal_impedance` (4 × 3, SI); None: unset."""
+    subject_model: SubjectModel | None = None
+    """The subject's own model when :attr:`~kneecosim.batch_config.BatchConfig.subject_model` is set."""
 
     def specs(self) -> list[TrialSpec]:
         c = self.config
         values, walker = c.walker_values(), c.walker_name()
         return [TrialSpec(i, c.seed + i, c.spread, c.tuning, self.policy_gains, values, self.actuator,
                           self.initial, c.actuator_parameters, c.compensation, walker, self.joint_prior, c.tuner,
-                          self.nominal, c.serve_leg)
+                          self.nominal, c.serve_leg,
+                          self.subject_model.sensitivity if self.subject_model is not None else None)
                 for i in range(c.trials)]
 
     def record(self) -> dict:
@@ -150,11 +157,14 @@ class ResolvedBatch:
             **({"joint_prior": self.joint_prior} if self.joint_prior is not None else {}),
             **({"nominal_impedance": self.nominal} if self.nominal is not None else {}),
             **({"serve_leg": c.serve_leg} if c.serve_leg is not None else {}),
+            **({"subject_model": self.subject_model.key} if self.subject_model is not None else {}),
         })
 
 
-def resolve(config: BatchConfig) -> ResolvedBatch:
-    """Read the policy file and the FMUs named by ``config`` (clear errors when one is missing)."""
+def resolve(config: BatchConfig, workers: int | None = None) -> ResolvedBatch:
+    """Read the policy file and the FMUs named by ``config`` (clear errors when one is missing); with
+    ``subject_model``, the subject's own model from its cache, else measured now on ``workers`` local processes
+    (default: one per core)."""
     policy = Policy.load(config.policy) if config.policy is not None else Policy(np.zeros((4, 3, 2)))
     gains = tuple(tuple(tuple(float(x) for x in row) for row in g) for g in policy.gains)
     # only a tuner that starts from it reads the prior: the other tuners' trials (and their records) stay as they
@@ -190,7 +200,25 @@ def resolve(config: BatchConfig) -> ResolvedBatch:
         table = ImpedanceTable.load(config.nominal_impedance).checked_inside(
             f"batch config nominal_impedance {config.nominal_impedance}")
         nominal = tuple(tuple(float(x) for x in row) for row in table.values)
-    return ResolvedBatch(config, gains, FmuBundle.from_paths(paths), actuator, initial, joint_prior, nominal)
+    bundle = FmuBundle.from_paths(paths)
+    model = None
+    if config.subject_model:
+        model = _subject_model(config, nominal, workers)
+    return ResolvedBatch(config, gains, bundle, actuator, initial, joint_prior, nominal, model)
+
+
+def _subject_model(config: BatchConfig, nominal: tuple | None, workers: int | None) -> SubjectModel:
+    """The batch subject's own model about its trials' nominal table (cached, :mod:`kneecosim.subject_model`)."""
+    from kneecosim.training import cached_subject_model  # the training session's walks: only when asked for
+
+    walker = config.walker_name()
+    table = ImpedanceTable(np.array(nominal, dtype=float)) if nominal is not None else walker_model(walker).nominal
+    model, measured = cached_subject_model(config.fmu_dir, walker, dict(config.walker_values()) or None, table,
+                                           workers=check_workers(workers if workers is not None
+                                                                 else (os.cpu_count() or 1)))
+    if measured:
+        log.info("measured the subject's own model (24 walks) for the learning trace: cached as %s", model.key[:24])
+    return model
 
 
 def check_batch_fmus(config: BatchConfig) -> None:
@@ -267,7 +295,8 @@ def run_batch(
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"batch folder {out_dir} exists and is not a folder")
-    resolved = resolve(config)  # the files it names read before the folder is touched
+    # the files it names read before the folder is touched (and the subject's model measured, if asked for)
+    resolved = resolve(config, 1 if scheduler is not None else workers)
 
     def waiting(pid: int | None) -> None:
         log.warning("batch folder %s is in use by %s: waiting for it to end (--wait)", out_dir,

@@ -141,6 +141,11 @@ class BatchConfig:
     """``udp://HOST:PORT`` (PORT 0: any free port): the trial's co-simulation is served there to an Open Source Leg
     controller (:class:`kneecosim.virtual_leg.HostedLeg`), whose torque drives the knee instead of kneecosim's
     FSM-IC, and which the tuner's tables are sent to; one trial. None: kneecosim's FSM-IC."""
+    subject_model: bool = False
+    """Whether every update also records the learning against the subject's own local model (its ``J``, measured
+    once by the training session's central differences about the trials' nominal table and cached,
+    :mod:`kneecosim.subject_model`; the columns of :mod:`kneecosim.tuner.learning_trace`). No other number
+    changes."""
 
     def __post_init__(self) -> None:
         check_tuner_name(self.tuner)
@@ -158,8 +163,9 @@ class BatchConfig:
             if not isinstance(self.policy, str | os.PathLike) or not str(self.policy):
                 raise ValueError(f"batch config policy = {self.policy!r} must be a file path or None")
             object.__setattr__(self, "policy", Path(self.policy))
-        if not isinstance(self.compensation, bool):
-            raise ValueError(f"batch config compensation = {self.compensation!r} must be true or false")
+        for key in ("compensation", "subject_model"):
+            if not isinstance(getattr(self, key), bool):
+                raise ValueError(f"batch config {key} = {getattr(self, key)!r} must be true or false")
         for key in ("walker_parameters", "actuator_parameters"):
             object.__setattr__(self, key, _parameter_pairs(key, getattr(self, key)))
         if self.walker is not None:
@@ -355,6 +361,9 @@ class TrialSpec:
     nominal (:attr:`BatchConfig.nominal_impedance`); None: the walker's."""
     serve_leg: str | None = None
     """Where the trial's co-simulation is served to an OSL controller (:attr:`BatchConfig.serve_leg`); None: none."""
+    reference: tuple | None = None
+    """The subject's own local model ``J`` (8 × 12, :attr:`BatchConfig.subject_model`), the reference of the
+    learning trace (:func:`kneecosim.trial.run_trial`'s ``reference``); None: no trace."""
 
     def rule(self) -> RuleFactory | None:
         """The decision rule's factory of :attr:`tuner` for this trial; None for the default tuner, which the trial

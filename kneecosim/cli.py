@@ -183,6 +183,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         raise ValueError("--treadmill-speed and --max-updates belong to --mode human")
     if args.mode == "human" and args.no_compensation:
         raise ValueError("--no-compensation belongs to --mode sim")
+    if args.mode == "human" and args.subject_model:
+        raise ValueError("--subject-model belongs to --mode sim (the human mode's trial has no batch of its own)")
     if args.mode == "human" and args.serve_leg is not None:
         raise ValueError("--serve-leg belongs to --mode sim (the human mode's intact knee is a goniometer's)")
     if args.mode == "human":
@@ -194,7 +196,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
                                actuator=args.actuator, initial_impedance=args.initial_impedance,
                                nominal_impedance=args.nominal_impedance, subject=args.subject,
                                compensation=False if args.no_compensation else None, walker=args.walker,
-                               tuner=args.tuner, serve_leg=args.serve_leg)
+                               tuner=args.tuner, serve_leg=args.serve_leg, subject_model=args.subject_model)
     check_batch_fmus(config)
     from kneecosim.osl_bench import check_compensation
 
@@ -316,6 +318,12 @@ def _add_tuner_argument(parser: argparse.ArgumentParser, default_from: str) -> N
     _help_later(action, tuner_help)
 
 
+SUBJECT_MODEL_HELP = ("also record, at every update, the learning against the subject's own local model (its J, "
+                      "measured once by the training session's 24 walks and cached beside the FMUs): the model's and "
+                      "the gain's distances, the exploration's share of the errors; report.md draws them "
+                      "(docs/learning.md §9)")
+
+
 def add_batch_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The options of ``kneecosim batch`` (see :func:`cli_batch`)."""
     from kneecosim.cosim.hardware import add_link_arguments
@@ -333,6 +341,7 @@ def add_batch_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     parser.add_argument("--subject", help="virtual subject: a name of models/subjects or a subject file's path "
                                           "(.toml) (default: the config file's, else the nominal walker)")
     _add_tuner_argument(parser, "the config file's, else ")
+    parser.add_argument("--subject-model", action="store_const", const=True, help=SUBJECT_MODEL_HELP)
     add_walker_argument(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_wait_argument(parser)
@@ -381,6 +390,7 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
     parser.add_argument("--mode", choices=COMPARE_MODES, default="sim",
                         help="sim: the paper's simulation protocol; human: its human-experiment protocol (4 cycles "
                              "per update, 2° and 3 %%, goniometer, treadmill) (default: %(default)s)")
+    parser.add_argument("--subject-model", action="store_const", const=True, help=SUBJECT_MODEL_HELP + " (--mode sim)")
     add_walker_argument(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress")
     add_wait_argument(parser)
@@ -432,7 +442,8 @@ def cli_batch(args: argparse.Namespace, *, trial_fn: TrialFn | None = None, poli
                                seed=getattr(args, "seed", None),
                                policy=None if arg_policy == ZERO_POLICY else arg_policy,
                                fmu_dir=getattr(args, "fmus", None), subject=getattr(args, "subject", None),
-                               walker=getattr(args, "walker", None), tuner=getattr(args, "tuner", None))
+                               walker=getattr(args, "walker", None), tuner=getattr(args, "tuner", None),
+                               subject_model=getattr(args, "subject_model", None))
     if policy is not _FROM_ARGS:
         config = dataclasses.replace(config, policy=policy)
     elif arg_policy == ZERO_POLICY:
@@ -540,6 +551,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--policy", help=f"initial policy file, or 'zero' (a reserved word: zero gains, no transfer) "
                                     f"(default: {DEFAULT_POLICY}, trained first if missing)")
     _add_tuner_argument(p, "")
+    p.add_argument("--subject-model", action="store_const", const=True, help=SUBJECT_MODEL_HELP)
     p.add_argument("--mode", choices=TUNE_MODES, default="sim",
                    help="sim: the paper's simulation protocol; human: its human-experiment protocol (update every 4 "
                         "cycles, 2° and 3 %%, goniometer on the intact knee, treadmill) (default: %(default)s)")

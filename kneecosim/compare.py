@@ -387,7 +387,11 @@ def cli_compare(args: argparse.Namespace, *, policy: Path | None,
     from kneecosim.batch_config import load_batch_config, read_config_file
 
     config_file = getattr(args, "config", None)
-    base = load_batch_config(config_file, walker=getattr(args, "walker", None))
+    base = load_batch_config(config_file, walker=getattr(args, "walker", None),
+                             subject_model=getattr(args, "subject_model", None))
+    if base.subject_model and args.mode == "human":
+        raise ValueError("--subject-model (subject_model = true) belongs to --mode sim: the human mode's trials "
+                         "have no learning trace")
     raw = read_config_file(config_file) if config_file else {}
     tuners = _names(args.tuners) or BUILT_IN
     tuners = tuple(tuners) + tuple(f"{AGENT_PREFIX}{a}" for a in args.agent)

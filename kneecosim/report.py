@@ -40,6 +40,8 @@ from kneecosim.files import write_text_atomic
 from kneecosim.first_last import WINDOW, anova_p, first_last, rms
 from kneecosim.models.phases import PHASES
 from kneecosim.report_figures import FigureWorker, draw_example, draw_gains, draw_profiles, draw_rmse
+from kneecosim.report_learning import FIGURE as SUBJECT_MODEL_FIGURE
+from kneecosim.report_learning import learning_trace_section
 from kneecosim.symmetry_report import FIGURE_FILE as SYMMETRY_FIGURE
 from kneecosim.symmetry_report import symmetry_section
 from kneecosim.trial import TrialResult
@@ -409,6 +411,7 @@ def _write_report(batch: Batch, link_thresholds: LinkThresholds | None = None,
     gains = {i: trial_gains(r) for i, r in batch.trials.items() if len(r.updates)}  # for Fig. D and the table
     figure_gains(batch, reference, path / FIGURES["gains"], figures, gains)
     symmetry = symmetry_section(batch.trials.values(), path / FIGURES["symmetry"], figures=figures)
+    subject = learning_trace_section(batch.trials.values(), path / SUBJECT_MODEL_FIGURE, figures)
     h = compute_headline(batch.summary, batch.trials)
     ex = example_trial(batch)
     example = batch.trials.get(ex) if ex is not None else None
@@ -448,6 +451,7 @@ def _write_report(batch: Batch, link_thresholds: LinkThresholds | None = None,
         "D) The learning itself: the relative distance of each trial's gain to the reference against k (grey; "
         "black: median), and the dominant gain entry (Δθe per degree of peak error; median and IQR) beside the "
         "reference (dashed).", "", f"![learned gains]({FIGURES['gains']})", "",
+        *((subject,) if subject else ()),
         symmetry,
     ])
     return write_text_atomic(path / REPORT_FILE, text), h

@@ -158,6 +158,43 @@ def draw_gains(distance: np.ndarray | None, dominant: np.ndarray, reference_domi
     return save_figure(fig, path)
 
 
+def draw_subject_model(model: np.ndarray, optimum: np.ndarray, held: np.ndarray, path: Path) -> Path:
+    """Fig. F (see :func:`kneecosim.report_learning.learning_trace_section`) from arrays over trials, updates k and
+    phases (trials, K, 4): the model's and the gain's relative distances to the subject's, median and IQR, and the
+    share of trials the exploration held (1) at each k. NaN where a trial has no update k (or no model)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 6.5))
+    axes = fig.subplots(3, 4, sharex=True)
+    fixed_margins(fig, left=0.8, right=0.2, bottom=0.45, top=0.3, wspace=0.7, hspace=0.15)
+    k = np.arange(model.shape[1])
+    rows = ((model, "C0", "‖Ĵ − J‖ / ‖J‖"), (optimum, "C2", "‖G − G*_subject‖ / ‖G*‖"))
+    for p, ph in enumerate(PHASES):
+        axes[0, p].set_title(ph)
+        for r, (a, colour, _) in enumerate(rows):
+            ax = axes[r, p]
+            if not np.isfinite(a[:, :, p]).any():
+                empty_panel(ax, "no model" if r == 0 else "no gain")
+                continue
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # an update no trial reached: a gap
+                q = np.nanpercentile(a[:, :, p], [25, 50, 75], axis=0)
+            ax.fill_between(k, q[0], q[2], color=colour, alpha=0.25, lw=0)
+            ax.plot(k, q[1], color=colour, lw=1.6)
+            ax.axhline(0, color="C3", ls="--", lw=1)
+            ax.set_ylim(bottom=0)
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            share = np.nanmean(held[:, :, p], axis=0)
+        axes[2, p].bar(k, np.nan_to_num(share), width=1.0, color="0.5")
+        axes[2, p].set_ylim(0, 1)
+        axes[2, p].set_xlabel("impedance update k")
+    for r, (_, _, label) in enumerate(rows):
+        axes[r, 0].set_ylabel(label)
+    axes[2, 0].set_ylabel("held by exploration")
+    return save_figure(fig, path)
+
+
 def draw_symmetry(pooled: Mapping[str, tuple[np.ndarray, np.ndarray]], path: Path, window: int) -> Path:
     """Fig. E: one panel per index (rows) and measure (columns), box plots of the first and last ``window``
     updates' values (``pooled[index column]``). See :func:`kneecosim.symmetry_report.figure_symmetry`."""

@@ -25,6 +25,7 @@ from kneecosim.cosim.executors import LocalExecutor, check_workers, map_jobs
 from kneecosim.joint_prior import SensitivityMeasurement, joint_prior_record
 from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import DEFAULT_WALKER, walker_model
+from kneecosim.subject_model import SubjectModel, default_cache_dir, read_cached, subject_model_key, write_cached
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable, nominal_impedance
 from kneecosim.tuner.joint_learner import PRIOR_KEY
 from kneecosim.tuner.reference import cost_to_go, improvement_step, optimal_gains, relative_distance
@@ -103,6 +104,37 @@ def measure_sensitivity(measure: Measure, base: ImpedanceTable | None = None, wo
     else:  # a plain measure gives one mean per walk, no cycles: no noise estimate
         walks = [np.asarray(measure(t), dtype=float)[None] for t in tables]
     return SensitivityMeasurement.from_walks(walks, steps)
+
+
+def measure_walks(fmu_dir: Path, nominal: ImpedanceTable, cycles: int = 6,
+                  walker_parameters: dict[str, float] | None = None, walker: str = DEFAULT_WALKER, workers: int = 1,
+                  executor: LocalExecutor | None = None) -> tuple[SensitivityMeasurement, SensitivityMeasurement]:
+    """The training session's 24 walks of ``cycles`` cycles about ``nominal`` as two central-difference
+    measurements: of the prosthesis features (policy iteration's model and the training subject's optimum) and of
+    the errors, prosthesis minus intact (the joint learner's state: its prior, and a subject's own model,
+    :mod:`kneecosim.subject_model`)."""
+    tables, steps = sensitivity_tables(nominal)
+    walks = walk_cycles(walk_features(fmu_dir, cycles, walker_parameters, walker=walker), tables, workers, executor)
+    return (SensitivityMeasurement.from_walks([w[:, 0] for w in walks], steps),
+            SensitivityMeasurement.from_walks([w[:, 0] - w[:, 1] for w in walks], steps))
+
+
+def cached_subject_model(fmu_dir: Path, walker: str, walker_parameters: dict[str, float] | None,
+                         nominal: ImpedanceTable, *, cycles: int = 6, cache_dir: Path | None = None,
+                         workers: int = 1) -> tuple[SubjectModel, bool]:
+    """The subject's own model about ``nominal`` (:mod:`kneecosim.subject_model`): from the cache (``cache_dir``,
+    default :func:`~kneecosim.subject_model.default_cache_dir`) if it holds it, else measured by the training
+    session's 24 walks of ``cycles`` cycles on ``workers`` processes (:func:`measure_walks`) and cached. Returns the
+    model and whether it was measured now."""
+    cache_dir = default_cache_dir(fmu_dir) if cache_dir is None else Path(cache_dir)
+    key = subject_model_key(fmu_dir, walker, walker_parameters, nominal, cycles)
+    found = read_cached(cache_dir, key)
+    if found is not None:
+        return found, False
+    _, errors = measure_walks(Path(fmu_dir), nominal, cycles, walker_parameters, walker, workers)
+    model = SubjectModel.from_measurement(errors, key)
+    write_cached(cache_dir, model)
+    return model, True
 
 
 def estimate_full_sensitivity(measure: Measure, base: ImpedanceTable | None = None, workers: int = 1,
@@ -305,12 +337,11 @@ def train_policy(fmu_dir: Path, out: Path, walker_parameters: dict[str, float] |
     # One pool of workers for the walks and then the trials: spawning and importing them twice was about a
     # second of each core of a 2-core machine.
     with LocalExecutor(workers, keep_pool=True) as executor:
-        tables, steps = sensitivity_tables(nominal)
-        walks = walk_cycles(walk_features(fmu_dir, cycles, walker_parameters, walker=walker), tables, workers,
-                            executor)
-        full = SensitivityMeasurement.from_walks([w[:, 0] for w in walks], steps).sensitivity()
-        # The joint learner's state is the errors, prosthesis minus intact: its prior is their J, from the same walks
-        errors = SensitivityMeasurement.from_walks([w[:, 0] - w[:, 1] for w in walks], steps)
+        prosthesis, errors = measure_walks(fmu_dir, nominal, cycles, walker_parameters, walker, workers, executor)
+        # the same walks are the training subject's own model: cached, so a batch on it does not walk them again
+        key = subject_model_key(fmu_dir, walker, walker_parameters, nominal, cycles)
+        write_cached(default_cache_dir(fmu_dir), SubjectModel.from_measurement(errors, key))
+        full = prosthesis.sensitivity()
         J = np.array([full[p, :, p, :] for p in range(4)])  # the per-phase model of policy iteration
         optimum = optimal_gains(J, cfg.Rx, cfg.Ru, cfg.gamma)
         policies = [Policy.zero()]

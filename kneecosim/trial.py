@@ -42,6 +42,7 @@ from kneecosim.tuner.features import CycleFeatures, pair_cycles, prosthesis_feat
 from kneecosim.tuner.fsm import ActuatorCompensation, FSMThresholds, ProsthesisController, refine_phase
 from kneecosim.tuner.gait_events import DEFAULT_THRESHOLD_N, BilateralStride, bilateral_strides, stride_near
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable
+from kneecosim.tuner.learning_trace import LearningTrace
 from kneecosim.tuner.rules import PolicyIterationRule
 from kneecosim.tuner.symmetry import INDEX_COLUMNS, mean_symmetry, symmetry_row
 from kneecosim.tuner.tuning import OnlineTuner, Policy, RuleFactory, TuningConfig
@@ -426,7 +427,7 @@ def run_trial(
     actuator: str = "actuator.fmu", progress=None, rule: RuleFactory | None = None,
     intact: IntactMeasurement | None = None, profile_every: int = 5, walker: str = DEFAULT_WALKER,
     thresholds: FSMThresholds | None = None, extra_signals: tuple[str, ...] = (),
-    nominal: ImpedanceTable | None = None, leg: ServedLeg | None = None,
+    nominal: ImpedanceTable | None = None, leg: ServedLeg | None = None, reference: np.ndarray | None = None,
 ) -> TrialResult:
     """One tuning trial on ``walker`` (:func:`~kneecosim.prosthesis_system.walkers`) from ``initial`` (default:
     ``nominal`` ±20 % drawn from ``seed``). ``nominal``: the table the draw, the exploration and the trust region
@@ -444,6 +445,9 @@ def run_trial(
     handed back with the whole record as :attr:`TrialResult.record` (none: no record kept, ``record`` None).
     ``leg``: the knee torque comes from an Open Source Leg controller the trial's co-simulation is served to
     (:class:`kneecosim.virtual_leg.HostedLeg`; it gets the tuner's tables), instead of kneecosim's FSM-IC.
+    ``reference``: the tuned subject's own local model ``J`` (8, 12; :mod:`kneecosim.subject_model`), which adds
+    the learning's distances to it and the exploration's share of the errors to every update's rows
+    (:mod:`kneecosim.tuner.learning_trace`; the other columns and every number are the same without it).
     The defaults give the paper's trial, bit for bit."""
     check_int("profile_every", profile_every, 1, hint="updates")
     cfg = config or TuningConfig()
@@ -456,6 +460,7 @@ def run_trial(
             raise ValueError("run_trial needs a policy (policy iteration starts from it) or a rule factory")
         rule = partial(PolicyIterationRule, policy)
     tuner = OnlineTuner(table, rule(cfg, rng), cfg, rng=rng)
+    trace = LearningTrace(reference, cfg) if reference is not None else None
     profiles: list[dict] = []
     symmetry: dict[int, dict[str, float]] = {}
     status, reason = "running", ""
@@ -474,7 +479,11 @@ def run_trial(
             if tuner.k % profile_every == 0:
                 profiles.append({"k": tuner.k, "knee_r_deg": pair.knee_r_deg, "knee_l_deg": pair.knee_l_deg})
             symmetry[tuner.k] = pair.symmetry
+            if trace is not None:
+                trace.before(tuner.rule)
             cycles.apply(tuner.update(pair.prosthesis, pair.intact))
+            if trace is not None:
+                trace.after(tuner.k - 1, tuner.previous.x, tuner.rule)
             if progress is not None:
                 progress(tuner)
         status, reason = tuner.status.state, tuner.status.reason
@@ -494,6 +503,8 @@ def run_trial(
         hardware = cycles.hardware_record() if cycles is not None else None
     record = (cycles.record() if cycles is not None else {}) if extra_signals else None
     updates = with_symmetry(pd.DataFrame([r.__dict__ for r in tuner.records]), symmetry)
+    if trace is not None:
+        updates = trace.joined(updates)
     gait_cycles = cycles.cycles if cycles is not None else 0
     summary = summarize(updates, trial, seed, status, reason,
                         tuner.status.updates_to_converge if status == "converged" else None, gait_cycles)

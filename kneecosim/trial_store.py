@@ -26,6 +26,7 @@ from kneecosim.cosim.resumable import ResultFileError, read_record
 from kneecosim.files import write_atomic
 from kneecosim.models.phases import PHASES
 from kneecosim.trial import TrialResult, summarize
+from kneecosim.tuner.learning_trace import TRACE_COLUMNS
 from kneecosim.tuner.symmetry import INDEX_COLUMNS, SYMMETRY_COLUMNS
 from kneecosim.tuner.tuning import GAIN_COLUMNS
 
@@ -90,9 +91,13 @@ def empty_updates() -> pd.DataFrame:
 
 
 def _typed_updates(df: pd.DataFrame) -> pd.DataFrame:
-    types = {c: "float64" for c in TRIAL_COLUMNS}
+    # the learning trace's columns (TRACE_COLUMNS) are kept after the contract's when a trial has them
+    trace = [c for c in TRACE_COLUMNS if c in df.columns]
+    types = {c: "float64" for c in (*TRIAL_COLUMNS, *trace)}
     types.update(k="int64", phase="str", improved="bool")
-    df = df.loc[:, list(TRIAL_COLUMNS)]
+    if trace:
+        types["held_by_exploration"] = "bool"
+    df = df.loc[:, [*TRIAL_COLUMNS, *trace]]
     # only the columns not of their type already (a trial's own rows and a file read back are, but for the phase):
     # the same table, without a conversion of each of some forty columns per trial
     have = df.dtypes
@@ -112,10 +117,12 @@ def normalize_result(result: Any, spec: TrialSpec) -> TrialResult:
         df = empty_updates()
     df = df.assign(**{c: v for c, v in (LEARNING_DEFAULTS | SYMMETRY_DEFAULTS).items() if c not in df.columns})
     missing = [c for c in TRIAL_COLUMNS if c not in df.columns]
-    extra = [c for c in df.columns if c not in TRIAL_COLUMNS]
-    if missing or extra:
-        raise ValueError(f"updates columns: missing {missing}, unexpected {extra}; "
-                         f"the contract is {list(TRIAL_COLUMNS)}")
+    extra = [c for c in df.columns if c not in TRIAL_COLUMNS and c not in TRACE_COLUMNS]
+    trace = [c for c in TRACE_COLUMNS if c in df.columns]
+    if missing or extra or trace and len(trace) != len(TRACE_COLUMNS):
+        raise ValueError(f"updates columns: missing {missing}, unexpected {extra}; the contract is "
+                         f"{list(TRIAL_COLUMNS)}, with the learning trace's {list(TRACE_COLUMNS)} all or none "
+                         f"(got {trace})")
     try:
         df = _typed_updates(df)
     except (TypeError, ValueError) as exc:
@@ -238,7 +245,8 @@ def read_trial(path: Path) -> TrialResult:
         summary = {**summary, **dict.fromkeys(SYMMETRY_SUMMARY_COLUMNS, math.nan)}  # written before symmetry
     if not any(c in df.columns for c in SYMMETRY_COLUMNS):
         df = df.assign(**SYMMETRY_DEFAULTS)
-    if list(df.columns) != list(TRIAL_COLUMNS) or not isinstance(summary, dict) \
+    columns = list(TRIAL_COLUMNS) + ([*TRACE_COLUMNS] if TRACE_COLUMNS[0] in df.columns else [])
+    if list(df.columns) != columns or not isinstance(summary, dict) \
             or sorted(summary) != sorted(SUMMARY_COLUMNS) or summary.get("status") not in STATUSES:
         raise TrialFileError(f"trial file {path} does not hold the contract's columns and summary row")
     profiles = [{"k": int(p["k"]), "knee_r_deg": np.asarray(p["knee_r_deg"], dtype=float),

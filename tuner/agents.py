@@ -63,6 +63,12 @@ class AgentRule:
             raise ValueError(f"agent {agent!r} must have predict(obs) -> action or be a callable obs -> action")
         self.agent = agent
 
+    @property
+    def policy(self) -> Policy | None:
+        """The agent's linear policy if it is one (:class:`LinearAgent`), else None."""
+        policy = getattr(self.agent, "policy", None)
+        return policy if isinstance(policy, Policy) else None
+
     def decide(self, k: int, x: np.ndarray, impedance: ImpedanceTable, previous: Transition | None) -> np.ndarray:
         return agent_action(self.agent, np.asarray(x, dtype=np.float32))
 

@@ -90,6 +90,16 @@ class JointLearnerRule:
         self.gain = cautious_gain(self.posterior, self._Q, self._R, cfg.gamma, st.caution)
         self.learning: list[PhaseLearning] = []
 
+    @property
+    def exploration_offset(self) -> np.ndarray:
+        """The exploration offset now in the impedance (4, 3) [N·m/rad, N·m·s/rad, deg]."""
+        return self._offset.reshape(4, N_ACTION).copy()
+
+    @property
+    def model(self) -> np.ndarray:
+        """The model ``J`` the gain is computed for (8, 12): the posterior's mean."""
+        return self.posterior.mean
+
     def decide(self, k: int, x: np.ndarray, impedance: ImpedanceTable, previous: Transition | None) -> np.ndarray:
         cfg = self.config
         state = np.asarray(x, dtype=float).reshape(-1)

@@ -38,6 +38,12 @@ class PolicyIterationRule:
     def policy(self) -> Policy:
         return Policy(np.array([p.gain for p in self.policies]))
 
+    @property
+    def exploration_offset(self) -> np.ndarray:
+        """The exploration offset now in the impedance (4, 3) [N·m/rad, N·m·s/rad, deg]: what the last decision
+        added on top of the policy's path."""
+        return self._offset.copy()
+
     def decide(self, k: int, x: np.ndarray, impedance: ImpedanceTable, previous: Transition | None) -> np.ndarray:
         cfg = self.config
         actions, learning = [], []
