@@ -184,7 +184,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     if args.mode == "human" and args.no_compensation:
         raise ValueError("--no-compensation belongs to --mode sim")
     if args.mode == "human" and args.subject_model:
-        raise ValueError("--subject-model belongs to --mode sim (the human mode's trial has no batch of its own)")
+        raise ValueError("--subject-model belongs to --mode sim (the human mode's trials have no learning trace)")
     if args.mode == "human" and args.serve_leg is not None:
         raise ValueError("--serve-leg belongs to --mode sim (the human mode's intact knee is a goniometer's)")
     if args.mode == "human":

@@ -189,3 +189,16 @@ def test_a_batch_with_subject_model_records_the_trace_and_its_report_draws_it(fm
     assert "own model" not in (tmp_path / "plain" / "report.md").read_text()
     with pytest.raises(ValueError, match="batch config subject_model = 'yes' must be true or false"):
         BatchConfig(subject_model="yes")
+
+
+@pytest.mark.parametrize(("command", "message"), [
+    (("tune", "--mode", "human", "--subject", "AB1"), "--subject-model belongs to --mode sim"),
+    (("compare", "--mode", "human", "--subjects", "AB1", "--seeds", "1"), "belongs to --mode sim"),
+])
+def test_the_human_mode_refuses_the_trace_before_any_trial(tmp_path, command, message, capsys):
+    from kneecosim.cli import main
+
+    assert main([*command, "--subject-model", "--policy", "zero", "--out", str(tmp_path / "t")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err, err
+    assert not (tmp_path / "t").exists()
