@@ -41,7 +41,7 @@ from kneecosim.first_last import WINDOW, anova_p, first_last, rms
 from kneecosim.models.phases import PHASES
 from kneecosim.report_figures import FigureWorker, draw_example, draw_gains, draw_profiles, draw_rmse
 from kneecosim.report_learning import FIGURE as SUBJECT_MODEL_FIGURE
-from kneecosim.report_learning import learning_trace_section
+from kneecosim.report_learning import batch_subject_model, learning_trace_section
 from kneecosim.symmetry_report import FIGURE_FILE as SYMMETRY_FIGURE
 from kneecosim.symmetry_report import symmetry_section
 from kneecosim.trial import TrialResult
@@ -411,7 +411,8 @@ def _write_report(batch: Batch, link_thresholds: LinkThresholds | None = None,
     gains = {i: trial_gains(r) for i, r in batch.trials.items() if len(r.updates)}  # for Fig. D and the table
     figure_gains(batch, reference, path / FIGURES["gains"], figures, gains)
     symmetry = symmetry_section(batch.trials.values(), path / FIGURES["symmetry"], figures=figures)
-    subject = learning_trace_section(batch.trials.values(), path / SUBJECT_MODEL_FIGURE, figures)
+    subject = learning_trace_section(batch.trials.values(), path / SUBJECT_MODEL_FIGURE, figures,
+                                     batch_subject_model(batch.config))
     h = compute_headline(batch.summary, batch.trials)
     ex = example_trial(batch)
     example = batch.trials.get(ex) if ex is not None else None

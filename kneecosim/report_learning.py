@@ -5,13 +5,14 @@ out of tolerance (the columns of :mod:`kneecosim.tuner.learning_trace`; docs/lea
 from __future__ import annotations
 
 import warnings
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
 
 from kneecosim.models.phases import PHASES
 from kneecosim.report_figures import FigureWorker, draw_subject_model
+from kneecosim.subject_model import SubjectModel, default_cache_dir, read_cached
 from kneecosim.trial import TrialResult
 from kneecosim.tuner.learning_trace import TRACE_COLUMNS
 
@@ -51,10 +52,27 @@ def _cells(v: np.ndarray, fmt: str = ".3f") -> str:
     return " ".join("–" if not np.isfinite(x) else format(x, fmt) for x in v)
 
 
+def batch_subject_model(config: Mapping | None) -> SubjectModel | None:
+    """The subject model a batch's ``config.json`` names (its key), from the cache beside its FMUs; None when it names
+    none or the cache no longer holds it."""
+    key = (config or {}).get("subject_model")
+    fmu_dir = (config or {}).get("fmu_dir")
+    if not isinstance(key, str) or not isinstance(fmu_dir, str):
+        return None
+    return read_cached(default_cache_dir(Path(fmu_dir)), key)
+
+
+def reference_uncertainty(model: SubjectModel) -> np.ndarray:
+    """Per phase (4,): ``‖sd_p‖ / ‖J_p‖`` over the phase's two error rows: the reference's own relative SD (the
+    training session's conservative one, :mod:`kneecosim.joint_prior`), below which a distance is not resolved."""
+    sd, J = np.array(model.sd).reshape(4, 2, 12), model.J.reshape(4, 2, 12)
+    return np.linalg.norm(sd, axis=(1, 2)) / np.linalg.norm(J, axis=(1, 2))
+
+
 def learning_trace_section(results: Iterable[TrialResult], figure: Path | None = None,
-                           figures: FigureWorker | None = None) -> str:
+                           figures: FigureWorker | None = None, model: SubjectModel | None = None) -> str:
     """The section (and, given ``figure``, its figure, drawn by ``figures`` if given), or ``""`` when no trial has
-    the trace."""
+    the trace. ``model``: the subject model the trace was measured against, for its own uncertainty."""
     a = trace_arrays(results)
     if not len(a["model"]):
         return ""
@@ -73,6 +91,8 @@ def learning_trace_section(results: Iterable[TrialResult], figure: Path | None =
         "joint); and whether the exploration held the phase, out of tolerance only by the errors J puts on the "
         "exploration offset in the impedance (docs/learning.md §9). Medians over trials.", "",
         "| phases STF STE SWF SWE | |", "|---|---|",
+        *((f"| the subject's model's own relative SD (distances below it are not resolved) | "
+           f"{_cells(reference_uncertainty(model))} |",) if model is not None else ()),
         f"| model distance at the first update | {_cells(m_first)} |",
         f"| the same at the last update | {_cells(m_last)} |",
         f"| gain's distance to the subject's optimum at the first update | {_cells(o_first)} |",

@@ -184,6 +184,7 @@ def test_a_batch_with_subject_model_records_the_trace_and_its_report_draws_it(fm
     cli_report(argparse.Namespace(dir=tmp_path / "traced", link_thresholds=None))
     text = (tmp_path / "traced" / "report.md").read_text()
     assert "## Learning against the subject's own model" in text and FIGURE in text
+    assert "the subject's model's own relative SD" in text  # read back from the cache by config.json's key
     assert (tmp_path / "traced" / FIGURE).stat().st_size > 10_000
     cli_report(argparse.Namespace(dir=tmp_path / "plain", link_thresholds=None))
     assert "own model" not in (tmp_path / "plain" / "report.md").read_text()
