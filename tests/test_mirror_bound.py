@@ -309,3 +309,22 @@ def test_step_response_shows_the_own_phase_peak_at_once_and_the_durations_a_few_
     assert r.shape == (5, 8)
     assert r[0, 6] > 5.0 and abs(r[0, 3]) < 0.5  # SWE's peak at once; STE's duration not yet
     assert r[3, 3] < -3.0 and abs(r[4, 3] - r[3, 3]) < 0.5  # STE's duration later, and settled
+
+
+def test_the_landing_cost_orders_walks_by_their_durations_however_far_out_and_below_a_fall():
+    """The gait search's ``--landing`` term: small errors cost their weighted squares (to the saturation's first
+    order), larger ones more the further out, and every walk less than a fall, so that a search far from the
+    target still sees which way the durations improve."""
+    from kneecosim.tools.gait_search import DURATION_SLACK_PCT, DURATION_WEIGHT, LANDING_FALL, landing_cost
+
+    def walk(swe_pct: float) -> MirrorErrors:
+        mean = np.zeros((4, 2))
+        mean[3, 1] = swe_pct
+        return MirrorErrors(mean, 8, (1.2, 1.2))
+
+    small = landing_cost(walk(DURATION_SLACK_PCT + 0.5))
+    raw = DURATION_WEIGHT * 0.25
+    assert small == pytest.approx(raw * LANDING_FALL / (raw + LANDING_FALL)) and small < raw
+    costs = [landing_cost(walk(v)) for v in (2.0, 4.0, 6.0, 8.0, 12.0)]
+    assert all(a < b < LANDING_FALL for a, b in zip(costs, costs[1:], strict=False)), costs
+    assert landing_cost(MirrorErrors(None, 0)) == LANDING_FALL

@@ -595,19 +595,27 @@ THIGH_SEARCH_SPACE: dict[str, tuple[float, float]] = {
 its weight ``track_thigh`` is given in ``--params`` (a continuation holds it fixed while the gait is re-found)."""
 
 
+LANDING_FALL = 30.0
+"""``--landing``'s cost of a fall, which every walking candidate's stays below (:func:`landing_cost`)."""
+
+
 def landing_cost(e: MirrorErrors) -> float:
-    """``--landing``'s terms on the prosthesis's nominal walk ``e`` (:func:`nominal_mirror_errors`): 3 per body
+    """``--landing``'s terms on the prosthesis's nominal walk ``e`` (:func:`nominal_mirror_errors`): ``r`` = 3 per body
     weight of prosthesis landing force above :data:`LANDING_PEAK_BW`, :data:`DURATION_WEIGHT` per %² of the
     squared duration errors beyond :data:`DURATION_SLACK_PCT`, and :data:`PEAK_WEIGHT` per deg² of the peak errors
-    beyond 1.5°; 30 for a fall."""
+    beyond 1.5°; :data:`LANDING_FALL` for a fall. A walk costs ``r·F/(r + F)``, F = :data:`LANDING_FALL`: ``r`` where
+    it is small, below a fall's however large. (It was ``min(r, F)``, which gave every walk with one duration more than
+    3.7 % out (less with several) the same 30, and so no direction towards better durations: the landing searches of
+    ``docs/gait-search-landing*.json`` were run with it, from starts under the cap.)"""
     if e.mean is None or e.cycles < 3:
-        return 30.0
+        return LANDING_FALL
     excess = np.maximum(np.abs(e.mean[:, 1]) - DURATION_SLACK_PCT, 0.0)
     from kneecosim.tuner.tuning import TuningConfig
 
     peaks = np.maximum(np.abs(e.mean[:, 0]) - TuningConfig().tol_peak_deg, 0.0)
-    return min(3.0 * max(e.peak_grf_bw[0] - LANDING_PEAK_BW, 0.0) + DURATION_WEIGHT * float(np.sum(excess ** 2))
-               + PEAK_WEIGHT * float(np.sum(peaks ** 2)), 30.0)
+    raw = (3.0 * max(e.peak_grf_bw[0] - LANDING_PEAK_BW, 0.0) + DURATION_WEIGHT * float(np.sum(excess ** 2))
+           + PEAK_WEIGHT * float(np.sum(peaks ** 2)))
+    return raw * LANDING_FALL / (raw + LANDING_FALL)
 
 
 def tuning_walk_falls(runner: GaitRunner, params: dict[str, float], nominal: ImpedanceTable,
@@ -747,7 +755,8 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
                     help="walker_feet: search the thigh's phase variable too (THIGH_SEARCH_SPACE); fix track_thigh in "
                          "--params")
     ap.add_argument("--track", action="store_true",
-                    help="walker_feet: search the normative tracking law too (TRACK_SEARCH_SPACE)")
+                    help="walker_feet: search the normative tracking law too (TRACK_SEARCH_SPACE; with --mirror, its "
+                         "clock, weights, gains and feedforward added to --mirror's space)")
     ap.add_argument("--controllability", type=float, default=0.0,
                     help="with --mirror: add this weight times the slowest controllable error mode's halving time "
                          "[trial lengths] about the candidate's nominal table (the training session's 24 walks, "
@@ -805,6 +814,8 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     if args.landing and not args.mirror:
         raise SystemExit("--landing goes with --mirror")
     mirror_space = LANDING_SEARCH_SPACE if args.landing else ROBUST_SEARCH_SPACE
+    if args.mirror and args.track:  # the tracking law's clock, weights, gains and feedforward searched too
+        mirror_space = mirror_space | {k: v for k, v in TRACK_SEARCH_SPACE.items() if k not in FEET_SEARCH_SPACE}
     space = ((mirror_space if args.mirror else TRACK_SEARCH_SPACE if args.track else FEET_SEARCH_SPACE)
              if feet else SEARCH_SPACE)
     if args.thigh:
