@@ -372,6 +372,10 @@ FEET_EXTRA_PARAMETERS: tuple[Param, ...] = (
           "added to the prosthesis side's swing hip target in SWE only (late-swing retraction of the residual limb)"),
     Param("prosthesis_heel_K", 0.0, 0.0, 3000.0, "N.m/rad",
           "prosthetic foot stiffness added in plantarflexion past its neutral angle (the heel's cushion)"),
+    Param("prosthesis_keel_K", 0.0, 0.0, 3000.0, "N.m/rad",
+          "prosthetic foot stiffness added in dorsiflexion past prosthesis_keel_theta (a progressive keel)"),
+    Param("prosthesis_keel_theta", 0.1, -0.2, 0.5, "rad",
+          "dorsiflexion beyond which prosthesis_keel_K adds (where the keel's roll-over stiffens)"),
     Param("hip_r_pulloff_K", 0.0, 0.0, 1000.0, "N.m/rad",
           "stiffness added to the prosthesis side's pre-swing hip servo (the residual hip flexors' pull-off)"),
     # The human's own timing adapts (docs/human-controller.md, "Timing that adapts"); 0: fixed, as before.
@@ -606,7 +610,7 @@ def controller_step_feet(
       its STE equilibrium moved by ``a·knee_l_preswing_theta_shift`` (the knee gives way to push-off and
       flexes before toe-off).
     - Intact ankle: :func:`_intact_ankle`. Prosthetic ankle: a passive spring-damper (stiffer in plantarflexion by
-      ``prosthesis_heel_K``).
+      ``prosthesis_heel_K``, and in dorsiflexion past ``prosthesis_keel_theta`` by ``prosthesis_keel_K``).
     - ``cstate`` ends with :data:`FEET_STATE_NAMES`: the intact clock's period follows the last stride by
       ``track_adapt``, and the residual hip's late-swing target adapts to the step timing by ``timing_rate``
       (docs/human-controller.md, "Timing that adapts").
@@ -682,6 +686,7 @@ def controller_step_feet(
                        p["ankle_torque_max"])
     tau_ankle_r = (_servo(right.ankle, right.ankle_u, p["prosthesis_ankle_theta_e"], p["prosthesis_ankle_K"],
                           p["prosthesis_ankle_B"])
-                   - p["prosthesis_heel_K"] * ca.fmin(0.0, right.ankle - p["prosthesis_ankle_theta_e"]))
+                   - p["prosthesis_heel_K"] * ca.fmin(0.0, right.ankle - p["prosthesis_ankle_theta_e"])
+                   - p["prosthesis_keel_K"] * ca.fmax(0.0, right.ankle - p["prosthesis_keel_theta"]))
     return (ca.vertcat(*ev.state, period_next, timing_next, thigh_next),
             ca.vertcat(tau_hip_r, tau_hip_l, tau_knee_l, tau_ankle_l, tau_ankle_r))

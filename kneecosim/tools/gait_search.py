@@ -571,6 +571,13 @@ LANDING_SEARCH_SPACE: dict[str, tuple[float, float]] = {
 landing, the residual hip's swing target and late-swing retraction and the prosthetic foot's stiffness, damping
 and heel (``docs/walker-feet-study.md``)."""
 
+KEEL_SEARCH_SPACE: dict[str, tuple[float, float]] = {
+    "prosthesis_keel_K": (0.0, 1000.0),
+    "prosthesis_keel_theta": (0.0, 0.3),
+}
+"""The prosthetic foot's progressive keel, added to the space by ``--keel``: stiffer roll-over past a dorsiflexion,
+which holds the body longer over the prosthesis in late stance (``docs/walker-feet-study.md``, "The keel")."""
+
 LANDING_PEAK_BW = 1.5
 """Prosthesis-foot vertical force [body weights] above which ``--landing`` charges the landing."""
 DURATION_WEIGHT = 4.0
@@ -754,6 +761,8 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap.add_argument("--thigh", action="store_true",
                     help="walker_feet: search the thigh's phase variable too (THIGH_SEARCH_SPACE); fix track_thigh in "
                          "--params")
+    ap.add_argument("--keel", action="store_true",
+                    help="walker_feet: search the prosthetic foot's progressive keel too (KEEL_SEARCH_SPACE)")
     ap.add_argument("--track", action="store_true",
                     help="walker_feet: search the normative tracking law too (TRACK_SEARCH_SPACE; with --mirror, its "
                          "clock, weights, gains and feedforward added to --mirror's space)")
@@ -822,6 +831,10 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
         if not feet:
             raise SystemExit("--thigh is for --walker walker_feet")
         space = space | THIGH_SEARCH_SPACE
+    if args.keel:
+        if not feet:
+            raise SystemExit("--keel is for --walker walker_feet")
+        space = space | KEEL_SEARCH_SPACE
     unknown = [k for k in args.fix if k not in space]
     if unknown:
         raise SystemExit(f"--fix {','.join(unknown)}: not in the search space; it holds {sorted(space)}")
