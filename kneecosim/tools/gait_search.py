@@ -761,6 +761,9 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap.add_argument("--thigh", action="store_true",
                     help="walker_feet: search the thigh's phase variable too (THIGH_SEARCH_SPACE); fix track_thigh in "
                          "--params")
+    ap.add_argument("--normative-weight", type=float, default=1.0,
+                    help="with --mirror: the weight of the walks' own cost (the normative bands and the falls) against "
+                         "the mirror, landing and controllability terms (default: %(default)s)")
     ap.add_argument("--keel", action="store_true",
                     help="walker_feet: search the prosthetic foot's progressive keel too (KEEL_SEARCH_SPACE)")
     ap.add_argument("--track", action="store_true",
@@ -774,6 +777,7 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     if args.controllability and not args.mirror:
         raise SystemExit("--controllability goes with --mirror")
     check_number("--controllability", args.controllability, 0.0)
+    check_number("--normative-weight", args.normative_weight, 0.0, low_open=True)
     params = parse_parameters(args.params, args.walker)
     r = GaitRunner(Path(args.fmu_dir), actuator=args.actuator, walker=args.walker)
     feet = args.walker == "walker_feet"
@@ -847,7 +851,7 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
         st = start
         if feet and args.from_start:  # the start's trunk pitch is the searched lean
             st = start_state(*FEET_SEARCH_START, osim=FEET_OSIM, trunk=p["trunk_lean"])
-        cost = evaluate(r, st | p, seeds, args.t_end, args.spread, targets, score=score).cost
+        cost = args.normative_weight * evaluate(r, st | p, seeds, args.t_end, args.spread, targets, score=score).cost
         if args.mirror:
             nominal = nominal_from_params(p, feet=True)
             e = nominal_mirror_errors(Path(args.fmu_dir), st | p)
