@@ -328,3 +328,21 @@ def test_the_landing_cost_orders_walks_by_their_durations_however_far_out_and_be
     costs = [landing_cost(walk(v)) for v in (2.0, 4.0, 6.0, 8.0, 12.0)]
     assert all(a < b < LANDING_FALL for a, b in zip(costs, costs[1:], strict=False)), costs
     assert landing_cost(MirrorErrors(None, 0)) == LANDING_FALL
+
+
+def test_the_keel_gait_steps_symmetrically_and_its_stored_table_mirrors_it(fmu_dir):
+    """``docs/gait-search-keel.json`` (docs/walker-feet-study.md, "The thigh's phase by continuation, and a progressive
+    keel"): on its intact rows the prosthesis strikes within 3 % of half the intact stride and its stance flexion is
+    no longer 4 % short; with ``docs/mirror-table-keel.json``, every error is inside the tuner's tolerances over the
+    4 cycles ``mirror_bound`` scored it on."""
+    from kneecosim.tools.parameters import nominal_for, parse_parameters
+    from kneecosim.tuner.impedance import ImpedanceTable
+
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    params = parse_parameters(f"@{docs / 'gait-search-keel.json'}", "walker_feet")
+    rows = mirror_errors(fmu_dir, nominal_for("walker_feet", params), "walker_feet", cycles=4, walker_parameters=params)
+    assert rows.mean is not None and abs(rows.strike_phase - 0.5) < 0.03, rows.strike_phase
+    assert rows.mean[0, 1] > -3.0 and np.abs(rows.mean[:, 1]).max() < 3.0, rows.mean
+    table = ImpedanceTable.load(docs / "mirror-table-keel.json")
+    e = mirror_errors(fmu_dir, table, "walker_feet", cycles=4, walker_parameters=params)
+    assert e.mean is not None and (np.abs(e.mean) <= TOL).all(), e.mean
