@@ -192,6 +192,15 @@ class BatchConfig:
                 raise ValueError(f"batch config nominal_impedance = {self.nominal_impedance!r} must be an impedance "
                                  "file path (JSON) or unset")
             object.__setattr__(self, "nominal_impedance", Path(self.nominal_impedance))
+        if self.subject_model and (self.actuator != "actuator.fmu" or self.actuator_parameters
+                                   or not self.compensation or self.serve_leg is not None):
+            # the model is measured by the training session's walks, which drive the default actuator FMU with its
+            # feed-forward and kneecosim's own controller: another plant's trials would be compared with this one's
+            raise ValueError("batch config subject_model = true measures the subject's model with the default actuator "
+                             "(actuator.fmu, its own parameters, compensation on) and kneecosim's controller; this "
+                             f"batch has actuator = {self.actuator!r}, actuator_parameters = "
+                             f"{dict(self.actuator_parameters)}, compensation = {self.compensation}, serve_leg = "
+                             f"{self.serve_leg!r}")
         if self.serve_leg is not None:
             check_listen_address("batch config serve_leg", self.serve_leg)
             if self.trials != 1:

@@ -190,6 +190,10 @@ def test_a_batch_with_subject_model_records_the_trace_and_its_report_draws_it(fm
     assert "own model" not in (tmp_path / "plain" / "report.md").read_text()
     with pytest.raises(ValueError, match="batch config subject_model = 'yes' must be true or false"):
         BatchConfig(subject_model="yes")
+    with pytest.raises(ValueError, match=r"subject_model = true measures .* default actuator .* compensation = False"):
+        BatchConfig(subject_model=True, compensation=False)
+    with pytest.raises(ValueError, match=r"actuator = 'udp://127.0.0.1:5555'"):
+        BatchConfig(subject_model=True, actuator="udp://127.0.0.1:5555")
 
 
 @pytest.mark.parametrize(("command", "message"), [
