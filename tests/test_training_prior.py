@@ -261,16 +261,18 @@ def test_a_comparison_gives_the_prior_to_the_joint_learner_only(trained: Path, f
     assert "joint_prior" not in pi and "tuner" not in pi
 
 
-def test_the_searched_gaits_subject_file_holds_the_search_result_exactly():
-    """``docs/subject-landing-2.toml`` is how the command line trains on the second landing search's gait
-    (``train-policy --subject``); the tools read the same gait from ``docs/gait-search-landing-2.json``
-    (``--params @...``). The two must be one gait: every value of the search is the subject's, bit for bit, and
-    every other parameter is the FMU's default."""
+@pytest.mark.parametrize(("search", "subject_file"), [("gait-search-landing-2.json", "subject-landing-2.toml"),
+                                                      ("gait-search-keel.json", "subject-keel.toml")])
+def test_the_searched_gaits_subject_file_holds_the_search_result_exactly(search, subject_file):
+    """``docs/subject-landing-2.toml`` (and ``docs/subject-keel.toml``) is how the command line trains on, and a batch
+    runs, a searched gait (``train-policy --subject``, ``studies/feet_*.toml``); the tools read the same gait from the
+    search's JSON (``--params @...``). The two must be one gait: every value of the search is the subject's, bit for
+    bit, and every other parameter is the FMU's default."""
     from kneecosim.models.subjects import _fmu_parameters, read_subject
 
     docs = Path(__file__).parents[1] / "docs"
-    searched = json.loads((docs / "gait-search-landing-2.json").read_text())
-    subject = read_subject(str(docs / "subject-landing-2.toml"), "walker_feet").parameters
+    searched = json.loads((docs / search).read_text())
+    subject = read_subject(str(docs / subject_file), "walker_feet").parameters
     assert {k: subject[k] for k in searched} == searched
     defaults = _fmu_parameters("walker_feet")
     assert {k: v for k, v in subject.items() if k not in searched and v != defaults[k].start} == {}
