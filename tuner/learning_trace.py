@@ -73,7 +73,8 @@ class LearningTrace:
         self.rows: list[dict] = []
 
     def before(self, rule: object) -> None:
-        """Note the exploration offset now in the impedance (None for a rule that does not explore)."""
+        """Note the exploration offset now in the impedance: the rule's ``exploration_offset`` (4, 3), None for a rule
+        that has none (it does not explore, or does not say what it added, as dHDP's actor)."""
         offset = getattr(rule, "exploration_offset", None)
         self._offset = None if offset is None else np.array(offset, dtype=float)
 
