@@ -21,8 +21,6 @@ import numpy as np
 from kneecosim.files import read_json, write_json_atomic
 from kneecosim.joint_prior import SensitivityMeasurement
 from kneecosim.tuner.impedance import ImpedanceTable
-from kneecosim.tuner.reference import joint_optimal_gain, optimal_gains
-from kneecosim.tuner.tuning import TuningConfig
 
 FORMAT = "kneecosim-subject-model"
 VERSION = 1
@@ -54,19 +52,6 @@ class SubjectModel:
     def J(self) -> np.ndarray:
         """The sensitivity (8, 12)."""
         return np.array(self.sensitivity)
-
-    def phase_blocks(self) -> np.ndarray:
-        """Each phase's errors against its own actions (4, 2, 3): the per-phase learner's model class."""
-        J = self.J
-        return np.array([J[2 * p:2 * p + 2, 3 * p:3 * p + 3] for p in range(4)])
-
-    def optimum(self, config: TuningConfig) -> np.ndarray:
-        """The per-phase cost-optimal gains (4, 3, 2) of :meth:`phase_blocks` for the tuner's weights."""
-        return optimal_gains(self.phase_blocks(), config.Rx, config.Ru, config.gamma)
-
-    def joint_optimum(self, config: TuningConfig) -> np.ndarray:
-        """The joint cost-optimal gain (12, 8) of ``J`` for the tuner's weights."""
-        return joint_optimal_gain(self.J, config.Rx, config.Ru, config.gamma)
 
     @classmethod
     def from_measurement(cls, errors: SensitivityMeasurement, key: str = "") -> SubjectModel:
