@@ -812,18 +812,25 @@ def test_hil_paced_in_real_time(actuator_fmu: Path, reference: np.ndarray) -> No
             print(f"\nHIL at 1 kHz real time: {elapsed:.4f} s wall, {s.overruns} overruns ({s.overrun_rate:.2%}), "
                   f"max lateness {s.max_lateness_s * 1e3:.2f} ms; {c.timeouts} timeouts; torque RMS "
                   f"{torque_rms:.3g} N·m")
-            # every window: no fault, every step taken, no resync, and the torque tracks the FMU
+            # every window: no fault, every step taken, and the overruns counted as the lateness says
             assert not adapter.faulted
-            assert s.steps == n and (s.overruns > 0) == (s.max_lateness_s > 0) and s.resyncs == 0
+            assert s.steps == n and (s.overruns > 0) == (s.max_lateness_s > 0)
+            # A resync is the pacer's answer to a stall of more than resync_s (the host took the CPU for over
+            # 0.1 s: measured once in five idle runs here, 0.104 s): that window is disturbed, not a lost lock, and
+            # the lock must hold in another. A resync without such a stall is a fault of the pacer.
+            assert s.resyncs == 0 or s.max_lateness_s > pacer.resync_s, (s.resyncs, s.max_lateness_s)
+            elapsed_s.append(elapsed)
+            if s.resyncs:
+                continue
             # The overrun rate itself is printed, not bounded: on this 2-core machine shared with the team it
             # measured 0-3 % when idle and 5-46 % with other jobs holding one or both cores. The pacer's own
             # bound is checked by test_pacer_keeps_1khz_on_this_machine.
             assert torque_rms < 2.0
-            elapsed_s.append(elapsed)
             # simulated time stays locked to the wall clock: late steps are caught up, not lost
             if elapsed == pytest.approx(n * H, rel=0.05):
                 return
-    raise AssertionError(f"paced HIL did not keep 1 kHz within 5 % in 3 windows: {elapsed_s} s for {n * H} s")
+    raise AssertionError(f"paced HIL did not keep 1 kHz within 5 % (without a resync) in 3 windows: {elapsed_s} s "
+                         f"for {n * H} s")
 
 
 def test_counters_dataclass_is_frozen_and_serialisable() -> None:
