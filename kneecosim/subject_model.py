@@ -11,15 +11,16 @@ one that does not match its key is measured again.
 
 from __future__ import annotations
 
-import hashlib
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from kneecosim.cosim.executors import FmuBundle
+from kneecosim.cosim.resumable import record_identity
 from kneecosim.files import read_json, write_json_atomic
 from kneecosim.joint_prior import SensitivityMeasurement
+from kneecosim.prosthesis_system import walker_model
 from kneecosim.tuner.impedance import ImpedanceTable
 
 FORMAT = "kneecosim-subject-model"
@@ -59,24 +60,18 @@ class SubjectModel:
         return cls(errors.sensitivity().reshape(8, 12), errors.sensitivity_sd(), key)
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
 def subject_model_key(fmu_dir: Path, walker: str, walker_parameters: dict[str, float] | None,
                       nominal: ImpedanceTable, cycles: int) -> str:
     """The SHA-256 of what a subject model's numbers depend on: the walker's and the actuator's FMU files, the walker
     parameters (SI, sorted), the nominal table (SI) and the cycles per walk."""
-    from kneecosim.prosthesis_system import walker_model
-
-    fmu_dir = Path(fmu_dir)
+    fmus = FmuBundle.from_paths({name: Path(fmu_dir) / name for name in (walker_model(walker).fmu, ACTUATOR_FMU)})
     settings = {
         "format": FORMAT, "version": VERSION, "walker": walker, "cycles": int(cycles),
-        "fmus": {name: _sha256(fmu_dir / name) for name in (walker_model(walker).fmu, ACTUATOR_FMU)},
+        "fmus": fmus.hashes(),  # the SHA-256 a batch's config.json records of the same files
         "walker_parameters": sorted((str(k), float(v)) for k, v in (walker_parameters or {}).items()),
         "nominal": np.asarray(nominal.values, dtype=float).tolist(),
     }
-    return hashlib.sha256(json.dumps(settings, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+    return record_identity(settings)
 
 
 def default_cache_dir(fmu_dir: Path) -> Path:

@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 
 from kneecosim.models.phases import PHASES
-from kneecosim.tuner.reference import joint_optimal_gain, optimal_gains
+from kneecosim.tuner.reference import joint_optimal_gain, optimal_gains, relative_distance
 from kneecosim.tuner.tuning import Policy, TuningConfig
 
 TRACE_COLUMNS = ("model_distance", "optimum_distance", "exploration_dP", "exploration_dD", "held_by_exploration")
@@ -33,14 +33,12 @@ TRACE_COLUMNS = ("model_distance", "optimum_distance", "exploration_dP", "explor
 
 def phase_model_distance(J_hat: np.ndarray, J: np.ndarray) -> np.ndarray:
     """Per phase (4,): ``‖Ĵ − J‖ / ‖J‖`` over that phase's two error rows of the (8, 12) models."""
-    diff = (np.asarray(J_hat, dtype=float) - J).reshape(4, 2, 12)
-    return np.linalg.norm(diff, axis=(1, 2)) / np.linalg.norm(np.asarray(J).reshape(4, 2, 12), axis=(1, 2))
+    return relative_distance(np.reshape(J_hat, (4, 2, 12)), np.reshape(J, (4, 2, 12)))
 
 
 def joint_gain_distance(G: np.ndarray, G_ref: np.ndarray) -> np.ndarray:
     """Per phase (4,): ``‖G_p − G*_p‖ / ‖G*_p‖`` over that phase's three action rows of the (12, 8) gains."""
-    diff = (np.asarray(G, dtype=float) - G_ref).reshape(4, 3, 8)
-    return np.linalg.norm(diff, axis=(1, 2)) / np.linalg.norm(np.asarray(G_ref).reshape(4, 3, 8), axis=(1, 2))
+    return relative_distance(np.reshape(G, (4, 3, 8)), np.reshape(G_ref, (4, 3, 8)))
 
 
 def exploration_shift(J: np.ndarray, offset: np.ndarray) -> np.ndarray:
@@ -90,7 +88,7 @@ class LearningTrace:
             # a learner's gains as they made this update's action, else a frozen linear policy's
             G = (np.array([lr.gain for lr in learning], dtype=float) if len(learning) == 4
                  else np.asarray(rule.policy.gains, dtype=float))
-            g_dist = np.linalg.norm(G - self.optimum, axis=(1, 2)) / np.linalg.norm(self.optimum, axis=(1, 2))
+            g_dist = relative_distance(G, self.optimum)
         else:
             g_dist = np.full(4, np.nan)
         if self._offset is None:

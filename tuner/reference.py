@@ -86,7 +86,8 @@ def discounted_lqr(J: np.ndarray, Q: np.ndarray, R: np.ndarray, gamma: float) ->
 
 
 def relative_distance(G: ArrayLike, G_ref: ArrayLike) -> np.ndarray:
-    """``‖G_p − G*_p‖ / ‖G*_p‖`` per phase (Frobenius norms) of gains (..., 3, 2) against (..., 3, 2)."""
+    """``‖G_p − G*_p‖ / ‖G*_p‖`` per phase (Frobenius norms over the last two axes) of gains (..., 3, 2) against
+    (..., 3, 2), or of any matrices stacked alike (a model's rows of a phase, :mod:`tuner.learning_trace`)."""
     G, G_ref = np.asarray(G, dtype=float), np.asarray(G_ref, dtype=float)
     return np.linalg.norm(G - G_ref, axis=(-2, -1)) / np.linalg.norm(G_ref, axis=(-2, -1))
 
