@@ -239,13 +239,18 @@ def test_exploration_effect_is_the_exploration_sd_through_j_in_tolerances():
     assert np.count_nonzero(effect) == 2
 
 
-def test_gait_search_takes_a_controllability_weight_only_with_mirror_and_never_negative(tmp_path):
+def test_gait_search_takes_its_mirror_weights_only_with_mirror_and_in_range(tmp_path):
     from kneecosim.tools.gait_search import main
 
     with pytest.raises(SystemExit, match="--controllability goes with --mirror"):
         main(["search", "--walker", "walker_feet", "--controllability", "1", "--out", str(tmp_path / "x.json")])
     with pytest.raises(ValueError, match=r"--controllability -1(\.0)? must be a finite number >= 0"):
         main(["search", "--walker", "walker_feet", "--mirror", "--controllability", "-1",
+              "--out", str(tmp_path / "x.json")])
+    with pytest.raises(SystemExit, match="--normative-weight goes with --mirror"):
+        main(["search", "--walker", "walker_feet", "--normative-weight", "2", "--out", str(tmp_path / "x.json")])
+    with pytest.raises(ValueError, match=r"--normative-weight 0(\.0)? must be a positive number"):
+        main(["search", "--walker", "walker_feet", "--mirror", "--normative-weight", "0",
               "--out", str(tmp_path / "x.json")])
 
 

@@ -776,6 +776,8 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     args = ap.parse_args(argv)
     if args.controllability and not args.mirror:
         raise SystemExit("--controllability goes with --mirror")
+    if args.normative_weight != 1.0 and not args.mirror:
+        raise SystemExit("--normative-weight goes with --mirror (without it the walks' cost is the whole score)")
     check_number("--controllability", args.controllability, 0.0)
     check_number("--normative-weight", args.normative_weight, 0.0, low_open=True)
     params = parse_parameters(args.params, args.walker)
