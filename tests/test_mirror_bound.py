@@ -351,3 +351,44 @@ def test_the_keel_gait_steps_symmetrically_and_its_stored_table_mirrors_it(fmu_d
     table = ImpedanceTable.load(docs / "mirror-table-keel.json")
     e = mirror_errors(fmu_dir, table, "walker_feet", cycles=4, walker_parameters=params)
     assert e.mean is not None and (np.abs(e.mean) <= TOL).all(), e.mean
+
+
+def test_the_foot_is_searched_with_the_table_and_the_human_walks_what_is_scored(fmu_dir, tmp_path):
+    """``mirror_bound --foot``: the search's start is the gait's own foot (the unit box maps it back to its values), the
+    result names the foot's parameters inside their ranges and writes ``--params`` with that foot beside ``--out``; the
+    normative cost it reports is the intact leg's on a walk of that table and foot (an independent walk agrees)."""
+    import json
+
+    from kneecosim.models.human_controller import FEET_PARAMETERS
+    from kneecosim.tools.gait_search import FEET_RECORD, GaitRunner, normative_cost
+    from kneecosim.tools.mirror_bound import foot_space, main
+    from kneecosim.tools.parameters import nominal_for, parse_parameters
+
+    gait = Path(__file__).resolve().parents[1] / "docs" / "gait-search-keel.json"
+    out = tmp_path / "mb.json"
+    main(["--params", f"@{gait}", "--foot", "--normative-weight", "1", "--iterations", "1", "--popsize", "2",
+          "--fmu-dir", str(fmu_dir), "--out", str(out)])
+    result = json.loads(out.read_text())
+    space = foot_space()
+    params = parse_parameters(f"@{gait}", "walker_feet")
+    assert set(result["nominal"]["foot"]) == set(space)
+    defaults = {p.name: p.default for p in FEET_PARAMETERS}
+    for k, v in result["nominal"]["foot"].items():  # the start is the gait's foot (the human's default where unset)
+        assert v == pytest.approx(params.get(k, defaults[k]), abs=1e-9), k
+    best = result["best"]
+    assert all(lo <= best["foot"][k] <= hi for k, (lo, hi) in space.items()), best["foot"]
+    written = json.loads(out.with_suffix(".parameters.json").read_text())
+    assert written == best["parameters"] == params | best["foot"]
+    runner = GaitRunner(fmu_dir, actuator=True, walker="walker_feet", build=False)
+    walk = runner.run(params, nominal_for("walker_feet", params), cycles=10_000, t_max=15.0, record=FEET_RECORD)
+    assert result["nominal"]["normative_cost"] == pytest.approx(normative_cost(walk, 15.0)[0], rel=1e-12)
+    runner.close()
+
+
+def test_foot_and_normative_weight_are_refused_off_the_walker_with_feet():
+    from kneecosim.tools.mirror_bound import main
+
+    with pytest.raises(SystemExit, match="--foot is for --walker walker_feet"):
+        main(["--walker", "walker", "--foot", "--iterations", "0"])
+    with pytest.raises(SystemExit, match="--normative-weight is for --walker walker_feet"):
+        main(["--walker", "walker", "--normative-weight", "1", "--iterations", "0"])

@@ -37,6 +37,19 @@ FACTOR = 2.0
 """K and B range over [nominal / FACTOR, nominal · FACTOR] (log-uniform in the unit box)."""
 THETA_SPAN_DEG = 10.0
 """θe ranges over the nominal ± this [deg]."""
+FOOT_ALIGNMENT = (-0.05, 0.05)
+"""``--foot``'s range of the prosthetic foot's neutral angle [rad] (its alignment: ±2.9°, plantar- to dorsiflexed)."""
+
+
+def foot_space() -> dict[str, tuple[float, float]]:
+    """What ``--foot`` searches besides the table: the prosthetic foot's stiffness and heel (the landing search's
+    ranges), its progressive keel (the keel search's) and its alignment (:data:`FOOT_ALIGNMENT`), in the walker FMU's
+    units. Its damping is left out: from about 2.5 N·m·s/rad the foot's toe-off is missed and the walker falls
+    (``docs/walker-feet-study.md``)."""
+    from kneecosim.tools.gait_search import KEEL_SEARCH_SPACE, LANDING_SEARCH_SPACE
+
+    return {**{k: LANDING_SEARCH_SPACE[k] for k in ("prosthesis_ankle_K", "prosthesis_heel_K")}, **KEEL_SEARCH_SPACE,
+            "prosthesis_ankle_theta_e": FOOT_ALIGNMENT}
 
 
 @dataclass(frozen=True)
@@ -184,6 +197,13 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap.add_argument("--bounds", type=Path, help="a what-if safe envelope: JSON {\"lower\": TABLE, \"upper\": TABLE} "
                                                 "(each kneecosim's impedance JSON) for the box and the controller "
                                                 "(default: the FSM's)")
+    ap.add_argument("--foot", action="store_true",
+                    help="walker_feet: search the prosthetic foot too (stiffness, heel, keel, alignment: foot_space); "
+                         "--params with the best foot is written beside --out as OUT.parameters.json")
+    ap.add_argument("--normative-weight", type=float, default=0.0,
+                    help="walker_feet: add this weight times the intact leg's normative cost on a 15 s walk of the "
+                         "candidate (kneecosim.tools.gait_search.normative_cost): the human answers the table and the "
+                         "foot too (default: 0, not walked)")
     args = ap.parse_args(argv)
     cfg = TuningConfig()
     tol = np.array([cfg.tol_peak_deg, cfg.tol_duration_pct])
@@ -193,44 +213,86 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     check_number("--factor", args.factor, 1.0, unit="×")
     check_number("--theta-span", args.theta_span, 0.0, unit="deg")
 
+    if args.foot and args.walker != "walker_feet":
+        raise SystemExit(f"--foot is for --walker walker_feet (the walker with a prosthetic foot), not {args.walker}")
+    foot = foot_space() if args.foot else {}
+    check_number("--normative-weight", args.normative_weight, 0.0)
+    if args.normative_weight and args.walker != "walker_feet":
+        raise SystemExit(f"--normative-weight is for --walker walker_feet (the normative bands), not {args.walker}")
+    runner = None
+    if args.normative_weight:
+        from kneecosim.tools.gait_search import GaitRunner
+
+        runner = GaitRunner(args.fmu_dir, actuator=True, walker=args.walker, build=False)
+
+    def human_cost(x: np.ndarray) -> float:
+        """The intact leg's normative cost on a 15 s walk of ``x``'s table and foot (0 without the weight)."""
+        if runner is None:
+            return 0.0
+        from kneecosim.tools.gait_search import FEET_RECORD, normative_cost
+
+        walk = runner.run(walker_parameters(x), box(x), cycles=10_000, t_max=15.0, record=FEET_RECORD)
+        return args.normative_weight * normative_cost(walk, 15.0)[0]
+
     def box(x: np.ndarray) -> ImpedanceTable:
-        return table_at(x, nominal, args.factor, args.theta_span, bounds)
+        return table_at(x[:12], nominal, args.factor, args.theta_span, bounds)
+
+    def walker_parameters(x: np.ndarray) -> dict[str, float] | None:
+        """``--params`` with the foot of ``x``'s coordinates after the table's (``--foot``)."""
+        from kneecosim.tools.gait_search import to_params
+
+        return (params or {}) | to_params(np.clip(x[12:], 0.0, 1.0), foot) if foot else params
 
     check_int("--robust", args.robust, 0, 100, hint="tables drawn per candidate")
     check_number("--spread", args.spread, 0.0, 1.0, low_open=True)
 
     def f(x: np.ndarray) -> float:
-        return sum(robust_score(args.fmu_dir, box(x), args.walker, tol, args.robust, args.spread, params, bounds))
+        return sum(robust_score(args.fmu_dir, box(x), args.walker, tol, args.robust, args.spread,
+                                walker_parameters(x), bounds)) + human_cost(x)
 
     def report(name: str, x: np.ndarray) -> dict:
-        e = mirror_errors(args.fmu_dir, box(x), args.walker, walker_parameters=params, bounds=bounds)
+        e = mirror_errors(args.fmu_dir, box(x), args.walker, walker_parameters=walker_parameters(x), bounds=bounds)
         rows = {ph: {"peak_deg": float(e.mean[k, 0]), "duration_pct": float(e.mean[k, 1])}
                 for k, ph in enumerate(PHASES)} if e.mean is not None else None
         print(f"{name}: score {score(e, tol):.3f}")
         for ph, r in (rows or {}).items():
             inside = abs(r["peak_deg"]) <= tol[0] and abs(r["duration_pct"]) <= tol[1]
             print(f"  {ph}  ΔP {r['peak_deg']:+6.2f}°  ΔD {r['duration_pct']:+6.2f} %  {'inside' if inside else 'OUT'}")
-        return {"score": score(e, tol), "errors": rows, "table": box(x).values.tolist()}
+        out = {"score": score(e, tol), "errors": rows, "table": box(x).values.tolist()}
+        if runner is not None:
+            out["normative_cost"] = human_cost(x) / args.normative_weight
+            print(f"  the intact leg's normative cost {out['normative_cost']:.3f}")
+        if foot:
+            out["foot"] = {k: walker_parameters(x)[k] for k in foot}
+            out["parameters"] = walker_parameters(x)
+            print("  foot: " + ", ".join(f"{k} {v:.4g}" for k, v in out["foot"].items()))
+        return out
 
-    x0 = (unit_of(ImpedanceTable.load(args.start), nominal, args.factor, args.theta_span) if args.start
-          else np.full(12, 0.5))
+    from kneecosim.tools.gait_search import to_unit
+
+    x_foot = to_unit(params or {}, foot, feet=True) if foot else np.empty(0)
+    x0 = np.concatenate([unit_of(ImpedanceTable.load(args.start), nominal, args.factor, args.theta_span)
+                         if args.start else np.full(12, 0.5), x_foot])
     result = {"walker": args.walker, "parameters": args.params, "tolerance": tol.tolist(),
-              "nominal": report("nominal", np.full(12, 0.5))}
+              "nominal": report("nominal", np.concatenate([np.full(12, 0.5), x_foot]))}
     if args.start:
         result["start"] = report("start", x0)
     best, _ = cma_search(f, x0, args.sigma, args.iterations, popsize=args.popsize, seed=args.seed,
                          log=lambda s: print(s, flush=True))
     result["best"] = report("best", best)
     if args.robust:
-        falls = perturbed_falls(args.fmu_dir, box(best), args.walker, range(args.robust), args.spread, params,
-                                bounds=bounds)
+        falls = perturbed_falls(args.fmu_dir, box(best), args.walker, range(args.robust), args.spread,
+                                walker_parameters(best), bounds=bounds)
         result["best"]["perturbed_falls"] = falls
         print(f"best: {falls} of {args.robust} tables drawn ±{100 * args.spread:g} % about it fall")
     result["search"] = {"iterations": args.iterations, "popsize": args.popsize, "sigma": args.sigma,
                         "seed": args.seed, "factor": args.factor, "theta_span_deg": args.theta_span,
                         "robust": args.robust, "spread": args.spread, "start": str(args.start) if args.start else None,
+                        "foot": sorted(foot), "normative_weight": args.normative_weight,
                         "bounds": str(args.bounds) if args.bounds else None}
     write_json_atomic(args.out, result)
+    if foot:  # what --params takes: the gait with the best foot
+        write_json_atomic(args.out.with_suffix(".parameters.json"), result["best"]["parameters"], indent=1)
     rows = result["best"]["errors"] or {}
     out = [f"{ph} {k}" for ph, r in rows.items() for k, tk in (("peak_deg", 0), ("duration_pct", 1))
            if abs(r[k]) > tol[tk]]
