@@ -79,6 +79,28 @@ def test_strike_phase_is_where_the_prosthesis_strikes_in_the_intact_stride():
     assert np.isnan(strike_phase({"time": t, "walker.grf_l_y": np.zeros_like(t), "walker.grf_r_y": load(0.76)}))
 
 
+def test_double_supports_are_each_strike_to_the_other_legs_next_toe_off_as_the_fsms_see_them():
+    """Intact stance 0.1–0.8 s of every 1.2 s, prosthesis stance from 0.76 s for 0.6 s (each FSM STF for its first
+    0.1 s, STE to the toe-off, then SWF and SWE): the intact leg leaves 0.04 s after each prosthesis strike, the
+    prosthesis 0.06 s after each intact one; the first intact strike, with the prosthesis not yet in stance, has no
+    double support and does not count."""
+    from kneecosim.tools.mirror_bound import double_supports
+
+    t = np.arange(0, 6.0, 1e-3)
+
+    def phase(first: float, stance: float) -> np.ndarray:
+        u = np.mod(t - first, 1.2)
+        ph = np.select([u < 0.1, u < stance, u < stance + 0.2], [0.0, 1.0, 2.0], 3.0)
+        return np.where(t >= first, ph, 3.0)
+
+    record = {"time": t, "intact_phase.phase": phase(0.1, 0.7), "controller.phase": phase(0.76, 0.6)}
+    after_prosthesis, after_intact = double_supports(record)
+    assert after_prosthesis == pytest.approx(0.04, abs=2e-3)
+    assert after_intact == pytest.approx(0.06, abs=2e-3)
+    assert np.isnan(double_supports({"time": t, "intact_phase.phase": np.full_like(t, 3.0),
+                                     "controller.phase": phase(0.76, 0.6)})[0])
+
+
 def test_nominal_walk_on_the_feet_walker_gives_the_tuners_errors(fmu_dir):
     nominal = walker_model("walker_feet").nominal
     e = mirror_errors(fmu_dir, nominal, "walker_feet", cycles=3)

@@ -23,7 +23,7 @@ from kneecosim.checks import check_int, check_number
 from kneecosim.cosim.component import ComponentError
 from kneecosim.files import read_json, write_json_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
-from kneecosim.models.phases import PHASES
+from kneecosim.models.phases import PHASES, STE, STF, SWF
 from kneecosim.prosthesis_system import walkers
 from kneecosim.tools.cma import cma_search
 from kneecosim.tools.parameters import nominal_for, parse_parameters
@@ -63,6 +63,11 @@ class MirrorErrors:
     strike_phase: float = math.nan
     """Where in the intact leg's stride the prosthesis heel strikes, mean over the walk [fraction of the stride, 0.5:
     symmetric step timing]."""
+    double_support_s: tuple[float, float] = (math.nan, math.nan)
+    """The two double supports as the FSMs see them, mean over the walk [s]: from the prosthesis heel strike to the
+    intact leg's toe-off, and from the intact heel strike to the prosthesis's toe-off (:func:`double_supports`)."""
+    stance_flexion_s: tuple[float, float] = (math.nan, math.nan)
+    """The prosthesis's and the intact knee's STF durations, mean over the paired cycles [s]."""
 
 
 def table_at(x: np.ndarray, nominal: ImpedanceTable, factor: float = FACTOR,
@@ -136,7 +141,7 @@ def mirror_errors(fmu_dir: Path, table: ImpedanceTable, walker: str, cycles: int
     try:
         gc.warm_up()
         t0 = gc.execution.time
-        errors = []
+        errors, stf = [], []
         for _ in range(cycles):
             pair = gc.next_cycle()
             if pair is None:
@@ -145,10 +150,13 @@ def mirror_errors(fmu_dir: Path, table: ImpedanceTable, walker: str, cycles: int
             dp = np.subtract(p.peak_deg, i.peak_deg)
             dd = np.subtract(p.phase_duration_s, i.phase_duration_s) / i.duration_s * 100.0
             errors.append(np.column_stack([dp, dd]))
+            stf.append((p.phase_duration_s[0], i.phase_duration_s[0]))
         record = gc.recorder.since(t0)
         weight = walker_mass(walker_parameters, walker) * GRAVITY
         peaks = (float(record[S.GRF_R_Y].max() / weight), float(record[S.GRF_L_Y].max() / weight))
-        return MirrorErrors(np.mean(errors, axis=0) if errors else None, len(errors), peaks, strike_phase(record))
+        mean_stf = tuple(float(x) for x in np.mean(stf, axis=0)) if stf else (math.nan, math.nan)
+        return MirrorErrors(np.mean(errors, axis=0) if errors else None, len(errors), peaks, strike_phase(record),
+                            double_supports(record), mean_stf)
     except (WalkerFell, ComponentError):
         return MirrorErrors(None, 0)
     finally:
@@ -167,6 +175,27 @@ def strike_phase(record: dict[str, np.ndarray]) -> float:
         if 0 < k < len(left):
             phases.append((s - left[k - 1]) / (left[k] - left[k - 1]))
     return float(np.mean(phases)) if phases else math.nan
+
+
+def double_supports(record: dict[str, np.ndarray]) -> tuple[float, float]:
+    """Mean time [s] from each prosthesis heel strike to the intact leg's toe-off, and from each intact heel strike to
+    the prosthesis's toe-off, as the two FSMs see them (the prosthesis controller's and the intact observer's phases:
+    entering STF, entering SWF), over the strikes at which the other leg is in stance; NaN where there is none. A
+    knee's FSM leaves STF at the first extension after its strike, and on these walkers that comes with the other
+    leg's toe-off (``docs/walker-feet-study.md``)."""
+    t = record["time"]
+    phases = {k: record[k] for k in (S.CONTROLLER_PHASE, S.INTACT_PHASE_PHASE)}
+
+    def entries(phase: np.ndarray, k: int) -> np.ndarray:
+        return np.flatnonzero((phase[1:] == k) & (phase[:-1] != k)) + 1
+
+    def mean_gap(leg: str, other: str) -> float:
+        toe_offs = entries(phases[other], SWF)
+        gaps = [t[toe_offs[k]] - t[s] for s in entries(phases[leg], STF)
+                if phases[other][s] <= STE and (k := np.searchsorted(toe_offs, s)) < len(toe_offs)]
+        return float(np.mean(gaps)) if gaps else math.nan
+
+    return mean_gap(S.CONTROLLER_PHASE, S.INTACT_PHASE_PHASE), mean_gap(S.INTACT_PHASE_PHASE, S.CONTROLLER_PHASE)
 
 
 def score(errors: MirrorErrors, tolerance: np.ndarray, min_cycles: int = 3) -> float:

@@ -123,7 +123,9 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
             return
         print(f"largest vertical force: prosthesis {e.peak_grf_bw[0]:.2f} BW, intact {e.peak_grf_bw[1]:.2f} BW "
               f"({e.cycles} paired cycles); the prosthesis heel strikes at {100 * e.strike_phase:.1f} % of the intact "
-              f"stride")
+              f"stride; the intact foot leaves {1000 * e.double_support_s[0]:.0f} ms after it, the prosthesis foot "
+              f"{1000 * e.double_support_s[1]:.0f} ms after the intact heel strike; STF lasts "
+              f"{1000 * e.stance_flexion_s[0]:.0f} ms on the prosthesis, {1000 * e.stance_flexion_s[1]:.0f} ms intact")
         for k, ph in enumerate(PHASES):
             print(f"  {ph}  ΔP {e.mean[k, 0]:+6.2f}°  ΔD {e.mean[k, 1]:+6.2f} %")
         return
