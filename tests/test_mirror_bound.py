@@ -414,3 +414,28 @@ def test_foot_and_normative_weight_are_refused_off_the_walker_with_feet():
         main(["--walker", "walker", "--foot", "--iterations", "0"])
     with pytest.raises(SystemExit, match="--normative-weight is for --walker walker_feet"):
         main(["--walker", "walker", "--normative-weight", "1", "--iterations", "0"])
+
+
+def test_param_settings_override_the_params_file_and_bad_ones_are_named(tmp_path):
+    """``--param NAME=VALUE`` (the tools' one-lever changes) parses to a finite SI value, names what is wrong
+    otherwise, and sets over ``--params``: ``trial_probe fixed`` walks the overridden value (the FMU refuses an
+    out-of-range one, naming it)."""
+    import argparse
+
+    from kneecosim.tools.parameters import parameter_setting
+    from kneecosim.tools.trial_probe import main
+
+    assert parameter_setting(" ankle_r_parent_y = -0.44") == ("ankle_r_parent_y", -0.44)
+    for bad in ("ankle_r_parent_y", "=1", "k=abc", "k=nan", "k=inf"):
+        with pytest.raises(argparse.ArgumentTypeError, match="expected NAME=VALUE"):
+            parameter_setting(bad)
+    with pytest.raises(Exception, match="prosthesis_ankle_K"):
+        main(["fixed", "--param", "prosthesis_ankle_K=-5"])
+
+
+def test_gait_search_takes_a_table_only_where_it_walks_one():
+    from kneecosim.tools.gait_search import main
+
+    table = Path(__file__).resolve().parents[1] / "docs" / "mirror-table-keel.json"
+    with pytest.raises(SystemExit, match="--nominal is for the normative and walk modes, not search"):
+        main(["search", "--walker", "walker_feet", "--nominal", str(table), "--iterations", "0"])

@@ -36,7 +36,7 @@ from kneecosim.normative import (
 from kneecosim.prosthesis_system import BASE_STEP, TORQUE_LIMIT, build_prosthesis_system
 from kneecosim.tools.cma import cma_search
 from kneecosim.tools.controllability import halving_trial_lengths
-from kneecosim.tools.parameters import nominal_from_params, parse_parameters
+from kneecosim.tools.parameters import add_param_option, nominal_from_params, parse_parameters
 from kneecosim.trial import knee_cycles, perturbed_impedance
 from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
 from kneecosim.tuner.gait_events import stance_entries
@@ -578,6 +578,11 @@ KEEL_SEARCH_SPACE: dict[str, tuple[float, float]] = {
 """The prosthetic foot's progressive keel, added to the space by ``--keel``: stiffer roll-over past a dorsiflexion,
 which holds the body longer over the prosthesis in late stance (``docs/walker-feet-study.md``, "The keel")."""
 
+LENGTH_SEARCH_SPACE: dict[str, tuple[float, float]] = {"ankle_r_parent_y": (-0.4405, -0.4205)}
+"""The prosthesis's length, added to the space by ``--length``: the prosthetic shank within ±1 cm of the intact one
+(the pylon's length, which the prosthetist sets). A longer prosthesis lands sooner from its swing, which moves the
+step timing (``docs/walker-feet-study.md``, "The prosthesis's length")."""
+
 LANDING_PEAK_BW = 1.5
 """Prosthesis-foot vertical force [body weights] above which ``--landing`` charges the landing."""
 DURATION_WEIGHT = 4.0
@@ -766,13 +771,19 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
                          "the mirror, landing and controllability terms (default: %(default)s)")
     ap.add_argument("--keel", action="store_true",
                     help="walker_feet: search the prosthetic foot's progressive keel too (KEEL_SEARCH_SPACE)")
+    ap.add_argument("--length", action="store_true",
+                    help="walker_feet: search the prosthesis's length too (LENGTH_SEARCH_SPACE)")
     ap.add_argument("--track", action="store_true",
                     help="walker_feet: search the normative tracking law too (TRACK_SEARCH_SPACE; with --mirror, its "
                          "clock, weights, gains and feedforward added to --mirror's space)")
+    ap.add_argument("--nominal", type=Path,
+                    help="normative, walk: an impedance table file (kneecosim's JSON) the prosthesis walks and the "
+                         "perturbed prostheses are drawn about, instead of the intact knee's rows")
     ap.add_argument("--controllability", type=float, default=0.0,
                     help="with --mirror: add this weight times the slowest controllable error mode's halving time "
                          "[trial lengths] about the candidate's nominal table (the training session's 24 walks, "
                          "kneecosim.tools.controllability.halving_trial_lengths) (default: 0, not measured)")
+    add_param_option(ap)
     args = ap.parse_args(argv)
     if args.controllability and not args.mirror:
         raise SystemExit("--controllability goes with --mirror")
@@ -780,7 +791,7 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
         raise SystemExit("--normative-weight goes with --mirror (without it the walks' cost is the whole score)")
     check_number("--controllability", args.controllability, 0.0)
     check_number("--normative-weight", args.normative_weight, 0.0, low_open=True)
-    params = parse_parameters(args.params, args.walker)
+    params = parse_parameters(args.params, args.walker) | dict(args.param)
     r = GaitRunner(Path(args.fmu_dir), actuator=args.actuator, walker=args.walker)
     feet = args.walker == "walker_feet"
     if feet:
@@ -791,8 +802,11 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
         start = start_state(*FEET_SEARCH_START, osim=FEET_OSIM, trunk=lean) if args.from_start else {}
     else:
         start = start_state(*SEARCH_START) if args.from_start else {}
+    table = ImpedanceTable.load(args.nominal) if args.nominal else None
+    if table is not None and args.mode not in ("normative", "walk"):
+        raise SystemExit(f"--nominal is for the normative and walk modes, not {args.mode}")
     if args.mode == "normative":
-        nominal = nominal_from_params(params, feet=feet)
+        nominal = table or nominal_from_params(params, feet=feet)
         t0 = _time.perf_counter()
         tr = r.run(start | params, nominal, cycles=args.cycles, record=FEET_RECORD)
         nm = normative_measures(tr, skip=3, count=20)
@@ -808,7 +822,7 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
         print(f"{ok} of {args.n_seeds} perturbed (±{100 * args.spread:g} %) prostheses walked 50 cycles")
         return
     if args.mode == "walk":
-        nominal = nominal_from_params(params, feet=feet)
+        nominal = table or nominal_from_params(params, feet=feet)
         imp = perturbed_impedance(args.seed, base=nominal) if args.seed is not None else nominal
         t0 = _time.perf_counter()
         tr = r.run(start | params, imp, cycles=args.cycles)
@@ -841,6 +855,10 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
         if not feet:
             raise SystemExit("--keel is for --walker walker_feet")
         space = space | KEEL_SEARCH_SPACE
+    if args.length:
+        if not feet:
+            raise SystemExit("--length is for --walker walker_feet")
+        space = space | LENGTH_SEARCH_SPACE
     unknown = [k for k in args.fix if k not in space]
     if unknown:
         raise SystemExit(f"--fix {','.join(unknown)}: not in the search space; it holds {sorted(space)}")
@@ -865,7 +883,8 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
                                                                      st | p, workers=1)
         return cost
 
-    x0 = to_unit(params, space, feet=feet)
+    # (the body's parameters searched, e.g. --length's, start at the FMU's own values)
+    x0 = to_unit({k: v for k, v in r.defaults.items() if k in space} | params, space, feet=feet)
 
     def save(x: np.ndarray, fx: float) -> None:
         write_json_atomic(args.out, fixed | to_params(x, space) | {"_cost": fx}, indent=1)

@@ -26,7 +26,7 @@ from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES, STE, STF, SWF
 from kneecosim.prosthesis_system import walkers
 from kneecosim.tools.cma import cma_search
-from kneecosim.tools.parameters import nominal_for, parse_parameters
+from kneecosim.tools.parameters import add_param_option, nominal_for, parse_parameters
 from kneecosim.trial import GaitCycles, WalkerFell
 from kneecosim.tuner.gait_events import contact_events
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable
@@ -233,10 +233,11 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
                     help="walker_feet: add this weight times the intact leg's normative cost on a 15 s walk of the "
                          "candidate (kneecosim.tools.gait_search.normative_cost): the human answers the table and the "
                          "foot too (default: 0, not walked)")
+    add_param_option(ap)
     args = ap.parse_args(argv)
     cfg = TuningConfig()
     tol = np.array([cfg.tol_peak_deg, cfg.tol_duration_pct])
-    params = parse_parameters(args.params, args.walker) or None
+    params = (parse_parameters(args.params, args.walker) | dict(args.param)) or None
     nominal = nominal_for(args.walker, params or {})
     bounds = read_bounds(args.bounds) if args.bounds else DEFAULT_BOUNDS
     check_number("--factor", args.factor, 1.0, unit="×")

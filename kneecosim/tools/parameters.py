@@ -3,7 +3,9 @@ nominal table that a parameter set implies."""
 
 from __future__ import annotations
 
+import argparse
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -30,6 +32,26 @@ def parse_parameters(text: str, walker: str = "walker_feet") -> dict[str, float]
     if not isinstance(raw, dict):
         raise ValueError(f"--params {text!r} must be a JSON object of FMU parameters, got {type(raw).__name__}")
     return {k: v for k, v in raw.items() if not k.startswith("_")}
+
+
+def parameter_setting(text: str) -> tuple[str, float]:
+    """One ``--param NAME=VALUE`` (SI): the name and the finite value; a clear error for anything else (the FMU
+    itself refuses a name it does not have and a value outside its range, naming both)."""
+    name, sep, value = text.partition("=")
+    try:
+        number = float(value)
+    except ValueError:
+        number = math.nan
+    if not sep or not name.strip() or not math.isfinite(number):
+        raise argparse.ArgumentTypeError(f"--param {text!r}: expected NAME=VALUE with a finite number (SI), "
+                                         "e.g. ankle_r_parent_y=-0.44")
+    return name.strip(), number
+
+
+def add_param_option(ap: argparse.ArgumentParser) -> None:
+    """Add ``--param NAME=VALUE`` (repeatable) to a tool: FMU parameters set over ``--params``'s."""
+    ap.add_argument("--param", action="append", type=parameter_setting, default=[], metavar="NAME=VALUE",
+                    help="a walker FMU parameter (SI) set over --params's, repeatable")
 
 
 def nominal_from_params(params: dict[str, float], feet: bool = False) -> ImpedanceTable:

@@ -25,7 +25,7 @@ from kneecosim import signals as S
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import walkers
-from kneecosim.tools.parameters import nominal_for, parse_parameters
+from kneecosim.tools.parameters import add_param_option, nominal_for, parse_parameters
 from kneecosim.trial import run_trial
 from kneecosim.tuner.fsm import FSMThresholds
 from kneecosim.tuner.impedance import ImpedanceTable
@@ -110,8 +110,9 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap.add_argument("--nominal", type=Path, help="an impedance table file (kneecosim's JSON): outcomes and trace draw "
                                                  "the initial table and scale the trust region about it, fixed walks "
                                                  "it, instead of the intact knee's rows")
+    add_param_option(ap)
     args = ap.parse_args(argv)
-    params = parse_parameters(args.params, args.walker)
+    params = parse_parameters(args.params, args.walker) | dict(args.param)
     nominal = ImpedanceTable.load(args.nominal) if args.nominal else None  # read once, for every trial
     if args.view == "fixed":
         from kneecosim.tools.mirror_bound import mirror_errors
