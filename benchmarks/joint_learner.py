@@ -167,7 +167,7 @@ def nominal_residual() -> np.ndarray:
     nominal subject, walked fixed with the actuator FMU over 8 paired cycles."""
     from kneecosim.fmus.locations import DEFAULT_FMU_DIR
     from kneecosim.models.subjects import load_subject
-    from kneecosim.tools.mirror_bound import mirror_errors
+    from kneecosim.tools.mirror_errors import mirror_errors
 
     e = mirror_errors(DEFAULT_FMU_DIR, nominal_impedance(), "walker", cycles=8,
                       walker_parameters=load_subject("nominal", "walker"))

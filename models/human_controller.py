@@ -400,6 +400,8 @@ FEET_EXTRA_PARAMETERS: tuple[Param, ...] = (
           "intact clock's rate"),
     Param("thigh_phase_rate_max", 2.0, 1.0, 10.0, "1", "the thigh's phase advances at most this many times the "
           "intact clock's rate"),
+    Param("thigh_wait", 1.0, 0.3, 1.0, "1", "the fraction of its cycle where the intact thigh's phase waits until "
+          "the other foot has struck, as track_wait holds the clock (1: it never waits)"),
 )
 
 FEET_STATE_NAMES = ("intact_period", "hip_r_timing", "thigh_phase")
@@ -632,6 +634,9 @@ def controller_step_feet(
     # The thigh's phase replaces the clock by track_thigh; the tracking's velocity references keep the clock's rate
     # (the thigh's phase rate would need its acceleration).
     thigh_next = _thigh_phase(thigh_phase, ev.ts_l, trunk + left.hip, trunk_u + left.hip_u, p, h, period)
+    # The thigh's phase waits for the other foot as the clock does (thigh_wait, track_wait's cap): the pattern's
+    # pre-swing and push-off then come in double support, not under a body whose prosthesis is still in the air.
+    thigh_next = ca.fmin(thigh_next, ca.if_else(ev.ts_r < ev.ts_l, p["thigh_wait"] + ev.ts_r / period, p["thigh_wait"]))
     phi = ca.if_else(p["track_thigh"] == 0, phi, (1 - p["track_thigh"]) * phi + p["track_thigh"] * thigh_next)
     torques, holds = [], []
     for new, trail, leg, ref in ((ev.new_r, ev.trail_r, right, ev.foot_ref_r),

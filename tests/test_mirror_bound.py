@@ -9,15 +9,8 @@ import numpy as np
 import pytest
 
 from kneecosim.prosthesis_system import walker_model
-from kneecosim.tools.mirror_bound import (
-    FACTOR,
-    THETA_SPAN_DEG,
-    MirrorErrors,
-    mirror_errors,
-    score,
-    strike_phase,
-    table_at,
-)
+from kneecosim.tools.mirror_bound import FACTOR, THETA_SPAN_DEG, table_at
+from kneecosim.tools.mirror_errors import MirrorErrors, mirror_errors, score, strike_phase
 from kneecosim.trial import GaitCycles
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS
 
@@ -84,7 +77,7 @@ def test_double_supports_are_each_strike_to_the_other_legs_next_toe_off_as_the_f
     0.1 s, STE to the toe-off, then SWF and SWE): the intact leg leaves 0.04 s after each prosthesis strike, the
     prosthesis 0.06 s after each intact one; the first intact strike, with the prosthesis not yet in stance, has no
     double support and does not count."""
-    from kneecosim.tools.mirror_bound import double_supports
+    from kneecosim.tools.mirror_errors import double_supports
 
     t = np.arange(0, 6.0, 1e-3)
 

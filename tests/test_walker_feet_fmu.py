@@ -424,6 +424,21 @@ def test_nominal_human_walks_and_its_noise_and_adaptation_are_ported(fmu_dir: Pa
     assert 0.0 < adapted.signals["adapt_theta_e"][-1] <= 0.05
 
 
+def test_the_thighs_phase_waits_for_the_other_foot_at_thigh_wait_and_runs_on_after_its_strike():
+    """``thigh_wait`` caps the thigh's phase until the prosthesis foot has struck in this intact stride (its time
+    since strike below the intact leg's), then the cap rises at the clock's rate from there; at 1 (the default) it
+    never binds."""
+    period = DEFAULTS["track_period"]
+    state = {"thigh_phase": 0.58}  # latched past the wait; the intact leg in stance since 0.7 s
+    left = _leg(grf=700.0, knee=0.2)
+    free, _ = _step(3, 1, _leg(), left, since_strike=(0.9, 0.7), state=state)  # the prosthesis not down yet
+    assert free["thigh_phase"] >= 0.58
+    held, _ = _step(3, 1, _leg(), left, since_strike=(0.9, 0.7), state=state, thigh_wait=0.5)
+    assert held["thigh_phase"] == pytest.approx(0.5, abs=1e-12)
+    struck, _ = _step(0, 1, _leg(grf=300.0), left, since_strike=(0.03, 0.7), state=state, thigh_wait=0.5)
+    assert struck["thigh_phase"] == pytest.approx(0.5 + (0.03 + 2e-4) / period, abs=1e-9)
+
+
 def test_track_thigh_plays_the_pattern_on_the_thighs_phase_instead_of_the_clock():
     """With ``track_thigh`` = 1 the intact knee's tracking torque is the clock's torque at the thigh's phase: the
     same torque as the clock gives at the time since the heel strike that is that phase; with 0 the thigh's phase

@@ -43,7 +43,7 @@ from kneecosim.tuner.gait_events import stance_entries
 from kneecosim.tuner.impedance import ImpedanceTable, nominal_impedance
 
 if TYPE_CHECKING:
-    from kneecosim.tools.mirror_bound import MirrorErrors
+    from kneecosim.tools.mirror_errors import MirrorErrors
 
 BODY_WEIGHT = 73.0 * 9.81
 """Body weight [N] of the walker in ``walker.osim`` (73 kg)."""
@@ -660,16 +660,16 @@ def tuning_walk_falls(runner: GaitRunner, params: dict[str, float], nominal: Imp
 
 def nominal_mirror_errors(fmu_dir: Path, params: dict[str, float]) -> MirrorErrors:
     """The prosthesis's mirror errors on its nominal table for ``params``, over 4 cycles."""
-    from kneecosim.tools.mirror_bound import mirror_errors
+    from kneecosim.tools.mirror_errors import mirror_errors
 
     return mirror_errors(fmu_dir, nominal_from_params(params, feet=True), "walker_feet", cycles=4,
                          walker_parameters=params)
 
 
 def mirror_cost(e: MirrorErrors) -> float:
-    """The mirror score of a nominal walk ``e`` (:func:`kneecosim.tools.mirror_bound.score` in tolerance units,
+    """The mirror score of a nominal walk ``e`` (:func:`kneecosim.tools.mirror_errors.score` in tolerance units,
     capped at 30: a fall)."""
-    from kneecosim.tools.mirror_bound import score
+    from kneecosim.tools.mirror_errors import score
     from kneecosim.tuner.tuning import TuningConfig
 
     cfg = TuningConfig()

@@ -11,7 +11,7 @@ The diagnosis of ``docs/walker-feet-study.md`` comes from these two views:
 - ``python -m kneecosim.tools.trial_probe fixed --params '{"track_wait": 0.53}' --set SWE.theta_e=2`` walks the
   walker's nominal table (``--set PHASE.K|B|theta_e=VALUE``: entries replaced, SI but θe in degrees) fixed for 8
   cycles after the tuner's warm-up, with walker FMU parameters ``--params``, and prints the mean mirror errors
-  (:func:`kneecosim.tools.mirror_bound.mirror_errors`) and each foot's largest vertical force [BW].
+  (:func:`kneecosim.tools.mirror_errors.mirror_errors`) and each foot's largest vertical force [BW].
 """
 
 from __future__ import annotations
@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     params = parse_parameters(args.params, args.walker) | dict(args.param)
     nominal = ImpedanceTable.load(args.nominal) if args.nominal else None  # read once, for every trial
     if args.view == "fixed":
-        from kneecosim.tools.mirror_bound import mirror_errors
+        from kneecosim.tools.mirror_errors import mirror_errors
 
         table = table_with(nominal if nominal is not None else nominal_for(args.walker, params), args.set)
         e = mirror_errors(args.fmu_dir, table, args.walker, cycles=8, walker_parameters=params or None)
