@@ -30,7 +30,7 @@ CURVE_PCT = np.arange(101.0)
 
 WINDOWS: dict[str, tuple[int, int]] = {
     "knee_stance_peak": (0, 30), "knee_swing_peak": (50, 90), "ankle_pushoff": (45, 80),
-    "grf_first_peak": (0, 30), "grf_valley": (20, 45),
+    "grf_first_peak": (0, 30), "grf_valley": (20, 45), "grf_second_peak": (35, 60),
 }
 """Where in the cycle each peak or valley is looked for: first and last percent of :data:`CURVE_PCT`, both in."""
 
@@ -160,6 +160,10 @@ def normative_measures(walk: RecordedWalk, skip: int = 3, count: int = 20, belt_
         values["ankle_pushoff"] = float(-mean["ankle"][pushoff].min())
     values["grf_first_peak"] = float(mean["grf"][first].max())
     values["grf_valley"] = float(mean["grf"][valley].min())
+    # The push-off hump (not a band): where the trailing leg still carries the body as the other foot strikes
+    second = _window("grf_second_peak")
+    values["grf_second_peak"] = float(mean["grf"][second].max())
+    values["grf_second_peak_at"] = float(pct[second][mean["grf"][second].argmax()])
     # The prosthesis knee's swing peak over its own cycles (not a band: the gait search keeps it near the
     # intact one's)
     strikes_r = stance_entries(s["human_phase_r"])

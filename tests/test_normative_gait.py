@@ -69,6 +69,7 @@ def test_a_walk_on_the_normative_curves_meets_every_band():
     assert v["knee_swing_peak"] == pytest.approx(62.0, abs=0.5) and 72 <= v["knee_swing_peak_at"] <= 74
     assert v["ankle_pushoff"] == pytest.approx(18.0, abs=0.5)
     assert v["grf_first_peak"] == pytest.approx(1.15, abs=0.01) and v["grf_valley"] == pytest.approx(0.75, abs=0.02)
+    assert v["grf_second_peak"] == pytest.approx(1.15, abs=0.01) and v["grf_second_peak_at"] == pytest.approx(48, abs=1)
     assert v["speed"] == pytest.approx(1.2, abs=1e-3)
     assert v["cadence"] == pytest.approx(120.0 / CYCLE, rel=1e-3)
     assert all(nm.in_band().values()), nm.values

@@ -813,6 +813,9 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
         fell = f"fell after {nm.cycles} intact cycles" if tr.fallen else f"walked {tr.cycles} cycles"
         print(f"nominal prosthesis: {fell} ({_time.perf_counter() - t0:.1f} s)")
         print(normative_report(nm))
+        print(f"vertical GRF second peak (not a band): {nm.values.get('grf_second_peak', math.nan):.2f} BW at "
+              f"{nm.values.get('grf_second_peak_at', math.nan):.0f} % of the cycle (a person's: about 1.1 BW at about "
+              "48 %, docs/normative.md)")
         ok = 0
         for sd in range(args.n_seeds):
             m = r.run(start | params, perturbed_impedance(sd, args.spread, nominal), cycles=50)
