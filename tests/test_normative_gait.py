@@ -96,3 +96,18 @@ def test_a_walk_off_the_normative_curves_is_measured_and_costs():
     # a walk too short to measure costs as if every measure were far outside its band
     short, nm = normative_cost(_walk(cycles=2), t_end=30.0)
     assert not np.isfinite(nm.values["knee_rms"]) and short > cost
+
+
+def test_the_pushoff_term_charges_an_early_or_small_second_peak_only():
+    """``gait_search --pushoff``: nothing for a person's hump (1.15 BW at 48 %), more the earlier or smaller it is,
+    and an unmeasured one as a bad one."""
+    from kneecosim.tools.gait_search import pushoff_cost
+
+    person = normative_measures(_walk(), skip=3, count=20).values
+    assert pushoff_cost(person) == 0.0
+    early = person | {"grf_second_peak_at": 37.0}
+    earlier = person | {"grf_second_peak_at": 33.0}
+    small = person | {"grf_second_peak": 0.9}
+    assert 0.0 < pushoff_cost(early) < pushoff_cost(earlier)
+    assert pushoff_cost(small) == pytest.approx(4.0 * math.log1p(1.0))
+    assert pushoff_cost({}) > pushoff_cost(earlier)

@@ -583,6 +583,24 @@ LENGTH_SEARCH_SPACE: dict[str, tuple[float, float]] = {"ankle_r_parent_y": (-0.4
 (the pylon's length, which the prosthetist sets). A longer prosthesis lands sooner from its swing, which moves the
 step timing (``docs/walker-feet-study.md``, "The prosthesis's length")."""
 
+PUSHOFF_AT_PCT = 45.0
+"""``--pushoff``: the earliest the intact vertical force's second peak may come [% of the cycle] uncharged (a
+person's is at about 48 %, ``docs/normative.md``)."""
+PUSHOFF_PEAK_BW = 1.0
+"""``--pushoff``: the smallest second peak [body weights] uncharged (a person's is about 1.1 BW)."""
+
+
+def pushoff_cost(values: dict[str, float]) -> float:
+    """``--pushoff``'s term of one walk's normative measures ``values``: ``4·log(1 + d)``, ``d`` the squared distances
+    of the second peak's timing before :data:`PUSHOFF_AT_PCT` (per 4 %) and of its size below :data:`PUSHOFF_PEAK_BW`
+    (per 0.1 BW); an unmeasured peak costs as 5 of each."""
+    at, peak = values.get("grf_second_peak_at", math.nan), values.get("grf_second_peak", math.nan)
+    if not (math.isfinite(at) and math.isfinite(peak)):
+        return 4.0 * math.log1p(50.0)
+    d = (max(PUSHOFF_AT_PCT - at, 0.0) / 4.0) ** 2 + (max(PUSHOFF_PEAK_BW - peak, 0.0) / 0.1) ** 2
+    return 4.0 * math.log1p(d)
+
+
 LANDING_PEAK_BW = 1.5
 """Prosthesis-foot vertical force [body weights] above which ``--landing`` charges the landing."""
 DURATION_WEIGHT = 4.0
@@ -779,6 +797,9 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     ap.add_argument("--nominal", type=Path,
                     help="normative, walk: an impedance table file (kneecosim's JSON) the prosthesis walks and the "
                          "perturbed prostheses are drawn about, instead of the intact knee's rows")
+    ap.add_argument("--pushoff", type=float, default=0.0,
+                    help="walker_feet: add this weight times the intact push-off hump's cost on the nominal walk "
+                         "(pushoff_cost: its second force peak before 45 %% of the cycle or below 1 BW) (default: 0)")
     ap.add_argument("--controllability", type=float, default=0.0,
                     help="with --mirror: add this weight times the slowest controllable error mode's halving time "
                          "[trial lengths] about the candidate's nominal table (the training session's 24 walks, "
@@ -790,6 +811,9 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     if args.normative_weight != 1.0 and not args.mirror:
         raise SystemExit("--normative-weight goes with --mirror (without it the walks' cost is the whole score)")
     check_number("--controllability", args.controllability, 0.0)
+    check_number("--pushoff", args.pushoff, 0.0)
+    if args.pushoff and args.walker != "walker_feet":
+        raise SystemExit("--pushoff is for --walker walker_feet (the normative force of the intact foot)")
     check_number("--normative-weight", args.normative_weight, 0.0, low_open=True)
     params = parse_parameters(args.params, args.walker) | dict(args.param)
     r = GaitRunner(Path(args.fmu_dir), actuator=args.actuator, walker=args.walker)
@@ -874,7 +898,10 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
         st = start
         if feet and args.from_start:  # the start's trunk pitch is the searched lean
             st = start_state(*FEET_SEARCH_START, osim=FEET_OSIM, trunk=p["trunk_lean"])
-        cost = args.normative_weight * evaluate(r, st | p, seeds, args.t_end, args.spread, targets, score=score).cost
+        ev = evaluate(r, st | p, seeds, args.t_end, args.spread, targets, score=score)
+        cost = args.normative_weight * ev.cost
+        if args.pushoff:  # the nominal walk's measures (seeds start with None, the nominal prosthesis)
+            cost += args.pushoff * pushoff_cost(ev.metrics[0].values)
         if args.mirror:
             nominal = nominal_from_params(p, feet=True)
             e = nominal_mirror_errors(Path(args.fmu_dir), st | p)
