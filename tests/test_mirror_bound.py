@@ -432,3 +432,7 @@ def test_gait_search_takes_a_table_only_where_it_walks_one():
     table = Path(__file__).resolve().parents[1] / "docs" / "mirror-table-keel.json"
     with pytest.raises(SystemExit, match="--nominal is for the normative and walk modes, not search"):
         main(["search", "--walker", "walker_feet", "--nominal", str(table), "--iterations", "0"])
+    with pytest.raises(SystemExit, match="--pushoff is for --walker walker_feet"):
+        main(["search", "--walker", "walker", "--pushoff", "1", "--iterations", "0"])
+    with pytest.raises(ValueError, match="--pushoff -1.0 must be a finite number >= 0"):
+        main(["search", "--walker", "walker_feet", "--pushoff", "-1", "--iterations", "0"])
