@@ -118,11 +118,16 @@ def leg_events(time: ArrayLike, grf_y: ArrayLike, threshold_n: float = DEFAULT_T
     return LegEvents(t[strikes], t[offs])
 
 
+def phase_entries(phase: ArrayLike, k: int) -> np.ndarray:
+    """Sample indices where a recorded FSM phase signal enters phase ``k`` (0 STF … 3 SWE) from another phase."""
+    p = np.asarray(phase)
+    return np.flatnonzero((p[1:] == k) & (p[:-1] != k)) + 1
+
+
 def stance_entries(phase: ArrayLike) -> np.ndarray:
     """Sample indices where a recorded FSM phase signal enters STF (phase 0) from another phase: the heel
     strikes the FSM called (online, with :func:`kneecosim.tuner.fsm.leaves`), read back from its record."""
-    p = np.asarray(phase)
-    return np.flatnonzero((p[1:] == 0) & (p[:-1] != 0)) + 1
+    return phase_entries(phase, 0)
 
 
 PAIR_TOLERANCE = 0.25

@@ -13,9 +13,9 @@ import numpy as np
 
 from kneecosim import signals as S
 from kneecosim.cosim.component import ComponentError
-from kneecosim.models.phases import STE, STF, SWF
+from kneecosim.models.phases import STE, SWF
 from kneecosim.trial import GaitCycles, WalkerFell
-from kneecosim.tuner.gait_events import contact_events
+from kneecosim.tuner.gait_events import contact_events, phase_entries, stance_entries
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable
 from kneecosim.walk import GRAVITY, walker_mass
 
@@ -93,12 +93,9 @@ def double_supports(record: dict[str, np.ndarray]) -> tuple[float, float]:
     t = record["time"]
     phases = {k: record[k] for k in (S.CONTROLLER_PHASE, S.INTACT_PHASE_PHASE)}
 
-    def entries(phase: np.ndarray, k: int) -> np.ndarray:
-        return np.flatnonzero((phase[1:] == k) & (phase[:-1] != k)) + 1
-
     def mean_gap(leg: str, other: str) -> float:
-        toe_offs = entries(phases[other], SWF)
-        gaps = [t[toe_offs[k]] - t[s] for s in entries(phases[leg], STF)
+        toe_offs = phase_entries(phases[other], SWF)
+        gaps = [t[toe_offs[k]] - t[s] for s in stance_entries(phases[leg])
                 if phases[other][s] <= STE and (k := np.searchsorted(toe_offs, s)) < len(toe_offs)]
         return float(np.mean(gaps)) if gaps else math.nan
 
