@@ -36,7 +36,7 @@ from kneecosim.normative import (
 from kneecosim.prosthesis_system import BASE_STEP, TORQUE_LIMIT, build_prosthesis_system
 from kneecosim.tools.cma import cma_search
 from kneecosim.tools.controllability import halving_trial_lengths
-from kneecosim.tools.parameters import add_param_option, nominal_from_params, parse_parameters
+from kneecosim.tools.parameters import add_param_option, nominal_from_params, parameters_of
 from kneecosim.trial import knee_cycles, perturbed_impedance
 from kneecosim.tuner.fsm import FSMThresholds, ProsthesisController
 from kneecosim.tuner.gait_events import stance_entries
@@ -815,7 +815,7 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     if args.pushoff and args.walker != "walker_feet":
         raise SystemExit("--pushoff is for --walker walker_feet (the normative force of the intact foot)")
     check_number("--normative-weight", args.normative_weight, 0.0, low_open=True)
-    params = parse_parameters(args.params, args.walker) | dict(args.param)
+    params = parameters_of(args)
     r = GaitRunner(Path(args.fmu_dir), actuator=args.actuator, walker=args.walker)
     feet = args.walker == "walker_feet"
     if feet:

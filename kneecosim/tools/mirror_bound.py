@@ -23,7 +23,7 @@ from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import walkers
 from kneecosim.tools.cma import cma_search
 from kneecosim.tools.mirror_errors import mirror_errors, score
-from kneecosim.tools.parameters import add_param_option, nominal_for, parse_parameters
+from kneecosim.tools.parameters import add_param_option, nominal_for, parameters_of
 from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable
 from kneecosim.tuner.tuning import TuningConfig
 
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     args = ap.parse_args(argv)
     cfg = TuningConfig()
     tol = np.array([cfg.tol_peak_deg, cfg.tol_duration_pct])
-    params = (parse_parameters(args.params, args.walker) | dict(args.param)) or None
+    params = parameters_of(args) or None
     nominal = nominal_for(args.walker, params or {})
     bounds = read_bounds(args.bounds) if args.bounds else DEFAULT_BOUNDS
     check_number("--factor", args.factor, 1.0, unit="×")

@@ -54,6 +54,12 @@ def add_param_option(ap: argparse.ArgumentParser) -> None:
                     help="a walker FMU parameter (SI) set over --params's, repeatable")
 
 
+def parameters_of(args: argparse.Namespace) -> dict[str, float]:
+    """A tool's walker FMU parameters: ``--params`` (:func:`parse_parameters` for ``--walker``) with each ``--param``
+    (:func:`add_param_option`) set over them."""
+    return parse_parameters(args.params, args.walker) | dict(args.param)
+
+
 def nominal_from_params(params: dict[str, float], feet: bool = False) -> ImpedanceTable:
     """The intact knee's impedance rows for a parameter set (:func:`~kneecosim.tuner.impedance.nominal_impedance` of
     the human's parameters with ``params`` as their values); ``feet``: over the 7-segment human's defaults."""

@@ -25,7 +25,7 @@ from kneecosim import signals as S
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import walkers
-from kneecosim.tools.parameters import add_param_option, nominal_for, parse_parameters
+from kneecosim.tools.parameters import add_param_option, nominal_for, parameters_of
 from kneecosim.trial import run_trial
 from kneecosim.tuner.fsm import FSMThresholds
 from kneecosim.tuner.impedance import ImpedanceTable
@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
                                                  "it, instead of the intact knee's rows")
     add_param_option(ap)
     args = ap.parse_args(argv)
-    params = parse_parameters(args.params, args.walker) | dict(args.param)
+    params = parameters_of(args)
     nominal = ImpedanceTable.load(args.nominal) if args.nominal else None  # read once, for every trial
     if args.view == "fixed":
         from kneecosim.tools.mirror_errors import mirror_errors
