@@ -183,7 +183,8 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
                                 walker_parameters(x), bounds)) + human_cost(x)
 
     def report(name: str, x: np.ndarray) -> dict:
-        e = mirror_errors(args.fmu_dir, box(x), args.walker, walker_parameters=walker_parameters(x), bounds=bounds)
+        walked = walker_parameters(x)
+        e = mirror_errors(args.fmu_dir, box(x), args.walker, walker_parameters=walked, bounds=bounds)
         rows = {ph: {"peak_deg": float(e.mean[k, 0]), "duration_pct": float(e.mean[k, 1])}
                 for k, ph in enumerate(PHASES)} if e.mean is not None else None
         print(f"{name}: score {score(e, tol):.3f}")
@@ -195,8 +196,8 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
             out["normative_cost"] = human_cost(x) / args.normative_weight
             print(f"  the intact leg's normative cost {out['normative_cost']:.3f}")
         if foot:
-            out["foot"] = {k: walker_parameters(x)[k] for k in foot}
-            out["parameters"] = walker_parameters(x)
+            out["foot"] = {k: walked[k] for k in foot}
+            out["parameters"] = walked
             print("  foot: " + ", ".join(f"{k} {v:.4g}" for k, v in out["foot"].items()))
         return out
 
