@@ -247,7 +247,10 @@ def _frozen_trial_in_worker(fmu_dir: Path, arg: tuple) -> object:
 
 
 def transitions(updates: pd.DataFrame, phase: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``(x, u, cost, x_next)`` of one phase from a trial's update rows (consecutive k only)."""
+    """``(x, u, cost, x_next)`` of one phase from a trial's update rows (consecutive k only; none from a trial
+    that ended before its first update, whose frame has no columns)."""
+    if updates.empty:
+        return np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 2))
     d = updates[updates["phase"] == phase].sort_values("k")
     x = d[["error_peak_deg", "error_duration_pct"]].to_numpy()
     u = d[["dK", "dB", "dtheta_e"]].to_numpy()

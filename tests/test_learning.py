@@ -113,3 +113,21 @@ def test_the_training_session_learns_over_rounds_and_stores_its_reference(policy
     cfg = TuningConfig()
     np.testing.assert_allclose(reference, optimal_gains(J, cfg.Rx, cfg.Ru, cfg.gamma))
     assert np.all(relative_distance(Policy.load(policy_file).gains, reference) < 0.1)
+
+
+def test_a_training_trial_that_ended_before_its_first_update_has_no_transitions_and_no_fit():
+    """A walk that falls in its first cycles leaves a frame without columns: the round's fit skips it (NaN)
+    instead of failing the session, and a trial with transitions still gets its R²."""
+    from kneecosim.training import model_bellman_fit, transitions
+
+    cfg = TuningConfig()
+    J = np.tile(np.array([[0.01, 0.2, 1.0], [0.002, -0.1, 0.05]]), (4, 1, 1))
+    G = np.zeros((4, 3, 2))
+    x, u, c, xn = transitions(pd.DataFrame(), "STF")
+    assert x.shape == (0, 2) and u.shape == (0, 3) and c.shape == (0,) and xn.shape == (0, 2)
+    assert np.isnan(model_bellman_fit(pd.DataFrame(), J, G, cfg))
+    rng = np.random.default_rng(0)
+    rows = [{"k": k, "phase": ph, "error_peak_deg": e[0], "error_duration_pct": e[1], "dK": 0.0, "dB": 0.0,
+             "dtheta_e": 0.0, "cost": float(e @ np.diag(cfg.Rx) @ e)}
+            for k in range(6) for ph in PHASES for e in [rng.normal(0, 1, 2)]]
+    assert np.isfinite(model_bellman_fit(pd.DataFrame(rows), J, G, cfg))
