@@ -261,18 +261,22 @@ def test_a_comparison_gives_the_prior_to_the_joint_learner_only(trained: Path, f
     assert "joint_prior" not in pi and "tuner" not in pi
 
 
-@pytest.mark.parametrize(("search", "subject_file"), [("gait-search-landing-2.json", "subject-landing-2.toml"),
-                                                      ("gait-search-keel.json", "subject-keel.toml")])
-def test_the_searched_gaits_subject_file_holds_the_search_result_exactly(search, subject_file):
-    """``docs/subject-landing-2.toml`` (and ``docs/subject-keel.toml``) is how the command line trains on, and a batch
-    runs, a searched gait (``train-policy --subject``, ``studies/feet_*.toml``); the tools read the same gait from the
-    search's JSON (``--params @...``). The two must be one gait: every value of the search is the subject's, bit for
-    bit, and every other parameter is the FMU's default."""
+@pytest.mark.parametrize(("search", "subject_file", "added"),
+                         [("gait-search-landing-2.json", "subject-landing-2.toml", {}),
+                          ("gait-search-keel.json", "subject-keel.toml", {}),
+                          ("gait-search-pushoff-normative.json", "subject-pushoff-timing.toml", {"timing_rate": 0.5})])
+def test_the_searched_gaits_subject_file_holds_the_search_result_exactly(search, subject_file, added):
+    """``docs/subject-landing-2.toml`` (and the other subject files of searched gaits) is how the command line trains
+    on, and a batch runs, a searched gait (``train-policy --subject``, ``studies/feet_*.toml``); the tools read the same
+    gait from the search's JSON (``--params @...``, ``--param`` for ``added``). The two must be one gait: every value of
+    the search is the subject's, bit for bit, the subject's own additions are exactly ``added``, and every other
+    parameter is the FMU's default."""
     from kneecosim.models.subjects import _fmu_parameters, read_subject
 
     docs = Path(__file__).parents[1] / "docs"
     searched = json.loads((docs / search).read_text())
     subject = read_subject(str(docs / subject_file), "walker_feet").parameters
+    assert not set(added) & set(searched)
     assert {k: subject[k] for k in searched} == searched
     defaults = _fmu_parameters("walker_feet")
-    assert {k: v for k, v in subject.items() if k not in searched and v != defaults[k].start} == {}
+    assert {k: v for k, v in subject.items() if k not in searched and v != defaults[k].start} == added
