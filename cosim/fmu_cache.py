@@ -36,7 +36,13 @@ class Extraction:
     users: int = 0
 
 
-_unpack_lock = threading.Lock()
+# Reentrant, and releases made inside the section are deferred: a component's release runs from a weakref finalizer,
+# which the garbage collector may run on this very thread while acquire_fmu holds the lock (an allocation there can
+# collect a dropped component). A plain lock deadlocked that thread (make test hung in a batch's worker, 2026-12-21);
+# a release applied then could free a folder acquire_fmu had just found.
+_unpack_lock = threading.RLock()
+_in_section = threading.local()
+_deferred: list[Extraction] = []
 _unpacked: dict[tuple[str, int, int, int], Extraction] = {}
 _descriptions: dict[tuple[str, int, int], ModelDescription] = {}
 """Checked model descriptions by (path, size, mtime): a file re-extracted later is not re-checked."""
@@ -89,32 +95,48 @@ def acquire_fmu(path: str | os.PathLike[str]) -> Extraction:
     file_key = (str(p), st.st_size, st.st_mtime_ns)
     key = (*file_key, os.getpid())
     with _unpack_lock:
-        hit = _unpacked.get(key)
-        if hit is not None and hit.directory.is_dir():
-            hit.users += 1
-            return hit
-        md = _descriptions.get(file_key)
-        if md is None:
-            md = _check_fmu_archive(p)
-        _sweep_stale_once()
-        directory = Path(tempfile.mkdtemp(prefix=f"{EXTRACTION_PREFIX}{p.stem}-"))
+        _in_section.active = True
         try:
-            mark_owned(directory)
-            with zipfile.ZipFile(p) as zf:
-                zf.extractall(directory)
-        except BaseException:
-            shutil.rmtree(directory, ignore_errors=True)
-            raise
-        _descriptions[file_key] = md
-        u = Extraction(key, directory, md, os.getpid(), users=1)
-        _unpacked[key] = u
-        return u
+            return _acquire_locked(p, key, file_key)
+        finally:
+            _in_section.active = False
+            pending = _deferred[:]
+            _deferred.clear()
+            for u in pending:
+                release_fmu(u)
+
+
+def _acquire_locked(p: Path, key: tuple[str, int, int, int], file_key: tuple[str, int, int]) -> Extraction:
+    hit = _unpacked.get(key)
+    if hit is not None and hit.directory.is_dir():
+        hit.users += 1
+        return hit
+    md = _descriptions.get(file_key)
+    if md is None:
+        md = _check_fmu_archive(p)
+    _sweep_stale_once()
+    directory = Path(tempfile.mkdtemp(prefix=f"{EXTRACTION_PREFIX}{p.stem}-"))
+    try:
+        mark_owned(directory)
+        with zipfile.ZipFile(p) as zf:
+            zf.extractall(directory)
+    except BaseException:
+        shutil.rmtree(directory, ignore_errors=True)
+        raise
+    _descriptions[file_key] = md
+    u = Extraction(key, directory, md, os.getpid(), users=1)
+    _unpacked[key] = u
+    return u
 
 
 def release_fmu(u: Extraction) -> None:
     """Let go of an extraction held by :func:`acquire_fmu` (once per acquisition): the last holder
-    removes the folder."""
+    removes the folder. Called inside :func:`acquire_fmu`'s section on the same thread (a finalizer the garbage
+    collector runs there), it is applied when that section ends."""
     with _unpack_lock:
+        if getattr(_in_section, "active", False):
+            _deferred.append(u)
+            return
         u.users -= 1
         if u.users > 0:
             return

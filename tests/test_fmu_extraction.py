@@ -67,6 +67,39 @@ def test_forgotten_close_releases_the_folder_on_garbage_collection(actuator_fmu:
     assert not folder.exists() and extractions(tmp_root) == []
 
 
+def test_a_release_the_garbage_collector_runs_inside_an_acquisition_neither_deadlocks_nor_frees_the_hit(
+        actuator_fmu: Path, tmp_root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A dropped component's release runs from a weakref finalizer, which the garbage collector can run on the very
+    thread that is inside :func:`acquire_fmu` (an allocation there collects it). That release must not wait on the
+    lock the thread already holds (it did: make test hung in a batch's worker), and must not free the extraction the
+    acquisition has just found: it is applied when the acquisition ends, and the folder stays while it is held."""
+    import threading
+
+    import kneecosim.cosim.fmu_cache as cache
+
+    first = cache.acquire_fmu(actuator_fmu)  # the dropped component's hold
+    real_is_dir = Path.is_dir
+    collected = []
+
+    def is_dir_collecting(self: Path) -> bool:  # the hit's check, where the collector runs the finalizer
+        if self == first.directory and not collected:
+            collected.append(True)
+            cache.release_fmu(first)
+        return real_is_dir(self)
+
+    monkeypatch.setattr(Path, "is_dir", is_dir_collecting)
+    got = []
+    t = threading.Thread(target=lambda: got.append(cache.acquire_fmu(actuator_fmu)), daemon=True)
+    t.start()
+    t.join(timeout=20)
+    assert not t.is_alive(), "acquire_fmu deadlocked on a release made inside it"
+    monkeypatch.setattr(Path, "is_dir", real_is_dir)
+    assert collected and got and got[0] is first  # the hit, not a new extraction
+    assert first.users == 1 and first.directory.is_dir()  # the deferred release applied; the new holder keeps it
+    cache.release_fmu(got[0])
+    assert not first.directory.exists() and extractions(tmp_root) == []
+
+
 def test_forgotten_close_releases_the_folder_at_interpreter_exit(actuator_fmu: Path, tmp_path: Path) -> None:
     root = tmp_path / "child_tmp"
     root.mkdir()
