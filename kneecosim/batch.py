@@ -48,7 +48,7 @@ from kneecosim.trial_store import (
     read_trial,
     summary_frame,
 )
-from kneecosim.tuner.impedance import ImpedanceTable
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable
 from kneecosim.tuner.joint_learner import joint_prior_from_extras
 from kneecosim.tuner.tuners import uses_joint_prior
 from kneecosim.tuner.tuning import Policy, RuleFactory
@@ -58,13 +58,14 @@ log = logging.getLogger("kneecosim.batch")
 # Settings that may differ between runs on one folder (they do not change any trial's numbers).
 NOT_IDENTITY = ("trials", "fmu_dir", "policy_file")
 IDENTITY_DEFAULTS = {"walker": "walker", "tuner": DEFAULT_TUNER, "joint_prior": None, "nominal_impedance": None,
-                     "serve_leg": None, "subject_model": None}
+                     "serve_leg": None, "subject_model": None, "safe_envelope": None}
 """The settings of ``config.json`` newer than some batch folders, with the value those folders ran with: every
 folder written before ``walker`` was recorded ran on the 5-segment walker (literally ``"walker"``, not
 :data:`DEFAULT_WALKER`, which may change), so it resumes as that walker's batch, its trial files still its own.
-``tuner``, ``joint_prior``, ``nominal_impedance``, ``serve_leg`` and ``subject_model`` (the key of the subject's
-model, :mod:`kneecosim.subject_model`) are recorded only when they are not these (the paper's tuner, no joint prior,
-the walker's nominal, kneecosim's own controller, no learning trace), so that a default batch's
+``tuner``, ``joint_prior``, ``nominal_impedance``, ``serve_leg``, ``subject_model`` (the key of the subject's
+model, :mod:`kneecosim.subject_model`) and ``safe_envelope`` are recorded only when they are not these (the paper's
+tuner, no joint prior, the walker's nominal, kneecosim's own controller, no learning trace, the FSM's envelope), so
+that a default batch's
 ``config.json`` is the same as before they existed."""
 
 
@@ -85,7 +86,7 @@ def tuning_trial(fmu_dir: Path, spec: TrialSpec, *, rule: RuleFactory | None = N
                          walker_parameters=dict(spec.walker_parameters) or None, actuator=spec.actuator,
                          actuator_parameters=dict(spec.actuator_parameters) or None, compensation=spec.compensation,
                          rule=rule if rule is not None else spec.rule(), progress=progress, walker=spec.walker,
-                         nominal=spec.nominal_table, leg=leg,
+                         nominal=spec.nominal_table, leg=leg, bounds=spec.bounds,
                          reference=np.array(spec.reference) if spec.reference is not None else None)
     finally:
         if leg is not None:
@@ -129,6 +130,9 @@ class ResolvedBatch:
     """The table of :attr:`~kneecosim.batch_config.BatchConfig.nominal_impedance` (4 × 3, SI); None: unset."""
     subject_model: SubjectModel | None = None
     """The subject's own model when :attr:`~kneecosim.batch_config.BatchConfig.subject_model` is set."""
+    envelope: tuple | None = None
+    """The envelope of :attr:`~kneecosim.batch_config.BatchConfig.safe_envelope`, ``(lower, upper)`` (4 × 3 each,
+    SI); None: the FSM's."""
 
     def specs(self) -> list[TrialSpec]:
         c = self.config
@@ -136,7 +140,8 @@ class ResolvedBatch:
         return [TrialSpec(i, c.seed + i, c.spread, c.tuning, self.policy_gains, values, self.actuator,
                           self.initial, c.actuator_parameters, c.compensation, walker, self.joint_prior, c.tuner,
                           self.nominal, c.serve_leg,
-                          self.subject_model.sensitivity if self.subject_model is not None else None)
+                          self.subject_model.sensitivity if self.subject_model is not None else None,
+                          self.envelope)
                 for i in range(c.trials)]
 
     def record(self) -> dict:
@@ -158,6 +163,8 @@ class ResolvedBatch:
             **({"nominal_impedance": self.nominal} if self.nominal is not None else {}),
             **({"serve_leg": c.serve_leg} if c.serve_leg is not None else {}),
             **({"subject_model": self.subject_model.key} if self.subject_model is not None else {}),
+            **({"safe_envelope": {"lower": self.envelope[0], "upper": self.envelope[1]}}
+               if self.envelope is not None else {}),
         })
 
 
@@ -187,10 +194,14 @@ def resolve(config: BatchConfig, workers: int | None = None) -> ResolvedBatch:
         check_parameters("walker_parameters", config.walker_values(), paths[walker_fmu])
     if not is_hardware(config.actuator) and paths[actuator].is_file():
         check_parameters("actuator_parameters", config.actuator_parameters, paths[actuator])
+    envelope, bounds = None, DEFAULT_BOUNDS
+    if config.safe_envelope is not None:
+        bounds = ImpedanceBounds.load(config.safe_envelope)
+        envelope = tuple(tuple(tuple(float(x) for x in row) for row in a) for a in (bounds.lower, bounds.upper))
     initial = None
     if config.initial_impedance is not None:
         table = ImpedanceTable.load(config.initial_impedance)
-        bad = table.violations()
+        bad = table.violations(bounds)
         if bad:  # the tuner starts from the table clipped to the safe bounds: say so
             log.warning("initial impedance file %s: clipped to the safe bounds: %s", config.initial_impedance,
                         "; ".join(bad))
@@ -198,13 +209,13 @@ def resolve(config: BatchConfig, workers: int | None = None) -> ResolvedBatch:
     nominal = None
     if config.nominal_impedance is not None:
         table = ImpedanceTable.load(config.nominal_impedance).checked_inside(
-            f"batch config nominal_impedance {config.nominal_impedance}")
+            f"batch config nominal_impedance {config.nominal_impedance}", bounds)
         nominal = tuple(tuple(float(x) for x in row) for row in table.values)
     bundle = FmuBundle.from_paths(paths)
     model = None
     if config.subject_model:
         model = _subject_model(config, nominal, workers)
-    return ResolvedBatch(config, gains, bundle, actuator, initial, joint_prior, nominal, model)
+    return ResolvedBatch(config, gains, bundle, actuator, initial, joint_prior, nominal, model, envelope)
 
 
 def _subject_model(config: BatchConfig, nominal: tuple | None, workers: int | None) -> SubjectModel:

@@ -28,7 +28,7 @@ from kneecosim.checks import check_choice, check_int, check_number
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.prosthesis_system import DEFAULT_WALKER, walker_model, walkers
 from kneecosim.trial import perturbed_impedance
-from kneecosim.tuner.impedance import ImpedanceTable
+from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable
 from kneecosim.tuner.tuners import check_tuner_name, needs_networks, rule_factory
 from kneecosim.tuner.tuning import Policy, RuleFactory, TuningConfig
 
@@ -146,6 +146,11 @@ class BatchConfig:
     once by the training session's central differences about the trials' nominal table and cached,
     :mod:`kneecosim.subject_model`; the columns of :mod:`kneecosim.tuner.learning_trace`). No other number
     changes."""
+    safe_envelope: Path | None = None
+    """A what-if safe envelope file (JSON ``{"lower": TABLE, "upper": TABLE}``, :meth:`ImpedanceBounds.load
+    <kneecosim.tuner.impedance.ImpedanceBounds.load>`) that the controller and the tuner keep every table inside
+    instead of the FSM's :data:`~kneecosim.tuner.impedance.DEFAULT_BOUNDS`: whether the envelope is what binds a
+    study. None: the FSM's."""
 
     def __post_init__(self) -> None:
         check_tuner_name(self.tuner)
@@ -192,6 +197,11 @@ class BatchConfig:
                 raise ValueError(f"batch config nominal_impedance = {self.nominal_impedance!r} must be an impedance "
                                  "file path (JSON) or unset")
             object.__setattr__(self, "nominal_impedance", Path(self.nominal_impedance))
+        if self.safe_envelope is not None:
+            if not isinstance(self.safe_envelope, str | os.PathLike) or not str(self.safe_envelope):
+                raise ValueError(f"batch config safe_envelope = {self.safe_envelope!r} must be an envelope file path "
+                                 "(JSON) or unset")
+            object.__setattr__(self, "safe_envelope", Path(self.safe_envelope))
         if self.subject_model and (self.actuator != "actuator.fmu" or self.actuator_parameters
                                    or not self.compensation or self.serve_leg is not None):
             # the model is measured by the training session's walks, which drive the default actuator FMU with its
@@ -269,7 +279,7 @@ class BatchConfig:
 
         if kwargs.get("policy") == ZERO_POLICY:
             kwargs["policy"] = None
-        for key in ("policy", "fmu_dir", "initial_impedance", "nominal_impedance", "subject"):
+        for key in ("policy", "fmu_dir", "initial_impedance", "nominal_impedance", "safe_envelope", "subject"):
             value = kwargs.get(key)
             if key == "subject" and not (isinstance(value, str) and is_subject_file(value)):
                 continue  # a subject's name, not a file
@@ -373,6 +383,9 @@ class TrialSpec:
     reference: tuple | None = None
     """The subject's own local model ``J`` (8 × 12, :attr:`BatchConfig.subject_model`), the reference of the
     learning trace (:func:`kneecosim.trial.run_trial`'s ``reference``); None: no trace."""
+    envelope: tuple | None = None
+    """The batch's what-if safe envelope, ``(lower, upper)`` (4 × 3 each, SI; :attr:`BatchConfig.safe_envelope`);
+    None: the FSM's."""
 
     def rule(self) -> RuleFactory | None:
         """The decision rule's factory of :attr:`tuner` for this trial; None for the default tuner, which the trial
@@ -394,6 +407,13 @@ class TrialSpec:
             base = self.nominal_table or walker_model(self.walker).nominal
             return perturbed_impedance(self.seed, self.spread, base=base)
         return ImpedanceTable(np.array(self.initial, dtype=float))
+
+    @property
+    def bounds(self) -> ImpedanceBounds:
+        """The trial's safe envelope: :attr:`envelope`'s, else the FSM's."""
+        if self.envelope is None:
+            return DEFAULT_BOUNDS
+        return ImpedanceBounds(*(np.array(a, dtype=float) for a in self.envelope))
 
     @property
     def nominal_table(self) -> ImpedanceTable | None:

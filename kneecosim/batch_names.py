@@ -7,7 +7,7 @@ from __future__ import annotations
 
 CONFIG_KEYS = ("trials", "seed", "spread", "tuning", "policy", "subject", "walker", "walker_parameters", "actuator",
                "fmu_dir", "initial_impedance", "actuator_parameters", "compensation", "tuner", "nominal_impedance",
-               "serve_leg", "subject_model")
+               "serve_leg", "subject_model", "safe_envelope")
 """The keys of a batch configuration file (``docs/architecture.md``, "Batch folders")."""
 DEFAULT_TUNER = "policy-iteration"
 """The tuner of a batch that names none: the paper's policy iteration (:mod:`kneecosim.tuner.tuners`)."""

@@ -428,6 +428,7 @@ def run_trial(
     intact: IntactMeasurement | None = None, profile_every: int = 5, walker: str = DEFAULT_WALKER,
     thresholds: FSMThresholds | None = None, extra_signals: tuple[str, ...] = (),
     nominal: ImpedanceTable | None = None, leg: ServedLeg | None = None, reference: np.ndarray | None = None,
+    bounds: ImpedanceBounds = DEFAULT_BOUNDS,
 ) -> TrialResult:
     """One tuning trial on ``walker`` (:func:`~kneecosim.prosthesis_system.walkers`) from ``initial`` (default:
     ``nominal`` ±20 % drawn from ``seed``). ``nominal``: the table the draw, the exploration and the trust region
@@ -448,6 +449,8 @@ def run_trial(
     ``reference``: the tuned subject's own local model ``J`` (8, 12; :mod:`kneecosim.subject_model`), which adds
     the learning's distances to it and the exploration's share of the errors to every update's rows
     (:mod:`kneecosim.tuner.learning_trace`; the other columns and every number are the same without it).
+    ``bounds``: the safe envelope the controller and the tuner keep every table inside (a what-if of another
+    envelope; default the FSM's).
     The defaults give the paper's trial, bit for bit."""
     check_int("profile_every", profile_every, 1, hint="updates")
     cfg = config or TuningConfig()
@@ -459,7 +462,7 @@ def run_trial(
         if policy is None:
             raise ValueError("run_trial needs a policy (policy iteration starts from it) or a rule factory")
         rule = partial(PolicyIterationRule, policy)
-    tuner = OnlineTuner(table, rule(cfg, rng), cfg, rng=rng)
+    tuner = OnlineTuner(table, rule(cfg, rng), cfg, bounds=bounds, rng=rng)
     trace = LearningTrace(reference, cfg) if reference is not None else None
     profiles: list[dict] = []
     symmetry: dict[int, dict[str, float]] = {}
@@ -468,7 +471,8 @@ def run_trial(
     try:
         cycles = GaitCycles(fmu_dir, tuner.impedance, actuator=actuator, walker_parameters=walker_parameters,
                             actuator_parameters=actuator_parameters, compensation=compensation, intact=intact,
-                            walker=walker, thresholds=thresholds, extra_signals=extra_signals, leg=leg)
+                            walker=walker, thresholds=thresholds, extra_signals=extra_signals, bounds=bounds,
+                            leg=leg)
         cycles.warm_up()
         while tuner.status.state == "running":
             try:

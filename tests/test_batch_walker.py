@@ -205,6 +205,49 @@ def test_a_nominal_table_of_its_own_moves_the_draw_and_the_trust_region_and_is_t
         BatchConfig(nominal_impedance=3)
 
 
+def test_a_safe_envelope_of_its_own_bounds_the_trials_tables_and_is_the_folders(tmp_path: Path, both_walkers: Path,
+                                                                                 fmu_dir: Path) -> None:
+    """``safe_envelope``: a what-if envelope file, taken beside the batch file; ``config.json`` records it (a batch
+    without one records nothing new), a nominal table inside it but outside the FSM's envelope is accepted with it and
+    refused without it, and the trial's controller and tuner keep the tables inside it instead of the FSM's: an SWF
+    stiffness of 5 N·m/rad is applied as 5 with the wide envelope and clipped to the FSM's 10 without it."""
+    import shutil
+
+    from kneecosim.trial import run_trial
+    from kneecosim.tuner.impedance import DEFAULT_BOUNDS, ImpedanceBounds, ImpedanceTable
+
+    shutil.copy(Path(__file__).parents[1] / "docs" / "envelope-wide.json", tmp_path / "wide.json")
+    wide = ImpedanceBounds.load(tmp_path / "wide.json")
+    soft = walker_model("walker_feet").nominal.values.copy()
+    soft[2, 0] = 5.0  # SWF's K: inside the wide envelope (2), below the FSM's (10)
+    ImpedanceTable(soft).save(tmp_path / "soft.json")
+    (tmp_path / "c.toml").write_text('walker = "walker_feet"\nsafe_envelope = "wide.json"\n'
+                                     'nominal_impedance = "soft.json"\ntrials = 1\n')
+    config = load_batch_config(tmp_path / "c.toml", fmu_dir=both_walkers)
+    assert config.safe_envelope == tmp_path / "wide.json"
+    resolved = resolve(config)
+    record = resolved.record()
+    np.testing.assert_array_equal(record["safe_envelope"]["lower"], wide.lower)
+    np.testing.assert_array_equal(record["safe_envelope"]["upper"], wide.upper)
+    bounds = resolved.specs()[0].bounds
+    np.testing.assert_array_equal(bounds.lower, wide.lower)
+    np.testing.assert_array_equal(bounds.upper, wide.upper)
+    with pytest.raises(ValueError, match=r"nominal_impedance .*soft.json is outside the safe bounds: K of SWF"):
+        resolve(BatchConfig(walker="walker_feet", fmu_dir=both_walkers, nominal_impedance=tmp_path / "soft.json"))
+    plain = resolve(BatchConfig(trials=1, walker="walker_feet", fmu_dir=both_walkers))
+    assert "safe_envelope" not in plain.record() and plain.specs()[0].bounds is DEFAULT_BOUNDS
+    with pytest.raises(ValueError, match="safe_envelope = 3 must be an envelope file path"):
+        BatchConfig(safe_envelope=3)
+    tuning = TuningConfig(max_updates=1, window=1, required=1)
+    applied = {}
+    for name, b in (("wide", wide), ("fsm", DEFAULT_BOUNDS)):
+        result = run_trial(fmu_dir, 0, policy=Policy.zero(), config=tuning, walker="walker_feet",
+                           initial=ImpedanceTable(soft), bounds=b)
+        rows = result.updates
+        applied[name] = float(rows[(rows["k"] == 0) & (rows["phase"] == "SWF")]["K"].iloc[0])
+    assert applied == {"wide": 5.0, "fsm": 10.0}
+
+
 def test_the_trial_draws_and_scales_about_the_nominal_it_is_handed(tmp_path: Path, both_walkers: Path,
                                                                     monkeypatch) -> None:
     """The batch's trial function hands the spec's table to ``run_trial`` as its ``nominal``, and ``run_trial``
@@ -222,7 +265,7 @@ def test_the_trial_draws_and_scales_about_the_nominal_it_is_handed(tmp_path: Pat
     class Seen(Exception):
         pass
 
-    def tuner_spy(table, rule, cfg, rng):
+    def tuner_spy(table, rule, cfg, rng, bounds=None):
         handed["start"], handed["scale"] = table, cfg.scale_table
         raise Seen
 

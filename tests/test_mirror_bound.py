@@ -286,11 +286,10 @@ def test_a_what_if_envelope_reaches_the_box_and_the_controller_and_bad_files_are
     upper, is named."""
     import json
 
-    from kneecosim.tools.mirror_bound import read_bounds
     from kneecosim.tuner.impedance import ImpedanceBounds, ImpedanceTable
 
     path = Path(__file__).parents[1] / "docs" / "envelope-wide.json"
-    wide = read_bounds(path)
+    wide = ImpedanceBounds.load(path)
     assert wide.lower[2, 0] == 2.0 and wide.upper[0, 1] == 80.0 and wide.lower[2, 2] == pytest.approx(np.radians(15))
     nominal = walker_model("walker_feet").nominal
     corner = table_at(np.zeros(12), nominal, 4.0, 15.0, wide)  # every entry at its box's low end
@@ -304,11 +303,11 @@ def test_a_what_if_envelope_reaches_the_box_and_the_controller_and_bad_files_are
         gc.close()
     (tmp_path / "one.json").write_text(json.dumps({"lower": nominal.to_json()}))
     with pytest.raises(ValueError, match=r"bounds file .*one.json: expected the keys \['lower', 'upper'\]"):
-        read_bounds(tmp_path / "one.json")
+        ImpedanceBounds.load(tmp_path / "one.json")
     high = ImpedanceTable(nominal.values * 2)
     (tmp_path / "swap.json").write_text(json.dumps({"lower": high.to_json(), "upper": nominal.to_json()}))
     with pytest.raises(ValueError, match="bounds file .*swap.json: impedance bounds: a lower bound is above"):
-        read_bounds(tmp_path / "swap.json")
+        ImpedanceBounds.load(tmp_path / "swap.json")
 
 
 def test_step_response_shows_the_own_phase_peak_at_once_and_the_durations_a_few_cycles_later(fmu_dir):

@@ -39,6 +39,21 @@ class ImpedanceBounds:
         if np.any(self.lower > self.upper):
             raise ValueError("impedance bounds: a lower bound is above its upper bound")
 
+    @classmethod
+    def load(cls, path: Path) -> ImpedanceBounds:
+        """An envelope file: ``{"lower": TABLE, "upper": TABLE}``, each in the impedance table format (K [N·m/rad],
+        B [N·m·s/rad], ``theta_e_deg`` per phase); clear errors naming the file."""
+        data = read_json(path, "bounds file")
+        if not isinstance(data, dict) or set(data) != {"lower", "upper"}:
+            raise ValueError(f"bounds file {path}: expected the keys ['lower', 'upper'], got "
+                             f"{sorted(data) if isinstance(data, dict) else type(data).__name__}")
+        lower, upper = (ImpedanceTable.from_json(data[k], source=f"bounds file {path}, {k}").values
+                        for k in ("lower", "upper"))
+        try:
+            return cls(lower, upper)
+        except ValueError as exc:
+            raise ValueError(f"bounds file {path}: {exc}") from None
+
 
 # Safe envelope of a knee prosthesis, per phase (rows STF, STE, SWF, SWE; columns K [N·m/rad],
 # B [N·m·s/rad], θe [deg → rad]): stance stiff enough to bear weight, swing soft enough to swing,

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from kneecosim.checks import check_int, check_number
-from kneecosim.files import read_json, write_json_atomic
+from kneecosim.files import write_json_atomic
 from kneecosim.fmus.locations import DEFAULT_FMU_DIR
 from kneecosim.models.phases import PHASES
 from kneecosim.prosthesis_system import walkers
@@ -66,21 +66,6 @@ def unit_of(table: ImpedanceTable, nominal: ImpedanceTable, factor: float = FACT
     u[:, :2] = 0.5 + np.log(table.values[:, :2] / nominal.values[:, :2]) / (2.0 * np.log(factor))
     u[:, 2] = 0.5 + np.degrees(table.values[:, 2] - nominal.values[:, 2]) / (2.0 * theta_span_deg)
     return np.clip(u, 0.0, 1.0).ravel()
-
-
-def read_bounds(path: Path) -> ImpedanceBounds:
-    """An envelope file: ``{"lower": TABLE, "upper": TABLE}``, each in the impedance table format (K [N·m/rad],
-    B [N·m·s/rad], ``theta_e_deg`` per phase); clear errors naming the file."""
-    data = read_json(path, "bounds file")
-    if not isinstance(data, dict) or set(data) != {"lower", "upper"}:
-        raise ValueError(f"bounds file {path}: expected the keys ['lower', 'upper'], got "
-                         f"{sorted(data) if isinstance(data, dict) else type(data).__name__}")
-    lower, upper = (ImpedanceTable.from_json(data[k], source=f"bounds file {path}, {k}").values
-                    for k in ("lower", "upper"))
-    try:
-        return ImpedanceBounds(lower, upper)
-    except ValueError as exc:
-        raise ValueError(f"bounds file {path}: {exc}") from None
 
 
 def perturbed_falls(fmu_dir: Path, table: ImpedanceTable, walker: str, seeds: range, spread: float,
@@ -141,7 +126,7 @@ def main(argv: list[str] | None = None) -> None:  # noqa: D103
     tol = np.array([cfg.tol_peak_deg, cfg.tol_duration_pct])
     params = parameters_of(args) or None
     nominal = nominal_for(args.walker, params or {})
-    bounds = read_bounds(args.bounds) if args.bounds else DEFAULT_BOUNDS
+    bounds = ImpedanceBounds.load(args.bounds) if args.bounds else DEFAULT_BOUNDS
     check_number("--factor", args.factor, 1.0, unit="×")
     check_number("--theta-span", args.theta_span, 0.0, unit="deg")
 
