@@ -65,8 +65,7 @@ folder written before ``walker`` was recorded ran on the 5-segment walker (liter
 ``tuner``, ``joint_prior``, ``nominal_impedance``, ``serve_leg``, ``subject_model`` (the key of the subject's
 model, :mod:`kneecosim.subject_model`) and ``safe_envelope`` are recorded only when they are not these (the paper's
 tuner, no joint prior, the walker's nominal, kneecosim's own controller, no learning trace, the FSM's envelope), so
-that a default batch's
-``config.json`` is the same as before they existed."""
+that a default batch's ``config.json`` is the same as before they existed."""
 
 
 
