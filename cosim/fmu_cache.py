@@ -38,8 +38,8 @@ class Extraction:
 
 # Reentrant, and releases made inside the section are deferred: a component's release runs from a weakref finalizer,
 # which the garbage collector may run on this very thread while acquire_fmu holds the lock (an allocation there can
-# collect a dropped component). A plain lock deadlocked that thread (make test hung in a batch's worker, 2026-12-21);
-# a release applied then could free a folder acquire_fmu had just found.
+# collect a dropped component). A plain lock deadlocks that thread; a release applied at once could free the folder
+# acquire_fmu has just found.
 _unpack_lock = threading.RLock()
 _in_section = threading.local()
 _deferred: list[Extraction] = []
