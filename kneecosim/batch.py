@@ -167,12 +167,19 @@ class ResolvedBatch:
         })
 
 
+def plain_rows(a: np.ndarray) -> tuple:
+    """An array (a table, a policy's gains) as nested tuples of Python floats: the plain, picklable values a
+    :class:`~kneecosim.batch_config.TrialSpec` carries to its worker."""
+    a = np.asarray(a, dtype=float)
+    return tuple(plain_rows(x) for x in a) if a.ndim > 1 else tuple(float(x) for x in a)
+
+
 def resolve(config: BatchConfig, workers: int | None = None) -> ResolvedBatch:
     """Read the policy file and the FMUs named by ``config`` (clear errors when one is missing); with
     ``subject_model``, the subject's own model from its cache, else measured now on ``workers`` local processes
     (default: one per core)."""
     policy = Policy.load(config.policy) if config.policy is not None else Policy(np.zeros((4, 3, 2)))
-    gains = tuple(tuple(tuple(float(x) for x in row) for row in g) for g in policy.gains)
+    gains = plain_rows(policy.gains)
     # only a tuner that starts from it reads the prior: the other tuners' trials (and their records) stay as they
     # were before the training session wrote one
     joint_prior = (joint_prior_from_extras(Policy.extras(config.policy), f"policy file {config.policy}")
@@ -196,7 +203,7 @@ def resolve(config: BatchConfig, workers: int | None = None) -> ResolvedBatch:
     envelope, bounds = None, DEFAULT_BOUNDS
     if config.safe_envelope is not None:
         bounds = ImpedanceBounds.load(config.safe_envelope)
-        envelope = tuple(tuple(tuple(float(x) for x in row) for row in a) for a in (bounds.lower, bounds.upper))
+        envelope = (plain_rows(bounds.lower), plain_rows(bounds.upper))
     initial = None
     if config.initial_impedance is not None:
         table = ImpedanceTable.load(config.initial_impedance)
@@ -204,12 +211,12 @@ def resolve(config: BatchConfig, workers: int | None = None) -> ResolvedBatch:
         if bad:  # the tuner starts from the table clipped to the safe bounds: say so
             log.warning("initial impedance file %s: clipped to the safe bounds: %s", config.initial_impedance,
                         "; ".join(bad))
-        initial = tuple(tuple(float(x) for x in row) for row in table.values)
+        initial = plain_rows(table.values)
     nominal = None
     if config.nominal_impedance is not None:
         table = ImpedanceTable.load(config.nominal_impedance).checked_inside(
             f"batch config nominal_impedance {config.nominal_impedance}", bounds)
-        nominal = tuple(tuple(float(x) for x in row) for row in table.values)
+        nominal = plain_rows(table.values)
     bundle = FmuBundle.from_paths(paths)
     model = None
     if config.subject_model:
